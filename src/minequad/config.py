@@ -1,0 +1,122 @@
+"""Configuration: pydantic models with working defaults, loaded from YAML.
+
+Each subsystem defines its own ``BaseConfig`` subclass next to its code. A
+YAML file in ``configs/`` may override any subset of fields; CLI ``--set
+key.sub=value`` overrides win over the file. Every run writes the config it
+used next to its outputs (:func:`save_config`). Errors name the file, the
+line and the field.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TypeVar
+
+import pydantic
+import yaml
+
+from minequad.errors import UserError
+
+C = TypeVar("C", bound="BaseConfig")
+
+
+class BaseConfig(pydantic.BaseModel):
+    """Base of every config: unknown keys are errors, values are validated on assignment."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+def yaml_line(text: str, loc: tuple[Any, ...]) -> int | None:
+    """1-based line of the YAML node at key/index path ``loc``, or None."""
+    try:
+        node = yaml.compose(text)
+    except yaml.YAMLError:
+        return None
+    line = None
+    for key in loc:
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(key):
+                    line, node = k.start_mark.line + 1, v
+                    break
+            else:
+                return line
+        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int) and key < len(node.value):
+            node = node.value[key]
+            line = node.start_mark.line + 1
+        else:
+            return line
+    return line
+
+
+def read_yaml(path: Path) -> tuple[Any, str]:
+    """Parse a YAML file; a syntax error becomes a UserError with its line."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise UserError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        return yaml.safe_load(text), text
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e)
+        raise UserError(f"{path}{line}: invalid YAML: {problem}") from None
+
+
+def validation_error(path: Path | str, text: str | None, err: pydantic.ValidationError) -> UserError:
+    """Turn the first pydantic error into one line naming file, line and field."""
+    first = err.errors()[0]
+    loc = tuple(first["loc"])
+    field = ".".join(str(p) for p in loc) or "(top level)"
+    line = yaml_line(text, loc) if text else None
+    where = f"{path}:{line}" if line else f"{path}"
+    return UserError(f"{where}: {field}: {first['msg']}")
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    if "=" not in item:
+        raise UserError(f"--set {item!r}: expected key.path=value")
+    key, raw = item.split("=", 1)
+    if not key.strip():
+        raise UserError(f"--set {item!r}: empty key")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | None = None) -> C:
+    """Defaults, then the YAML file (if any), then ``key=value`` overrides."""
+    data: dict[str, Any] = {}
+    text = None
+    if path is not None:
+        raw, text = read_yaml(Path(path))
+        if raw is None:
+            raw = {}
+        if not isinstance(raw, dict):
+            raise UserError(f"{path}: expected a mapping of settings at top level")
+        data = raw
+    for item in overrides or []:
+        keys, value = parse_override(item)
+        d = data
+        for k in keys[:-1]:
+            d = d.setdefault(k, {})
+            if not isinstance(d, dict):
+                raise UserError(f"--set {item!r}: {k} is not a section")
+        d[keys[-1]] = value
+    try:
+        return cls.model_validate(data)
+    except pydantic.ValidationError as e:
+        raise validation_error(path or "--set", text, e) from None
+
+
+def save_config(cfg: pydantic.BaseModel, out_dir: Path, name: str = "config.yaml") -> Path:
+    """Write the config a run used next to its outputs."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    p = out_dir / name
+    p.write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    return p

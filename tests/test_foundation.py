@@ -1,0 +1,149 @@
+"""Messages, config loading and the node executor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pydantic
+import pytest
+
+from minequad.backend import Backend
+from minequad.clock import SimClock
+from minequad.config import BaseConfig, load_config, save_config
+from minequad.errors import UserError
+from minequad.messages import LidarScan, Mode, Pose, RobotState, Twist
+from minequad.runtime import Bus, Executor, Node
+
+
+def test_pose_matrix_and_yaw():
+    p = Pose.from_xy_yaw(1.0, 2.0, 0.5)
+    m = p.matrix()
+    assert np.allclose(m[:3, 3], [1.0, 2.0, 0.0])
+    assert np.isclose(p.yaw, 0.5)
+    assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
+
+
+def test_pose_rejects_bad_quaternion():
+    with pytest.raises(ValueError, match="unit length"):
+        Pose(np.zeros(3), np.array([2.0, 0, 0, 0]))
+
+
+def test_lidar_scan_shape_checks_name_the_field():
+    r = np.ones((4, 8), np.float32)
+    ok = dict(stamp=0.0, frame="os1", ranges=r, intensity=r, column_stamps=np.zeros(8),
+              elevations=np.linspace(0.2, -0.2, 4), azimuths=np.linspace(0, 6, 8))
+    scan = LidarScan(**ok)
+    assert scan.points().shape == (32, 3)
+    # every point is 1 m from the sensor
+    assert np.allclose(np.linalg.norm(scan.points(), axis=1), 1.0, atol=1e-6)
+    with pytest.raises(ValueError, match="LidarScan.column_stamps"):
+        LidarScan(**{**ok, "column_stamps": np.zeros(7)})
+
+
+def test_twist_refuses_nan():
+    with pytest.raises(ValueError, match="Twist.vx"):
+        Twist(vx=float("nan"))
+
+
+class _Planner(BaseConfig):
+    cell_m: float = 0.1
+    headings: int = 32
+
+
+class _Cfg(BaseConfig):
+    name: str = "robot1"
+    planner: _Planner = _Planner()
+
+
+def test_config_defaults_file_and_overrides(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("name: r2\nplanner:\n  headings: 16\n")
+    cfg = load_config(_Cfg, f, ["planner.cell_m=0.2"])
+    assert (cfg.name, cfg.planner.headings, cfg.planner.cell_m) == ("r2", 16, 0.2)
+    out = save_config(cfg, tmp_path / "run")
+    assert load_config(_Cfg, out) == cfg
+
+
+def test_config_error_names_file_line_and_field(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("name: r2\nplanner:\n  headings: lots\n")
+    with pytest.raises(UserError, match=r"c.yaml:3: planner.headings"):
+        load_config(_Cfg, f)
+    f.write_text("name: r2\nplaner: {}\n")
+    with pytest.raises(UserError, match=r"c.yaml:2: planer"):
+        load_config(_Cfg, f)
+    f.write_text("name: [unclosed\n")
+    with pytest.raises(UserError, match=r"c.yaml:\d+: invalid YAML"):
+        load_config(_Cfg, f)
+
+
+class _FakeBackend(Backend):
+    """Minimal backend for exercising the executor: records advance() calls."""
+
+    def __init__(self):
+        self.clock = SimClock()
+        self.advanced: list[float] = []
+
+    def robots(self):
+        return ["r1"]
+
+    def subscribe(self, robot, stream, callback):
+        pass
+
+    def send_twist(self, robot, twist):
+        pass
+
+    def set_mode(self, robot, mode):
+        pass
+
+    def state(self, robot):
+        return RobotState(self.clock.now(), Pose(np.zeros(3)), Mode.SIT, False)
+
+    def advance(self, t):
+        assert t >= self.clock.now(), "time must never run backwards"
+        self.clock.sleep_until(t)
+        self.advanced.append(t)
+
+
+class _Counter(Node):
+    def __init__(self, name, rate, log):
+        self.name, self.rate_hz, self.log = name, rate, log
+
+    def tick(self, now):
+        self.log.append((round(now, 6), self.name))
+
+
+def test_executor_runs_each_node_at_its_rate_deterministically():
+    runs = []
+    for _ in range(2):
+        be = _FakeBackend()
+        ex = Executor(be)
+        log: list = []
+        ex.add(_Counter("fast", 10.0, log))
+        ex.add(_Counter("slow", 2.0, log))
+        ex.run_until(1.0)
+        runs.append(log)
+        assert be.clock.now() == 1.0
+    assert runs[0] == runs[1]
+    assert sum(1 for _, n in runs[0] if n == "fast") == 10
+    assert sum(1 for _, n in runs[0] if n == "slow") == 2
+    assert [t for t, _ in runs[0]] == sorted(t for t, _ in runs[0])
+
+
+def test_executor_rejects_zero_rate():
+    ex = Executor(_FakeBackend())
+    with pytest.raises(ValueError, match="rate_hz"):
+        ex.add(_Counter("bad", 0.0, []))
+
+
+def test_bus_delivers_in_subscription_order():
+    bus, got = Bus(), []
+    bus.subscribe("t", lambda m: got.append(("a", m)))
+    bus.subscribe("t", lambda m: got.append(("b", m)))
+    bus.publish("t", 1)
+    bus.publish("other", 2)
+    assert got == [("a", 1), ("b", 1)]
+
+
+def test_config_models_forbid_unknown_keys():
+    with pytest.raises(pydantic.ValidationError):
+        _Cfg.model_validate({"nmae": "x"})
