@@ -1,0 +1,91 @@
+"""Sensor motion over time: a short history of a site's poses, interpolated and differentiated.
+
+The LiDAR casts each column from the sensor pose at that column's time (the
+motion distortion a real spinning sensor has); the IMU and the T265 take
+velocities and accelerations from the same samples by finite differences,
+which works for both robot fidelities (a kinematic robot has no accelerations
+in MuJoCo's sense).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, float)
+    return q[..., [1, 2, 3, 0]]
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, float)
+    return q[..., [3, 0, 1, 2]]
+
+
+class PoseHistory:
+    """Time-stamped poses of one site (position, quaternion wxyz), oldest first."""
+
+    def __init__(self, max_samples: int = 400) -> None:
+        self._t: deque[float] = deque(maxlen=max_samples)
+        self._p: deque[np.ndarray] = deque(maxlen=max_samples)
+        self._q: deque[np.ndarray] = deque(maxlen=max_samples)
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def add(self, t: float, position: np.ndarray, quaternion_wxyz: np.ndarray) -> None:
+        if self._t and t <= self._t[-1]:
+            if t == self._t[-1]:  # same instant sampled twice: keep the latest
+                self._p[-1], self._q[-1] = np.array(position, float), np.array(quaternion_wxyz, float)
+                return
+            raise ValueError(f"PoseHistory: time went backwards ({t} after {self._t[-1]})")
+        self._t.append(float(t))
+        self._p.append(np.array(position, float))
+        self._q.append(np.array(quaternion_wxyz, float))
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.array(self._t)
+
+    def last(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The newest ``n`` samples: times (n,), positions (n,3), quaternions wxyz (n,4)."""
+        t = np.array(list(self._t)[-n:])
+        p = np.array(list(self._p)[-n:])
+        q = np.array(list(self._q)[-n:])
+        return t, p, q
+
+    def interpolate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N,3) and rotation matrices (N,3,3) at ``times`` (linear / slerp, clamped)."""
+        times = np.asarray(times, float)
+        if not self._t:
+            raise ValueError("PoseHistory: no samples")
+        t = np.array(self._t)
+        p = np.array(self._p)
+        if len(t) == 1:
+            r = Rotation.from_quat(wxyz_to_xyzw(self._q[0]))
+            return np.repeat(p[:1], len(times), 0), np.repeat(r.as_matrix()[None], len(times), 0)
+        tc = np.clip(times, t[0], t[-1])
+        pos = np.stack([np.interp(tc, t, p[:, k]) for k in range(3)], axis=1)
+        rots = Rotation.from_quat(wxyz_to_xyzw(np.array(self._q)))
+        return pos, Slerp(t, rots)(tc).as_matrix()
+
+
+def body_rates(q_prev_wxyz: np.ndarray, q_wxyz: np.ndarray, dt: float) -> np.ndarray:
+    """Angular velocity (3,) in the body frame that turns ``q_prev`` into ``q`` over ``dt``."""
+    r0 = Rotation.from_quat(wxyz_to_xyzw(q_prev_wxyz))
+    r1 = Rotation.from_quat(wxyz_to_xyzw(q_wxyz))
+    return (r0.inv() * r1).as_rotvec() / dt
+
+
+def specific_force(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, q2_wxyz: np.ndarray,
+                   dt: float) -> np.ndarray:
+    """Accelerometer reading (3,) in the body frame at the newest of three equally spaced samples:
+    R^T (a - g) with a from the second difference of positions."""
+    acc = (np.asarray(p2) - 2.0 * np.asarray(p1) + np.asarray(p0)) / (dt * dt)
+    r = Rotation.from_quat(wxyz_to_xyzw(q2_wxyz)).as_matrix()
+    return r.T @ (acc - GRAVITY)

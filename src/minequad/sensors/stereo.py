@@ -1,0 +1,81 @@
+"""StereoLabs ZED Mini: a rendered left/right pair and depth from a real stereo matcher.
+
+Depth comes from OpenCV's semi-global block matching on the rendered pair, so
+it fails where stereo fails: in the dark beyond the headlight, on textureless
+surfaces, at occlusion edges. Pixel noise is added to the renders before
+matching, as a real sensor's images carry it.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+import pydantic
+
+from minequad.config import BaseConfig
+from minequad.messages import CameraIntrinsics, StereoFrame
+
+
+class StereoConfig(BaseConfig):
+    enabled: bool = True
+    rate_hz: float = pydantic.Field(5.0, gt=0, le=100)
+    resolution: Literal["672x376", "1280x720"] = "672x376"
+    depth: bool = True
+    pixel_noise_std: float = pydantic.Field(2.0, ge=0)  # grey levels
+    min_depth_m: float = pydantic.Field(0.1, ge=0)
+    max_depth_m: float = pydantic.Field(15.0, gt=0)
+    block_size: int = pydantic.Field(5, ge=3, le=11)
+    uniqueness_ratio: int = pydantic.Field(10, ge=0, le=50)
+    min_texture: int = pydantic.Field(4, ge=0)  # reject blocks darker/flatter than this (std, grey levels)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        w, h = self.resolution.split("x")
+        return int(w), int(h)
+
+
+def add_pixel_noise(img: np.ndarray, std: float, rng: np.random.Generator | None) -> np.ndarray:
+    if rng is None or std <= 0:
+        return img
+    noisy = img.astype(np.float32) + rng.normal(scale=std, size=img.shape).astype(np.float32)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+def num_disparities(k: CameraIntrinsics, baseline_m: float, min_depth_m: float) -> int:
+    """Disparity search range covering depths down to ``min_depth_m`` (multiple of 16, >= 16)."""
+    d = k.fx * baseline_m / max(min_depth_m, 1e-3)
+    return int(np.clip(16 * np.ceil(d / 16), 16, 16 * (k.width // 32)))
+
+
+def stereo_depth(left: np.ndarray, right: np.ndarray, k: CameraIntrinsics, baseline_m: float,
+                 cfg: StereoConfig) -> np.ndarray:
+    """Left-camera z-depth (H, W) float32 from a rectified RGB pair by SGBM; 0 = no match."""
+    gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    ndisp = num_disparities(k, baseline_m, max(cfg.min_depth_m, 0.25))
+    bs = cfg.block_size
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=bs,
+                                 P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
+                                 uniquenessRatio=cfg.uniqueness_ratio, speckleWindowSize=100,
+                                 speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    disp = sgbm.compute(gl, gr).astype(np.float32) / 16.0
+    # No texture, no match: SGBM fills flat dark regions by smoothness, a real ZED reports nothing.
+    g = gl.astype(np.float32)
+    mean = cv2.blur(g, (bs, bs))
+    std = np.sqrt(np.maximum(cv2.blur(g * g, (bs, bs)) - mean * mean, 0))
+    ok = (disp > 0) & (std >= cfg.min_texture)
+    depth = np.where(ok, k.fx * baseline_m / np.maximum(disp, 1e-6), 0.0)
+    depth[(depth < cfg.min_depth_m) | (depth > cfg.max_depth_m)] = 0.0
+    return depth.astype(np.float32)
+
+
+def stereo_frame(stamp: float, left: np.ndarray, right: np.ndarray, k: CameraIntrinsics, baseline_m: float,
+                 cfg: StereoConfig, rng: np.random.Generator | None, frame: str = "zed_left") -> StereoFrame:
+    left = add_pixel_noise(left, cfg.pixel_noise_std, rng)
+    right = add_pixel_noise(right, cfg.pixel_noise_std, rng)
+    depth = (stereo_depth(left, right, k, baseline_m, cfg) if cfg.depth
+             else np.zeros((k.height, k.width), np.float32))
+    return StereoFrame(stamp=float(stamp), frame=frame, left=left, right=right, depth=depth,
+                       intrinsics=k, baseline_m=float(baseline_m))

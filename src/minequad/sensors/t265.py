@@ -1,0 +1,74 @@
+"""Intel RealSense T265: visual-inertial odometry in its own drifting frame.
+
+The odom pose integrates the true motion increments of the T265 site with a
+per-run scale error, a heading random walk that grows with distance (and a
+little with time), small translation noise and rare relocalisation jumps:
+about 1 % of distance travelled, as users measure. The odom frame is the
+sensor's pose when tracking started.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pydantic
+from scipy.spatial.transform import Rotation
+
+from minequad.config import BaseConfig
+from minequad.messages import OdomPose, Pose
+from minequad.sensors.motion import wxyz_to_xyzw, xyzw_to_wxyz
+
+
+class T265Config(BaseConfig):
+    enabled: bool = True
+    rate_hz: float = pydantic.Field(200.0, gt=0, le=200.0)
+    noise: bool = True
+    scale_error_std: float = pydantic.Field(0.007, ge=0)  # per run
+    yaw_walk_per_sqrt_m: float = pydantic.Field(9e-4, ge=0)  # rad / sqrt(m travelled)
+    yaw_walk_per_sqrt_s: float = pydantic.Field(2e-4, ge=0)  # rad / sqrt(s), drift while standing
+    translation_noise_per_sqrt_m: float = pydantic.Field(0.003, ge=0)  # m / sqrt(m), random walk
+    jump_rate_hz: float = pydantic.Field(1.0 / 300.0, ge=0)  # relocalisation jumps
+    jump_std_m: float = pydantic.Field(0.1, ge=0)
+
+
+class T265Model:
+    """Feed true site poses in time order; get odom poses."""
+
+    def __init__(self, cfg: T265Config, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.scale = 1.0 + (rng.normal() * cfg.scale_error_std if cfg.noise else 0.0)
+        self._prev: tuple[float, np.ndarray, Rotation] | None = None
+        self._pos = np.zeros(3)
+        self._rot = Rotation.identity()
+
+    def update(self, stamp: float, true_pose: Pose, frame: str = "t265_odom") -> OdomPose:
+        cfg = self.cfg
+        p = np.asarray(true_pose.position, float)
+        r = Rotation.from_quat(wxyz_to_xyzw(true_pose.quaternion))
+        lin_vel = np.zeros(3)
+        ang_vel = np.zeros(3)
+        if self._prev is not None:
+            t0, p0, r0 = self._prev
+            dt = max(stamp - t0, 1e-9)
+            d_body = r0.inv().apply(p - p0)  # increment in the previous sensor frame
+            d_rot = r0.inv() * r
+            ds = float(np.linalg.norm(d_body))
+            if cfg.noise:
+                d_body = d_body * self.scale
+                d_body += self.rng.normal(size=3) * cfg.translation_noise_per_sqrt_m * np.sqrt(ds)
+                dyaw = (self.rng.normal() * cfg.yaw_walk_per_sqrt_m * np.sqrt(ds)
+                        + self.rng.normal() * cfg.yaw_walk_per_sqrt_s * np.sqrt(dt))
+                # Heading error is about gravity: the T265 sees gravity, so roll/pitch do not drift.
+                d_world_yaw = Rotation.from_rotvec([0.0, 0.0, dyaw])
+                self._rot = d_world_yaw * self._rot
+                if self.rng.random() < cfg.jump_rate_hz * dt:
+                    self._pos = self._pos + self.rng.normal(size=3) * cfg.jump_std_m * np.array([1, 1, 0.3])
+            step = self._rot.apply(d_body)
+            self._pos = self._pos + step
+            self._rot = self._rot * d_rot
+            lin_vel = step / dt
+            ang_vel = d_rot.as_rotvec() / dt
+        self._prev = (float(stamp), p, r)
+        q = xyzw_to_wxyz(self._rot.as_quat())
+        return OdomPose(stamp=float(stamp), frame=frame, pose=Pose(self._pos.copy(), q / np.linalg.norm(q)),
+                        linear_velocity=lin_vel, angular_velocity=ang_vel)

@@ -1,0 +1,49 @@
+"""FLIR Boson: a thermal image from per-material temperatures.
+
+Each pixel takes the temperature of the geom the segmentation render sees
+there (rock, artifacts by type, robots with warm motors); the optics blur it
+slightly, the corners read cooler (vignetting the flat-field correction leaves
+behind) and the microbolometer adds temporal noise (NETD).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+import pydantic
+
+from minequad.config import BaseConfig
+from minequad.messages import CameraIntrinsics, ThermalImage
+
+
+class ThermalConfig(BaseConfig):
+    enabled: bool = True
+    rate_hz: float = pydantic.Field(5.0, gt=0, le=60)
+    resolution: Literal["320x256", "640x512"] = "320x256"
+    noise: bool = True
+    netd_c: float = pydantic.Field(0.04, ge=0)  # noise-equivalent temperature difference, 40 mK
+    vignetting_c: float = pydantic.Field(1.0, ge=0)  # corners read this much cooler
+    blur_px: float = pydantic.Field(0.7, ge=0)  # optics point spread (gaussian sigma)
+    background_c: float = 12.0  # pixels that see nothing (far tunnel): rock temperature
+
+    @property
+    def size(self) -> tuple[int, int]:
+        w, h = self.resolution.split("x")
+        return int(w), int(h)
+
+
+def thermal_image(stamp: float, geom_ids: np.ndarray, geom_temperature: np.ndarray, k: CameraIntrinsics,
+                  cfg: ThermalConfig, rng: np.random.Generator | None, frame: str = "boson") -> ThermalImage:
+    seen = geom_ids >= 0
+    t = np.where(seen, geom_temperature[np.where(seen, geom_ids, 0)], cfg.background_c).astype(np.float32)
+    if cfg.blur_px > 0:
+        t = cv2.GaussianBlur(t, (0, 0), cfg.blur_px)
+    h, w = t.shape
+    v, u = np.mgrid[0:h, 0:w]
+    r2 = ((u - k.cx) ** 2 + (v - k.cy) ** 2) / (k.cx**2 + k.cy**2)
+    t = t - cfg.vignetting_c * r2.astype(np.float32)
+    if cfg.noise and rng is not None:
+        t = t + rng.normal(scale=cfg.netd_c, size=t.shape).astype(np.float32)
+    return ThermalImage(stamp=float(stamp), frame=frame, temperature_c=t.astype(np.float32), intrinsics=k)
