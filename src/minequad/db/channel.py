@@ -1,0 +1,269 @@
+"""A sync channel: this node pulls one peer's rows over ZeroMQ REQ (paper Fig. 10).
+
+The client drives everything. When its link monitor says the link is good it
+
+1. lists the hashes the server stored since the last completed sync, in
+   priority order, one page at a time;
+2. requests the rows it lacks in batches, verifies every hash and inserts
+   them in one transaction per reply;
+3. after the last page, stores the server's ``seq`` it has fully pulled, so
+   the next sync lists only what is new.
+
+Requests follow the Lazy Pirate pattern: one persistent REQ connection; if a
+reply does not come within ``timeout_s`` (or the socket monitor sees the TCP
+connection drop) the socket is closed, recreated and the request sent again,
+up to ``retries`` times; then the link counts as down. The position in the
+listing and the rows still to fetch live in the channel, so the next sync
+resumes exactly where the cut happened: only the one request in flight is
+repeated. Every row of every table the peer has is pulled, so a robot relays
+another robot's rows to the basestation (and the basestation's acks back).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import zmq
+from zmq.utils.monitor import parse_monitor_message
+
+from minequad.db import protocol as P
+from minequad.db.config import ChannelConfig
+from minequad.db.keys import NodeKeys
+from minequad.db.link import LinkMonitor
+from minequad.db.row import HASH_BYTES, Row, RowError, decode, encode
+from minequad.db.store import Database
+
+log = logging.getLogger(__name__)
+
+
+class LinkDown(ConnectionError):
+    """No reply after every retry."""
+
+
+@dataclass
+class SyncStats:
+    peer: str
+    completed: bool = False
+    rows_received: int = 0  # rows that arrived in GET replies
+    rows_new: int = 0
+    rows_rejected: int = 0
+    requests: int = 0
+    retries: int = 0
+    bytes_sent: int = 0  # sum of the frame sizes this channel sent / received (ZMQ and CurveZMQ
+    bytes_recv: int = 0  # framing and TCP/IP headers are not included: see LinkProxy for those)
+    payload_bytes: int = 0  # sum of the data fields of the new rows
+    seconds: float = 0.0
+    rejected: list[tuple[str, str]] = field(default_factory=list)  # (hash, reason)
+
+
+@dataclass
+class _Round:
+    """Where a sync stands: the listing snapshot, the page cursor, the rows still to fetch."""
+
+    since: int
+    until: int = 0
+    after: tuple[int, int] | None = None
+    listed_all: bool = False
+    pending: list[bytes] = field(default_factory=list)
+    damaged: bool = False  # a row failed its hash: do not advance the cursor past it
+
+
+class Channel:
+    """Pull ``peer``'s database (at ``endpoint``, CurveZMQ key ``peer_public``) into ``db``."""
+
+    def __init__(self, db: Database, peer: str, endpoint: str, keys: NodeKeys, peer_public: bytes,
+                 cfg: ChannelConfig | None = None, monitor: LinkMonitor | None = None,
+                 context: zmq.Context | None = None) -> None:
+        self.db, self.peer, self.endpoint = db, peer, endpoint
+        self.keys, self.peer_public = keys, peer_public
+        self.cfg = cfg or ChannelConfig()
+        self.monitor = monitor
+        self.ctx = context or zmq.Context.instance()
+        self.sock: zmq.Socket | None = None
+        self.mon: zmq.Socket | None = None
+        self._round: _Round | None = None
+        self.totals = SyncStats(peer)
+
+    # ------------------------------------------------------------- Lazy Pirate
+    def _connect(self) -> None:
+        s = self.ctx.socket(zmq.REQ)
+        s.curve_serverkey = self.peer_public
+        s.curve_publickey = self.keys.public
+        s.curve_secretkey = self.keys.secret
+        s.linger = 0
+        s.reconnect_ivl = self.cfg.reconnect_ivl_ms
+        # tell the server-side handshake failures apart from silence, and see cuts at once
+        self.mon = s.get_monitor_socket(zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+                                        | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL)
+        s.connect(self.endpoint)
+        self.sock = s
+
+    def _drop(self) -> None:
+        if self.sock is not None:
+            self.sock.disable_monitor()
+            self.sock.close(0)
+            self.sock = None
+        if self.mon is not None:
+            self.mon.close(0)
+            self.mon = None
+
+    def close(self) -> None:
+        self._drop()
+
+    def request(self, frames: list[bytes], stats: SyncStats | None = None, timeout_s: float | None = None,
+                retries: int | None = None) -> list[bytes]:
+        """Send one request and return the reply's frames after OK; Lazy Pirate retries."""
+        stats = stats or self.totals
+        size = sum(len(f) for f in frames)
+        tries = retries or self.cfg.retries
+        for attempt in range(tries):
+            if self.sock is None:
+                self._connect()
+            if attempt:
+                stats.retries += 1
+            self.sock.send_multipart(frames, copy=False)
+            stats.requests += 1
+            stats.bytes_sent += size
+            reply = self._await_reply(timeout_s or self.cfg.timeout_s)
+            if reply is None:
+                self._drop()  # a REQ socket with a lost reply is stuck: close it and open a new one
+                continue
+            stats.bytes_recv += sum(len(f) for f in reply)
+            if reply[0] == P.OK:
+                return reply[1:]
+            if reply[0] == P.ERR and len(reply) == 2:
+                raise P.RemoteError(f"{self.peer}: {bytes(reply[1]).decode(errors='replace')}")
+            raise P.ProtocolError(f"{self.peer}: malformed reply")
+        if self.monitor is not None:
+            self.monitor.report_failure()
+        raise LinkDown(f"{self.peer} at {self.endpoint}: no reply after {tries} tries")
+
+    def _await_reply(self, timeout_s: float) -> list[bytes] | None:
+        poller = zmq.Poller()
+        poller.register(self.sock, zmq.POLLIN)
+        poller.register(self.mon, zmq.POLLIN)
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            events = dict(poller.poll(left * 1000))
+            if self.sock in events:
+                return self.sock.recv_multipart()
+            if self.mon in events:
+                ev = parse_monitor_message(self.mon.recv_multipart())["event"]
+                if ev == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+                    log.warning("%s: %s refused our key", self.db.node_id, self.peer)
+                    return None
+                if ev == zmq.EVENT_DISCONNECTED:
+                    return None  # the connection dropped: whatever was in flight is lost
+        return None
+
+    # ------------------------------------------------------------- operations
+    def ping(self) -> float:
+        """Round-trip time of one PING in seconds (raises LinkDown)."""
+        t = time.perf_counter()
+        self.request([P.PING])
+        return time.perf_counter() - t
+
+    def probe(self, timeout_s: float = 0.25) -> float | None:
+        """One PING, one try: its round-trip time, or None (for :class:`HeartbeatMonitor`)."""
+        t = time.perf_counter()
+        try:
+            self.request([P.PING], timeout_s=timeout_s, retries=1)
+        except (LinkDown, P.RemoteError):
+            return None
+        return time.perf_counter() - t
+
+    def server_stats(self) -> dict:
+        import json
+
+        return json.loads(bytes(self.request([P.STAT])[0]))
+
+    def put(self, rows: list[Row]) -> int:
+        """Push rows of our own table to the peer (the server checks they are ours)."""
+        reply = self.request([P.PUT, *(encode(r) for r in rows)])
+        return P.U32.unpack(reply[0])[0]
+
+    def head(self, table: str, feature: str, key: str = "") -> int:
+        return P.U32.unpack(self.request([P.HEAD, table.encode(), feature.encode(), key.encode()])[0])[0]
+
+    def step(self) -> SyncStats | None:
+        """Sync if the link monitor says the link is good (call periodically)."""
+        if self.monitor is not None and not self.monitor.good:
+            return None
+        return self.sync()
+
+    def sync(self, max_seconds: float | None = None) -> SyncStats:
+        """Pull everything new; returns with ``completed=False`` when the link went down."""
+        stats = SyncStats(self.peer)
+        t0 = time.perf_counter()
+        try:
+            self._pull(stats, None if max_seconds is None else t0 + max_seconds)
+        except LinkDown as e:
+            log.info("%s: sync from %s interrupted: %s", self.db.node_id, self.peer, e)
+        finally:
+            stats.seconds = time.perf_counter() - t0
+            for k in ("rows_received", "rows_new", "rows_rejected", "requests", "retries", "bytes_sent",
+                      "bytes_recv", "payload_bytes"):
+                setattr(self.totals, k, getattr(self.totals, k) + getattr(stats, k))
+        return stats
+
+    def _pull(self, stats: SyncStats, deadline: float | None) -> None:
+        if self._round is None:
+            self._round = _Round(since=self.db.peer_since(self.peer))
+        r = self._round
+        while True:
+            r.pending = [h for h in r.pending if h not in self.db]
+            while r.pending:
+                if deadline is not None and time.perf_counter() > deadline:
+                    return
+                self._fetch(r, stats)
+            if r.listed_all:
+                break
+            has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
+            req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, self.cfg.list_page)
+            head, blob = self.request([P.LIST, req], stats)
+            until, more, lp, ls = P.LIST_REP.unpack(head)
+            if len(blob) % HASH_BYTES:
+                raise P.ProtocolError(f"{self.peer}: LIST reply of {len(blob)} bytes")
+            r.until = until
+            r.pending = [bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES)]
+            r.after = (lp, ls) if more else None
+            r.listed_all = not more
+        # the whole listing up to `until` is in: remember it, durably, and start afresh next time
+        if not r.damaged:
+            self.db.insert([], progress=(self.peer, r.until))
+        self._round = None
+        stats.completed = True
+
+    def _fetch(self, r: _Round, stats: SyncStats) -> None:
+        batch = r.pending[:self.cfg.batch_rows]
+        reply = self.request([P.GET, b"".join(batch)], stats)
+        if not reply or len(reply) > len(batch):
+            raise P.ProtocolError(f"{self.peer}: GET reply with {len(reply)} rows for {len(batch)} asked")
+        answered = batch[:len(reply)]  # the server sends a prefix when the reply would grow too big
+        rows = []
+        for h, raw in zip(answered, reply, strict=False):
+            stats.rows_received += 1
+            try:
+                row = decode(raw)
+                if row.hash != h:
+                    raise RowError(f"row {row.hex} sent for hash {h.hex()}")
+            except RowError as e:
+                # damaged in transit (or a lying peer): logged, and listed again next sync
+                r.damaged = True
+                stats.rows_rejected += 1
+                stats.rejected.append((h.hex(), str(e)))
+                log.warning("%s: row %s from %s rejected: %s", self.db.node_id, h.hex(), self.peer, e)
+                continue
+            rows.append(row)
+        fresh = [row for row in rows if row.hash not in self.db]
+        new, rejected = self.db.insert(fresh, source=self.peer)
+        bad = {row.hash for row, _ in rejected}
+        stats.rows_new += new
+        stats.payload_bytes += sum(len(row.data) for row in fresh if row.hash not in bad)
+        for row, why in rejected:
+            stats.rows_rejected += 1
+            stats.rejected.append((row.hex, why))
+        done = set(answered)
+        r.pending = [h for h in r.pending if h not in done]

@@ -1,0 +1,199 @@
+"""``minequad db``: serve a node, put/get/list rows, pull from a peer, make keys."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from minequad.config import load_config
+from minequad.db.channel import Channel, LinkDown
+from minequad.db.config import DatabaseConfig
+from minequad.db.keys import generate, load
+from minequad.db.protocol import RemoteError
+from minequad.db.row import DataType, make_row
+from minequad.db.store import Database, Rejected
+from minequad.errors import UserError
+
+app = typer.Typer(no_args_is_help=True, add_completion=False)
+console = Console()
+
+Config = Annotated[Path | None, typer.Option("--config", "-c", help="configs/database.yaml or a copy of it.")]
+Sets = Annotated[list[str] | None, typer.Option("--set", help="Override a setting, e.g. node_id=robot1.")]
+
+
+def _cfg(config: Path | None, overrides: list[str]) -> DatabaseConfig:
+    return load_config(DatabaseConfig, config, overrides or [])
+
+
+def _endpoint(cfg: DatabaseConfig, peer: str, endpoint: str | None) -> str:
+    if endpoint:
+        return endpoint
+    for p in cfg.peers:
+        if p.id == peer:
+            return p.endpoint
+    raise UserError(f"peer {peer!r}: not in the config's peers; pass --endpoint")
+
+
+@app.command()
+def keys(nodes: Annotated[str, typer.Option(help="Comma-separated node ids, e.g. base,robot1,robot2.")],
+         out: Annotated[Path, typer.Option(help="Writes OUT/<node>/.")] = Path("out/keys")) -> None:
+    """Generate one CurveZMQ key pair per node and each node's directory of public keys."""
+    names = [n.strip() for n in nodes.split(",") if n.strip()]
+    if not names:
+        raise UserError("--nodes: give at least one node id")
+    for n, d in generate(names, out).items():
+        console.print(f"{n}: {d}  (copy this directory to {n}; set keys_dir to it)")
+
+
+@app.command()
+def serve(config: Config = None, set_: Sets = None) -> None:
+    """Run a database node: the server plus a sync channel to every configured peer."""
+    from minequad.db.node import DatabaseNode
+
+    cfg = _cfg(config, set_)
+    node = DatabaseNode(cfg).start()
+    print(f"serving {cfg.node_id} on {node.server.endpoint}", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        period = 1.0 / cfg.sync_rate_hz
+        while not stop.wait(period):
+            node.tick(time.monotonic())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.close()
+
+
+def _read_data(data: str | None, file: Path | None) -> bytes:
+    if (data is None) == (file is None):
+        raise UserError("put: give exactly one of --data TEXT or --file PATH")
+    if file is not None:
+        try:
+            return file.read_bytes()
+        except OSError as e:
+            raise UserError(f"{file}: cannot read: {e.strerror}") from None
+    return data.encode()
+
+
+@app.command()
+def put(feature: Annotated[str, typer.Option(help="Feature name.")],
+        key: Annotated[str, typer.Option(help="Identity in the feature (a new version).")] = "",
+        data: Annotated[str | None, typer.Option(help="Data as text.")] = None,
+        file: Annotated[Path | None, typer.Option(help="Data from a file.")] = None,
+        priority: Annotated[int | None, typer.Option(help="0..255, higher syncs first.")] = None,
+        dtype: Annotated[int, typer.Option(help="Data type code 0..255.")] = int(DataType.BINARY),
+        endpoint: Annotated[str | None, typer.Option(help="Put via the server here.")] = None,
+        server_node: Annotated[str | None, typer.Option(help="Its node id (default: ours).")] = None,
+        config: Config = None, set_: Sets = None) -> None:
+    """Write one row into this node's own table (locally, or through a running server)."""
+    cfg = _cfg(config, set_)
+    payload = _read_data(data, file)
+    if priority is None:
+        priority = cfg.features[feature].priority if feature in cfg.features else 100
+    if not 0 <= priority <= 255 or not 0 <= dtype <= 255:
+        raise UserError("--priority and --dtype must be 0..255")
+    if endpoint is None:
+        db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+        try:
+            row = db.put(feature, payload, key=key, dtype=dtype, priority=priority)
+        except Rejected as e:
+            raise UserError(f"put: {e}") from None
+        finally:
+            db.close()
+    else:
+        k, ring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
+        target = server_node or cfg.node_id
+        ch = Channel(Database(None, cfg.node_id, cfg.basestation), target, endpoint, k, ring.public(target),
+                     cfg.channel)
+        try:
+            version = ch.head(cfg.node_id, feature, key) + 1
+            row = make_row(cfg.node_id, feature, key, version, dtype, priority, time.time(), payload)
+            ch.put([row])
+        except (LinkDown, RemoteError) as e:
+            raise UserError(f"put via {endpoint}: {e}") from None
+        finally:
+            ch.close()
+    console.print(f"{row.hex}  {row.table}/{row.feature}/{row.key} v{row.version}  {len(row.data)} bytes")
+
+
+def _open(cfg: DatabaseConfig) -> Database:
+    if not Path(cfg.resolved_path()).exists():
+        raise UserError(f"{cfg.resolved_path()}: no database (node {cfg.node_id!r} never ran here)")
+    return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+
+
+@app.command()
+def get(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits.")],
+        out: Annotated[Path | None, typer.Option(help="Write the data to this file.")] = None,
+        config: Config = None, set_: Sets = None) -> None:
+    """Show one row by its hash."""
+    try:
+        h = bytes.fromhex(hash_)
+    except ValueError:
+        h = b""
+    if len(h) != 6:
+        raise UserError(f"HASH {hash_!r}: expected 12 hex digits")
+    db = _open(_cfg(config, set_))
+    try:
+        row = db.get(h)
+        if row is None:
+            raise UserError(f"HASH {hash_}: no such row")
+        meta = {"hash": row.hex, "table": row.table, "feature": row.feature, "key": row.key,
+                "version": row.version, "dtype": row.dtype, "priority": row.priority, "stamp": row.stamp,
+                "ack": row.ack, "acked": db.is_acked(row.hash), "bytes": len(row.data)}
+        if out is not None:
+            out.write_bytes(row.data)
+        elif row.dtype == DataType.JSON:
+            meta["data"] = json.loads(row.data)
+        console.print_json(json.dumps(meta))
+    finally:
+        db.close()
+
+
+@app.command(name="list")
+def list_(table: Annotated[str | None, typer.Option()] = None,
+          feature: Annotated[str | None, typer.Option()] = None,
+          latest: Annotated[bool, typer.Option(help="Only the newest version of each identity.")] = False,
+          config: Config = None, set_: Sets = None) -> None:
+    """List rows in sync order (priority, then age)."""
+    db = _open(_cfg(config, set_))
+    try:
+        t = Table("hash", "table", "feature", "key", "v", "prio", "stamp", "acked", "bytes")
+        t.columns[0].no_wrap = True
+        for r in db.list(table, feature, latest):
+            t.add_row(r.hex, r.table, r.feature, r.key, str(r.version), str(r.priority), f"{r.stamp:.3f}",
+                      "yes" if db.is_acked(r.hash) else "", str(len(r.data)))
+        console.print(t)
+    finally:
+        db.close()
+
+
+@app.command()
+def sync(peer: Annotated[str, typer.Option(help="Node id to pull from.")],
+         endpoint: Annotated[str | None, typer.Option(help="Default: from peers.")] = None,
+         config: Config = None, set_: Sets = None) -> None:
+    """Pull everything new from one peer into this node's database file, once."""
+    cfg = _cfg(config, set_)
+    k, ring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
+    db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+    ch = Channel(db, peer, _endpoint(cfg, peer, endpoint), k, ring.public(peer), cfg.channel)
+    try:
+        st = ch.sync()
+    finally:
+        ch.close()
+        db.close()
+    console.print(f"{peer}: {st.rows_new} new rows, {st.rows_rejected} rejected, {st.requests} requests, "
+                  f"{st.bytes_recv} bytes received in {st.seconds:.2f} s")
+    if not st.completed:
+        console.print(f"[yellow]{peer}: link lost; run again to resume[/]")
+        sys.exit(1)

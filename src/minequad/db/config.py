@@ -1,0 +1,69 @@
+"""Configuration of a database node (``configs/database.yaml``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import pydantic
+
+from minequad.config import BaseConfig
+
+
+class ServerConfig(BaseConfig):
+    bind: str = "tcp://127.0.0.1:0"  # port 0: an ephemeral port
+    max_frame_bytes: int = pydantic.Field(16 * 2**20, gt=1024)  # larger frames drop the connection
+    max_frames: int = pydantic.Field(4096, gt=1)  # frames per request
+    max_reply_bytes: int = pydantic.Field(4 * 2**20, gt=1024)  # a GET reply stops growing past this
+
+
+class ChannelConfig(BaseConfig):
+    timeout_s: float = pydantic.Field(1.0, gt=0)  # Lazy Pirate: wait this long for a reply
+    retries: int = pydantic.Field(3, ge=1)  # then the link counts as down
+    list_page: int = pydantic.Field(8192, ge=1)  # hashes per LIST reply (6 bytes each)
+    batch_rows: int = pydantic.Field(1, ge=1)  # rows per GET: a cut re-sends at most one batch
+    reconnect_ivl_ms: int = pydantic.Field(20, ge=1)
+
+
+class LinkConfig(BaseConfig):
+    kind: Literal["heartbeat", "link_quality", "always"] = "heartbeat"
+    up_after: int = pydantic.Field(3, ge=1)  # consecutive good samples before the link counts as up
+    down_after: int = pydantic.Field(2, ge=1)  # consecutive bad samples before it counts as down
+    max_rtt_s: float = pydantic.Field(0.25, gt=0)  # heartbeat: a ping slower than this is a bad sample
+    up_bandwidth_bps: float = pydantic.Field(1e6, ge=0)  # link_quality: good above this bandwidth
+    down_bandwidth_bps: float = pydantic.Field(2e5, ge=0)  # and bad below this one (hysteresis band)
+
+
+class PeerConfig(BaseConfig):
+    id: str
+    endpoint: str  # e.g. tcp://10.0.0.2:5600
+
+
+class FeatureConfig(BaseConfig):
+    translator: str
+    priority: int = pydantic.Field(100, ge=0, le=255)  # higher is sent first
+
+
+class DatabaseConfig(BaseConfig):
+    node_id: str = "base"
+    basestation: str = "base"
+    path: str = "out/db/{node_id}.sqlite"
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
+    keys_dir: str = "out/keys/{node_id}"  # written by `minequad db keys`
+    sync_rate_hz: float = pydantic.Field(1.0, gt=0)
+    server: ServerConfig = ServerConfig()
+    channel: ChannelConfig = ChannelConfig()
+    link: LinkConfig = LinkConfig()
+    peers: list[PeerConfig] = []
+    features: dict[str, FeatureConfig] = {
+        "artifact": FeatureConfig(translator="artifact", priority=200),
+        "bluetooth": FeatureConfig(translator="bluetooth", priority=180),
+        "status": FeatureConfig(translator="status", priority=150),
+        "pose_graph": FeatureConfig(translator="pose_graph", priority=100),
+        "keyframe": FeatureConfig(translator="keyframe", priority=50),
+    }
+
+    def resolved_path(self) -> str:
+        return self.path.format(node_id=self.node_id)
+
+    def resolved_keys_dir(self) -> str:
+        return self.keys_dir.format(node_id=self.node_id)

@@ -1,0 +1,163 @@
+"""One database message (paper Table I) and its explicit binary encoding.
+
+A row is identified by ``(table, feature, key)`` and carries a ``version``:
+overwriting a message writes a new version, and every version is kept and
+synchronised. The 48-bit hash is a BLAKE2b digest truncated to 6 bytes over
+the whole encoded content, identity and version included, so two versions
+are two rows with two hashes. It is verified on every decode.
+
+Wire / disk layout (little endian)::
+
+    u8 format | u8 dtype | u8 priority | u8 ack | f64 stamp | u32 version
+    | u8 len(table) | u8 len(feature) | u16 len(key) | u32 len(data)
+    | table | feature | key | data | hash[6]
+
+The Ack of Table I: only the basestation may set it, and a robot may write
+only its own table. So an ack is a row of the basestation's own table
+(feature :data:`ACK_FEATURE`, ``ack=True``, data = the acknowledged row's
+hash). Every row stays authored by its table's owner, and the ack travels back
+to the robot by the ordinary sync of the basestation's table.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import math
+import struct
+from dataclasses import dataclass
+
+HASH_BYTES = 6
+FORMAT = 1
+ACK_FEATURE = "ack"
+_PERSON = b"minequad.db.v1"
+_HEADER = struct.Struct("<BBBBdIBBHI")
+HEADER_BYTES = _HEADER.size
+
+
+class DataType(enum.IntEnum):
+    """How ``data`` is encoded (Table I, uint8)."""
+
+    BINARY = 0
+    JSON = 1
+    PNG = 2
+    ARRAYS = 3  # minequad.db.translators array container
+    ACK = 4
+
+
+class RowError(ValueError):
+    """A row that is malformed, fails its hash, or breaks a table rule."""
+
+
+def digest(body: bytes | memoryview) -> bytes:
+    """The 48-bit content hash."""
+    return hashlib.blake2b(body, digest_size=HASH_BYTES, person=_PERSON).digest()
+
+
+@dataclass(frozen=True)
+class Row:
+    table: str
+    feature: str
+    key: str
+    version: int
+    dtype: int
+    priority: int
+    stamp: float
+    ack: bool
+    data: bytes
+    hash: bytes
+
+    @property
+    def identity(self) -> tuple[str, str, str]:
+        return (self.table, self.feature, self.key)
+
+    @property
+    def hex(self) -> str:
+        return self.hash.hex()
+
+
+def _body(table: str, feature: str, key: str, version: int, dtype: int, priority: int, stamp: float,
+          ack: bool, data: bytes) -> bytes:
+    t, f, k = table.encode(), feature.encode(), key.encode()
+    if not t or len(t) > 255:
+        raise RowError(f"table name must be 1..255 bytes, got {len(t)}")
+    if not f or len(f) > 255:
+        raise RowError(f"feature name must be 1..255 bytes, got {len(f)}")
+    if len(k) > 65535:
+        raise RowError("key longer than 65535 bytes")
+    if not 0 <= dtype <= 255 or not 0 <= priority <= 255:
+        raise RowError("dtype and priority are uint8")
+    if not 1 <= version < 2**32:
+        raise RowError(f"version must be 1..2^32-1, got {version}")
+    if not math.isfinite(stamp):
+        raise RowError("stamp must be finite")
+    head = _HEADER.pack(FORMAT, dtype, priority, int(bool(ack)), float(stamp), version,
+                        len(t), len(f), len(k), len(data))
+    return b"".join((head, t, f, k, data))
+
+
+def make_row(table: str, feature: str, key: str, version: int, dtype: int, priority: int, stamp: float,
+             data: bytes, ack: bool = False) -> Row:
+    """Build a row and compute its hash."""
+    data = bytes(data)
+    body = _body(table, feature, key, version, int(dtype), int(priority), stamp, ack, data)
+    return Row(table, feature, key, version, int(dtype), int(priority), float(stamp), bool(ack), data,
+               digest(body))
+
+
+def encode(row: Row) -> bytes:
+    body = _body(row.table, row.feature, row.key, row.version, row.dtype, row.priority, row.stamp,
+                 row.ack, row.data)
+    return body + row.hash
+
+
+def decode(raw: bytes | memoryview, max_bytes: int | None = None) -> Row:
+    """Parse and verify one encoded row; any defect raises :class:`RowError`."""
+    raw = memoryview(raw)
+    n = len(raw)
+    if max_bytes is not None and n > max_bytes:
+        raise RowError(f"row of {n} bytes exceeds the limit of {max_bytes}")
+    if n < HEADER_BYTES + HASH_BYTES:
+        raise RowError(f"row of {n} bytes is shorter than a header")
+    fmt, dtype, prio, ack, stamp, version, lt, lf, lk, ld = _HEADER.unpack_from(raw)
+    if fmt != FORMAT:
+        raise RowError(f"unknown row format {fmt}")
+    if ack not in (0, 1):
+        raise RowError("ack flag must be 0 or 1")
+    end = HEADER_BYTES + lt + lf + lk + ld
+    if end + HASH_BYTES != n:
+        raise RowError(f"row lengths add up to {end + HASH_BYTES} bytes, frame has {n}")
+    if digest(raw[:end]) != raw[end:]:
+        raise RowError("hash mismatch")
+    if not math.isfinite(stamp) or version == 0 or lt == 0 or lf == 0:
+        raise RowError("invalid stamp, version or empty name")
+    o = HEADER_BYTES
+    try:
+        table = str(raw[o:o + lt], "utf-8")
+        feature = str(raw[o + lt:o + lt + lf], "utf-8")
+        key = str(raw[o + lt + lf:o + lt + lf + lk], "utf-8")
+    except UnicodeDecodeError:
+        raise RowError("names are not UTF-8") from None
+    data = bytes(raw[o + lt + lf + lk:end])
+    return Row(table, feature, key, version, dtype, prio, stamp, bool(ack), data, bytes(raw[end:]))
+
+
+def check_rules(row: Row, basestation: str) -> None:
+    """Table rules that hold for every row wherever it is: the Ack belongs to the basestation."""
+    is_ack_row = row.table == basestation and row.feature == ACK_FEATURE
+    if row.ack and not is_ack_row:
+        raise RowError(f"only the basestation may set Ack (row of table {row.table!r})")
+    if is_ack_row:
+        if (not row.ack or row.dtype != DataType.ACK or len(row.data) != HASH_BYTES
+                or row.key != row.data.hex()):
+            raise RowError("malformed ack record")
+
+
+def collision_probability(n_messages: int, hash_bits: int = 8 * HASH_BYTES) -> float:
+    """Probability that any two of ``n_messages`` share a hash (birthday problem, exact form).
+
+    ``1 - prod_{i<n} (1 - i / 2^b) = 1 - exp(sum log1p(-i / 2^b))``; bounded above by n(n-1)/2^(b+1).
+    """
+    space = 2.0 ** hash_bits
+    s = sum(math.log1p(-i / space) for i in range(n_messages))
+    return -math.expm1(s)

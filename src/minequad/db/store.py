@@ -1,0 +1,309 @@
+"""The database server's store: every row in memory, persisted in SQLite (WAL).
+
+Writes commit before they return, so a node killed or rebooted loses nothing
+it reported as stored. Each node writes only its own table (``put``); rows of
+other tables arrive through :meth:`Database.insert` from a sync channel and
+are verified first. Rows are never erased; a new version of an identity is a
+new row.
+
+``seq`` is this node's local insertion counter. Peers page through our rows by
+``(priority descending, seq ascending)`` and remember the ``seq`` they have
+fully pulled, so a sync only lists what is new.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from minequad.db.row import (
+    ACK_FEATURE,
+    HASH_BYTES,
+    DataType,
+    Row,
+    RowError,
+    check_rules,
+    decode,
+    encode,
+    make_row,
+)
+from minequad.errors import UserError
+
+log = logging.getLogger(__name__)
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS rows (
+    seq INTEGER PRIMARY KEY,
+    hash BLOB NOT NULL UNIQUE,
+    tbl TEXT NOT NULL, feature TEXT NOT NULL, key TEXT NOT NULL, version INTEGER NOT NULL,
+    priority INTEGER NOT NULL,
+    raw BLOB NOT NULL,
+    UNIQUE (tbl, feature, key, version)
+);
+CREATE TABLE IF NOT EXISTS peers (peer TEXT PRIMARY KEY, since_seq INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
+"""
+
+
+class Rejected(RowError):
+    """A row refused by a table rule, a hash check or a version conflict."""
+
+
+class Database:
+    """A node's copy of every table.
+
+    ``path=None`` keeps it in memory only (tests of the rules); a path makes it
+    durable. ``node_id`` names the table this node owns; ``basestation`` the
+    node allowed to acknowledge rows.
+    """
+
+    def __init__(self, path: str | Path | None, node_id: str, basestation: str = "base",
+                 synchronous: str = "FULL") -> None:
+        if synchronous not in ("OFF", "NORMAL", "FULL", "EXTRA"):
+            raise UserError(f"database.synchronous: expected OFF/NORMAL/FULL/EXTRA, got {synchronous!r}")
+        self.node_id = node_id
+        self.basestation = basestation
+        self.path = Path(path) if path is not None else None
+        self._lock = threading.RLock()
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._sql = sqlite3.connect(str(self.path) if self.path else ":memory:", check_same_thread=False,
+                                        isolation_level=None)
+            self._sql.execute("PRAGMA journal_mode=WAL")
+            self._sql.execute(f"PRAGMA synchronous={synchronous}")
+            self._sql.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as e:
+            raise UserError(f"{self.path}: not a minequad database: {e}") from None
+        owner = self._sql.execute("SELECT v FROM meta WHERE k='node_id'").fetchone()
+        if owner is None:
+            self._sql.execute("INSERT INTO meta VALUES ('node_id', ?)", (node_id,))
+        elif owner[0] != node_id:
+            raise UserError(f"{self.path}: database belongs to node {owner[0]!r}, not {node_id!r}")
+        self._raw: dict[bytes, bytes] = {}
+        self._meta: dict[bytes, tuple[str, str, str, int, int, int]] = {}  # hash -> t, f, k, ver, prio, seq
+        self._versions: dict[tuple[str, str, str], dict[int, bytes]] = {}
+        self._by_prio: list[list[tuple[int, bytes]]] = [[] for _ in range(256)]  # seq-sorted per priority
+        self._acked: set[bytes] = set()
+        self._seq = 0
+        self._load()
+
+    # ---------------------------------------------------------------- loading
+    def _load(self) -> None:
+        bad = 0
+        for seq, raw in self._sql.execute("SELECT seq, raw FROM rows ORDER BY seq"):
+            try:
+                row = decode(raw)
+            except RowError as e:
+                bad += 1
+                log.error("%s: stored row seq=%d fails verification (%s); kept on disk, not served",
+                          self.path, seq, e)
+                continue
+            self._index(row, bytes(raw), seq)
+        if bad:
+            log.error("%s: %d stored rows failed verification", self.path, bad)
+
+    def _index(self, row: Row, raw: bytes, seq: int) -> None:
+        h = row.hash
+        self._raw[h] = raw
+        self._meta[h] = (row.table, row.feature, row.key, row.version, row.priority, seq)
+        self._versions.setdefault(row.identity, {})[row.version] = h
+        self._by_prio[row.priority].append((seq, h))
+        if row.ack:
+            self._acked.add(row.data)
+        self._seq = max(self._seq, seq)
+
+    # ---------------------------------------------------------------- writing
+    def put(self, feature: str, data: bytes, *, key: str = "", dtype: int = DataType.BINARY,
+            priority: int = 0, stamp: float | None = None) -> Row:
+        """Write a new version of ``(own table, feature, key)``; durable when it returns."""
+        if self.node_id == self.basestation and feature == ACK_FEATURE:
+            raise Rejected(f"feature {ACK_FEATURE!r} is reserved for acks; use Database.ack()")
+        with self._lock:
+            version = self.head(self.node_id, feature, key) + 1
+            row = make_row(self.node_id, feature, key, version, dtype, priority,
+                           time.time() if stamp is None else stamp, data)
+            self._commit([row])
+        return row
+
+    def ack(self, hash_: bytes, stamp: float | None = None) -> Row:
+        """Basestation only: record that row ``hash_`` reached the operator."""
+        if self.node_id != self.basestation:
+            raise Rejected(f"only the basestation ({self.basestation!r}) may set Ack; "
+                           f"this is {self.node_id!r}")
+        with self._lock:
+            if hash_ not in self._raw:
+                raise Rejected(f"cannot ack unknown row {hash_.hex()}")
+            existing = self._versions.get((self.node_id, ACK_FEATURE, hash_.hex()))
+            if existing:
+                return self.get(existing[min(existing)])
+            row = make_row(self.node_id, ACK_FEATURE, hash_.hex(), 1, DataType.ACK, 255,
+                           time.time() if stamp is None else stamp, hash_, ack=True)
+            self._commit([row])
+        return row
+
+    def check(self, row: Row, source: str | None) -> bool:
+        """Raise :class:`Rejected` if ``row`` may not enter; False if we already have it."""
+        try:
+            check_rules(row, self.basestation)
+        except RowError as e:
+            raise Rejected(str(e)) from None
+        have = self._raw.get(row.hash)
+        if have is not None:
+            if have != encode(row):
+                raise Rejected(f"hash {row.hex} already stored with other content (collision or forgery)")
+            return False
+        if source is not None and row.table == self.node_id:
+            raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
+        other = self._versions.get(row.identity, {}).get(row.version)
+        if other is not None:
+            raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} already stored with another "
+                           f"hash ({other.hex()} vs {row.hex})")
+        return True
+
+    def insert(self, rows: Iterable[Row], source: str | None = None,
+               progress: tuple[str, int] | None = None) -> tuple[int, list[tuple[Row, str]]]:
+        """Insert verified rows from ``source`` (a peer) in one transaction.
+
+        Returns (rows new to us, [(row, reason) rejected]). Rejections are
+        logged; the other rows are still stored. ``progress=(peer, since_seq)``
+        stores a sync cursor in the same transaction.
+        """
+        new: list[Row] = []
+        rejected: list[tuple[Row, str]] = []
+        with self._lock:
+            seen: set[bytes] = set()
+            for row in rows:
+                if row.hash in seen:
+                    continue
+                try:
+                    if self.check(row, source):
+                        new.append(row)
+                        seen.add(row.hash)
+                        # a later row in this batch may conflict with this one
+                        self._versions.setdefault(row.identity, {}).setdefault(row.version, row.hash)
+                except Rejected as e:
+                    rejected.append((row, str(e)))
+                    log.warning("%s: rejected row %s from %s: %s", self.node_id, row.hex, source, e)
+            for row in new:  # undo the provisional version claims; _commit indexes for real
+                v = self._versions[row.identity]
+                if v.get(row.version) == row.hash:
+                    del v[row.version]
+            self._commit(new, progress)
+        return len(new), rejected
+
+    def _commit(self, rows: list[Row], progress: tuple[str, int] | None = None) -> None:
+        if not rows and progress is None:
+            return
+        raws = [encode(r) for r in rows]
+        seqs = range(self._seq + 1, self._seq + 1 + len(rows))
+        cur = self._sql.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        try:
+            cur.executemany("INSERT INTO rows VALUES (?,?,?,?,?,?,?,?)",
+                            [(s, r.hash, r.table, r.feature, r.key, r.version, r.priority, raw)
+                             for s, r, raw in zip(seqs, rows, raws, strict=True)])
+            if progress is not None:
+                cur.execute("INSERT OR REPLACE INTO peers VALUES (?, ?)", progress)
+            cur.execute("COMMIT")
+        except BaseException:
+            cur.execute("ROLLBACK")
+            raise
+        for s, r, raw in zip(seqs, rows, raws, strict=True):
+            self._index(r, raw, s)
+
+    # ---------------------------------------------------------------- reading
+    def get(self, hash_: bytes) -> Row | None:
+        raw = self._raw.get(hash_)
+        return decode(raw) if raw is not None else None
+
+    def raw(self, hash_: bytes) -> bytes | None:
+        return self._raw.get(hash_)
+
+    def has(self, hash_: bytes) -> bool:
+        return hash_ in self._raw
+
+    def __len__(self) -> int:
+        return len(self._raw)
+
+    def __contains__(self, hash_: bytes) -> bool:
+        return hash_ in self._raw
+
+    @property
+    def max_seq(self) -> int:
+        return self._seq
+
+    def seq(self, hash_: bytes) -> int:
+        return self._meta[hash_][5]
+
+    def head(self, table: str, feature: str, key: str = "") -> int:
+        """Newest version number of an identity, 0 if none."""
+        v = self._versions.get((table, feature, key))
+        return max(v) if v else 0
+
+    def latest(self, table: str, feature: str, key: str = "") -> Row | None:
+        v = self._versions.get((table, feature, key))
+        return self.get(v[max(v)]) if v else None
+
+    def versions(self, table: str, feature: str, key: str = "") -> list[Row]:
+        v = self._versions.get((table, feature, key), {})
+        return [self.get(v[n]) for n in sorted(v)]
+
+    def is_acked(self, hash_: bytes) -> bool:
+        return hash_ in self._acked
+
+    def tables(self) -> list[str]:
+        return sorted({m[0] for m in self._meta.values()})
+
+    def hashes(self) -> set[bytes]:
+        return set(self._raw)
+
+    def list(self, table: str | None = None, feature: str | None = None,
+             latest_only: bool = False) -> list[Row]:
+        """Rows in sync order (priority high first, then oldest first), optionally filtered."""
+        with self._lock:
+            order = [h for p in range(255, -1, -1) for _, h in self._by_prio[p]]
+            out = []
+            for h in order:
+                t, f, k, ver, _, _ = self._meta[h]
+                if (table is None or t == table) and (feature is None or f == feature):
+                    if latest_only and ver != max(self._versions[(t, f, k)]):
+                        continue
+                    out.append(h)
+        return [self.get(h) for h in out]
+
+    def hash_page(self, since: int, until: int, after: tuple[int, int] | None, limit: int
+                  ) -> tuple[list[bytes], tuple[int, int] | None]:
+        """Hashes with ``since < seq <= until`` in sync order, after cursor ``(priority, seq)``.
+
+        Returns (hashes, cursor of the last one or None when the listing is complete).
+        """
+        out: list[bytes] = []
+        last: tuple[int, int] | None = None
+        with self._lock:
+            top = 255 if after is None else after[0]
+            for p in range(top, -1, -1):
+                lane = self._by_prio[p]
+                lo = since if after is None or p != after[0] else max(since, after[1])
+                i = bisect.bisect_right(lane, (lo, b"\xff" * HASH_BYTES))
+                while i < len(lane) and lane[i][0] <= until:
+                    if len(out) == limit:
+                        return out, last
+                    out.append(lane[i][1])
+                    last = (p, lane[i][0])
+                    i += 1
+        return out, None
+
+    # ---------------------------------------------------------------- sync cursors
+    def peer_since(self, peer: str) -> int:
+        r = self._sql.execute("SELECT since_seq FROM peers WHERE peer=?", (peer,)).fetchone()
+        return r[0] if r else 0
+
+    def close(self) -> None:
+        with self._lock:
+            self._sql.close()

@@ -1,0 +1,297 @@
+"""Translators: robot messages <-> database rows (paper Fig. 9), chosen by configuration.
+
+``configs/database.yaml`` maps each feature name to a translator and a
+priority; the translator fixes the data type, the identity key and the
+encoding. Encodings are explicit and safe to decode from the network: JSON
+for small records, a PNG with a fixed binary header for keyframes, and a
+small typed-array container (``pack_arrays``) for pose graphs. No pickle.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from minequad.db.config import FeatureConfig
+from minequad.db.row import DataType, Row
+from minequad.db.store import Database
+from minequad.errors import UserError
+from minequad.messages import Mode, Pose, RobotState, Twist
+
+
+class DecodeError(ValueError):
+    """Row data that does not decode into its feature's message."""
+
+
+# ---------------------------------------------------------------- messages the database carries
+@dataclass(frozen=True)
+class ArtifactReport:
+    """An artifact detection as reported to the operator (position in the robot's map frame)."""
+
+    id: str
+    type: str
+    position: np.ndarray
+    stamp: float
+    confidence: float = 1.0
+    keyframe: int = -1  # the keyframe the position is relative to; -1 = map frame
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """A keyframe: its id, pose and an encoded image (PNG) of its point cloud / camera view."""
+
+    id: int
+    stamp: float
+    pose: Pose
+    png: bytes
+
+
+@dataclass(frozen=True)
+class PoseGraph:
+    """The robot's keyframe pose graph: poses (N,7: xyz + quaternion wxyz) and edges (M,2)."""
+
+    stamp: float
+    node_ids: np.ndarray
+    poses: np.ndarray
+    edges: np.ndarray
+
+
+@dataclass(frozen=True)
+class BluetoothReport:
+    """The strongest signal heard so far from one phone, tagged with the robot pose (paper Sec. VII)."""
+
+    stamp: float
+    mac: str
+    rssi_dbm: float
+    pose: Pose
+    name: str = ""
+
+
+# ---------------------------------------------------------------- typed-array container
+_ARR_MAGIC = b"MQA1"
+_ALLOWED_KINDS = "biuf"
+
+
+def pack_arrays(arrays: dict[str, np.ndarray]) -> bytes:
+    """``MQA1 | u16 n | n * (u8 len, name | u8 len, dtype | u8 ndim, u32 * ndim shape | data)``."""
+    out = [_ARR_MAGIC, struct.pack("<H", len(arrays))]
+    for name, a in arrays.items():
+        a = np.ascontiguousarray(a)
+        if a.dtype.kind not in _ALLOWED_KINDS:
+            raise ValueError(f"array {name!r}: dtype {a.dtype} not allowed")
+        n, d = name.encode(), a.dtype.str.encode()
+        out += [struct.pack("<B", len(n)), n, struct.pack("<B", len(d)), d,
+                struct.pack(f"<B{a.ndim}I", a.ndim, *a.shape), a.tobytes()]
+    return b"".join(out)
+
+
+def unpack_arrays(data: bytes) -> dict[str, np.ndarray]:
+    mv = memoryview(data)
+    try:
+        if bytes(mv[:4]) != _ARR_MAGIC:
+            raise DecodeError("not an array container")
+        (count,), o = struct.unpack_from("<H", mv, 4), 6
+        out = {}
+        for _ in range(count):
+            ln = mv[o]
+            name = str(mv[o + 1:o + 1 + ln], "utf-8")
+            o += 1 + ln
+            ld = mv[o]
+            dt = np.dtype(str(mv[o + 1:o + 1 + ld], "ascii"))
+            o += 1 + ld
+            if dt.kind not in _ALLOWED_KINDS:
+                raise DecodeError(f"array {name!r}: dtype {dt} not allowed")
+            ndim = mv[o]
+            shape = struct.unpack_from(f"<{ndim}I", mv, o + 1)
+            o += 1 + 4 * ndim
+            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            if o + nbytes > len(mv):
+                raise DecodeError(f"array {name!r} runs past the end")
+            out[name] = np.frombuffer(mv[o:o + nbytes], dtype=dt).reshape(shape).copy()
+            o += nbytes
+        if o != len(mv):
+            raise DecodeError("trailing bytes after the arrays")
+        return out
+    except (struct.error, IndexError, UnicodeDecodeError, TypeError) as e:
+        raise DecodeError(f"malformed array container: {e}") from None
+
+
+def _pose_dict(p: Pose) -> dict[str, list[float]]:
+    return {"position": [float(x) for x in p.position], "quaternion": [float(x) for x in p.quaternion]}
+
+
+def _pose(d: dict[str, Any]) -> Pose:
+    return Pose(np.asarray(d["position"], float), np.asarray(d["quaternion"], float))
+
+
+# ---------------------------------------------------------------- translators
+class Translator(ABC):
+    name: ClassVar[str]
+    dtype: ClassVar[DataType]
+    message: ClassVar[type]
+
+    @abstractmethod
+    def key(self, msg: Any) -> str:
+        """The identity within the feature: a new message with the same key is a new version."""
+
+    @abstractmethod
+    def encode(self, msg: Any) -> bytes: ...
+
+    @abstractmethod
+    def _decode(self, data: bytes) -> Any: ...
+
+    def decode(self, data: bytes) -> Any:
+        try:
+            return self._decode(data)
+        except DecodeError:
+            raise
+        except (ValueError, KeyError, TypeError, struct.error) as e:
+            raise DecodeError(f"{self.name}: {type(e).__name__}: {e}") from None
+
+
+class _JsonTranslator(Translator):
+    dtype = DataType.JSON
+
+    def encode(self, msg: Any) -> bytes:
+        return json.dumps(self.to_json(msg), separators=(",", ":")).encode()
+
+    def _decode(self, data: bytes) -> Any:
+        return self.from_json(json.loads(data))
+
+    @abstractmethod
+    def to_json(self, msg: Any) -> dict[str, Any]: ...
+
+    @abstractmethod
+    def from_json(self, d: dict[str, Any]) -> Any: ...
+
+
+class ArtifactTranslator(_JsonTranslator):
+    name, message = "artifact", ArtifactReport
+
+    def key(self, msg: ArtifactReport) -> str:
+        return msg.id
+
+    def to_json(self, m: ArtifactReport) -> dict[str, Any]:
+        return {"id": m.id, "type": m.type, "position": [float(x) for x in m.position], "stamp": m.stamp,
+                "confidence": m.confidence, "keyframe": m.keyframe}
+
+    def from_json(self, d: dict[str, Any]) -> ArtifactReport:
+        return ArtifactReport(d["id"], d["type"], np.asarray(d["position"], float), float(d["stamp"]),
+                              float(d["confidence"]), int(d["keyframe"]))
+
+
+class StatusTranslator(_JsonTranslator):
+    name, message = "status", RobotState
+
+    def key(self, msg: RobotState) -> str:
+        return ""  # one identity: each status is a new version of it
+
+    def to_json(self, m: RobotState) -> dict[str, Any]:
+        return {"stamp": m.stamp, "pose": _pose_dict(m.pose), "mode": m.mode.value, "fallen": m.fallen,
+                "twist": [m.twist.vx, m.twist.vy, m.twist.wz]}
+
+    def from_json(self, d: dict[str, Any]) -> RobotState:
+        return RobotState(float(d["stamp"]), _pose(d["pose"]), Mode(d["mode"]), bool(d["fallen"]),
+                          Twist(*map(float, d["twist"])))
+
+
+class BluetoothTranslator(_JsonTranslator):
+    name, message = "bluetooth", BluetoothReport
+
+    def key(self, msg: BluetoothReport) -> str:
+        return msg.mac  # a stronger signal from the same phone is a new version
+
+    def to_json(self, m: BluetoothReport) -> dict[str, Any]:
+        return {"stamp": m.stamp, "mac": m.mac, "rssi_dbm": m.rssi_dbm, "pose": _pose_dict(m.pose),
+                "name": m.name}
+
+    def from_json(self, d: dict[str, Any]) -> BluetoothReport:
+        return BluetoothReport(float(d["stamp"]), str(d["mac"]), float(d["rssi_dbm"]), _pose(d["pose"]),
+                               str(d["name"]))
+
+
+class KeyframeTranslator(Translator):
+    """``u64 id | f64 stamp | 7 f64 pose (xyz, wxyz) | PNG bytes``."""
+
+    name, message, dtype = "keyframe", Keyframe, DataType.PNG
+    _HEAD = struct.Struct("<Qd7d")
+    _PNG = b"\x89PNG\r\n\x1a\n"
+
+    def key(self, msg: Keyframe) -> str:
+        return str(msg.id)
+
+    def encode(self, m: Keyframe) -> bytes:
+        if not m.png.startswith(self._PNG):
+            raise ValueError("Keyframe.png is not a PNG")
+        return self._HEAD.pack(m.id, m.stamp, *m.pose.position, *m.pose.quaternion) + m.png
+
+    def _decode(self, data: bytes) -> Keyframe:
+        i, stamp, *p = self._HEAD.unpack_from(data)
+        png = bytes(data[self._HEAD.size:])
+        if not png.startswith(self._PNG):
+            raise DecodeError("keyframe: data after the header is not a PNG")
+        return Keyframe(i, stamp, Pose(np.array(p[:3]), np.array(p[3:])), png)
+
+
+class PoseGraphTranslator(Translator):
+    name, message, dtype = "pose_graph", PoseGraph, DataType.ARRAYS
+
+    def key(self, msg: PoseGraph) -> str:
+        return ""  # the graph grows: each one is a new version of the same identity
+
+    def encode(self, m: PoseGraph) -> bytes:
+        return pack_arrays({"stamp": np.array([m.stamp]), "node_ids": np.asarray(m.node_ids, np.int64),
+                            "poses": np.asarray(m.poses, np.float64), "edges": np.asarray(m.edges, np.int64)})
+
+    def _decode(self, data: bytes) -> PoseGraph:
+        a = unpack_arrays(data)
+        poses, edges = a["poses"], a["edges"]
+        if poses.ndim != 2 or poses.shape[1] != 7 or edges.ndim != 2 or edges.shape[1] != 2:
+            raise DecodeError("pose_graph: poses must be (N,7) and edges (M,2)")
+        return PoseGraph(float(a["stamp"][0]), a["node_ids"], poses, edges)
+
+
+TRANSLATORS: dict[str, type[Translator]] = {t.name: t for t in (
+    ArtifactTranslator, StatusTranslator, BluetoothTranslator, KeyframeTranslator, PoseGraphTranslator)}
+
+
+class Translators:
+    """The features of one node, from ``DatabaseConfig.features``."""
+
+    def __init__(self, features: dict[str, FeatureConfig]) -> None:
+        self.features: dict[str, tuple[Translator, int]] = {}
+        for name, fc in features.items():
+            if fc.translator not in TRANSLATORS:
+                raise UserError(f"features.{name}.translator: unknown {fc.translator!r}; "
+                                f"one of {sorted(TRANSLATORS)}")
+            self.features[name] = (TRANSLATORS[fc.translator](), fc.priority)
+        self._by_type = {}
+        for name, (t, _) in self.features.items():
+            self._by_type.setdefault(t.message, name)
+
+    def feature_for(self, msg: Any) -> str:
+        try:
+            return self._by_type[type(msg)]
+        except KeyError:
+            raise TypeError(f"no feature configured for {type(msg).__name__}") from None
+
+    def write(self, db: Database, msg: Any, feature: str | None = None, stamp: float | None = None) -> Row:
+        """Store ``msg`` in this node's table as a new version of its identity."""
+        feature = feature or self.feature_for(msg)
+        t, prio = self.features[feature]
+        if stamp is None:
+            stamp = getattr(msg, "stamp", None)
+        return db.put(feature, t.encode(msg), key=t.key(msg), dtype=t.dtype, priority=prio, stamp=stamp)
+
+    def read(self, row: Row) -> Any:
+        """The message a row carries (raises DecodeError, KeyError for unknown features)."""
+        t, _ = self.features[row.feature]
+        if row.dtype != t.dtype:
+            raise DecodeError(f"row {row.hex}: data type {row.dtype}, "
+                              f"feature {row.feature!r} expects {t.dtype}")
+        return t.decode(row.data)
