@@ -1,0 +1,49 @@
+"""Trot timing, Raibert foot placement and swing trajectories, shared by both fidelities."""
+
+from __future__ import annotations
+
+import numpy as np
+
+GRAVITY = 9.81
+# FL and RR step together, then RL and FR (leg order FL, RL, FR, RR).
+TROT_OFFSETS = np.array([0.0, 0.5, 0.5, 0.0])
+
+
+def leg_phases(t: float, period: float) -> np.ndarray:
+    """Phase in [0, 1) of each leg at gait time ``t``; stance while phase < duty."""
+    return (t / period + TROT_OFFSETS) % 1.0
+
+
+def swing_progress(phase: np.ndarray, duty: float) -> np.ndarray:
+    """0 at lift-off, 1 at touch-down (meaningful for swing legs only)."""
+    return np.clip((phase - duty) / (1.0 - duty), 0.0, 1.0)
+
+
+def smoothstep(s: np.ndarray) -> np.ndarray:
+    return s * s * (3.0 - 2.0 * s)
+
+
+def swing_point(p0: np.ndarray, p1: np.ndarray, s: np.ndarray, clearance: float) -> np.ndarray:
+    """Toe position along a swing from ``p0`` to ``p1`` (n, 3) at progress ``s`` (n,).
+
+    Horizontal motion eases in and out; the toe rises to ``clearance`` above the
+    higher of the two ends by mid-swing, then descends onto the foothold.
+    """
+    s = np.asarray(s)[:, None]
+    xy = p0[:, :2] + (p1[:, :2] - p0[:, :2]) * smoothstep(np.clip(1.4 * s - 0.2, 0.0, 1.0))
+    top = np.maximum(p0[:, 2], p1[:, 2])[:, None] + clearance
+    up = p0[:, 2:3] + (top - p0[:, 2:3]) * smoothstep(np.clip(2 * s, 0.0, 1.0))
+    down = top + (p1[:, 2:3] - top) * smoothstep(np.clip(2 * s - 1, 0.0, 1.0))
+    z = np.where(s < 0.5, up, down)
+    return np.concatenate([xy, z], axis=1)
+
+
+def raibert_foothold(hip_xy: np.ndarray, v_des: np.ndarray, v_meas: np.ndarray, wz_des: float,
+                     t_stance: float, height: float, gain: float) -> np.ndarray:
+    """Horizontal foothold (n, 2) for hips that will be at ``hip_xy`` at touch-down.
+
+    Symmetric stance about the hip (half a stance at the commanded velocity),
+    plus Raibert's velocity-error feedback and the centripetal correction.
+    """
+    centripetal = 0.5 * np.sqrt(height / GRAVITY) * wz_des * np.array([v_des[1], -v_des[0]])  # v x w
+    return hip_xy + 0.5 * t_stance * v_des + gain * (v_meas - v_des) + centripetal

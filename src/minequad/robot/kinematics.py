@@ -1,0 +1,79 @@
+"""Leg kinematics of the Vision 60, vectorised over the four legs.
+
+Leg order FL, RL, FR, RR (rows). Joint order per leg: abduction (about x),
+hip (about y, positive swings the thigh back), knee (about y, negative bends
+the knee backwards). Positions are toe-sphere centres in the trunk frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+LEGS = ("FL", "RL", "FR", "RR")
+JOINTS = ("abduction", "hip", "knee")
+ABDUCTION_POS = np.array([[0.3075, 0.1, 0.0], [-0.3075, 0.1, 0.0], [0.3075, -0.1, 0.0], [-0.3075, -0.1, 0.0]])
+SIDE = np.array([1.0, 1.0, -1.0, -1.0])  # +1 left, -1 right
+HIP_OFFSET = 0.12  # abduction joint to hip joint, sideways
+L_THIGH = 0.34
+L_SHANK = 0.34
+TOE_RADIUS = 0.035
+# Nominal toe positions under the hips, trunk frame, at a given hip height.
+HIP_POS = ABDUCTION_POS + np.stack([np.zeros(4), SIDE * HIP_OFFSET, np.zeros(4)], axis=1)
+TROT_PAIRS = (np.array([0, 3]), np.array([1, 2]))  # FL+RR, RL+FR
+
+
+def nominal_feet(height: float) -> np.ndarray:
+    """Toe centres under the hips for a trunk ``height`` above the ground (trunk frame)."""
+    p = HIP_POS.copy()
+    p[:, 2] = -(height - TOE_RADIUS)
+    return p
+
+
+def forward(q: np.ndarray) -> np.ndarray:
+    """Toe centres (4, 3) in the trunk frame for joint angles ``q`` (4, 3)."""
+    a, h, k = q[:, 0], q[:, 1], q[:, 2]
+    xf = -L_THIGH * np.sin(h) - L_SHANK * np.sin(h + k)
+    zf = -L_THIGH * np.cos(h) - L_SHANK * np.cos(h + k)
+    yf = SIDE * HIP_OFFSET
+    ca, sa = np.cos(a), np.sin(a)
+    return ABDUCTION_POS + np.stack([xf, ca * yf - sa * zf, sa * yf + ca * zf], axis=1)
+
+
+def inverse(p: np.ndarray) -> np.ndarray:
+    """Joint angles (4, 3) putting the toe centres at ``p`` (4, 3, trunk frame).
+
+    Out-of-reach targets are pulled in to the workspace boundary (knee never
+    straight, never folded past the limit) instead of producing NaN.
+    """
+    r = p - ABDUCTION_POS
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    d = SIDE * HIP_OFFSET
+    yz2 = np.maximum(y * y + z * z, HIP_OFFSET**2 + 0.01)
+    zf = -np.sqrt(yz2 - HIP_OFFSET**2)
+    a = np.arctan2(z, y) - np.arctan2(zf, d)
+    a = (a + np.pi) % (2 * np.pi) - np.pi
+    reach = np.clip(np.hypot(x, zf), 0.12, L_THIGH + L_SHANK - 1e-3)
+    cos_k = (reach**2 - L_THIGH**2 - L_SHANK**2) / (2 * L_THIGH * L_SHANK)
+    k = -np.arccos(np.clip(cos_k, -1.0, 1.0))
+    phi = np.arctan2(-x, -zf)
+    h = phi - np.arctan2(L_SHANK * np.sin(k), L_THIGH + L_SHANK * np.cos(k))
+    return np.stack([a, h, k], axis=1)
+
+
+def jacobian(q: np.ndarray) -> np.ndarray:
+    """d toe / d q per leg, (4, 3, 3) in the trunk frame (columns: abduction, hip, knee)."""
+    a, h, k = q[:, 0], q[:, 1], q[:, 2]
+    s1, c1 = np.sin(h), np.cos(h)
+    s12, c12 = np.sin(h + k), np.cos(h + k)
+    zf = -L_THIGH * c1 - L_SHANK * c12
+    yf = SIDE * HIP_OFFSET
+    ca, sa = np.cos(a), np.sin(a)
+    dxf = np.stack([-L_THIGH * c1 - L_SHANK * c12, -L_SHANK * c12], axis=1)  # d xf / d(h, k)
+    dzf = np.stack([L_THIGH * s1 + L_SHANK * s12, L_SHANK * s12], axis=1)
+    J = np.zeros((4, 3, 3))
+    J[:, 1, 0] = -sa * yf - ca * zf
+    J[:, 2, 0] = ca * yf - sa * zf
+    J[:, 0, 1:] = dxf
+    J[:, 1, 1:] = -sa[:, None] * dzf
+    J[:, 2, 1:] = ca[:, None] * dzf
+    return J
