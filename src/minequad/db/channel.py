@@ -113,7 +113,7 @@ class Channel:
         self._drop()
 
     def request(self, frames: list[bytes], stats: SyncStats | None = None, timeout_s: float | None = None,
-                retries: int | None = None) -> list[bytes]:
+                retries: int | None = None, report: bool = True) -> list[bytes]:
         """Send one request and return the reply's frames after OK; Lazy Pirate retries."""
         stats = stats or self.totals
         size = sum(len(f) for f in frames)
@@ -136,7 +136,7 @@ class Channel:
             if reply[0] == P.ERR and len(reply) == 2:
                 raise P.RemoteError(f"{self.peer}: {bytes(reply[1]).decode(errors='replace')}")
             raise P.ProtocolError(f"{self.peer}: malformed reply")
-        if self.monitor is not None:
+        if report and self.monitor is not None:
             self.monitor.report_failure()
         raise LinkDown(f"{self.peer} at {self.endpoint}: no reply after {tries} tries")
 
@@ -169,7 +169,7 @@ class Channel:
         """One PING, one try: its round-trip time, or None (for :class:`HeartbeatMonitor`)."""
         t = time.perf_counter()
         try:
-            self.request([P.PING], timeout_s=timeout_s, retries=1)
+            self.request([P.PING], timeout_s=timeout_s, retries=1, report=False)
         except (LinkDown, P.RemoteError):
             return None
         return time.perf_counter() - t

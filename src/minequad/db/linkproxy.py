@@ -43,6 +43,10 @@ class LinkProxy:
         with self._lock:
             self._cut_at = sorted(o for o in offsets if o > self.bytes_total)
 
+    def set_up(self, up: bool) -> None:
+        """Radio out of range (False): live connections are reset and new ones refused."""
+        self.up = up
+
     def cuts_pending(self) -> int:
         return len(self._cut_at)
 
@@ -54,7 +58,8 @@ class LinkProxy:
         self._stop.set()
         self._thread.join()
         for s in list(self._pairs):
-            self._reset(s)
+            if s in self._pairs:
+                self._reset(s)
         self.listener.close()
 
     def __enter__(self) -> LinkProxy:
@@ -86,7 +91,11 @@ class LinkProxy:
         self._sel = selectors.DefaultSelector()
         self._sel.register(self.listener, selectors.EVENT_READ)
         while not self._stop.is_set():
-            for k, _ in self._sel.select(0.05):
+            if not self.up:
+                for s in list(self._pairs):
+                    if s in self._pairs:
+                        self._reset(s)
+            for k, _ in self._sel.select(0.02):
                 s = k.fileobj
                 if s is self.listener:
                     self._accept()
