@@ -18,6 +18,8 @@ channel:
   list_page: 8192                  # hashes per LIST page
   batch_rows: 1                    # rows per GET: a cut re-sends at most this many rows
   reconnect_ivl_ms: 20
+  flush_rows: 512                  # pulled rows commit in transactions of this many rows ...
+  flush_bytes: 8388608             # ... or data bytes (a crash loses none: they are pulled again)
 link:
   kind: heartbeat                  # heartbeat | link_quality (simulator / radio) | always
   up_after: 3                      # hysteresis: good samples in a row before syncing starts

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import zmq
@@ -66,7 +67,7 @@ class _Round:
     until: int = 0
     after: tuple[int, int] | None = None
     listed_all: bool = False
-    pending: list[bytes] = field(default_factory=list)
+    pending: deque[bytes] = field(default_factory=deque)
     damaged: bool = False  # a row failed its hash: do not advance the cursor past it
 
 
@@ -84,6 +85,10 @@ class Channel:
         self.sock: zmq.Socket | None = None
         self.mon: zmq.Socket | None = None
         self._round: _Round | None = None
+        # verified rows not yet committed: one transaction per flush, not per reply
+        self._buffer: list[Row] = []
+        self._buffered: set[bytes] = set()
+        self._buffer_bytes = 0
         self.totals = SyncStats(peer)
 
     # ------------------------------------------------------------- Lazy Pirate
@@ -99,6 +104,9 @@ class Channel:
                                         | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL)
         s.connect(self.endpoint)
         self.sock = s
+        self.poller = zmq.Poller()
+        self.poller.register(self.sock, zmq.POLLIN)
+        self.poller.register(self.mon, zmq.POLLIN)
 
     def _drop(self) -> None:
         if self.sock is not None:
@@ -141,12 +149,9 @@ class Channel:
         raise LinkDown(f"{self.peer} at {self.endpoint}: no reply after {tries} tries")
 
     def _await_reply(self, timeout_s: float) -> list[bytes] | None:
-        poller = zmq.Poller()
-        poller.register(self.sock, zmq.POLLIN)
-        poller.register(self.mon, zmq.POLLIN)
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
-            events = dict(poller.poll(left * 1000))
+            events = dict(self.poller.poll(left * 1000))
             if self.sock in events:
                 return self.sock.recv_multipart()
             if self.mon in events:
@@ -202,6 +207,7 @@ class Channel:
         except LinkDown as e:
             log.info("%s: sync from %s interrupted: %s", self.db.node_id, self.peer, e)
         finally:
+            self._flush(stats)
             stats.seconds = time.perf_counter() - t0
             for k in ("rows_received", "rows_new", "rows_rejected", "requests", "retries", "bytes_sent",
                       "bytes_recv", "payload_bytes"):
@@ -213,7 +219,7 @@ class Channel:
             self._round = _Round(since=self.db.peer_since(self.peer))
         r = self._round
         while True:
-            r.pending = [h for h in r.pending if h not in self.db]
+            r.pending = deque(h for h in r.pending if h not in self.db and h not in self._buffered)
             while r.pending:
                 if deadline is not None and time.perf_counter() > deadline:
                     return
@@ -227,17 +233,16 @@ class Channel:
             if len(blob) % HASH_BYTES:
                 raise P.ProtocolError(f"{self.peer}: LIST reply of {len(blob)} bytes")
             r.until = until
-            r.pending = [bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES)]
+            r.pending = deque(bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES))
             r.after = (lp, ls) if more else None
             r.listed_all = not more
         # the whole listing up to `until` is in: remember it, durably, and start afresh next time
-        if not r.damaged:
-            self.db.insert([], progress=(self.peer, r.until))
+        self._flush(stats, None if r.damaged else (self.peer, r.until))
         self._round = None
         stats.completed = True
 
     def _fetch(self, r: _Round, stats: SyncStats) -> None:
-        batch = r.pending[:self.cfg.batch_rows]
+        batch = [r.pending[i] for i in range(min(self.cfg.batch_rows, len(r.pending)))]
         reply = self.request([P.GET, b"".join(batch)], stats)
         if not reply or len(reply) > len(batch):
             raise P.ProtocolError(f"{self.peer}: GET reply with {len(reply)} rows for {len(batch)} asked")
@@ -257,13 +262,23 @@ class Channel:
                 log.warning("%s: row %s from %s rejected: %s", self.db.node_id, h.hex(), self.peer, e)
                 continue
             rows.append(row)
-        fresh = [row for row in rows if row.hash not in self.db]
-        new, rejected = self.db.insert(fresh, source=self.peer)
+        for row in rows:
+            if row.hash not in self.db and row.hash not in self._buffered:
+                self._buffer.append(row)
+                self._buffered.add(row.hash)
+                self._buffer_bytes += len(row.data)
+        for _ in answered:
+            r.pending.popleft()
+        if len(self._buffer) >= self.cfg.flush_rows or self._buffer_bytes >= self.cfg.flush_bytes:
+            self._flush(stats)
+
+    def _flush(self, stats: SyncStats, progress: tuple[str, int] | None = None) -> None:
+        """Insert the verified rows received so far (one transaction), with the cursor if given."""
+        rows, self._buffer, self._buffered, self._buffer_bytes = self._buffer, [], set(), 0
+        new, rejected = self.db.insert(rows, source=self.peer, progress=progress)
         bad = {row.hash for row, _ in rejected}
         stats.rows_new += new
-        stats.payload_bytes += sum(len(row.data) for row in fresh if row.hash not in bad)
+        stats.payload_bytes += sum(len(row.data) for row in rows if row.hash not in bad)
         for row, why in rejected:
             stats.rows_rejected += 1
             stats.rejected.append((row.hex, why))
-        done = set(answered)
-        r.pending = [h for h in r.pending if h not in done]

@@ -22,6 +22,8 @@ class ChannelConfig(BaseConfig):
     list_page: int = pydantic.Field(8192, ge=1)  # hashes per LIST reply (6 bytes each)
     batch_rows: int = pydantic.Field(1, ge=1)  # rows per GET: a cut re-sends at most one batch
     reconnect_ivl_ms: int = pydantic.Field(20, ge=1)
+    flush_rows: int = pydantic.Field(512, ge=1)  # pulled rows are committed in transactions of this many
+    flush_bytes: int = pydantic.Field(8 << 20, ge=1)  # or of this many data bytes
 
 
 class LinkConfig(BaseConfig):

@@ -91,6 +91,7 @@ class Database:
         self._by_prio: list[list[tuple[int, bytes]]] = [[] for _ in range(256)]  # seq-sorted per priority
         self._acked: set[bytes] = set()
         self._seq = 0
+        self._sync_mode = self._mode_now = synchronous
         self._load()
 
     # ---------------------------------------------------------------- loading
@@ -173,6 +174,11 @@ class Database:
         Returns (rows new to us, [(row, reason) rejected]). Rejections are
         logged; the other rows are still stored. ``progress=(peer, since_seq)``
         stores a sync cursor in the same transaction.
+
+        Rows pulled from a peer (``source`` given) commit without waiting for
+        fsync: a crash of this process loses nothing (WAL), a power cut may
+        lose the last pulled rows together with their cursor, and the next
+        sync fetches them again. Our own rows (``put``) are always fsynced.
         """
         new: list[Row] = []
         rejected: list[tuple[Row, str]] = []
@@ -194,15 +200,19 @@ class Database:
                 v = self._versions[row.identity]
                 if v.get(row.version) == row.hash:
                     del v[row.version]
-            self._commit(new, progress)
+            self._commit(new, progress, durable=source is None)
         return len(new), rejected
 
-    def _commit(self, rows: list[Row], progress: tuple[str, int] | None = None) -> None:
+    def _commit(self, rows: list[Row], progress: tuple[str, int] | None = None, durable: bool = True) -> None:
         if not rows and progress is None:
             return
         raws = [encode(r) for r in rows]
         seqs = range(self._seq + 1, self._seq + 1 + len(rows))
         cur = self._sql.cursor()
+        mode = self._sync_mode if durable else "NORMAL"
+        if mode != self._mode_now:
+            cur.execute(f"PRAGMA synchronous={mode}")
+            self._mode_now = mode
         cur.execute("BEGIN IMMEDIATE")
         try:
             cur.executemany("INSERT INTO rows VALUES (?,?,?,?,?,?,?,?)",

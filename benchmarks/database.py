@@ -1,0 +1,296 @@
+"""Distributed database sync on real sockets (CurveZMQ over loopback TCP).
+
+Measures, in one run:
+
+- sync of 1k / 10k / 50k mixed rows (small status/artifact records, pose
+  graphs, ~50 kB keyframe PNGs) and of 10k small rows from a server running
+  in its own process (``minequad db serve``) into a durable SQLite client:
+  seconds, rows/s, payload MB/s;
+- bytes on the wire against payload bytes, counted by a TCP relay between
+  the two (everything ZeroMQ and CurveZMQ send; TCP/IP headers excluded),
+  and the channel's own frame-size sums;
+- seeded cuts mid-transfer: how many rows each resume re-sends (the server
+  counts every row it serves), for batch_rows=1 (default) and batch_rows=64;
+- a naive baseline in the same run: a server that sends its whole table on
+  every sync (still over CurveZMQ), over 10 rounds of a growing table;
+  ``naive_ratio`` = naive wire bytes / ours.
+
+Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import zmq
+
+from minequad.db import Channel, Database, DatabaseServer, make_row
+from minequad.db import keys as dbkeys
+from minequad.db.config import ChannelConfig
+from minequad.db.linkproxy import LinkProxy
+from minequad.db.row import DataType, decode, encode
+
+log = logging.getLogger("bench.database")
+
+
+def keyframe_png(rng: np.random.Generator) -> bytes:
+    """A ~50 kB PNG: a smooth range image with noise, like a keyframe's depth panorama."""
+    x = np.linspace(0, 6 * np.pi, 256)
+    base = (np.sin(x)[None, :] * np.cos(x[:128])[:, None] * 60 + 120).astype(np.int16)
+    img = np.clip(base + rng.integers(-48, 48, base.shape), 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", cv2.merge([img, img // 2, 255 - img]))
+    assert ok
+    return buf.tobytes()
+
+
+def make_rows(n: int, seed: int, mix: str, table: str = "robot1"):
+    """Rows as a robot writes them: 90 % small, 8 % pose-graph-sized, 2 % keyframes (mix='mixed')."""
+    rng = random.Random(seed)
+    nrng = np.random.default_rng(seed)
+    pngs = [keyframe_png(nrng) for _ in range(8)] if mix != "small" else []
+    rows, versions = [], {}
+    for i in range(n):
+        u = rng.random()
+        if mix == "keyframe" or (mix == "mixed" and u < 0.02):
+            feat, prio, dtype = "keyframe", 50, DataType.PNG
+            data = pngs[i % len(pngs)][:-16] + rng.randbytes(16)  # distinct content, realistic size
+        elif mix == "mixed" and u < 0.10:
+            feat, prio, dtype, data = "pose_graph", 100, DataType.ARRAYS, rng.randbytes(rng.randint(2000, 8000))
+        else:
+            feat, prio, dtype = rng.choice([("status", 150), ("artifact", 200), ("bluetooth", 180)]) + (
+                DataType.JSON,)
+            data = json.dumps({"i": i, "x": rng.random(), "pad": "p" * rng.randint(20, 200)}).encode()
+        key = str(rng.randrange(50))
+        v = versions[(feat, key)] = versions.get((feat, key), 0) + 1
+        rows.append(make_row(table, feat, key, v, dtype, prio, float(i), data))
+    return rows
+
+
+def payload(rows) -> int:
+    return sum(len(r.data) for r in rows)
+
+
+def fill_file(path: Path, rows) -> None:
+    db = Database(path, "robot1", synchronous="NORMAL")
+    db.insert(rows)
+    db.close()
+
+
+# ------------------------------------------------------------------ a server in its own process
+class ServerProcess:
+    def __init__(self, tmp: Path, db_path: Path) -> None:
+        cfg = tmp / f"serve_{db_path.stem}.yaml"
+        cfg.write_text(f"node_id: robot1\npath: {db_path}\nkeys_dir: {tmp}/keys/robot1\nlink: {{kind: always}}\n")
+        self.proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", str(cfg)],
+                                     stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        line = self.proc.stdout.readline()
+        if not line.startswith("serving"):
+            raise RuntimeError(f"server did not start: {line!r}")
+        self.endpoint = line.split(" on ")[1].strip()
+
+    def close(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(10)
+
+
+def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig) -> dict:
+    src = tmp / f"src_{name}.sqlite"
+    fill_file(src, rows)
+    srv = ServerProcess(tmp, src)
+    kb, ring = keys["base"]
+    dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}.sqlite", "base")
+    ch = Channel(dst, "robot1", srv.endpoint, kb, ring.public("robot1"), cfg)
+    ch.ping()  # connect and handshake before the clock starts
+    st = ch.sync()
+    ok = st.completed and len(dst) == len(rows)
+    ch.close()
+    dst.close()
+    srv.close()
+    mb = payload(rows) / 1e6
+    return {"rows": len(rows), "seconds": round(st.seconds, 3), "rows_per_s": round(len(rows) / st.seconds),
+            "payload_mb": round(mb, 2), "mb_per_s": round(mb / st.seconds, 1), "requests": st.requests,
+            "channel_bytes": st.bytes_sent + st.bytes_recv, "complete": ok}
+
+
+# ------------------------------------------------------------------ in-process measurements
+def wire_sync(keys, rows, cfg: ChannelConfig) -> dict:
+    """One sync through the counting relay: wire bytes vs payload."""
+    kb, ring = keys["base"]
+    kr, _ = keys["robot1"]
+    src = Database(None, "robot1")
+    src.insert(rows)
+    with DatabaseServer(src, kr, ring) as srv, LinkProxy(srv.endpoint) as px:
+        ch = Channel(Database(None, "base"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
+        ch.ping()
+        before = px.bytes_total
+        st = ch.sync()
+        ch.close()
+        wire = px.bytes_total - before
+    p = payload(rows)
+    return {"rows": len(rows), "payload_bytes": p, "wire_bytes": wire,
+            "channel_bytes": st.bytes_sent + st.bytes_recv,
+            "overhead_pct": round(100 * (wire - p) / p, 2), "complete": st.completed}
+
+
+def resume_under_cuts(keys, rows, cfg: ChannelConfig, n_cuts: int, seed: int) -> dict:
+    """Cut the link at seeded byte offsets; count what each resume re-sends."""
+    kb, ring = keys["base"]
+    kr, _ = keys["robot1"]
+    src = Database(None, "robot1")
+    src.insert(rows)
+    with DatabaseServer(src, kr, ring) as srv:
+        with LinkProxy(srv.endpoint) as px:  # the clean transfer's size, to place the cuts inside it
+            ch = Channel(Database(None, "base"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
+            ch.sync()
+            ch.close()
+            total = px.bytes_total
+        srv._served.clear()
+        rng = random.Random(seed)
+        offsets = sorted(rng.sample(range(1, total), n_cuts))
+        dst = Database(None, "base")
+        one_try = cfg.model_copy(update={"retries": 1, "timeout_s": 0.5})
+        per_cut, prev, syncs = [], 0, 0
+        with LinkProxy(srv.endpoint) as px:
+            ch = Channel(dst, "robot1", px.endpoint, kb, ring.public("robot1"), one_try)
+            px.cut_at(offsets)
+            t0 = time.perf_counter()
+            while syncs < 10 * n_cuts:
+                st = ch.sync()
+                syncs += 1
+                now = srv.counters()["rows_resent"]
+                per_cut.append(now - prev)
+                prev = now
+                if st.completed:
+                    break
+            seconds = time.perf_counter() - t0
+            ch.close()
+            cuts = px.cuts
+        identical = dst.hashes() == src.hashes() and all(dst.raw(h) == src.raw(h) for h in src.hashes())
+    return {"cuts": cuts, "syncs": syncs, "resent_total": prev, "resent_max_per_resume": max(per_cut),
+            "identical": identical, "seconds": round(seconds, 2)}
+
+
+class NaiveServer:
+    """Baseline: every sync request is answered with the whole table (CurveZMQ REP, same framing)."""
+
+    def __init__(self, db: Database, keys) -> None:
+        self.db = db
+        self.ctx = zmq.Context()
+        self.sock = self.ctx.socket(zmq.REP)
+        self.sock.curve_server = True
+        self.sock.curve_publickey, self.sock.curve_secretkey = keys.public, keys.secret
+        self.port = self.sock.bind_to_random_port("tcp://127.0.0.1")
+        self.endpoint = f"tcp://127.0.0.1:{self.port}"
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self.sock.poll(50):
+                self.sock.recv_multipart()
+                self.sock.send_multipart([self.db.raw(h) for h in sorted(self.db.hashes(), key=self.db.seq)])
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join()
+        self.sock.close(0)
+        self.ctx.term()
+
+
+def naive_vs_ours(keys, rows, rounds: int) -> dict:
+    """The table grows by len(rows)/rounds between syncs; both clients sync after each growth step."""
+    kb, ring = keys["base"]
+    kr, _ = keys["robot1"]
+    src = Database(None, "robot1")
+    step = len(rows) // rounds
+    ours_db, naive_db = Database(None, "base"), Database(None, "base")
+    with DatabaseServer(src, kr, ring) as srv, LinkProxy(srv.endpoint) as px:
+        naive = NaiveServer(src, kr)
+        with LinkProxy(naive.endpoint) as npx:
+            ch = Channel(ours_db, "robot1", px.endpoint, kb, ring.public("robot1"))
+            ctx = zmq.Context.instance()
+            req = ctx.socket(zmq.REQ)
+            req.curve_serverkey, req.curve_publickey, req.curve_secretkey = kr.public, kb.public, kb.secret
+            req.linger = 0
+            req.connect(npx.endpoint)
+            for r in range(rounds):
+                src.insert(rows[r * step:(r + 1) * step])
+                assert ch.sync().completed
+                req.send(b"ALL")
+                got = [decode(raw) for raw in req.recv_multipart()]
+                naive_db.insert([g for g in got if g.hash not in naive_db], source="robot1")
+            req.close(0)
+            ch.close()
+            ours, naive_bytes = px.bytes_total, npx.bytes_total
+        naive.close()
+    assert ours_db.hashes() == naive_db.hashes() == src.hashes()
+    return {"rounds": rounds, "rows": len(src), "ours_wire_bytes": ours, "naive_wire_bytes": naive_bytes,
+            "naive_ratio": round(naive_bytes / ours, 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--big", type=int, default=50_000, help="size of the largest sync")
+    ap.add_argument("--cuts", type=int, default=100)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    out: dict = {"machine": f"{os.cpu_count()} cores, loopback TCP, CurveZMQ"}
+    with tempfile.TemporaryDirectory(prefix="mq_db_bench_") as d:
+        tmp = Path(d)
+        dbkeys.generate(["base", "robot1"], tmp / "keys")
+        keys = {n: dbkeys.load(tmp / "keys" / n, n) for n in ("base", "robot1")}
+        default = ChannelConfig()
+        batched = ChannelConfig(batch_rows=64)
+
+        small = make_rows(10_000, 1, "small")
+        out["sync_small_10k"] = timed_sync(tmp, keys, "small10k", small, default)
+        out["sync_small_10k_batched"] = timed_sync(tmp, keys, "small10k", small, batched)
+        for n in (1000, 10_000, args.big):
+            rows = make_rows(n, 2, "mixed")
+            out[f"sync_mixed_{n}"] = timed_sync(tmp, keys, f"mixed{n}", rows, default)
+            print(json.dumps({f"sync_mixed_{n}": out[f"sync_mixed_{n}"]}), flush=True)
+
+        kf = make_rows(200, 3, "keyframe")
+        out["wire_keyframe"] = wire_sync(keys, kf, default)
+        out["wire_small_10k"] = wire_sync(keys, small, default)
+        out["wire_mixed_10k"] = wire_sync(keys, make_rows(10_000, 2, "mixed"), default)
+
+        cut_rows = make_rows(2000, 4, "mixed")
+        out["resume"] = resume_under_cuts(keys, cut_rows, default, args.cuts, seed=7)
+        out["resume_batched"] = resume_under_cuts(keys, cut_rows, batched, args.cuts, seed=7)
+        out["naive"] = naive_vs_ours(keys, make_rows(2000, 5, "mixed"), rounds=10)
+
+    summary = {
+        "sync_10k_s": out["sync_small_10k"]["seconds"],
+        "sync_10k_batched_s": out["sync_small_10k_batched"]["seconds"],
+        "sync_mixed_10k_s": out["sync_mixed_10000"]["seconds"],
+        f"sync_mixed_{args.big // 1000}k_s": out[f"sync_mixed_{args.big}"]["seconds"],
+        f"sync_mixed_{args.big // 1000}k_mb_per_s": out[f"sync_mixed_{args.big}"]["mb_per_s"],
+        "resume_resent_max": out["resume"]["resent_max_per_resume"],
+        "resume_resent_max_batched": out["resume_batched"]["resent_max_per_resume"],
+        "resume_identical": out["resume"]["identical"] and out["resume_batched"]["identical"],
+        "overhead_pct_keyframe": out["wire_keyframe"]["overhead_pct"],
+        "overhead_pct_small": out["wire_small_10k"]["overhead_pct"],
+        "naive_ratio": out["naive"]["naive_ratio"],
+        "targets": {"sync_10k_s": 2.0, "resume_resent_max": 1, "overhead_pct_keyframe": 10.0},
+    }
+    print(json.dumps(out, indent=1))
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
