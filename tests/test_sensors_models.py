@@ -23,9 +23,12 @@ def test_finite_difference_kinematics():
     q = np.stack([np.cos(yaw / 2), 0 * ts, 0 * ts, np.sin(yaw / 2)], 1)
     p = np.stack([ts**2, 0 * ts, 0 * ts], 1)
     np.testing.assert_allclose(body_rates(q[1], q[2], dt), [0, 0, 0.5], atol=1e-9)
-    f = specific_force(p[0], p[1], p[2], q[2], dt)
+    f = specific_force(ts, p, q[2])
     c, s = np.cos(yaw[2]), np.sin(yaw[2])
     np.testing.assert_allclose(f, [2 * c, -2 * s, 9.81], atol=1e-6)
+    uneven = np.array([1.0, 1.004, 1.01])  # a dynamic world samples on its physics grid
+    f = specific_force(uneven, np.stack([uneven**2, 0 * uneven, 0 * uneven], 1), [1.0, 0, 0, 0])
+    np.testing.assert_allclose(f, [2.0, 0, 9.81], atol=1e-6)
 
 
 def test_pose_history_interpolation():

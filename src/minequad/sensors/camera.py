@@ -49,7 +49,12 @@ class CameraRig:
             self._renderers[key] = mujoco.Renderer(self.model, height=height, width=width)
         return self._renderers[key]
 
+    def _sync(self) -> None:
+        # Camera and light poses are not part of mj_kinematics (which a kinematic world calls).
+        mujoco.mj_camlight(self.model, self.data)
+
     def rgb(self, camera: str, width: int, height: int) -> np.ndarray:
+        self._sync()
         r = self._renderer(width, height)
         r.disable_segmentation_rendering()
         r.update_scene(self.data, camera=camera, scene_option=self.option)
@@ -57,6 +62,7 @@ class CameraRig:
 
     def segmentation(self, camera: str, width: int, height: int) -> np.ndarray:
         """(H, W) geom id per pixel, -1 for none."""
+        self._sync()
         r = self._renderer(width, height)
         r.enable_segmentation_rendering()
         try:

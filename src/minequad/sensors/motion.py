@@ -82,10 +82,11 @@ def body_rates(q_prev_wxyz: np.ndarray, q_wxyz: np.ndarray, dt: float) -> np.nda
     return (r0.inv() * r1).as_rotvec() / dt
 
 
-def specific_force(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, q2_wxyz: np.ndarray,
-                   dt: float) -> np.ndarray:
-    """Accelerometer reading (3,) in the body frame at the newest of three equally spaced samples:
-    R^T (a - g) with a from the second difference of positions."""
-    acc = (np.asarray(p2) - 2.0 * np.asarray(p1) + np.asarray(p0)) / (dt * dt)
-    r = Rotation.from_quat(wxyz_to_xyzw(q2_wxyz)).as_matrix()
+def specific_force(times: np.ndarray, positions: np.ndarray, q_wxyz: np.ndarray) -> np.ndarray:
+    """Accelerometer reading (3,) in the body frame at the newest of three samples: R^T (a - g),
+    a from the (possibly unevenly spaced) second difference of positions."""
+    t0, t1, t2 = np.asarray(times, float)
+    p0, p1, p2 = np.asarray(positions, float)
+    acc = 2.0 * ((p2 - p1) / (t2 - t1) - (p1 - p0) / (t1 - t0)) / (t2 - t0)
+    r = Rotation.from_quat(wxyz_to_xyzw(q_wxyz)).as_matrix()
     return r.T @ (acc - GRAVITY)

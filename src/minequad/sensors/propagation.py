@@ -132,21 +132,28 @@ class TunnelNetwork:
         return TunnelPath(float(best[0]), count_bends(best[1]), best[1])
 
 
-def line_of_sight(scene: MeshScene, a: np.ndarray, b: np.ndarray) -> bool:
-    """True when no rock (or artifact) surface lies on the straight segment from ``a`` to ``b``."""
+def line_of_sight(scene: MeshScene, a: np.ndarray, b: np.ndarray, margin_m: float = 0.0) -> bool:
+    """True when no rock (or artifact) surface lies on the straight segment from ``a`` to ``b``,
+    ignoring its last ``margin_m`` (the surface of the object at ``b`` itself, e.g. a phone)."""
     a = np.asarray(a, float)
     d = np.asarray(b, float) - a
     n = float(np.linalg.norm(d))
-    if n < 1e-6:
+    if n - margin_m < 1e-6:
         return True
-    dist, _ = scene.cast(a[None], (d / n)[None], n)
+    dist, _ = scene.cast(a[None], (d / n)[None], n - margin_m)
     return not bool(np.isfinite(dist[0]))
 
 
-def propagation_path(network: TunnelNetwork, scene: MeshScene | None, a: np.ndarray,
-                     b: np.ndarray) -> tuple[float, float, bool]:
-    """(distance, bends, line of sight): straight if nothing is in the way, else along the tunnels."""
-    if scene is not None and line_of_sight(scene, a, b):
-        return float(np.linalg.norm(np.asarray(b, float) - np.asarray(a, float))), 0.0, True
+def propagation_path(network: TunnelNetwork | None, scene: MeshScene | None, a: np.ndarray,
+                     b: np.ndarray, margin_m: float = 0.0) -> tuple[float, float, bool]:
+    """(distance, bends, line of sight): straight if nothing is in the way, else along the tunnels.
+
+    Without a tunnel network (a test terrain) a blocked path is no path (infinite distance).
+    """
+    straight = float(np.linalg.norm(np.asarray(b, float) - np.asarray(a, float)))
+    if scene is None or line_of_sight(scene, a, b, margin_m):
+        return straight, 0.0, True
+    if network is None:
+        return np.inf, 0.0, False
     p = network.path(a, b)
     return p.length_m, p.bends, False

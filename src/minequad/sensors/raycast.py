@@ -222,3 +222,68 @@ def mj_multiray_cast(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndar
                        gid, dist, None, len(vec), max_range)
     dist[gid < 0] = np.inf
     return dist
+
+
+def static_scene(model: mujoco.MjModel, data: mujoco.MjData, groups: tuple[int, ...] = (0, 1),
+                 plane_half_m: float = 200.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """Triangles of the geoms welded to the world in ``groups`` (test terrains without a mesh.npz).
+
+    Returns vertices, faces, face material index and the material names (MuJoCo material of each
+    geom, or ``default``). Planes become squares of ``plane_half_m`` (or their own size).
+    """
+    import trimesh
+
+    G = mujoco.mjtGeom
+    verts, faces, mats = [], [], []
+    names: list[str] = ["default"]
+    n = 0
+    for g in range(model.ngeom):
+        if model.body_weldid[model.geom_bodyid[g]] != 0 or int(model.geom_group[g]) not in groups:
+            continue
+        t, size = int(model.geom_type[g]), model.geom_size[g]
+        if t == G.mjGEOM_PLANE:
+            hx = size[0] if size[0] > 0 else plane_half_m
+            hy = size[1] if size[1] > 0 else plane_half_m
+            v = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]], float)
+            f = np.array([[0, 1, 2], [0, 2, 3]])
+        elif t == G.mjGEOM_BOX:
+            m = trimesh.creation.box(2 * size)
+            v, f = m.vertices, m.faces
+        elif t == G.mjGEOM_SPHERE:
+            m = trimesh.creation.icosphere(3, radius=size[0])
+            v, f = m.vertices, m.faces
+        elif t == G.mjGEOM_CYLINDER:
+            m = trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=64)
+            v, f = m.vertices, m.faces
+        elif t == G.mjGEOM_CAPSULE:
+            m = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[32, 32])
+            v, f = m.vertices, m.faces
+        elif t == G.mjGEOM_MESH:
+            mid = model.geom_dataid[g]
+            va, vn = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+            fa, fn = model.mesh_faceadr[mid], model.mesh_facenum[mid]
+            v = model.mesh_vert[va:va + vn].astype(float)
+            f = model.mesh_face[fa:fa + fn].astype(int)
+        elif t == G.mjGEOM_HFIELD:
+            h = model.geom_dataid[g]
+            nrow, ncol = int(model.hfield_nrow[h]), int(model.hfield_ncol[h])
+            rx, ry, top, _ = model.hfield_size[h]
+            z = model.hfield_data[model.hfield_adr[h]:model.hfield_adr[h] + nrow * ncol].reshape(nrow, ncol)
+            X, Y = np.meshgrid(np.linspace(-rx, rx, ncol), np.linspace(-ry, ry, nrow))
+            v = np.stack([X.ravel(), Y.ravel(), (z * top).ravel()], 1)
+            i = np.arange(nrow * ncol).reshape(nrow, ncol)
+            a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, 1:].ravel(), i[1:, :-1].ravel()
+            f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+        else:
+            continue
+        r = data.geom_xmat[g].reshape(3, 3)
+        verts.append(np.asarray(v, float) @ r.T + data.geom_xpos[g])
+        faces.append(np.asarray(f, int) + n)
+        n += len(v)
+        mat = model.material(model.geom_matid[g]).name if model.geom_matid[g] >= 0 else "default"
+        if mat not in names:
+            names.append(mat)
+        mats.append(np.full(len(f), names.index(mat), np.uint8))
+    if not verts:
+        raise ValueError("static_scene: no static geoms to cast rays at")
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(mats), names
