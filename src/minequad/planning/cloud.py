@@ -1,0 +1,63 @@
+"""The fused point cloud P of Sec. V-A: Ouster and ToF points in the levelled robot frame.
+
+The levelled robot frame has its origin at the body, x along the body heading projected on the
+ground plane, z up along gravity: the height map's frame. Sensor extrinsics are site poses in the
+body frame (sensor frame: x along the look direction, y left, z up).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from minequad.messages import LidarScan, Pose, TofDepth
+
+
+def levelling(body_in_odom: Pose) -> np.ndarray:
+    """4x4 taking body-frame points to the levelled robot frame (removes roll and pitch)."""
+    yaw = body_in_odom.yaw
+    c, s = np.cos(yaw), np.sin(yaw)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    t = np.eye(4)
+    t[:3, :3] = rz.T @ body_in_odom.rotation_matrix()
+    return t
+
+
+def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T.astype(points.dtype) + T[:3, 3].astype(points.dtype)
+
+
+def lidar_points(scan: LidarScan, max_range: float) -> np.ndarray:
+    """(N, 3) float32 points of a scan in its sensor frame, no-returns and far returns dropped."""
+    r = scan.ranges.astype(np.float32)
+    el = scan.elevations.astype(np.float32)[:, None]
+    az = scan.azimuths.astype(np.float32)[None, :]
+    ok = (r > 0) & (r <= max_range)
+    ce = np.cos(el)
+    xyz = np.stack([r * ce * np.cos(az), r * ce * np.sin(az), r * np.sin(el) * np.ones_like(az)], axis=-1)
+    return xyz[ok]
+
+
+def tof_points(tof: TofDepth, max_range: float, stride: int = 1) -> np.ndarray:
+    """(N, 3) float32 points of a ToF depth image in its sensor frame (x = optical axis, y left, z up).
+
+    Pixel (u, v) with depth z along the optical axis is at (z, -(u - cx) z / fx, -(v - cy) z / fy):
+    image right is -y, image down is -z. ``stride`` keeps every stride-th pixel each way."""
+    k = tof.intrinsics
+    z = tof.depth[::stride, ::stride].astype(np.float32)
+    v, u = np.indices(z.shape, dtype=np.float32) * np.float32(stride)
+    ok = (z > 0) & (z <= max_range)
+    zz = z[ok]
+    return np.stack([zz, -(u[ok] - k.cx) * zz / k.fx, -(v[ok] - k.cy) * zz / k.fy], axis=-1)
+
+
+def fused_parts(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]]
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Sensor-frame clouds with their sensor-in-body poses -> (points, 4x4 to the levelled frame)."""
+    lev = levelling(body_in_odom)
+    return [(p, lev @ ext.matrix()) for p, ext in sensors if len(p)]
+
+
+def fused_cloud(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]]) -> np.ndarray:
+    """The fused cloud P as one (N, 3) array in the levelled robot frame."""
+    out = [transform(p, T) for p, T in fused_parts(body_in_odom, sensors)]
+    return np.concatenate(out) if out else np.empty((0, 3), np.float32)

@@ -1,0 +1,79 @@
+"""One planning cycle of Sec. V: fused cloud -> height map -> costmap -> C-space -> plan -> prune -> tau.
+
+The algorithms are the plain functions of the sibling modules; this class only holds what lives
+between cycles (the propagated costmap G) and times each stage.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from minequad.messages import Pose
+from minequad.planning import cloud
+from minequad.planning.config import PlannerConfig
+from minequad.planning.control import Trajectory, time_parametrise
+from minequad.planning.costmap import Costmap
+from minequad.planning.cspace import configuration_space, fill_footprint
+from minequad.planning.heightmap import height_map_fused
+from minequad.planning.planner import Plan, plan
+from minequad.planning.prune import prune
+
+
+@dataclass
+class Cycle:
+    """Everything one cycle produced, in the robot frame at ``pose`` (odometry x, y, yaw)."""
+
+    pose: tuple[float, float, float]
+    d_des: np.ndarray  # unit direction in the robot frame
+    h: np.ndarray
+    G: np.ndarray
+    C: np.ndarray
+    plan: Plan
+    waypoints: np.ndarray  # pruned, (M, 3) x, y, theta
+    trajectory: Trajectory | None
+    ms: dict[str, float] = field(default_factory=dict)
+
+
+def robot_direction(d_des_odom: np.ndarray, yaw: float) -> np.ndarray:
+    d = np.asarray(d_des_odom, dtype=float)[:2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    n = float(np.hypot(*r))
+    if not n > 0:
+        raise ValueError("d_des must be a non-zero direction")
+    return r / n
+
+
+class Pipeline:
+    def __init__(self, cfg: PlannerConfig | None = None) -> None:
+        self.cfg = cfg or PlannerConfig()
+        self.costmap = Costmap(self.cfg)
+
+    def cycle(self, body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]], d_des_odom: np.ndarray
+              ) -> Cycle:
+        """``sensors``: (points in the sensor frame, sensor-in-body pose) of the latest LiDAR/ToF frames."""
+        cfg = self.cfg
+        ms: dict[str, float] = {}
+        t0 = time.perf_counter()
+        h = height_map_fused(cloud.fused_parts(body_in_odom, sensors), cfg)
+        t1 = time.perf_counter()
+        pose = (float(body_in_odom.position[0]), float(body_in_odom.position[1]), body_in_odom.yaw)
+        G = self.costmap.update(h, pose)
+        t2 = time.perf_counter()
+        C = configuration_space(fill_footprint(G, cfg) if cfg.footprint_known else G, cfg)
+        t3 = time.perf_counter()
+        d = robot_direction(d_des_odom, pose[2])
+        p = plan(C, d, cfg)
+        t4 = time.perf_counter()
+        if len(p.path):
+            wp = prune(p.path, C, cfg)
+            traj = time_parametrise(wp, cfg)
+        else:
+            wp, traj = p.path, None
+        t5 = time.perf_counter()
+        ms.update(heightmap=1e3 * (t1 - t0), costmap=1e3 * (t2 - t1), cspace=1e3 * (t3 - t2),
+                  plan=1e3 * (t4 - t3), prune=1e3 * (t5 - t4), total=1e3 * (t5 - t0))
+        return Cycle(pose, d, h, G, C, p, wp, traj, ms)
