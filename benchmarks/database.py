@@ -41,7 +41,7 @@ from minequad.db import Channel, Database, DatabaseServer, make_row
 from minequad.db import keys as dbkeys
 from minequad.db.config import ChannelConfig
 from minequad.db.linkproxy import LinkProxy
-from minequad.db.row import DataType, decode, encode
+from minequad.db.row import DataType, decode
 
 log = logging.getLogger("bench.database")
 
@@ -68,7 +68,8 @@ def make_rows(n: int, seed: int, mix: str, table: str = "robot1"):
             feat, prio, dtype = "keyframe", 50, DataType.PNG
             data = pngs[i % len(pngs)][:-16] + rng.randbytes(16)  # distinct content, realistic size
         elif mix == "mixed" and u < 0.10:
-            feat, prio, dtype, data = "pose_graph", 100, DataType.ARRAYS, rng.randbytes(rng.randint(2000, 8000))
+            feat, prio, dtype = "pose_graph", 100, DataType.ARRAYS
+            data = rng.randbytes(rng.randint(2000, 8000))
         else:
             feat, prio, dtype = rng.choice([("status", 150), ("artifact", 200), ("bluetooth", 180)]) + (
                 DataType.JSON,)
@@ -93,9 +94,11 @@ def fill_file(path: Path, rows) -> None:
 class ServerProcess:
     def __init__(self, tmp: Path, db_path: Path) -> None:
         cfg = tmp / f"serve_{db_path.stem}.yaml"
-        cfg.write_text(f"node_id: robot1\npath: {db_path}\nkeys_dir: {tmp}/keys/robot1\nlink: {{kind: always}}\n")
+        cfg.write_text(f"node_id: robot1\npath: {db_path}\nkeys_dir: {tmp}/keys/robot1\n"
+                       "link: {kind: always}\n")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", str(cfg)],
-                                     stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                     stdout=subprocess.PIPE, text=True, env=env)
         line = self.proc.stdout.readline()
         if not line.startswith("serving"):
             raise RuntimeError(f"server did not start: {line!r}")

@@ -77,6 +77,21 @@ def test_sync_pulls_everything_then_only_what_is_new(keys, serve):
     ch.close()
 
 
+def test_a_peer_with_a_new_database_is_listed_from_the_start(keys, serve):
+    old, base = Database(None, "robot1"), Database(None, "base")
+    fill(old, 30, 8)
+    srv = serve(old)
+    ch = channel(keys, base, "robot1", srv.endpoint)
+    assert ch.sync().completed and base.peer_since("robot1") == 30
+    ch.close()
+    fresh = Database(None, "robot1")  # robot1 reinstalled: new rows, numbered from 1 again
+    late = fresh.put("status", b"after the reinstall", key="new")
+    srv2 = serve(fresh)
+    ch = channel(keys, base, "robot1", srv2.endpoint)
+    assert ch.sync().completed and base.has(late.hash) and base.peer_since("robot1") == 1
+    ch.close()
+
+
 def test_100_seeded_cuts_lose_and_duplicate_nothing(keys, serve, tmp_path):
     robot = Database(tmp_path / "robot1.sqlite", "robot1")
     fill(robot, 200, 1)

@@ -1,10 +1,51 @@
-"""Distributed database (paper Sec. VIII): rows per Table I, SQLite-backed server, pull sync channels.
+"""Distributed database (paper Sec. VIII, Table I, Figs. 9-10).
 
-Public API::
+Modules: ``row`` (the message of Table I, its encoding and 48-bit hash),
+``store`` (:class:`Database`: every row in memory, persisted in SQLite WAL),
+``server`` (:class:`DatabaseServer`: ZeroMQ REP + CurveZMQ, table rules),
+``channel`` (:class:`Channel`: the client-driven pull with Lazy Pirate
+retries), ``link`` (link monitors with hysteresis), ``translators`` (robot
+messages <-> rows), ``node`` (:class:`DatabaseNode`: all of it for one
+node), ``keys`` (CurveZMQ key pairs), ``linkproxy`` (a byte-counting,
+cuttable TCP relay for tests and benchmarks), ``cli`` (``minequad db``).
 
-    from minequad.db import Database, DatabaseServer, Channel, keys
+Usage::
+
     db = Database("out/db/robot1.sqlite", "robot1", basestation="base")
     row = db.put("artifact", data, key="a3", dtype=DataType.JSON, priority=200)
+    server = DatabaseServer(db, my_keys, keyring).start()
+    Channel(db, "base", "tcp://10.0.0.1:5600", my_keys, keyring.public("base")).sync()
+
+Rules and how they are checked
+------------------------------
+- A row's identity is ``(table, feature, key)``; a put writes version n+1.
+  Versions are separate rows with separate hashes; nothing is erased.
+- Only a table's owner writes it. Locally, :meth:`Database.put` writes only
+  ``node_id``'s table. Over the wire, ``PUT`` is accepted only for rows whose
+  table is the CurveZMQ-authenticated peer's own. On pull, a node refuses
+  rows of its own table that it does not already hold, and any second row
+  claiming an existing identity + version.
+- Only the basestation acks: an ack is a row of the basestation's table
+  (feature ``ack``, ``ack=True``, data = the acked row's hash); a row with
+  ``ack=True`` anywhere else is refused wherever it arrives. Robots learn of
+  acks by pulling the base's table, directly or through a relay.
+
+Threat model
+------------
+CurveZMQ authenticates and encrypts each channel: a server talks only to
+keys in its keyring and knows which node each request comes from, and an
+eavesdropper or a man in the middle without a node's secret key can neither
+read nor alter traffic. The 48-bit hash is an integrity check against
+corruption (bit rot on disk, bugs, a peer's damaged copy), not an
+authenticity proof: anyone can compute it. Rows relayed through a third node
+are therefore trusted as far as that node is: an authenticated but
+malicious node could invent rows for a third node's table, fake acks (rows
+of the base's table) included, though never rows that contradict ones the
+receiver already holds (same identity + version) and never rows of the
+receiver's own table.
+Closing that gap needs per-row signatures by the owner (e.g. Ed25519, 64
+bytes per row); it is not implemented. Keys are provisioned by the operator
+(``minequad db keys``); a lost robot's key must be removed from the keyrings.
 """
 
 from minequad.db.channel import Channel, LinkDown, SyncStats
@@ -27,7 +68,7 @@ from minequad.db.store import Database, Rejected
 
 __all__ = [
     "ACK_FEATURE", "HASH_BYTES", "AlwaysUp", "Channel", "Database", "DatabaseConfig", "DatabaseServer",
-    "DataType",
-    "HeartbeatMonitor", "Hysteresis", "Keyring", "LinkDown", "LinkMonitor", "LinkQualityMonitor", "NodeKeys",
-    "Rejected", "Row", "RowError", "SyncStats", "collision_probability", "decode", "encode", "make_row",
+    "DataType", "HeartbeatMonitor", "Hysteresis", "Keyring", "LinkDown", "LinkMonitor", "LinkQualityMonitor",
+    "NodeKeys", "Rejected", "Row", "RowError", "SyncStats", "collision_probability", "decode", "encode",
+    "make_row",
 ]

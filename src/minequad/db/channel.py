@@ -131,7 +131,7 @@ class Channel:
                 self._connect()
             if attempt:
                 stats.retries += 1
-            self.sock.send_multipart(frames, copy=False)
+            self.sock.send_multipart(frames)
             stats.requests += 1
             stats.bytes_sent += size
             reply = self._await_reply(timeout_s or self.cfg.timeout_s)
@@ -228,7 +228,16 @@ class Channel:
                 break
             has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
             req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, self.cfg.list_page)
-            head, blob = self.request([P.LIST, req], stats)
+            try:
+                head, blob = self.request([P.LIST, req], stats)
+            except P.RemoteError as e:
+                if r.until or r.since == 0 or "out of order" not in str(e):
+                    raise
+                # the peer holds fewer rows than our cursor says: its database was replaced
+                log.warning("%s: %s restarted its numbering (%s); listing from the start",
+                            self.db.node_id, self.peer, e)
+                r.since = 0
+                continue
             until, more, lp, ls = P.LIST_REP.unpack(head)
             if len(blob) % HASH_BYTES:
                 raise P.ProtocolError(f"{self.peer}: LIST reply of {len(blob)} bytes")

@@ -27,6 +27,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+import numpy as np
+
 HASH_BYTES = 6
 FORMAT = 1
 ACK_FEATURE = "ack"
@@ -159,5 +161,5 @@ def collision_probability(n_messages: int, hash_bits: int = 8 * HASH_BYTES) -> f
     ``1 - prod_{i<n} (1 - i / 2^b) = 1 - exp(sum log1p(-i / 2^b))``; bounded above by n(n-1)/2^(b+1).
     """
     space = 2.0 ** hash_bits
-    s = sum(math.log1p(-i / space) for i in range(n_messages))
+    s = float(np.log1p(-np.arange(n_messages, dtype=np.float64) / space).sum())
     return -math.expm1(s)

@@ -98,7 +98,7 @@ class DatabaseServer:
                 continue
             peer = frames[0].get("User-Id") if frames else ""
             reply = self.handle(peer, [f.buffer for f in frames])
-            self.sock.send_multipart(reply, copy=False)
+            self.sock.send_multipart(reply)
 
     def stop(self) -> None:
         self._stop.set()

@@ -1,0 +1,108 @@
+"""The database node as deployed: DatabaseNode with link monitors, and the `minequad db` CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from minequad.cli import app
+from minequad.db import Database, LinkQualityMonitor
+from minequad.db import keys as dbkeys
+from minequad.db.config import DatabaseConfig, LinkConfig, PeerConfig
+from minequad.db.node import DatabaseNode
+from minequad.messages import LinkQuality
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def keydir(tmp_path):
+    dbkeys.generate(["base", "robot1"], tmp_path / "keys")
+    return tmp_path / "keys"
+
+
+def _cfg(tmp_path, keydir, node, **kw):
+    return DatabaseConfig(node_id=node, path=str(tmp_path / "{node_id}.sqlite"), keys_dir=str(keydir / node),
+                          **kw)
+
+
+@pytest.mark.parametrize("kind", ["heartbeat", "link_quality"])
+def test_database_node_syncs_when_its_link_monitor_says_so(tmp_path, keydir, kind):
+    robot = DatabaseNode(_cfg(tmp_path, keydir, "robot1")).start()
+    try:
+        robot.db.put("artifact", b'{"type":"survivor"}', key="s1", priority=200)
+        link = LinkConfig(kind=kind, up_after=2, down_after=1, max_rtt_s=1.0)
+        base = DatabaseNode(_cfg(tmp_path, keydir, "base", link=link,
+                                 peers=[PeerConfig(id="robot1", endpoint=robot.server.endpoint)])).start()
+        try:
+            if kind == "link_quality":
+                mon = base.channels["robot1"].monitor
+                assert isinstance(mon, LinkQualityMonitor)
+                base.on_link(LinkQuality(0.0, "robot1", True, -50.0, 5e6))
+            base.tick(0.0)
+            assert len(base.db) == 0  # one good sample is not enough (hysteresis)
+            if kind == "link_quality":
+                base.on_link(LinkQuality(1.0, "robot1", True, -50.0, 5e6))
+            base.tick(1.0)
+            assert len(base.db) == 1 and base.last["robot1"].completed
+        finally:
+            base.close()
+    finally:
+        robot.close()
+
+
+def _yaml(tmp_path, keydir, node):
+    p = tmp_path / f"{node}.yaml"
+    p.write_text(f"node_id: {node}\npath: {tmp_path}/{{node_id}}.sqlite\nkeys_dir: {keydir}/{node}\n"
+                 "link: {kind: always}\n")
+    return str(p)
+
+
+def test_cli_put_list_get_locally(tmp_path, keydir):
+    cfg = _yaml(tmp_path, keydir, "robot1")
+    for text in ('{"n":1}', '{"n":2}'):
+        r = runner.invoke(app, ["db", "put", "-c", cfg, "--feature", "status", "--data", text,
+                                "--dtype", "1"])
+        assert r.exit_code == 0, r.output
+    h = r.output.split()[0]
+    r = runner.invoke(app, ["db", "list", "-c", cfg])
+    assert r.exit_code == 0 and h in r.output and r.output.count("status") == 2
+    r = runner.invoke(app, ["db", "get", "-c", cfg, h])
+    meta = json.loads(r.output)
+    assert meta["version"] == 2 and meta["data"] == {"n": 2} and meta["priority"] == 150
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, keydir):
+    cfg = _yaml(tmp_path, keydir, "robot1")
+    r = subprocess.run([sys.executable, "-m", "minequad.cli", "db", "put", "-c", cfg, "--feature", "x",
+                        "--data", "y", "--priority", "300"], capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "0..255" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "minequad.cli", "db", "get", "-c", cfg, "00ff00ff00ff"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "robot1.sqlite: no database (node 'robot1' never ran here)" in " ".join(
+        r.stderr.split())  # rich wraps long lines at the terminal width
+
+
+def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
+    robot_cfg, base_cfg = _yaml(tmp_path, keydir, "robot1"), _yaml(tmp_path, keydir, "base")
+    proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", robot_cfg],
+                            stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        endpoint = proc.stdout.readline().split(" on ")[1].strip()
+        r = runner.invoke(app, ["db", "put", "-c", robot_cfg, "--feature", "artifact", "--key", "a1",
+                                "--data", "{}", "--endpoint", endpoint])
+        assert r.exit_code == 0, r.output
+        h = r.output.split()[0]
+        r = runner.invoke(app, ["db", "sync", "-c", base_cfg, "--peer", "robot1", "--endpoint", endpoint])
+        assert r.exit_code == 0 and "1 new rows" in r.output, r.output
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+    db = Database(tmp_path / "base.sqlite", "base")
+    assert db.get(bytes.fromhex(h)).table == "robot1"
