@@ -113,8 +113,8 @@ def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig) -> dict:
     src = tmp / f"src_{name}.sqlite"
     fill_file(src, rows)
     srv = ServerProcess(tmp, src)
-    kb, ring = keys["base"]
-    dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}.sqlite", "base")
+    kb, ring = keys["basestation"]
+    dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}.sqlite", "basestation")
     ch = Channel(dst, "robot1", srv.endpoint, kb, ring.public("robot1"), cfg)
     ch.ping()  # connect and handshake before the clock starts
     st = ch.sync()
@@ -131,12 +131,12 @@ def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig) -> dict:
 # ------------------------------------------------------------------ in-process measurements
 def wire_sync(keys, rows, cfg: ChannelConfig) -> dict:
     """One sync through the counting relay: wire bytes vs payload."""
-    kb, ring = keys["base"]
+    kb, ring = keys["basestation"]
     kr, _ = keys["robot1"]
     src = Database(None, "robot1")
     src.insert(rows)
     with DatabaseServer(src, kr, ring) as srv, LinkProxy(srv.endpoint) as px:
-        ch = Channel(Database(None, "base"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
+        ch = Channel(Database(None, "basestation"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
         ch.ping()
         before = px.bytes_total
         st = ch.sync()
@@ -150,20 +150,20 @@ def wire_sync(keys, rows, cfg: ChannelConfig) -> dict:
 
 def resume_under_cuts(keys, rows, cfg: ChannelConfig, n_cuts: int, seed: int) -> dict:
     """Cut the link at seeded byte offsets; count what each resume re-sends."""
-    kb, ring = keys["base"]
+    kb, ring = keys["basestation"]
     kr, _ = keys["robot1"]
     src = Database(None, "robot1")
     src.insert(rows)
     with DatabaseServer(src, kr, ring) as srv:
         with LinkProxy(srv.endpoint) as px:  # the clean transfer's size, to place the cuts inside it
-            ch = Channel(Database(None, "base"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
+            ch = Channel(Database(None, "basestation"), "robot1", px.endpoint, kb, ring.public("robot1"), cfg)
             ch.sync()
             ch.close()
             total = px.bytes_total
         srv._served.clear()
         rng = random.Random(seed)
         offsets = sorted(rng.sample(range(1, total), n_cuts))
-        dst = Database(None, "base")
+        dst = Database(None, "basestation")
         one_try = cfg.model_copy(update={"retries": 1, "timeout_s": 0.5})
         per_cut, prev, syncs = [], 0, 0
         with LinkProxy(srv.endpoint) as px:
@@ -216,11 +216,11 @@ class NaiveServer:
 
 def naive_vs_ours(keys, rows, rounds: int) -> dict:
     """The table grows by len(rows)/rounds between syncs; both clients sync after each growth step."""
-    kb, ring = keys["base"]
+    kb, ring = keys["basestation"]
     kr, _ = keys["robot1"]
     src = Database(None, "robot1")
     step = len(rows) // rounds
-    ours_db, naive_db = Database(None, "base"), Database(None, "base")
+    ours_db, naive_db = Database(None, "basestation"), Database(None, "basestation")
     with DatabaseServer(src, kr, ring) as srv, LinkProxy(srv.endpoint) as px:
         naive = NaiveServer(src, kr)
         with LinkProxy(naive.endpoint) as npx:
@@ -254,8 +254,8 @@ def main() -> None:
     out: dict = {"machine": f"{os.cpu_count()} cores, loopback TCP, CurveZMQ"}
     with tempfile.TemporaryDirectory(prefix="mq_db_bench_") as d:
         tmp = Path(d)
-        dbkeys.generate(["base", "robot1"], tmp / "keys")
-        keys = {n: dbkeys.load(tmp / "keys" / n, n) for n in ("base", "robot1")}
+        dbkeys.generate(["basestation", "robot1"], tmp / "keys")
+        keys = {n: dbkeys.load(tmp / "keys" / n, n) for n in ("basestation", "robot1")}
         default = ChannelConfig()
         batched = ChannelConfig(batch_rows=64)
 

@@ -1,11 +1,11 @@
 # Distributed database node (paper Sec. VIII). Every field has a working default
 # (minequad.db.config.DatabaseConfig); this file shows them. One file per node:
 # override node_id / peers per robot, e.g. `--set node_id=robot1`.
-node_id: base
-basestation: base                  # the only node allowed to set Ack
+node_id: basestation               # the simulator names the basestation radio "basestation"
+basestation: basestation           # the only node allowed to set Ack
 path: out/db/{node_id}.sqlite      # SQLite, WAL; rows are never erased
 synchronous: FULL                  # fsync on every commit: survives power loss, not only a crash
-keys_dir: out/keys/{node_id}       # written by `minequad db keys --nodes base,robot1,robot2`
+keys_dir: out/keys/{node_id}       # written by `minequad db keys --nodes basestation,robot1,robot2`
 sync_rate_hz: 1.0                  # how often each channel samples its link and syncs
 server:
   bind: tcp://127.0.0.1:0          # port 0 = ephemeral; on the robots e.g. tcp://0.0.0.0:5600

@@ -110,7 +110,7 @@ def test_a_row_corrupted_on_disk_is_not_served(tmp_path, caplog):
 
 
 def test_table_rules():
-    robot, base = Database(None, "robot1"), Database(None, "base")
+    robot, base = Database(None, "robot1"), Database(None, "basestation")
     r = robot.put("artifact", b"x")
     with pytest.raises(Rejected, match="only the basestation"):
         robot.ack(r.hash)
@@ -119,13 +119,13 @@ def test_table_rules():
     assert n == 0 and "only the basestation may set Ack" in rej[0][1]
     assert base.insert([r], source="robot1") == (1, [])
     ack = base.ack(r.hash)
-    assert ack.table == "base" and ack.feature == ACK_FEATURE and base.is_acked(r.hash)
+    assert ack.table == "basestation" and ack.feature == ACK_FEATURE and base.is_acked(r.hash)
     assert base.ack(r.hash) == ack  # acking twice writes nothing new
     # the ack travels back as an ordinary row of the base's table
-    assert robot.insert([ack], source="base") == (1, []) and robot.is_acked(r.hash)
+    assert robot.insert([ack], source="basestation") == (1, []) and robot.is_acked(r.hash)
     # no peer may hand us a row of our own table that we never wrote
     foreign = make_row("robot1", "artifact", "", 9, 0, 0, 0.0, b"forged")
-    assert "our own table" in robot.insert([foreign], source="base")[1][0][1]
+    assert "our own table" in robot.insert([foreign], source="basestation")[1][0][1]
     # a second, different row claiming an existing identity + version is refused
     twin = make_row("robot1", "artifact", "", 1, 0, 0, 0.0, b"other")
     assert "already stored with another hash" in base.insert([twin], source="robot2")[1][0][1]
@@ -204,14 +204,14 @@ def test_hysteresis_ignores_a_flapping_link():
     h = Hysteresis(up_after=3, down_after=2)
     assert [h.update(s) for s in [True, False, True, True, False, True, True, True]] == [False] * 7 + [True]
     assert [h.update(s) for s in [False, True, False, False]] == [True, True, True, False]
-    m = LinkQualityMonitor("base", up_bps=1e6, down_bps=2e5, up_after=2, down_after=1)
+    m = LinkQualityMonitor("basestation", up_bps=1e6, down_bps=2e5, up_after=2, down_after=1)
     for bw in (5e6, 5e6):
-        m.on_link(LinkQuality(0.0, "base", True, -50.0, bw))
+        m.on_link(LinkQuality(0.0, "basestation", True, -50.0, bw))
     assert m.good
-    m.on_link(LinkQuality(0.0, "base", True, -70.0, 5e5))  # inside the band: stays up
+    m.on_link(LinkQuality(0.0, "basestation", True, -70.0, 5e5))  # inside the band: stays up
     m.on_link(LinkQuality(0.0, "robot2", False, -99.0, 0.0))  # another peer's report
     assert m.good
-    m.on_link(LinkQuality(0.0, "base", False, -99.0, 0.0))
+    m.on_link(LinkQuality(0.0, "basestation", False, -99.0, 0.0))
     assert not m.good
 
 
@@ -226,10 +226,10 @@ def test_config_file_and_bad_values_name_the_line(tmp_path):
 
 
 def test_keys_generate_and_load(tmp_path):
-    dirs = dbkeys.generate(["base", "robot1"], tmp_path)
+    dirs = dbkeys.generate(["basestation", "robot1"], tmp_path)
     k, ring = dbkeys.load(dirs["robot1"], "robot1")
-    kb, _ = dbkeys.load(dirs["base"], "base")
-    assert ring.node_of(kb.public) == "base" and ring.node_of(k.public) == "robot1"
+    kb, _ = dbkeys.load(dirs["basestation"], "basestation")
+    assert ring.node_of(kb.public) == "basestation" and ring.node_of(k.public) == "robot1"
     with pytest.raises(UserError, match="already exist"):
         dbkeys.generate(["robot1"], tmp_path)
     with pytest.raises(UserError, match="no key pair"):

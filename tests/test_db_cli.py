@@ -23,7 +23,7 @@ runner = CliRunner()
 
 @pytest.fixture
 def keydir(tmp_path):
-    dbkeys.generate(["base", "robot1"], tmp_path / "keys")
+    dbkeys.generate(["basestation", "robot1"], tmp_path / "keys")
     return tmp_path / "keys"
 
 
@@ -38,7 +38,7 @@ def test_database_node_syncs_when_its_link_monitor_says_so(tmp_path, keydir, kin
     try:
         robot.db.put("artifact", b'{"type":"survivor"}', key="s1", priority=200)
         link = LinkConfig(kind=kind, up_after=2, down_after=1, max_rtt_s=1.0)
-        base = DatabaseNode(_cfg(tmp_path, keydir, "base", link=link,
+        base = DatabaseNode(_cfg(tmp_path, keydir, "basestation", link=link,
                                  peers=[PeerConfig(id="robot1", endpoint=robot.server.endpoint)])).start()
         try:
             if kind == "link_quality":
@@ -90,7 +90,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, keydir):
 
 
 def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
-    robot_cfg, base_cfg = _yaml(tmp_path, keydir, "robot1"), _yaml(tmp_path, keydir, "base")
+    robot_cfg, base_cfg = _yaml(tmp_path, keydir, "robot1"), _yaml(tmp_path, keydir, "basestation")
     proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", robot_cfg],
                             stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
@@ -104,5 +104,5 @@ def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)
-    db = Database(tmp_path / "base.sqlite", "base")
+    db = Database(tmp_path / "basestation.sqlite", "basestation")
     assert db.get(bytes.fromhex(h)).table == "robot1"

@@ -22,7 +22,7 @@ from minequad.db.linkproxy import LinkProxy
 from minequad.db.row import make_row
 
 FAST = ChannelConfig(timeout_s=0.5, retries=3)
-NODES = ("base", "robot1", "robot2")
+NODES = ("basestation", "robot1", "robot2")
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def same_tables(a: Database, b: Database) -> bool:
 
 
 def test_sync_pulls_everything_then_only_what_is_new(keys, serve):
-    robot, base = Database(None, "robot1"), Database(None, "base")
+    robot, base = Database(None, "robot1"), Database(None, "basestation")
     fill(robot, 120, 0)
     srv = serve(robot)
     ch = channel(keys, base, "robot1", srv.endpoint)
@@ -78,7 +78,7 @@ def test_sync_pulls_everything_then_only_what_is_new(keys, serve):
 
 
 def test_a_peer_with_a_new_database_is_listed_from_the_start(keys, serve):
-    old, base = Database(None, "robot1"), Database(None, "base")
+    old, base = Database(None, "robot1"), Database(None, "basestation")
     fill(old, 30, 8)
     srv = serve(old)
     ch = channel(keys, base, "robot1", srv.endpoint)
@@ -96,9 +96,9 @@ def test_100_seeded_cuts_lose_and_duplicate_nothing(keys, serve, tmp_path):
     robot = Database(tmp_path / "robot1.sqlite", "robot1")
     fill(robot, 200, 1)
     srv = serve(robot)
-    base = Database(tmp_path / "base.sqlite", "base")
+    base = Database(tmp_path / "base.sqlite", "basestation")
     with LinkProxy(srv.endpoint) as clean:  # measure the transfer once to place the cuts inside it
-        ch = channel(keys, Database(None, "base"), "robot1", clean.endpoint)
+        ch = channel(keys, Database(None, "basestation"), "robot1", clean.endpoint)
         assert ch.sync().completed
         ch.close()
         total = clean.bytes_total
@@ -121,7 +121,7 @@ def test_100_seeded_cuts_lose_and_duplicate_nothing(keys, serve, tmp_path):
 
 
 def test_priority_order_holds_on_a_slow_link(keys, serve):
-    robot, base = Database(None, "robot1"), Database(None, "base")
+    robot, base = Database(None, "robot1"), Database(None, "basestation")
     rng = random.Random(3)
     for i in range(40):
         robot.put("kf", rng.randbytes(4000), key=str(i), priority=rng.randrange(256))
@@ -142,7 +142,7 @@ def test_priority_order_holds_on_a_slow_link(keys, serve):
 
 
 def test_corrupted_payload_is_rejected_by_its_hash(keys, serve, caplog):
-    robot, base = Database(None, "robot1"), Database(None, "base")
+    robot, base = Database(None, "robot1"), Database(None, "basestation")
     good, bad = robot.put("f", b"fine"), robot.put("f", b"tampered")
     original = robot._raw[bad.hash]
     raw = bytearray(original)
@@ -160,16 +160,16 @@ def test_corrupted_payload_is_rejected_by_its_hash(keys, serve, caplog):
 
 
 def test_table_rules_are_enforced_on_put(keys, serve):
-    base = Database(None, "base")
+    base = Database(None, "basestation")
     srv = serve(base)
-    ch = channel(keys, Database(None, "robot1"), "base", srv.endpoint)
+    ch = channel(keys, Database(None, "robot1"), "basestation", srv.endpoint)
     mine = make_row("robot1", "artifact", "a", 1, 1, 200, 1.0, b"{}")
     assert ch.put([mine]) == 1 and base.has(mine.hash)
     other = make_row("robot2", "artifact", "a", 1, 1, 200, 1.0, b"{}")
     with pytest.raises(P.RemoteError, match="may write only its own table"):
         ch.put([other])
     with pytest.raises(P.RemoteError, match="may write only its own table"):
-        ch.put([make_row("base", "ack", mine.hex, 1, 4, 255, 1.0, mine.hash, ack=True)])
+        ch.put([make_row("basestation", "ack", mine.hex, 1, 4, 255, 1.0, mine.hash, ack=True)])
     with pytest.raises(P.RemoteError, match="only the basestation may set Ack"):
         ch.put([make_row("robot1", "artifact", "b", 1, 1, 200, 1.0, b"{}", ack=True)])
     with pytest.raises(P.RemoteError, match="already stored with another hash"):
@@ -181,27 +181,27 @@ def test_table_rules_are_enforced_on_put(keys, serve):
 
 def test_unknown_key_is_refused_and_the_server_keeps_serving(keys, serve):
     ks, ring = keys
-    srv = serve(Database(None, "base"))
+    srv = serve(Database(None, "basestation"))
     intruder = NodeKeys.generate("robot9")
-    ch = Channel(Database(None, "robot9"), "base", srv.endpoint, intruder, ring.public("base"),
+    ch = Channel(Database(None, "robot9"), "basestation", srv.endpoint, intruder, ring.public("basestation"),
                  ChannelConfig(timeout_s=2.0, retries=1))
     with pytest.raises(LinkDown):
         ch.ping()
     ch.close()
     assert srv.counters()["auth_denied"] >= 1
-    ok = channel(keys, Database(None, "robot1"), "base", srv.endpoint)
+    ok = channel(keys, Database(None, "robot1"), "basestation", srv.endpoint)
     assert ok.ping() < 1.0
     ok.close()
 
 
 def test_three_node_relay_and_the_ack_travels_back(keys, serve):
-    r1, r2, base = Database(None, "robot1"), Database(None, "robot2"), Database(None, "base")
+    r1, r2, base = Database(None, "robot1"), Database(None, "robot2"), Database(None, "basestation")
     s1, s2, sb = serve(r1), serve(r2), serve(base)
     found = r2.put("artifact", b'{"type":"drill"}', key="d1", priority=200)
     # robot2 never talks to the base: robot1 meets robot2, then the base
     r1_from_r2 = channel(keys, r1, "robot2", s2.endpoint)
     base_from_r1 = channel(keys, base, "robot1", s1.endpoint)
-    r1_from_base = channel(keys, r1, "base", sb.endpoint)
+    r1_from_base = channel(keys, r1, "basestation", sb.endpoint)
     r2_from_r1 = channel(keys, r2, "robot1", s1.endpoint)
     assert r1_from_r2.sync().completed and r1.has(found.hash)
     assert base_from_r1.sync().completed and base.get(found.hash) == found
@@ -220,7 +220,7 @@ def test_three_node_relay_and_the_ack_travels_back(keys, serve):
 def test_heartbeat_monitor_follows_the_link_with_hysteresis(keys, serve):
     srv = serve(Database(None, "robot1"))
     with LinkProxy(srv.endpoint) as px:
-        ch = channel(keys, Database(None, "base"), "robot1", px.endpoint)
+        ch = channel(keys, Database(None, "basestation"), "robot1", px.endpoint)
         mon = HeartbeatMonitor(lambda: ch.probe(0.3), max_rtt_s=0.3, up_after=2, down_after=2)
         ch.monitor = mon
         assert [mon.sample(), mon.sample()] == [False, True]
@@ -234,8 +234,8 @@ def test_heartbeat_monitor_follows_the_link_with_hysteresis(keys, serve):
 
 
 def test_oversized_and_malformed_frames_get_errors_not_crashes(keys, serve):
-    srv = serve(Database(None, "base"), ServerConfig(max_frame_bytes=65536, max_frames=8))
-    ch = channel(keys, Database(None, "robot1"), "base", srv.endpoint,
+    srv = serve(Database(None, "basestation"), ServerConfig(max_frame_bytes=65536, max_frames=8))
+    ch = channel(keys, Database(None, "robot1"), "basestation", srv.endpoint,
                  ChannelConfig(timeout_s=0.5, retries=1))
     with pytest.raises(LinkDown):  # libzmq drops a connection that sends a frame past MAXMSGSIZE
         ch.request([P.PUT, b"\0" * 100_000])
@@ -258,7 +258,7 @@ def fuzz_target(keys):
     ctx = zmq.Context()
     sock = ctx.socket(zmq.REQ)
     sock.curve_serverkey = ks["robot1"].public
-    sock.curve_publickey, sock.curve_secretkey = ks["base"].public, ks["base"].secret
+    sock.curve_publickey, sock.curve_secretkey = ks["basestation"].public, ks["basestation"].secret
     sock.linger = 0
     sock.connect(srv.endpoint)
     yield srv, sock, robot
@@ -294,7 +294,7 @@ def _start_server(cfg_path, env):
 
 
 def test_sigkill_and_restart_keeps_every_row(tmp_path):
-    dirs = dbkeys.generate(["base", "robot1"], tmp_path / "keys")
+    dirs = dbkeys.generate(["basestation", "robot1"], tmp_path / "keys")
     cfg = tmp_path / "robot1.yaml"
     cfg.write_text(textwrap.dedent(f"""
         node_id: robot1
@@ -303,7 +303,7 @@ def test_sigkill_and_restart_keeps_every_row(tmp_path):
         link: {{kind: always}}
     """))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    kb, ring = dbkeys.load(dirs["base"], "base")
+    kb, ring = dbkeys.load(dirs["basestation"], "basestation")
     proc, endpoint = _start_server(cfg, env)
     kr1, _ = dbkeys.load(dirs["robot1"], "robot1")
     # the operator writes into robot1's table through its running server, as robot1
@@ -318,7 +318,7 @@ def test_sigkill_and_restart_keeps_every_row(tmp_path):
     proc.wait()
     proc, endpoint = _start_server(cfg, env)
     try:
-        base = Database(None, "base")
+        base = Database(None, "basestation")
         ch = Channel(base, "robot1", endpoint, kb, ring.public("robot1"), FAST)
         assert ch.sync().completed
         assert base.hashes() == set(stored)

@@ -11,10 +11,10 @@ cuttable TCP relay for tests and benchmarks), ``cli`` (``minequad db``).
 
 Usage::
 
-    db = Database("out/db/robot1.sqlite", "robot1", basestation="base")
+    db = Database("out/db/robot1.sqlite", "robot1", basestation="basestation")
     row = db.put("artifact", data, key="a3", dtype=DataType.JSON, priority=200)
     server = DatabaseServer(db, my_keys, keyring).start()
-    Channel(db, "base", "tcp://10.0.0.1:5600", my_keys, keyring.public("base")).sync()
+    Channel(db, "basestation", "tcp://10.0.0.1:5600", my_keys, keyring.public("basestation")).sync()
 
 Rules and how they are checked
 ------------------------------

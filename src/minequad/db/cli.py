@@ -44,7 +44,7 @@ def _endpoint(cfg: DatabaseConfig, peer: str, endpoint: str | None) -> str:
 
 
 @app.command()
-def keys(nodes: Annotated[str, typer.Option(help="Comma-separated node ids, e.g. base,robot1,robot2.")],
+def keys(nodes: Annotated[str, typer.Option(help="Comma-separated node ids, e.g. basestation,robot1.")],
          out: Annotated[Path, typer.Option(help="Writes OUT/<node>/.")] = Path("out/keys")) -> None:
     """Generate one CurveZMQ key pair per node and each node's directory of public keys."""
     names = [n.strip() for n in nodes.split(",") if n.strip()]

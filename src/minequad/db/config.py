@@ -46,8 +46,8 @@ class FeatureConfig(BaseConfig):
 
 
 class DatabaseConfig(BaseConfig):
-    node_id: str = "base"
-    basestation: str = "base"
+    node_id: str = "basestation"
+    basestation: str = "basestation"
     path: str = "out/db/{node_id}.sqlite"
     synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
     keys_dir: str = "out/keys/{node_id}"  # written by `minequad db keys`

@@ -62,7 +62,7 @@ class Database:
     node allowed to acknowledge rows.
     """
 
-    def __init__(self, path: str | Path | None, node_id: str, basestation: str = "base",
+    def __init__(self, path: str | Path | None, node_id: str, basestation: str = "basestation",
                  synchronous: str = "FULL") -> None:
         if synchronous not in ("OFF", "NORMAL", "FULL", "EXTRA"):
             raise UserError(f"database.synchronous: expected OFF/NORMAL/FULL/EXTRA, got {synchronous!r}")
