@@ -27,6 +27,7 @@ app = typer.Typer(
 # name -> (module, help). Groups expose `app`, single commands expose `command`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "db": ("minequad.db.cli", "Distributed database: serve, put, get, list, sync, keys."),
+    "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
 }
 
 for _name, (_module, _help) in SUBCOMMANDS.items():

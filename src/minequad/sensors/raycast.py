@@ -158,6 +158,8 @@ class RayCaster:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, face_material: np.ndarray,
                  face_instance: np.ndarray, materials: list[str], bodies: BodyCaster | None = None) -> None:
         self.mesh = MeshScene(vertices, faces)
+        self.vertices = np.asarray(vertices, np.float32)
+        self.faces = np.asarray(faces, np.int32)
         self.face_material = np.asarray(face_material, np.int16)
         self.face_instance = np.asarray(face_instance, np.int32)
         if len(self.face_material) != self.mesh.n_faces or len(self.face_instance) != self.mesh.n_faces:
