@@ -1,0 +1,96 @@
+"""``minequad mine generate | check | view``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from minequad.config import load_config, save_config
+from minequad.errors import UserError
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+console = Console(stderr=True)
+DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "mine.yaml"
+
+
+@app.command()
+def generate(
+    out: Path = typer.Option(..., "--out", help="Directory to write mine.json, mesh.npz and world.xml into."),
+    seed: int = typer.Option(None, "--seed", help="Random seed (default from the config)."),
+    topology: Path = typer.Option(None, "--topology", help="Edge list CSV (FROM,TO,LENGTH,NOTES)."),
+    artifacts: Path = typer.Option(None, "--artifacts", help="DARPA artifact list YAML."),
+    length_m: float = typer.Option(None, "--length-m", help="Total drift length of a random mine (m)."),
+    preset: str = typer.Option(None, "--preset", help="niosh-ex, niosh-ex-b, niosh-sr, niosh-sr-b."),
+    config: Path = typer.Option(None, "--config", help="Mine config YAML (default configs/mine.yaml)."),
+    set_: list[str] = typer.Option([], "--set", help="Config override key=value (repeatable)."),
+) -> None:
+    """Generate a mine: random (--length-m) or laid out from an edge list (--topology / --preset)."""
+    from minequad.worlds.mine import PRESETS, REPO, MineConfig, write_mine
+    from minequad.worlds.mine import generate as gen
+
+    cfg_path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
+    overrides = list(set_)
+    if seed is not None:
+        overrides.append(f"seed={seed}")
+    if length_m is not None:
+        overrides.append(f"length_m={length_m}")
+    cfg = load_config(MineConfig, cfg_path, overrides)
+    if preset is not None:
+        if preset not in PRESETS:
+            raise UserError(f"--preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+        topo_p, art_p = PRESETS[preset]
+        topology = topology or REPO / topo_p
+        artifacts = artifacts or REPO / art_p
+    for p, flag in ((topology, "--topology"), (artifacts, "--artifacts")):
+        if p is not None and not Path(p).is_file():
+            raise UserError(f"{flag}: {p}: no such file")
+    t0 = time.perf_counter()
+    with Progress(TextColumn("{task.description:<12}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def tick(stage: str, frac: float) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=1.0)
+            bar.update(tasks[stage], completed=frac)
+
+        built = gen(cfg, topology, artifacts, progress=tick)
+        tick("write", 0.0)
+        write_mine(built, out)
+        save_config(cfg, out, "mine_config.yaml")
+        tick("write", 1.0)
+    m = built.meta
+    err = m["layout"]["edge_length_error"]
+    console.print(f"[green]wrote[/] {out}: {len(m['nodes'])} nodes, {len(m['edges'])} drifts, "
+                  f"{m['total_length_m']:.0f} m, {len(built.faces)} triangles, {len(m['artifacts'])} artifacts, "
+                  f"length error p50 {100 * err['p50']:.1f} % p90 {100 * err['p90']:.1f} % "
+                  f"max {100 * err['max']:.1f} %, {len(m['layout']['clearance_conflicts'])} clearance conflicts "
+                  f"({time.perf_counter() - t0:.1f} s)", highlight=False)
+
+
+@app.command()
+def check(mine_dir: Path = typer.Argument(..., help="A mine directory.")) -> None:
+    """Check a mine: closed tunnels, artifacts inside drifts and reachable, MuJoCo world compiles."""
+    from minequad.worlds.check import check_mine
+
+    problems = check_mine(mine_dir)
+    if problems:
+        for p in problems:
+            console.print(f"[red]problem:[/] {p}", highlight=False)
+        raise typer.Exit(1)
+    console.print(f"[green]ok[/] {mine_dir}")
+
+
+@app.command()
+def view(mine_dir: Path = typer.Argument(..., help="A mine directory."),
+         rrd: Path = typer.Option(None, "--rrd", help="Write a Rerun .rrd file instead of opening a viewer.")) -> None:
+    """Show the mesh (by material), topology, floor types and artifacts in Rerun."""
+    from minequad.worlds.view import log_mine
+
+    path = log_mine(mine_dir, rrd)
+    if path is not None:
+        console.print(f"[green]wrote[/] {path}")
