@@ -26,6 +26,7 @@ app = typer.Typer(
 
 # name -> (module, help). Groups expose `app`, single commands expose `command`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "mine": ("minequad.worlds.cli", "Generate, check and view mine worlds."),
     "db": ("minequad.db.cli", "Distributed database: serve, put, get, list, sync, keys."),
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
 }
