@@ -19,7 +19,8 @@ from __future__ import annotations
 import heapq
 import logging
 import os
-from collections import defaultdict
+import time
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -153,6 +154,7 @@ class SimBackend(Backend):
         self.basestation = (np.asarray(cfg.radio.basestation, float) if cfg.radio.basestation is not None
                             else start + np.array([0.0, 0.0, 1.0]))
         self._rig: CameraRig | None = None
+        self.stats: Counter[str] = Counter()  # wall seconds spent per sensor kind and in the world's step
 
         self._sensors = [_RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
         self._subs: dict[tuple[str, str], list[Callable[[Any], None]]] = defaultdict(list)
@@ -224,10 +226,16 @@ class SimBackend(Backend):
     def advance(self, t: float) -> None:
         while self._queue and self._queue[0][0] <= t + 1e-12:
             due, order, k, t0, rate, kind, r = heapq.heappop(self._queue)
+            t_a = time.perf_counter()
             self._step_to(due)
+            t_b = time.perf_counter()
             self._fire(kind, r, self.world.time)
+            self.stats["world"] += t_b - t_a
+            self.stats[kind] += time.perf_counter() - t_b
             heapq.heappush(self._queue, (t0 + (k + 1) / rate, order, k + 1, t0, rate, kind, r))
+        t_a = time.perf_counter()
         self._step_to(t)
+        self.stats["world"] += time.perf_counter() - t_a
         self.clock.sleep_until(t)
 
     def close(self) -> None:

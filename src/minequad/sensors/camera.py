@@ -18,6 +18,17 @@ import numpy as np  # noqa: E402
 from minequad.messages import CameraIntrinsics  # noqa: E402
 
 
+def _use_egl() -> None:
+    """Render through EGL even if mujoco was imported (by other code) before MUJOCO_GL was set."""
+    from mujoco.rendering.classic import gl_context
+
+    if os.environ.get("MUJOCO_GL") == "egl" and getattr(gl_context, "GLContext", None) is not None \
+            and gl_context.GLContext.__module__ != "mujoco.egl":
+        from mujoco.egl import GLContext
+
+        gl_context.GLContext = GLContext
+
+
 def camera_intrinsics(model: mujoco.MjModel, camera: str, width: int, height: int) -> CameraIntrinsics:
     """Pinhole intrinsics of a MuJoCo camera rendered at ``width`` x ``height`` (square pixels)."""
     cam = model.camera(camera)
@@ -43,6 +54,7 @@ class CameraRig:
     def _renderer(self, width: int, height: int) -> mujoco.Renderer:
         key = (width, height)
         if key not in self._renderers:
+            _use_egl()
             g = self.model.vis.global_
             g.offwidth = max(int(g.offwidth), width)
             g.offheight = max(int(g.offheight), height)

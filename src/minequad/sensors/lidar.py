@@ -10,6 +10,7 @@ grazing and distant surfaces noisier and patchier.
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import numpy as np
@@ -59,6 +60,14 @@ def beam_angles(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     return elevations, azimuths
 
 
+@functools.lru_cache(maxsize=8)
+def _sensor_directions(beams: int, columns: int, vfov_deg: float) -> np.ndarray:
+    cfg = LidarConfig(beams=beams, columns=columns, vertical_fov_deg=vfov_deg)
+    d = beam_directions(*beam_angles(cfg))
+    d.setflags(write=False)
+    return d
+
+
 def beam_directions(elevations: np.ndarray, azimuths: np.ndarray) -> np.ndarray:
     """(rows, cols, 3) unit directions in the sensor frame."""
     el = elevations[:, None]
@@ -78,8 +87,7 @@ def cast_scan(caster: RayCaster, positions: np.ndarray, rotations: np.ndarray, c
 
     Returns the RayHits, flattened row-major over (rows, cols).
     """
-    el, az = beam_angles(cfg)
-    d_sensor = beam_directions(el, az)  # (H, W, 3)
+    d_sensor = _sensor_directions(cfg.beams, cfg.columns, cfg.vertical_fov_deg)  # (H, W, 3)
     d_world = np.einsum("wij,hwj->hwi", rotations, d_sensor)
     origins = np.broadcast_to(positions[None, :, :], d_world.shape)
     return caster.cast(origins.reshape(-1, 3), d_world.reshape(-1, 3), cfg.max_range_m, exclude_robot)
