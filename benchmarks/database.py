@@ -50,7 +50,7 @@ def keyframe_png(rng: np.random.Generator) -> bytes:
     """A ~50 kB PNG: a smooth range image with noise, like a keyframe's depth panorama."""
     x = np.linspace(0, 6 * np.pi, 256)
     base = (np.sin(x)[None, :] * np.cos(x[:128])[:, None] * 60 + 120).astype(np.int16)
-    img = np.clip(base + rng.integers(-48, 48, base.shape), 0, 255).astype(np.uint8)
+    img = np.clip(base + rng.integers(-5, 6, base.shape), 0, 255).astype(np.uint8)
     ok, buf = cv2.imencode(".png", cv2.merge([img, img // 2, 255 - img]))
     assert ok
     return buf.tobytes()
@@ -270,6 +270,7 @@ def main() -> None:
         kf = make_rows(200, 3, "keyframe")
         out["wire_keyframe"] = wire_sync(keys, kf, default)
         out["wire_small_10k"] = wire_sync(keys, small, default)
+        out["wire_small_10k_batched"] = wire_sync(keys, small, batched)
         out["wire_mixed_10k"] = wire_sync(keys, make_rows(10_000, 2, "mixed"), default)
 
         cut_rows = make_rows(2000, 4, "mixed")
@@ -288,6 +289,7 @@ def main() -> None:
         "resume_identical": out["resume"]["identical"] and out["resume_batched"]["identical"],
         "overhead_pct_keyframe": out["wire_keyframe"]["overhead_pct"],
         "overhead_pct_small": out["wire_small_10k"]["overhead_pct"],
+        "overhead_pct_small_batched": out["wire_small_10k_batched"]["overhead_pct"],
         "naive_ratio": out["naive"]["naive_ratio"],
         "targets": {"sync_10k_s": 2.0, "resume_resent_max": 1, "overhead_pct_keyframe": 10.0},
     }
