@@ -189,7 +189,8 @@ def generate(cfg: MineConfig, topology: Path | None = None, artifacts_yaml: Path
         parts_m.append(np.full(len(tf), TRACK, np.uint8))
         parts_i.append(np.full(len(tf), -1, np.int32))
         nv += len(tv)
-    placed = _place_artifacts(model, plans, rng, cfg)
+    ground = _Ground(np.concatenate(parts_v), np.concatenate(parts_f))
+    placed = _place_artifacts(model, plans, rng, cfg, ground)
     for k, a in enumerate(placed):
         m = art.artifact_mesh(a["type"], np.array(a["base"]), a["yaw"])
         parts_v.append(np.asarray(m.vertices))
@@ -318,7 +319,26 @@ def _track_parts(model: FloorModel) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(vs), np.concatenate(fs)
 
 
-def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: MineConfig) -> list[dict]:
+class _Ground:
+    """Height of the ray mesh's floor under a point (what a camera sees an artifact stand on)."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        import trimesh
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+        self.ray = RayMeshIntersector(trimesh.Trimesh(V, F, process=False))
+
+    def below(self, p: np.ndarray, up: float = 0.8) -> np.ndarray:
+        o = p + [0, 0, up]
+        d = np.tile([0.0, 0.0, -1.0], (len(p), 1))
+        _, ray, loc = self.ray.intersects_id(o, d, multiple_hits=False, return_locations=True)
+        z = p[:, 2].copy()
+        z[ray] = loc[:, 2]
+        return z
+
+
+def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: MineConfig,
+                     ground: _Ground) -> list[dict]:
     out = []
     dist = art._entrance_distance(model.net, [d.length_m for d in model.net.drifts])
     for k, p in enumerate(plans):
@@ -334,7 +354,8 @@ def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: Mi
             al = model.alcoves[p.extra["alcove"]]
             base = al.centre.copy()
             base[:2] -= al.out[:2] * 0.05
-            base[2] = al.floor_z if p.ledge > 0 else float(model.height(base[None], detail=True)[0])
+            base[2] = al.floor_z + 0.3
+            base[2] = float(ground.below(base[None], up=0.0).max())
         elif mode == "wall":
             zr = float(rng.uniform(1.0, min(1.6, 0.75 * H)))
             vc, hv = 0.4 * H, 0.6 * H
@@ -346,7 +367,8 @@ def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: Mi
             u = p.side * (0.9 * W - depth - cfg.rough_m - 0.15)
             base = c + u * n
             foot = base[None] + np.array([[0, 0, 0], [0.2, 0, 0], [-0.2, 0, 0], [0, 0.2, 0], [0, -0.2, 0]])
-            base[2] = float(model.height(foot, detail=True).max())
+            foot[:, 2] = float(model.height(foot, detail=True).max())
+            base[2] = float(ground.below(foot).max())
         mw = art.artifact_mesh(p.type, base, yaw)
         centre = mw.bounds.mean(0)
         out.append({
