@@ -5,7 +5,7 @@ Measures, in one run:
 - sync of 1k / 10k / 50k mixed rows (small status/artifact records, pose
   graphs, ~50 kB keyframe PNGs) and of 10k small rows from a server running
   in its own process (``minequad db serve``) into a durable SQLite client:
-  seconds, rows/s, payload MB/s;
+  seconds (median of 3 runs, 1 for 50k: the machine is shared), rows/s, payload MB/s;
 - bytes on the wire against payload bytes, counted by a TCP relay between
   the two (everything ZeroMQ and CurveZMQ send; TCP/IP headers excluded),
   and the channel's own frame-size sums;
@@ -109,23 +109,29 @@ class ServerProcess:
         self.proc.wait(10)
 
 
-def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig) -> dict:
+def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig, repeats: int = 1) -> dict:
+    """Sync ``rows`` from a server process into a fresh durable client, ``repeats`` times; the median run."""
     src = tmp / f"src_{name}.sqlite"
-    fill_file(src, rows)
+    if not src.exists():
+        fill_file(src, rows)
     srv = ServerProcess(tmp, src)
     kb, ring = keys["basestation"]
-    dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}.sqlite", "basestation")
-    ch = Channel(dst, "robot1", srv.endpoint, kb, ring.public("robot1"), cfg)
-    ch.ping()  # connect and handshake before the clock starts
-    st = ch.sync()
-    ok = st.completed and len(dst) == len(rows)
-    ch.close()
-    dst.close()
+    runs = []
+    for i in range(repeats):
+        dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}_{i}.sqlite", "basestation")
+        ch = Channel(dst, "robot1", srv.endpoint, kb, ring.public("robot1"), cfg)
+        ch.ping()  # connect and handshake before the clock starts
+        st = ch.sync()
+        runs.append((st.seconds, st, st.completed and len(dst) == len(rows)))
+        ch.close()
+        dst.close()
     srv.close()
+    seconds, st, ok = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
     mb = payload(rows) / 1e6
-    return {"rows": len(rows), "seconds": round(st.seconds, 3), "rows_per_s": round(len(rows) / st.seconds),
-            "payload_mb": round(mb, 2), "mb_per_s": round(mb / st.seconds, 1), "requests": st.requests,
-            "channel_bytes": st.bytes_sent + st.bytes_recv, "complete": ok}
+    return {"rows": len(rows), "seconds": round(seconds, 3), "runs_s": [round(r[0], 3) for r in runs],
+            "rows_per_s": round(len(rows) / seconds), "payload_mb": round(mb, 2),
+            "mb_per_s": round(mb / seconds, 1), "requests": st.requests,
+            "channel_bytes": st.bytes_sent + st.bytes_recv, "complete": all(r[2] for r in runs)}
 
 
 # ------------------------------------------------------------------ in-process measurements
@@ -260,11 +266,12 @@ def main() -> None:
         batched = ChannelConfig(batch_rows=64)
 
         small = make_rows(10_000, 1, "small")
-        out["sync_small_10k"] = timed_sync(tmp, keys, "small10k", small, default)
-        out["sync_small_10k_batched"] = timed_sync(tmp, keys, "small10k", small, batched)
+        out["sync_small_10k"] = timed_sync(tmp, keys, "small10k", small, default, repeats=3)
+        out["sync_small_10k_batched"] = timed_sync(tmp, keys, "small10k", small, batched, repeats=3)
         for n in (1000, 10_000, args.big):
             rows = make_rows(n, 2, "mixed")
-            out[f"sync_mixed_{n}"] = timed_sync(tmp, keys, f"mixed{n}", rows, default)
+            out[f"sync_mixed_{n}"] = timed_sync(tmp, keys, f"mixed{n}", rows, default,
+                                                repeats=3 if n <= 10_000 else 1)
             print(json.dumps({f"sync_mixed_{n}": out[f"sync_mixed_{n}"]}), flush=True)
 
         kf = make_rows(200, 3, "keyframe")

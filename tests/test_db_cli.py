@@ -16,6 +16,7 @@ from minequad.db import Database, LinkQualityMonitor
 from minequad.db import keys as dbkeys
 from minequad.db.config import DatabaseConfig, LinkConfig, PeerConfig
 from minequad.db.node import DatabaseNode
+from minequad.errors import UserError
 from minequad.messages import LinkQuality
 
 runner = CliRunner()
@@ -106,3 +107,25 @@ def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
         proc.wait(10)
     db = Database(tmp_path / "basestation.sqlite", "basestation")
     assert db.get(bytes.fromhex(h)).table == "robot1"
+    db.close()
+    r = runner.invoke(app, ["db", "ack", "-c", base_cfg, h])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["db", "ack", "-c", robot_cfg, h])
+    assert isinstance(r.exception, UserError) and "only the basestation" in str(r.exception)
+    r = runner.invoke(app, ["db", "get", "-c", base_cfg, h])
+    assert json.loads(r.output)["acked"] is True
+
+
+def test_cli_ack_through_the_running_basestation(tmp_path, keydir):
+    base = DatabaseNode(_cfg(tmp_path, keydir, "basestation")).start()
+    try:
+        robot = Database(None, "robot1")
+        row = robot.put("artifact", b"{}", key="a1")
+        base.db.insert([row], source="robot1")
+        cfg = _yaml(tmp_path, keydir, "basestation")
+        for _ in range(2):  # acking twice writes one ack row
+            r = runner.invoke(app, ["db", "ack", "-c", cfg, row.hex, "--endpoint", base.server.endpoint])
+            assert r.exit_code == 0, r.output
+        assert base.db.is_acked(row.hash) and len(base.db.list(feature="ack")) == 1
+    finally:
+        base.close()

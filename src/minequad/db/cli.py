@@ -1,4 +1,4 @@
-"""``minequad db``: serve a node, put/get/list rows, pull from a peer, make keys."""
+"""``minequad db``: serve a node, put/get/list/ack rows, pull from a peer, make keys."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from minequad.db.channel import Channel, LinkDown
 from minequad.db.config import DatabaseConfig
 from minequad.db.keys import generate, load
 from minequad.db.protocol import RemoteError
-from minequad.db.row import DataType, make_row
+from minequad.db.row import ACK_FEATURE, DataType, make_row
 from minequad.db.store import Database, Rejected
 from minequad.errors import UserError
 
@@ -126,6 +126,48 @@ def put(feature: Annotated[str, typer.Option(help="Feature name.")],
     console.print(f"{row.hex}  {row.table}/{row.feature}/{row.key} v{row.version}  {len(row.data)} bytes")
 
 
+@app.command()
+def ack(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits of the row to ack.")],
+        endpoint: Annotated[str | None, typer.Option(help="Ack via the running server here.")] = None,
+        config: Config = None, set_: Sets = None) -> None:
+    """Basestation only: mark a row as received by the operator (an ack row of the base's table)."""
+    cfg = _cfg(config, set_)
+    h = _hash(hash_)
+    if cfg.node_id != cfg.basestation:
+        raise UserError(f"ack: only the basestation ({cfg.basestation!r}) may ack; this is {cfg.node_id!r}")
+    if endpoint is None:
+        db = _open(cfg)
+        try:
+            row = db.ack(h)
+        except Rejected as e:
+            raise UserError(f"ack: {e}") from None
+        finally:
+            db.close()
+    else:
+        k, ring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
+        ch = Channel(Database(None, cfg.node_id, cfg.basestation), cfg.node_id, endpoint, k,
+                     ring.public(cfg.node_id), cfg.channel)
+        try:
+            row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), 1, DataType.ACK, 255, time.time(), h, ack=True)
+            if ch.head(cfg.node_id, ACK_FEATURE, h.hex()) == 0:
+                ch.put([row])
+        except (LinkDown, RemoteError) as e:
+            raise UserError(f"ack via {endpoint}: {e}") from None
+        finally:
+            ch.close()
+    console.print(f"acked {h.hex()} ({row.hex})")
+
+
+def _hash(text: str) -> bytes:
+    try:
+        h = bytes.fromhex(text)
+    except ValueError:
+        h = b""
+    if len(h) != 6:
+        raise UserError(f"HASH {text!r}: expected 12 hex digits")
+    return h
+
+
 def _open(cfg: DatabaseConfig) -> Database:
     if not Path(cfg.resolved_path()).exists():
         raise UserError(f"{cfg.resolved_path()}: no database (node {cfg.node_id!r} never ran here)")
@@ -137,12 +179,7 @@ def get(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
         out: Annotated[Path | None, typer.Option(help="Write the data to this file.")] = None,
         config: Config = None, set_: Sets = None) -> None:
     """Show one row by its hash."""
-    try:
-        h = bytes.fromhex(hash_)
-    except ValueError:
-        h = b""
-    if len(h) != 6:
-        raise UserError(f"HASH {hash_!r}: expected 12 hex digits")
+    h = _hash(hash_)
     db = _open(_cfg(config, set_))
     try:
         row = db.get(h)
