@@ -97,7 +97,7 @@ class ServerProcess:
         cfg.write_text(f"node_id: robot1\npath: {db_path}\nkeys_dir: {tmp}/keys/robot1\n"
                        "link: {kind: always}\n")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", str(cfg)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "minequad.db.cli", "serve", "-c", str(cfg)],
                                      stdout=subprocess.PIPE, text=True, env=env)
         line = self.proc.stdout.readline()
         if not line.startswith("serving"):

@@ -67,7 +67,7 @@ def test_collision_probability_at_50k_messages_is_below_the_papers_bound():
     upper = 50_000 * 49_999 / 2 / 2.0**48  # union bound over the n(n-1)/2 pairs
     assert p <= upper < 1e-5  # 0.001 %, as Sec. VIII-A claims
     assert p > 0.99 * upper  # the exact product is close to the bound here
-    assert collision_probability(2**24) > 0.3  # and the function does grow: ~sqrt(2^48) messages collide
+    assert 0.030 < collision_probability(2**22) < 0.031  # 1 - exp(-1/32): the function does grow
 
 
 def test_versions_are_kept_and_the_newest_is_latest(tmp_path):

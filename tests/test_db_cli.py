@@ -84,7 +84,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, keydir):
     r = subprocess.run([sys.executable, "-m", "minequad.cli", "db", "put", "-c", cfg, "--feature", "x",
                         "--data", "y", "--priority", "300"], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "0..255" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "minequad.cli", "db", "get", "-c", cfg, "00ff00ff00ff"],
+    r = subprocess.run([sys.executable, "-m", "minequad.db.cli", "get", "-c", cfg, "00ff00ff00ff"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "robot1.sqlite: no database (node 'robot1' never ran here)" in " ".join(
         r.stderr.split())  # rich wraps long lines at the terminal width
@@ -92,7 +92,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, keydir):
 
 def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
     robot_cfg, base_cfg = _yaml(tmp_path, keydir, "robot1"), _yaml(tmp_path, keydir, "basestation")
-    proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", robot_cfg],
+    proc = subprocess.Popen([sys.executable, "-m", "minequad.db.cli", "serve", "-c", robot_cfg],
                             stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         endpoint = proc.stdout.readline().split(" on ")[1].strip()

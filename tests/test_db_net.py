@@ -286,7 +286,7 @@ def test_fuzzed_frames_never_crash_or_wedge_the_server(fuzz_target, frames):
 
 
 def _start_server(cfg_path, env):
-    proc = subprocess.Popen([sys.executable, "-m", "minequad.cli", "db", "serve", "-c", str(cfg_path)],
+    proc = subprocess.Popen([sys.executable, "-m", "minequad.db.cli", "serve", "-c", str(cfg_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     line = proc.stdout.readline()
     assert line.startswith("serving robot1 on "), line

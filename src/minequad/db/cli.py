@@ -234,3 +234,16 @@ def sync(peer: Annotated[str, typer.Option(help="Node id to pull from.")],
     if not st.completed:
         console.print(f"[yellow]{peer}: link lost; run again to resume[/]")
         sys.exit(1)
+
+
+def main() -> None:
+    """``python -m minequad.db.cli``: this group alone, without importing every subsystem's CLI."""
+    try:
+        app(standalone_mode=False)
+    except UserError as e:
+        Console(stderr=True).print(f"[bold red]error:[/] {e}", highlight=False)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
