@@ -12,6 +12,8 @@ import logging
 import sys
 
 import typer
+import typer.core
+import typer.main
 from rich.console import Console
 
 from minequad.errors import UserError
@@ -31,12 +33,39 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
 }
 
-for _name, (_module, _help) in SUBCOMMANDS.items():
-    _mod = importlib.import_module(_module)
-    if hasattr(_mod, "app"):
-        app.add_typer(_mod.app, name=_name, help=_help)
+def _load(name: str):
+    """Import a sub-command's module on first use, so `minequad db ...` does not load MuJoCo."""
+    module, help_text = SUBCOMMANDS[name]
+    mod = importlib.import_module(module)
+    if hasattr(mod, "app"):
+        cmd = typer.main.get_command(mod.app)
     else:
-        app.command(name=_name, help=_help)(_mod.command)
+        single = typer.Typer(pretty_exceptions_enable=False, add_completion=False)
+        single.command(name=name, help=help_text)(mod.command)
+        cmd = typer.main.get_command(single)
+    cmd.name = name
+    cmd.help = cmd.help or help_text
+    return cmd
+
+
+class _LazyGroup(typer.core.TyperGroup):
+    def list_commands(self, ctx):
+        return sorted(SUBCOMMANDS)
+
+    def get_command(self, ctx, name):
+        return _load(name) if name in SUBCOMMANDS else None
+
+    def format_help(self, ctx, formatter):
+        # Plain click help for the root: rich help would import every sub-command to list it.
+        super(typer.core.TyperGroup, self).format_help(ctx, formatter)
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, SUBCOMMANDS[name][1]) for name in self.list_commands(ctx)]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+app.info.cls = _LazyGroup
 
 
 @app.callback()
@@ -48,22 +77,10 @@ def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug log
 def main() -> None:
     """Entry point: user errors print one red line and exit 2, never a traceback."""
     try:
-        app(standalone_mode=False)
+        app()  # standalone: click reports usage errors itself (exit 2)
     except UserError as e:
         Console(stderr=True).print(f"[bold red]error:[/] {e}", highlight=False, markup=True)
         sys.exit(2)
-    except typer.Exit as e:
-        sys.exit(e.exit_code)
-    except typer.Abort:
-        Console(stderr=True).print("aborted")
-        sys.exit(130)
-    except Exception as e:  # click usage errors arrive here in non-standalone mode
-        import click
-
-        if isinstance(e, click.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
-        raise
 
 
 if __name__ == "__main__":
