@@ -15,7 +15,7 @@ gait:
   sit_height: 0.2
 dynamic:
   physics_dt: 0.002   # s; joint PD (actuators) runs every physics step
-  control_every: 2    # physics steps per leg-control update (250 Hz)
+  control_every: 4    # physics steps per leg-control update (125 Hz)
   qp_every: 4         # physics steps per balance QP (125 Hz)
   twist_ki: 1.0       # outer twist loop
 kinematic:

@@ -14,7 +14,7 @@
     <default class="terrain">
       <!-- rock and compacted ground; priority 2 so the ground's friction wins over the toes' -->
       <geom group="0" contype="1" conaffinity="1" friction="0.9 0.01 0.0002" priority="2"
-            material="ground_mat"/>
+            solref="0.005 1" solimp="0.95 0.99 0.001 0.5 2" material="ground_mat"/>
     </default>
   </default>
   <asset>

@@ -43,9 +43,9 @@
         <geom group="3" contype="2" conaffinity="1" density="0" friction="0.6 0.005 0.0001"
               rgba="0.5 0.5 0.8 0.3"/>
         <default class="toe">
-          <!-- rubber toe on rock: soft (10 ms time constant), friction ~0.9 -->
-          <geom type="sphere" size="0.035" friction="0.9 0.01 0.0002" solref="0.012 1"
-                solimp="0.9 0.95 0.001 0.5 2" priority="1" condim="3"/>
+          <!-- rubber toe on rock: a few mm of give (5 ms time constant), friction ~0.9 -->
+          <geom type="sphere" size="0.035" friction="0.9 0.01 0.0002" solref="0.005 1"
+                solimp="0.95 0.99 0.001 0.5 2" priority="1" condim="3"/>
         </default>
       </default>
     </default>

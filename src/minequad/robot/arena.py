@@ -130,8 +130,8 @@ def make_terrain(kind: str, seed: int = 0) -> Arena:
         X, _ = _grid(0.05)
         h = 0.015 * _smooth_noise(rng, X.shape, 4) * np.clip((X - 0.5) / 1.0, 0.0, 1.0)
         hfields["ground"] = _add_hfield(root, "ground", h, 0.05, STRIP_X, STRIP_HALF_Y, material="mud_mat",
-                                        friction=[0.4, 0.005, 0.0001], solref=[0.03, 1.0],
-                                        solimp=[0.8, 0.95, 0.005, 0.5, 2])
+                                        friction=[0.4, 0.005, 0.0001], solref=[0.015, 1.0],
+                                        solimp=[0.9, 0.95, 0.002, 0.5, 2])
     return Arena(name=kind, mjcf_root=root, start_xy_yaw=(0.0, 0.0, 0.0), heightfields=hfields,
                  meta={"terrain": kind, "seed": seed})
 

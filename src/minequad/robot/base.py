@@ -169,10 +169,12 @@ class SimRobot:
         """Rate-limit the command towards the target (the mainboard never jumps)."""
         walking = self.mode == Mode.WALK and not self.fallen
         t = self._target
-        goal = np.array([t.vx, t.vy, t.wz]) if walking else np.zeros(3)
-        lim = np.array([self.cfg.limits.accel_xy, self.cfg.limits.accel_xy, self.cfg.limits.accel_wz]) * dt
-        self._smoothed += np.clip(goal - self._smoothed, -lim, lim)
-        return self._smoothed
+        goal = (t.vx, t.vy, t.wz) if walking else (0.0, 0.0, 0.0)
+        lin, ang = self.cfg.limits.accel_xy * dt, self.cfg.limits.accel_wz * dt
+        s = self._smoothed
+        for i, lim in ((0, lin), (1, lin), (2, ang)):
+            s[i] += min(lim, max(-lim, goal[i] - s[i]))
+        return s
 
     def _check_fall(self, dt: float, R: np.ndarray, height: float) -> bool:
         f = self.cfg.fall

@@ -38,7 +38,7 @@ class DynamicConfig(BaseConfig):
     """Dynamic fidelity: MuJoCo physics + trot controller with a balance QP."""
 
     physics_dt: float = pydantic.Field(0.002, gt=0, le=0.005, description="s; joint PD runs every step")
-    control_every: int = pydantic.Field(2, ge=1, description="physics steps per gait/IK update")
+    control_every: int = pydantic.Field(4, ge=1, description="physics steps per leg-control update (125 Hz)")
     qp_every: int = pydantic.Field(4, ge=1, description="physics steps per balance QP solve")
     kp_stance: float = 40.0
     kd_stance: float = 1.5
@@ -51,7 +51,9 @@ class DynamicConfig(BaseConfig):
     kp_rot: list[float] = [300.0, 300.0, 150.0]
     kd_rot: list[float] = [30.0, 30.0, 30.0]
     mu: float = pydantic.Field(0.6, gt=0, description="friction coefficient assumed by the QP")
-    fz_max: float = pydantic.Field(600.0, gt=0, description="N per foot")
+    fz_max: float = pydantic.Field(800.0, gt=0, description="N per foot")
+    tau_ff_max: float = pydantic.Field(87.5, gt=0, le=87.5, description="N m of feed-forward per joint "
+                                       "(the rest of the 87.5 N m is left to the joint PD)")
     twist_ki: float = pydantic.Field(1.0, ge=0, description="outer loop: integral gain on twist error")
     open_loop: bool = pydantic.Field(False, description="baseline: no outer twist loop, no Raibert feedback")
 

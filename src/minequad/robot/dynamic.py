@@ -44,7 +44,7 @@ class DynamicRobot(SimRobot):
     def __init__(self, world, name, cfg, seed):
         super().__init__(world, name, cfg, seed)
         dc = cfg.dynamic
-        self.qp = BalanceQP(dc.mu, dc.fz_max)
+        self.qp = BalanceQP(dc.mu, dc.fz_max, dc.tau_ff_max)
         m = world.model
         self.inertia = np.diag(m.body_inertia[self.trunk_body]) + np.diag([0.2, 0.3, 0.4])  # legs
         self.kp_pos, self.kd_vel = np.array(dc.kp_pos), np.array(dc.kd_vel)
@@ -61,6 +61,7 @@ class DynamicRobot(SimRobot):
         self.lift = self.feet.copy()
         self.foothold = self.feet.copy()
         self.ground_z = self.feet[:, 2] - K.TOE_RADIUS
+        self.foothold_ground = self.ground_z.copy()
         self.stance = np.ones(4, dtype=bool)
         self.gait_t = 0.0
         self.walking = False
@@ -70,6 +71,8 @@ class DynamicRobot(SimRobot):
         self.q_des = d.qpos[self.jq].copy()
         self.recovery = 0.0  # > 0 while folding the legs before standing up from a fall
         self.twist_filt = np.zeros(3)
+        self.hold_xy: np.ndarray | None = None
+        self._cmd_prev = np.zeros(3)
 
     def _pose(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.world.data
@@ -123,10 +126,12 @@ class DynamicRobot(SimRobot):
             if self.recovery <= 0:
                 self.feet = self._feet_world(p, R)
                 self.ground_z = self.feet[:, 2] - K.TOE_RADIUS
+                self.foothold_ground = self.ground_z.copy()
                 self.height_des = max(height, 0.15)
                 self.yaw_des = yaw
                 self.walking = False
                 self.stance[:] = True
+                self.hold_xy = None
             return
 
         # --- command, mode and gait state
@@ -147,14 +152,19 @@ class DynamicRobot(SimRobot):
             step = (gc.stand_height - gc.sit_height) / gc.mode_ramp * dt
             self.height_des += np.clip(target_h - self.height_des, -step, step)
 
-        # --- outer loop on the measured twist
+        # --- outer loop on the measured twist (integrates only once the smoothed command has settled)
+        t = self._target
+        settled = np.abs(np.array([t.vx, t.vy, t.wz]) - cmd) < 1e-6
         if self.walking and not cfg.dynamic.open_loop:
-            err = cmd - self.twist_filt
-            self.v_corr = np.clip(self.v_corr + cfg.dynamic.twist_ki * err * dt, -0.3, 0.3)
+            err = (cmd - self.twist_filt) * settled
+            lim = 0.3
+            self.v_corr = np.clip(self.v_corr + cfg.dynamic.twist_ki * err * dt, -lim, lim)
         elif not self.walking:
             self.v_corr *= 0.98
         v_cmd = cmd + (self.v_corr if self.walking else 0.0)
         v_des = Rz @ np.array([v_cmd[0], v_cmd[1], 0.0])
+        a_ff = Rz @ np.array([*(cmd[:2] - self._cmd_prev[:2]) / dt, 0.0])  # the smoothing's acceleration
+        self._cmd_prev = cmd.copy()
         wz_des = float(v_cmd[2])
         self.yaw_des += wz_des * dt
         self.yaw_des = yaw + float(np.clip((self.yaw_des - yaw + np.pi) % (2 * np.pi) - np.pi, -0.3, 0.3))
@@ -168,7 +178,9 @@ class DynamicRobot(SimRobot):
         pitch_des, roll_des = np.clip(pitch_des, -0.35, 0.35), np.clip(roll_des, -0.2, 0.2)
         z_des = gz.mean() + self.height_des / np.cos(pitch_des)
         R_des = rpy_matrix(roll_des, pitch_des, self.yaw_des)
-        p_des = np.array([p[0], p[1], z_des])
+        if self.walking or self.hold_xy is None:  # standing still: hold the spot instead of creeping
+            self.hold_xy = p[:2].copy()
+        p_des = np.array([*self.hold_xy, z_des]) if not self.walking else np.array([p[0], p[1], z_des])
 
         # --- gait schedule and footholds
         if self.walking:
@@ -183,7 +195,7 @@ class DynamicRobot(SimRobot):
         landed = ~self.stance & stance
         if np.any(lifted):
             self.lift[lifted] = feet_now[lifted]
-        if np.any(landed):
+        if np.any(landed):  # proprioceptive terrain estimate: where the toes touched down
             self.feet[landed] = feet_now[landed]
             self.ground_z[landed] = feet_now[landed, 2] - K.TOE_RADIUS
         self.stance = stance
@@ -202,6 +214,7 @@ class DynamicRobot(SimRobot):
             xy = G.raibert_foothold(hip_xy, v_des[:2], v[:2], wz_des, t_stance, self.height_des, gain)
             z = self.world.ground.heights(xy, p[2] + 0.3)
             z = np.where(np.isfinite(z), z, self.ground_z[swing])
+            self.foothold_ground[swing] = z
             self.foothold[swing] = np.column_stack([xy, z + K.TOE_RADIUS - 0.01])
             path = G.swing_point(self.lift[swing], self.foothold[swing], s[swing], gc.swing_height)
             self.feet[swing] = path
@@ -220,16 +233,17 @@ class DynamicRobot(SimRobot):
 
         # --- balance QP: desired wrench from a PD on the trunk state
         if solve_qp:
-            acc = self.kp_pos * (p_des - p) + self.kd_vel * (v_des - v)
+            kp = self.kp_pos if self.walking else np.maximum(self.kp_pos, [60.0, 60.0, 0.0])
+            acc = kp * (p_des - p) + self.kd_vel * (v_des - v) + a_ff
             force = self.mass * (acc + np.array([0.0, 0.0, GRAVITY]))
             e_b = R.T @ _rot_error(R_des, R)
             alpha = self.kp_rot * e_b + self.kd_rot * (np.array([0.0, 0.0, wz_des]) @ R - w_b)
             torque = R @ (self.inertia @ alpha)
             com = d.subtree_com[self.frame_body]
-            self.forces = self.qp.solve(feet_now - com, np.concatenate([force, torque]), stance)
             J = K.jacobian(q.reshape(4, 3))
-            f_b = self.forces @ R  # forces on the robot, trunk frame
-            self.tau_ff = -np.einsum("lij,li->lj", J, f_b).ravel()
+            tmap = -np.einsum("lji,kj->lik", J, R)  # tau_i = -J_i^T R^T f_i
+            self.forces = self.qp.solve(feet_now - com, np.concatenate([force, torque]), stance, tmap)
+            self.tau_ff = np.einsum("lij,lj->li", tmap, self.forces).ravel()
         kp = np.where(np.repeat(stance, 3), cfg.dynamic.kp_stance, cfg.dynamic.kp_swing)
         kd = np.where(np.repeat(stance, 3), cfg.dynamic.kd_stance, cfg.dynamic.kd_swing)
         tau = np.where(np.repeat(stance, 3), self.tau_ff, 0.0)

@@ -16,7 +16,7 @@ def leg_phases(t: float, period: float) -> np.ndarray:
 
 def swing_progress(phase: np.ndarray, duty: float) -> np.ndarray:
     """0 at lift-off, 1 at touch-down (meaningful for swing legs only)."""
-    return np.clip((phase - duty) / (1.0 - duty), 0.0, 1.0)
+    return np.minimum(np.maximum((phase - duty) / (1.0 - duty), 0.0), 1.0)
 
 
 def smoothstep(s: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ A foot over a hole or ground steeper than ``max_slope_deg`` topples it.
 from __future__ import annotations
 
 import logging
+import math
 
 import mujoco
 import numpy as np
@@ -19,12 +20,16 @@ import numpy as np
 from minequad.messages import Mode
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
-from minequad.robot.base import SimRobot, mat_to_quat, quat_to_mat, rpy_matrix
+from minequad.robot.base import SimRobot, quat_to_mat, rpy_matrix
 from minequad.robot.dynamic import Q_SIT
 
 log = logging.getLogger(__name__)
 
 PENETRATION = 0.005  # m of trunk-in-rock tolerated (contact solver margin)
+_HIPS_XY = K.HIP_POS[:, :2].copy()
+_HIPS_LIST = [tuple(map(float, h)) for h in _HIPS_XY]
+_HIPS_H = np.column_stack([_HIPS_XY, np.zeros(4)])
+_PLANE_FIT = np.linalg.pinv(np.column_stack([np.ones(4), _HIPS_XY]))  # least squares through 4 hips
 
 
 class KinematicRobot(SimRobot):
@@ -39,9 +44,8 @@ class KinematicRobot(SimRobot):
         self.gait_t = 0.0
         self.height = self.cfg.gait.stand_height
         self.roll = self.pitch = 0.0
-        self.plane = np.array([p[2] - self.height, 0.0, 0.0])  # ground z = c0 + cx dx + cy dy about xy
+        self.plane = np.array([p[2] - self.height, 0.0, 0.0])  # ground: z = c0 + gx fwd + gy left
         self.z = p[2]
-        self.stance = np.ones(4, dtype=bool)
         # legs carry no collision in this fidelity: the trunk and payload are what rock stops
         body_of = m.geom_bodyid[self.geom_ids]
         legs = self.geom_ids[body_of != self.trunk_body]
@@ -52,9 +56,8 @@ class KinematicRobot(SimRobot):
         self._check_mask[self.check_geoms] = True
         self._robot_mask = np.zeros(m.ngeom, dtype=bool)
         self._robot_mask[self.geom_ids] = True
-        self.feet = p + K.forward(d.qpos[self.jq].reshape(4, 3)) @ R.T
-        self.lift = self.feet.copy()
         self._fallen_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self._qpos, self._qvel, self._quat = np.zeros(19), np.zeros(18), np.zeros(4)
         self._write(p, R, d.qpos[self.jq].copy(), np.zeros(3), np.zeros(3))
 
     # ------------------------------------------------------------------ interface hooks
@@ -66,8 +69,6 @@ class KinematicRobot(SimRobot):
                 self._fallen_pose = None
                 self.plane = plane
                 self.height = self.cfg.gait.sit_height
-                self.stance[:] = True
-                self.feet = self._plane_feet(self.xy, self.yaw, plane, self.height)
                 log.info("%s: stood up", self.name)
             else:
                 log.warning("%s: cannot stand up here (%s)", self.name, ok)
@@ -90,125 +91,117 @@ class KinematicRobot(SimRobot):
             self._lie()
             return
         cmd = self._smooth_command(h)
-        self.v += (cmd - self.v) * (1.0 - np.exp(-h / kc.lag))
-        moving = float(np.linalg.norm(self.v[:2]) + 0.3 * abs(self.v[2]))
-        v_act = self.v.copy()
-        if moving > 1e-3:  # toes slip: the achieved twist is never exactly the commanded one
-            v_act[:2] *= 1.0 + kc.slip_std * self.rng.standard_normal(2)
-            v_act[2] += kc.yaw_slip_std * self.rng.standard_normal()
-        yaw = self.yaw + v_act[2] * h
+        self.v += (cmd - self.v) * (1.0 - math.exp(-h / kc.lag))
+        vx, vy, wz = self.v
+        if abs(vx) + abs(vy) + 0.3 * abs(wz) > 1e-3:  # toes slip: never exactly the commanded twist
+            n1, n2, n3 = self.rng.standard_normal(3)
+            vx, vy = vx * (1.0 + kc.slip_std * n1), vy * (1.0 + kc.slip_std * n2)
+            wz += kc.yaw_slip_std * n3
+        v_act = (vx, vy, wz)
+        yaw = self.yaw + wz * h
         ym = 0.5 * (self.yaw + yaw)
-        c, s = np.cos(ym), np.sin(ym)
-        delta = h * np.array([c * v_act[0] - s * v_act[1], s * v_act[0] + c * v_act[1]])
+        c, s = math.cos(ym), math.sin(ym)
+        delta = np.array([h * (c * vx - s * vy), h * (s * vx + c * vy)])
 
         sitting = self.mode in (Mode.SIT, Mode.ESTOP)
         target_h = gc.sit_height if sitting else gc.stand_height
         step = (gc.stand_height - gc.sit_height) / gc.mode_ramp * h
-        self.height += float(np.clip(target_h - self.height, -step, step))
+        self.height += min(step, max(-step, target_h - self.height))
         walking = self.mode == Mode.WALK and abs(self.height - gc.stand_height) < 0.02
         if walking:
             self.gait_t += h
 
-        for attempt in range(2):
+        ok = False
+        for _ in range(2):
             xy = self.xy + delta
             plane, verdict = self._ground(xy, yaw)
-            if verdict == "blocked":
-                ok = False
-            elif verdict != "ok":
+            if verdict not in ("ok", "blocked"):
                 self._fall(xy, yaw, verdict)
                 return
-            else:
-                p, R, q = self._pose(xy, yaw, plane, walking, v_act)
-                self._write(p, R, q, np.zeros(3), np.zeros(3))
-                normal = self._penetration()
-                ok = normal is None
-            if ok:
+            if verdict == "blocked":  # a ledge taller than a step: no way on
                 break
-            if attempt == 0 and verdict == "ok":  # slide along the rock
-                n = normal[:2] / max(np.linalg.norm(normal[:2]), 1e-9)
-                delta = delta - min(0.0, float(delta @ n)) * n if n @ delta < 0 else delta - (delta @ n) * n
-                continue
-            delta = np.zeros(2)
-            yaw = self.yaw
+            p, R, q = self._pose(xy, yaw, plane, walking, v_act)
+            self._write_pose(p, R, q)
+            normal = self._penetration()
+            if normal is None:
+                ok = True
+                break
+            # slide along the rock: drop the part of the motion that goes into it
+            n = normal[:2] / max(float(np.hypot(normal[0], normal[1])), 1e-9)
+            delta = delta - min(0.0, float(delta @ n)) * n
         if not ok:  # stay where we were; the twist dies on the rock
-            xy, yaw = self.xy.copy(), self.yaw
+            xy, yaw = self.xy, self.yaw
             plane, _ = self._ground(xy, yaw)
-            p, R, q = self._pose(xy, yaw, plane, walking, np.zeros(3))
+            p, R, q = self._pose(xy, yaw, plane, walking, (0.0, 0.0, 0.0))
             self.v[:] = 0.0
-        achieved = np.array([*((xy - self.xy) / h), (yaw - self.yaw) / h])
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        ax, ay = achieved[0], achieved[1]
-        self._twist_meas = np.array([cy * ax + sy * ay, -sy * ax + cy * ay, achieved[2]])
+            self._write_pose(p, R, q)
+        ax, ay, aw = (xy[0] - self.xy[0]) / h, (xy[1] - self.xy[1]) / h, (yaw - self.yaw) / h
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        self._twist_meas = np.array([cy * ax + sy * ay, -sy * ax + cy * ay, aw])
         self.xy, self.yaw, self.plane = xy, yaw, plane
-        v_world = np.array([*achieved[:2], (p[2] - self.z) / h])
+        self._qvel[:3] = (ax, ay, (p[2] - self.z) / h)
+        self._qvel[3:6] = R[2] * aw  # world yaw rate in the trunk frame: R^T (0, 0, w)
         self.z = p[2]
-        self._write(p, R, q, v_world, np.array([0.0, 0.0, achieved[2]]) @ R)
-        self.world.data.time = self.world.time
+        self.world.data.qvel[self.vadr:self.vadr + 18] = self._qvel
 
     def _ground(self, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, str]:
-        """Ground plane under the four hips at (xy, yaw), and whether the robot can stand there."""
+        """Ground plane under the four hips at (xy, yaw), and whether the robot can stand there.
+
+        The plane is z = c0 + gx * forward + gy * left in the heading frame (gx, gy: slopes).
+        """
         kc = self.cfg.kinematic
-        c, s = np.cos(yaw), np.sin(yaw)
-        off = K.HIP_POS[:, :2] @ np.array([[c, s], [-s, c]])
-        pts = xy + off
-        z = self.world.ground.heights(pts, self.z + 0.3)
-        if not np.all(np.isfinite(z)):
+        c, s = math.cos(yaw), math.sin(yaw)
+        ground, z_from = self.world.ground, self.z + 0.3
+        x0, y0 = float(xy[0]), float(xy[1])
+        z = [ground.height(x0 + c * hx - s * hy, y0 + s * hx + c * hy, z_from) for hx, hy in _HIPS_LIST]
+        if any(math.isnan(v) for v in z):
             return self.plane, "no ground under a foot (hole)"
-        med = np.median(z)
-        if np.any(z - med > kc.max_step):
+        lo, a, b, hi = sorted(z)
+        med = 0.5 * (a + b)
+        if hi - med > kc.max_step:
             return self.plane, "blocked"
-        if np.any(med - z > kc.max_step):
-            return self.plane, f"a foot dropped {float(np.max(med - z)):.2f} m"
-        A = np.column_stack([np.ones(4), off])
-        plane = np.linalg.lstsq(A, z, rcond=None)[0]
+        if med - lo > kc.max_step:
+            return self.plane, f"a foot dropped {med - lo:.2f} m"
+        plane = _PLANE_FIT @ np.array(z)
         slope = np.degrees(np.arctan(np.hypot(plane[1], plane[2])))
         if slope > kc.max_slope_deg:
             return plane, f"ground too steep ({slope:.0f} deg)"
         return plane, "ok"
 
-    def _plane_feet(self, xy: np.ndarray, yaw: float, plane: np.ndarray, height: float) -> np.ndarray:
-        c, s = np.cos(yaw), np.sin(yaw)
-        off = K.HIP_POS[:, :2] @ np.array([[c, s], [-s, c]])
-        return np.column_stack([xy + off, plane[0] + off @ plane[1:] + K.TOE_RADIUS])
-
     def _pose(self, xy, yaw, plane, walking, v_act) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Trunk pose on the ground plane and leg joint angles for the trot at this instant."""
         gc = self.cfg.gait
-        c, s = np.cos(yaw), np.sin(yaw)
-        gx = c * plane[1] + s * plane[2]  # slope along the heading and to the left
-        gy = -s * plane[1] + c * plane[2]
-        pitch, roll = -np.arctan(gx), np.arctan(gy)
-        z = plane[0] + self.height / np.cos(np.arctan(np.hypot(gx, gy)))
+        gx, gy = float(plane[1]), float(plane[2])  # slope along the heading and to the left
+        pitch, roll = -math.atan(gx), math.atan(gy)
+        z = float(plane[0]) + self.height * math.sqrt(1.0 + gx * gx + gy * gy)
         if walking:  # trot bob (twice per cycle) and sway (once per cycle)
-            ph = 2 * np.pi * self.gait_t / gc.period
-            act = min(1.0, 0.3 + float(np.linalg.norm(v_act[:2])) / 0.5)
-            z += 0.008 * act * np.cos(2 * ph)
-            roll += 0.012 * act * np.sin(ph)
-        R = rpy_matrix(roll, pitch, yaw)
+            ph = 2 * math.pi * self.gait_t / gc.period
+            act = min(1.0, 0.3 + math.hypot(v_act[0], v_act[1]) / 0.5)
+            z += 0.008 * act * math.cos(2 * ph)
+            roll += 0.012 * act * math.sin(ph)
+        Rrp = rpy_matrix(roll, pitch, 0.0)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ Rrp
         p = np.array([xy[0], xy[1], z])
-        # legs: stance toes stay put, swing toes follow the same curve as the dynamic controller
+        # toes in the heading frame: stance toes sweep back under the hip at the trunk's velocity,
+        # swing toes return along an arc (same trot schedule and IK as the dynamic controller)
+        feet = _HIPS_H.copy()
         if walking:
+            t_st = gc.period * gc.duty
             phase = G.leg_phases(self.gait_t, gc.period)
             stance = phase < gc.duty
             sp = G.swing_progress(phase, gc.duty)
+            u = np.where(stance, 0.5 - phase / gc.duty, G.smoothstep(sp) - 0.5)
+            # toe velocity relative to the trunk: v + w x hip
+            rel_x = v_act[0] - v_act[2] * _HIPS_XY[:, 1]
+            rel_y = v_act[1] + v_act[2] * _HIPS_XY[:, 0]
+            feet[:, 0] += u * rel_x * t_st
+            feet[:, 1] += u * rel_y * t_st
+            lift = np.where(stance, 0.0, gc.swing_height * np.sin(np.pi * sp))
         else:
-            stance, sp = np.ones(4, dtype=bool), np.zeros(4)
-        lifted = self.stance & ~stance
-        if np.any(lifted):
-            self.lift[lifted] = self.feet[lifted]
-        swing = ~stance
-        if walking and np.any(swing):
-            t_st = gc.period * gc.duty
-            t_rem = (1 - sp[swing]) * gc.period * (1 - gc.duty)
-            v_w = np.array([c * v_act[0] - s * v_act[1], s * v_act[0] + c * v_act[1]])
-            hips = xy + K.HIP_POS[swing, :2] @ np.array([[c, s], [-s, c]])
-            fxy = hips + v_w * (t_rem + 0.5 * t_st)[:, None]
-            fz = plane[0] + (fxy - xy) @ plane[1:] + K.TOE_RADIUS
-            self.feet[swing] = G.swing_point(self.lift[swing], np.column_stack([fxy, fz]), sp[swing],
-                                             gc.swing_height)
-        if not walking:  # settle the toes onto the plane under the hips
-            self.feet = self._plane_feet(xy, yaw, plane, self.height)
-        self.stance = stance
-        q = K.inverse((self.feet - p) @ R).ravel()
+            lift = 0.0
+        feet[:, 2] = feet[:, 0] * gx + feet[:, 1] * gy + (plane[0] + K.TOE_RADIUS - z) + lift
+        q = K.inverse(feet @ Rrp).ravel()  # heading frame -> trunk frame: undo roll and pitch only
         return p, R, q
 
     def _penetration(self) -> np.ndarray | None:
@@ -229,13 +222,20 @@ class KinematicRobot(SimRobot):
         n = con.frame[k, :3].copy()  # from geom1 to geom2: make it point from the rock to the robot
         return n if mine2[k] else -n
 
-    def _write(self, p, R, q, v_world, w_body) -> None:
+    def _write_pose(self, p, R, q) -> None:
         d = self.world.data
-        self._qpos = np.concatenate([p, mat_to_quat(R), q])
-        self._qvel = np.concatenate([v_world, w_body, np.zeros(12)])
-        d.qpos[self.qadr:self.qadr + 19] = self._qpos
-        d.qvel[self.vadr:self.vadr + 18] = self._qvel
+        qpos = self._qpos
+        qpos[:3] = p
+        mujoco.mju_mat2Quat(self._quat, R.ravel())
+        qpos[3:7] = self._quat
+        qpos[7:] = q
+        d.qpos[self.qadr:self.qadr + 19] = qpos
         d.ctrl[self.act] = q
+
+    def _write(self, p, R, q, v_world, w_body) -> None:
+        self._write_pose(p, R, q)
+        self._qvel[:3], self._qvel[3:6], self._qvel[6:] = v_world, w_body, 0.0
+        self.world.data.qvel[self.vadr:self.vadr + 18] = self._qvel
 
     def _fall(self, xy: np.ndarray, yaw: float, why: str) -> None:
         self.fallen = True

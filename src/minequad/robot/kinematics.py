@@ -19,7 +19,7 @@ L_SHANK = 0.34
 TOE_RADIUS = 0.035
 # Nominal toe positions under the hips, trunk frame, at a given hip height.
 HIP_POS = ABDUCTION_POS + np.stack([np.zeros(4), SIDE * HIP_OFFSET, np.zeros(4)], axis=1)
-TROT_PAIRS = (np.array([0, 3]), np.array([1, 2]))  # FL+RR, RL+FR
+_SIDE_OFFSET = SIDE * HIP_OFFSET
 
 
 def nominal_feet(height: float) -> np.ndarray:
@@ -45,19 +45,18 @@ def inverse(p: np.ndarray) -> np.ndarray:
     Out-of-reach targets are pulled in to the workspace boundary (knee never
     straight, never folded past the limit) instead of producing NaN.
     """
-    r = p - ABDUCTION_POS
-    x, y, z = r[:, 0], r[:, 1], r[:, 2]
-    d = SIDE * HIP_OFFSET
-    yz2 = np.maximum(y * y + z * z, HIP_OFFSET**2 + 0.01)
-    zf = -np.sqrt(yz2 - HIP_OFFSET**2)
-    a = np.arctan2(z, y) - np.arctan2(zf, d)
+    r = (p - ABDUCTION_POS).T
+    x, y, z = r[0], r[1], r[2]
+    zf = -np.sqrt(np.maximum(y * y + z * z, HIP_OFFSET**2 + 0.01) - HIP_OFFSET**2)
+    a = np.arctan2(z, y) - np.arctan2(zf, _SIDE_OFFSET)
     a = (a + np.pi) % (2 * np.pi) - np.pi
-    reach = np.clip(np.hypot(x, zf), 0.12, L_THIGH + L_SHANK - 1e-3)
-    cos_k = (reach**2 - L_THIGH**2 - L_SHANK**2) / (2 * L_THIGH * L_SHANK)
-    k = -np.arccos(np.clip(cos_k, -1.0, 1.0))
-    phi = np.arctan2(-x, -zf)
-    h = phi - np.arctan2(L_SHANK * np.sin(k), L_THIGH + L_SHANK * np.cos(k))
-    return np.stack([a, h, k], axis=1)
+    reach2 = np.minimum(np.maximum(x * x + zf * zf, 0.12**2), (L_THIGH + L_SHANK - 1e-3) ** 2)
+    cos_k = (reach2 - L_THIGH**2 - L_SHANK**2) / (2 * L_THIGH * L_SHANK)  # within [-1, 1] by the clamp
+    k = -np.arccos(cos_k)
+    h = np.arctan2(-x, -zf) - np.arctan2(L_SHANK * np.sin(k), L_THIGH + L_SHANK * cos_k)
+    out = np.empty((4, 3))
+    out[:, 0], out[:, 1], out[:, 2] = a, h, k
+    return out
 
 
 def jacobian(q: np.ndarray) -> np.ndarray:

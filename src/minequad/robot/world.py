@@ -69,6 +69,9 @@ class World:
         self._check_specs(robots)
         root = arena.mjcf_root
         root.option.timestep = self.config.dynamic.physics_dt
+        # MuJoCo's native CCD lets small spheres sink through height-field prisms (toes fall through
+        # gravel); the libccd path collides them correctly.
+        root.option.flag.nativeccd = "disable"
         static = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self._fill_hfields(static)
         self.ground = Ground(static)
@@ -94,7 +97,6 @@ class World:
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self._fill_hfields(self.model)
         self.data = mujoco.MjData(self.model)
-        self._time = 0.0
 
         from minequad.robot.dynamic import DynamicRobot
         from minequad.robot.kinematic import KinematicRobot
@@ -152,7 +154,7 @@ class World:
     # ------------------------------------------------------------------ runtime
     @property
     def time(self) -> float:
-        return self._time
+        return float(self.data.time)
 
     def robot(self, name: str) -> SimRobot:
         try:
@@ -167,7 +169,6 @@ class World:
         m, d = self.model, self.data
         if self.dynamic:
             cfg = self.config.dynamic
-            t_end = self._time + dt
             n = max(1, int(round(dt / m.opt.timestep)))
             for _ in range(n):
                 if self._phys_steps % cfg.control_every == 0:
@@ -181,10 +182,8 @@ class World:
             if self.kinematic:
                 for r in self.kinematic:
                     r.advance(dt)
-            self._time = t_end
         else:
+            d.time += dt
             for r in self.kinematic:
                 r.advance(dt)
-            self._time += dt
-            d.time = self._time
         mujoco.mj_kinematics(m, d)
