@@ -19,7 +19,7 @@ from minequad.db import keys as dbkeys
 from minequad.db import protocol as P
 from minequad.db.config import ChannelConfig, ServerConfig
 from minequad.db.linkproxy import LinkProxy
-from minequad.db.row import make_row
+from minequad.db.row import encode, make_row
 
 FAST = ChannelConfig(timeout_s=0.5, retries=3)
 NODES = ("basestation", "robot1", "robot2")
@@ -156,6 +156,22 @@ def test_corrupted_payload_is_rejected_by_its_hash(keys, serve, caplog):
     assert base.peer_since("robot1") == 0  # the damaged row will be listed again next time
     robot._raw[bad.hash] = original  # repaired: the next sync fetches it
     assert ch.sync().completed and base.has(bad.hash) and base.peer_since("robot1") == robot.max_seq
+    ch.close()
+
+
+def test_a_peer_that_lost_a_listed_row_does_not_stall_the_sync(keys, serve, caplog):
+    robot, base = Database(None, "robot1"), Database(None, "basestation")
+    fill(robot, 20, 9, big_every=1000)
+    robot_row = robot.list()[3]
+    lost = robot_row.hash
+    srv = serve(robot)
+    del robot._raw[lost]  # its store is damaged: the row is still listed but cannot be sent
+    ch = channel(keys, base, "robot1", srv.endpoint)
+    s = ch.sync()
+    assert s.completed and len(base) == 19 and not base.has(lost) and "unknown hash" in caplog.text
+    assert base.peer_since("robot1") == 0  # it will be asked for again
+    robot._raw[lost] = encode(robot_row)  # repaired
+    assert ch.sync().completed and base.has(lost) and base.peer_since("robot1") == robot.max_seq
     ch.close()
 
 

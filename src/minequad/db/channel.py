@@ -56,6 +56,7 @@ class SyncStats:
     bytes_recv: int = 0  # framing and TCP/IP headers are not included: see LinkProxy for those)
     payload_bytes: int = 0  # sum of the data fields of the new rows
     seconds: float = 0.0
+    error: str = ""  # why the sync stopped, if the peer misbehaved
     rejected: list[tuple[str, str]] = field(default_factory=list)  # (hash, reason)
 
 
@@ -206,6 +207,12 @@ class Channel:
             self._pull(stats, None if max_seconds is None else t0 + max_seconds)
         except LinkDown as e:
             log.info("%s: sync from %s interrupted: %s", self.db.node_id, self.peer, e)
+        except (P.RemoteError, P.ProtocolError) as e:
+            # a peer that answers nonsense: log it, start the listing afresh next time, keep serving
+            log.warning("%s: sync from %s failed: %s", self.db.node_id, self.peer, e)
+            stats.error = str(e)
+            self._round = None
+            self._drop()
         finally:
             self._flush(stats)
             stats.seconds = time.perf_counter() - t0
@@ -252,7 +259,15 @@ class Channel:
 
     def _fetch(self, r: _Round, stats: SyncStats) -> None:
         batch = [r.pending[i] for i in range(min(self.cfg.batch_rows, len(r.pending)))]
-        reply = self.request([P.GET, b"".join(batch)], stats)
+        try:
+            reply = self.request([P.GET, b"".join(batch)], stats)
+        except P.RemoteError as e:
+            # the peer listed rows it cannot send (its store is damaged): skip them, list them again later
+            log.warning("%s: %s could not send %d listed rows: %s", self.db.node_id, self.peer, len(batch), e)
+            r.damaged = True
+            for _ in batch:
+                r.pending.popleft()
+            return
         if not reply or len(reply) > len(batch):
             raise P.ProtocolError(f"{self.peer}: GET reply with {len(reply)} rows for {len(batch)} asked")
         answered = batch[:len(reply)]  # the server sends a prefix when the reply would grow too big
