@@ -9,7 +9,7 @@ keys_dir: out/keys/{node_id}       # written by `minequad db keys --nodes basest
 sync_rate_hz: 1.0                  # how often each channel samples its link and syncs
 server:
   bind: tcp://127.0.0.1:0          # port 0 = ephemeral; on the robots e.g. tcp://0.0.0.0:5600
-  max_frame_bytes: 16777216        # a larger frame drops that connection (ZMQ_MAXMSGSIZE)
+  max_frame_bytes: 16777216        # larger frames get an error; over twice this, libzmq disconnects
   max_frames: 4096
   max_reply_bytes: 4194304
 channel:

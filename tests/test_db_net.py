@@ -253,8 +253,10 @@ def test_oversized_and_malformed_frames_get_errors_not_crashes(keys, serve):
     srv = serve(Database(None, "basestation"), ServerConfig(max_frame_bytes=65536, max_frames=8))
     ch = channel(keys, Database(None, "robot1"), "basestation", srv.endpoint,
                  ChannelConfig(timeout_s=0.5, retries=1))
-    with pytest.raises(LinkDown):  # libzmq drops a connection that sends a frame past MAXMSGSIZE
+    with pytest.raises(P.RemoteError, match="frame of 100000 bytes exceeds the limit of 65536"):
         ch.request([P.PUT, b"\0" * 100_000])
+    with pytest.raises(LinkDown):  # libzmq drops a connection that sends a frame past MAXMSGSIZE
+        ch.request([P.PUT, b"\0" * 200_000])
     with pytest.raises(P.RemoteError, match="exceed the limit"):
         ch.request([P.GET] + [b"x"] * 10)
     with pytest.raises(P.RemoteError, match="out of order"):

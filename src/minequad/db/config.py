@@ -11,7 +11,7 @@ from minequad.config import BaseConfig
 
 class ServerConfig(BaseConfig):
     bind: str = "tcp://127.0.0.1:0"  # port 0: an ephemeral port
-    max_frame_bytes: int = pydantic.Field(16 * 2**20, gt=1024)  # larger frames drop the connection
+    max_frame_bytes: int = pydantic.Field(16 * 2**20, gt=1024)  # larger: ERR; over twice this: disconnect
     max_frames: int = pydantic.Field(4096, gt=1)  # frames per request
     max_reply_bytes: int = pydantic.Field(4 * 2**20, gt=1024)  # a GET reply stops growing past this
 

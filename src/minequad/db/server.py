@@ -65,7 +65,9 @@ class DatabaseServer:
         self.sock.curve_server = True
         self.sock.curve_publickey = keys.public
         self.sock.curve_secretkey = keys.secret
-        self.sock.setsockopt(zmq.MAXMSGSIZE, self.cfg.max_frame_bytes)
+        # frames up to max_frame_bytes are served, up to twice that they get an ERR reply; libzmq drops
+        # the connection of anyone sending more, before a byte of it is buffered
+        self.sock.setsockopt(zmq.MAXMSGSIZE, 2 * self.cfg.max_frame_bytes)
         self.sock.linger = 0
         if self.cfg.bind.endswith(":0"):
             port = self.sock.bind_to_random_port(self.cfg.bind.rsplit(":", 1)[0])
@@ -125,6 +127,9 @@ class DatabaseServer:
                 raise P.ProtocolError("empty request")
             if len(frames) > self.cfg.max_frames:
                 raise P.ProtocolError(f"{len(frames)} frames exceed the limit of {self.cfg.max_frames}")
+            big = max(len(f) for f in frames)
+            if big > self.cfg.max_frame_bytes:
+                raise P.ProtocolError(f"frame of {big} bytes exceeds the limit of {self.cfg.max_frame_bytes}")
             cmd = bytes(frames[0][:8])
             args = frames[1:]
             if cmd == P.PING:
