@@ -117,3 +117,32 @@ def test_other_robot_in_cameras_and_thermal():
     assert seg.class_id.shape == (376, 672) and (seg.class_id == 0).all()  # robots are not artifacts
     t = got["thermal"][-1].temperature_c
     assert t.max() > 25.0 and np.median(t) < 14.0  # a warm robot in front of cold ground
+
+
+def test_robot_rays_match_mj_multiray():
+    # The other robot's tessellated geoms give MuJoCo's exact ranges to within a millimetre.
+    import mujoco
+
+    b = SimBackend.from_terrain("flat", n_robots=2, fidelity="kinematic", config=cheap_config())
+    m, d = b.world.model, b.world.data
+    origin = b.world.robot("robot1").site_pose("lidar").position
+    rng = np.random.default_rng(0)
+    target = b.world.robot("robot2").body_pose().position
+    dirs = target - origin + rng.normal(scale=0.25, size=(400, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dist, robot, _ = b.caster.bodies.cast(np.broadcast_to(origin, dirs.shape), dirs, 50.0, exclude_robot=0)
+    group = np.zeros(6, np.uint8)
+    group[2] = 1
+    own = b.world.robot("robot1").geom_ids
+    saved = m.geom_group[own].copy()
+    m.geom_group[own] = 5
+    gid = np.zeros(len(dirs), np.int32)
+    ref = np.zeros(len(dirs))
+    mujoco.mj_multiRay(m, d, origin, dirs.ravel(), group, 0, -1, gid, ref, None, len(dirs), 50.0)
+    m.geom_group[own] = saved
+    both = (gid >= 0) & np.isfinite(dist)
+    assert both.sum() > 100
+    assert ((gid >= 0) == np.isfinite(dist)).mean() > 0.97  # silhouettes differ by the tessellation
+    err = np.abs(dist[both] - ref[both])
+    assert np.median(err) < 1e-4 and np.percentile(err, 90) < 3e-3  # curved surfaces: chords
+    assert (robot[both] == 1).all()

@@ -31,6 +31,7 @@ import pydantic
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from minequad.backend import STREAMS, Backend, check_stream  # noqa: E402
+from minequad.backends.tiles import tile_render_meshes  # noqa: E402
 from minequad.clock import SimClock  # noqa: E402
 from minequad.config import BaseConfig  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
@@ -79,6 +80,9 @@ class SimBackendConfig(BaseConfig):
     bluetooth: BluetoothConfig = BluetoothConfig()
     radio: RadioConfig = RadioConfig()
     materials: dict[str, Material] = {}  # overrides/additions to the built-in material table
+    # Cameras draw only mine tiles within this range (the headlight's reach); 0 draws everything.
+    render_range_m: float = pydantic.Field(40.0, ge=0)
+    render_tile_m: float = pydantic.Field(20.0, ge=0)  # tile size the mine's render mesh is cut into; 0 = off
 
     def stream_config(self, stream: str) -> Any:
         return {"lidar": self.lidar, "imu": self.imu, "tof_left": self.tof, "tof_right": self.tof,
@@ -179,14 +183,17 @@ class SimBackend(Backend):
     @classmethod
     def from_mine(cls, mine_dir: Path, n_robots: int = 1, fidelity: str = "kinematic",
                   config: SimBackendConfig | None = None, robot_config: Any = None) -> SimBackend:
-        from minequad.robot.world import World
+        from minequad.robot.arena import load_mine_arena
+        from minequad.robot.world import RobotSpec, World
         from minequad.worlds import load_mine
 
+        cfg = config or SimBackendConfig()
         mine = load_mine(Path(mine_dir))
-        seed = (config or SimBackendConfig()).seed
-        world = World.mine(Path(mine_dir), n_robots=n_robots, fidelity=fidelity, seed=seed,
-                           config=robot_config)
-        return cls(world, config, mine)
+        arena = load_mine_arena(Path(mine_dir))
+        if cfg.render_tile_m > 0:
+            tile_render_meshes(arena.mjcf_root, cfg.render_tile_m)
+        specs = [RobotSpec(f"robot{i + 1}", fidelity, seed=cfg.seed + i) for i in range(n_robots)]
+        return cls(World(arena, specs, robot_config), cfg, mine)
 
     @classmethod
     def from_terrain(cls, kind: str = "flat", n_robots: int = 1, fidelity: str = "kinematic",
@@ -263,7 +270,7 @@ class SimBackend(Backend):
     @property
     def rig(self) -> CameraRig:
         if self._rig is None:
-            self._rig = CameraRig(self.world.model, self.world.data)
+            self._rig = CameraRig(self.world.model, self.world.data, self.cfg.render_range_m)
         return self._rig
 
     def _fire(self, kind: str, r: int, t: float) -> None:

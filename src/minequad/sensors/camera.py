@@ -39,8 +39,13 @@ def camera_intrinsics(model: mujoco.MjModel, camera: str, width: int, height: in
 class CameraRig:
     """Renders RGB and segmentation images of the named cameras of a live model."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, render_range_m: float = 0.0) -> None:
+        """``render_range_m`` > 0: static geoms wholly beyond that range of the camera, or behind it,
+        are not drawn (the headlight does not reach them; MuJoCo would draw every triangle)."""
         self.model, self.data = model, data
+        self.render_range_m = float(render_range_m)
+        static = (model.body_weldid[model.geom_bodyid] == 0) & (model.geom_group <= 2)
+        self._static = np.flatnonzero(static)
         model.vis.headlight.active = 0
         model.vis.headlight.ambient[:] = 0
         model.vis.headlight.diffuse[:] = 0
@@ -65,11 +70,31 @@ class CameraRig:
         # Camera and light poses are not part of mj_kinematics (which a kinematic world calls).
         mujoco.mj_camlight(self.model, self.data)
 
+    def _update(self, r: mujoco.Renderer, camera: str) -> None:
+        """Fill the renderer's scene for ``camera``, leaving out static geoms out of range."""
+        if self.render_range_m <= 0 or len(self._static) == 0:
+            r.update_scene(self.data, camera=camera, scene_option=self.option)
+            return
+        cam = self.model.camera(camera).id
+        pos = self.data.cam_xpos[cam]
+        look = -self.data.cam_xmat[cam].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
+        g = self._static
+        rel = self.data.geom_xpos[g] - pos
+        rb = self.model.geom_rbound[g]
+        far = (np.linalg.norm(rel, axis=1) - rb > self.render_range_m) | (rel @ look < -rb)
+        hidden = g[far]
+        saved = self.model.geom_group[hidden].copy()
+        self.model.geom_group[hidden] = 5
+        try:
+            r.update_scene(self.data, camera=camera, scene_option=self.option)
+        finally:
+            self.model.geom_group[hidden] = saved
+
     def rgb(self, camera: str, width: int, height: int) -> np.ndarray:
         self._sync()
         r = self._renderer(width, height)
         r.disable_segmentation_rendering()
-        r.update_scene(self.data, camera=camera, scene_option=self.option)
+        self._update(r, camera)
         return r.render()
 
     def segmentation(self, camera: str, width: int, height: int) -> np.ndarray:
@@ -78,7 +103,7 @@ class CameraRig:
         r = self._renderer(width, height)
         r.enable_segmentation_rendering()
         try:
-            r.update_scene(self.data, camera=camera, scene_option=self.option)
+            self._update(r, camera)
             seg = r.render()
         finally:
             r.disable_segmentation_rendering()

@@ -25,13 +25,17 @@ def default_materials() -> dict[str, Material]:
         "default": Material(reflectivity=0.2, temperature_c=12.0),
         "rock": Material(reflectivity=0.2, temperature_c=12.0),
         "floor": Material(reflectivity=0.15, temperature_c=12.0),
+        "gravel": Material(reflectivity=0.18, temperature_c=12.0),
+        "ruts": Material(reflectivity=0.12, temperature_c=11.8),
+        "rubble": Material(reflectivity=0.2, temperature_c=12.0),
         "mud": Material(reflectivity=0.08, temperature_c=11.5),
         "coal": Material(reflectivity=0.05, temperature_c=12.0),
         "concrete": Material(reflectivity=0.35, temperature_c=12.5),
         "shotcrete": Material(reflectivity=0.35, temperature_c=12.5),
         "wood": Material(reflectivity=0.4, temperature_c=12.0),
         "metal": Material(reflectivity=0.5, temperature_c=11.0),
-        "rail": Material(reflectivity=0.5, temperature_c=11.0),
+        "rail": Material(reflectivity=0.15, temperature_c=12.0),  # a rail-track floor: ballast and ties
+        "track": Material(reflectivity=0.5, temperature_c=11.0),  # the steel rails themselves
         "fire_extinguisher": Material(reflectivity=0.45, temperature_c=12.0),
         "backpack": Material(reflectivity=0.3, temperature_c=12.5),
         "drill": Material(reflectivity=0.35, temperature_c=13.0),

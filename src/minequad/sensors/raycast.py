@@ -1,11 +1,11 @@
 """Ray casting shared by the LiDAR, the ToF cameras and every range-like sensor.
 
 The static mine (rock surfaces and artifacts, ``mesh.npz``) goes into one Embree
-scene built once; the moving bodies (other robots) are cast each frame with
-``mujoco.mj_multiRay`` restricted to the robots' visual geoms (geom group 2),
-and the nearer hit wins. ``mj_multiRay`` over the whole mine mesh is ~30-100x
-slower than Embree (see ``benchmarks/sensors.py``), so MuJoCo only sees the
-few rays whose line passes near another robot's bounding sphere.
+scene built once; the moving bodies (other robots' visual geoms, group 2) go
+into a small Embree scene rebuilt from their MuJoCo poses whenever the world
+has moved, and the nearer hit wins. ``mujoco.mj_multiRay`` gives the same
+ranges (it is the reference in the tests and the benchmark) but is far slower
+on mine-sized meshes and casts from a single origin per call.
 """
 
 from __future__ import annotations
@@ -72,8 +72,41 @@ class MeshScene:
         return dist, prim
 
 
+def geom_triangles(model: mujoco.MjModel, g: int, sections: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of geom ``g`` in its own frame (primitives tessellated, meshes as compiled)."""
+    import trimesh
+
+    G = mujoco.mjtGeom
+    t, size = int(model.geom_type[g]), model.geom_size[g]
+    if t == G.mjGEOM_BOX:
+        m = trimesh.creation.box(2 * size)
+    elif t == G.mjGEOM_SPHERE:
+        m = trimesh.creation.icosphere(2, radius=size[0])
+    elif t == G.mjGEOM_ELLIPSOID:
+        m = trimesh.creation.icosphere(2, radius=1.0)
+        m.vertices *= size
+    elif t == G.mjGEOM_CYLINDER:
+        m = trimesh.creation.cylinder(radius=size[0], height=2 * size[1], sections=sections)
+    elif t == G.mjGEOM_CAPSULE:
+        m = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[sections, sections // 2])
+    elif t == G.mjGEOM_MESH:
+        mid = model.geom_dataid[g]
+        va, vn = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+        fa, fn = model.mesh_faceadr[mid], model.mesh_facenum[mid]
+        return model.mesh_vert[va:va + vn].astype(float), model.mesh_face[fa:fa + fn].astype(np.int32)
+    else:
+        raise ValueError(f"geom {model.geom(g).name!r}: type {t} has no triangles")
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int32)
+
+
 class BodyCaster:
-    """Rays against the robots' visual geoms in a live MuJoCo model (the moving bodies)."""
+    """Rays against the robots' visual geoms (geom group 2) where they are now: the moving bodies.
+
+    Each robot's geoms are tessellated once in their own frames; a cast moves them to the live
+    MuJoCo poses and builds a small Embree scene of the other robots (a few thousand triangles,
+    ~1 ms), so a LiDAR scan costs one extra Embree pass instead of thousands of mj_multiRay calls.
+    Primitive curved surfaces are tessellated finely enough to stay within ~1 mm of MuJoCo's rays.
+    """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot_names: list[str]) -> None:
         self.model, self.data = model, data
@@ -88,64 +121,63 @@ class BodyCaster:
                 if name.startswith(r + "/"):
                     geom_robot[g] = k
         self.geom_robot = geom_robot
-        self._geoms = [np.flatnonzero(geom_robot == k) for k in range(len(self.robot_names))]
-        self._group = np.zeros(6, np.uint8)
-        self._group[ROBOT_GEOM_GROUP] = 1
+        # Per robot: concatenated local vertices, faces, and which geom each vertex / face belongs to.
+        self._local: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        for k in range(len(self.robot_names)):
+            verts, faces, vgeom, fgeom, n = [], [], [], [], 0
+            for g in np.flatnonzero(geom_robot == k):
+                v, f = geom_triangles(model, int(g))
+                verts.append(v)
+                faces.append(f + n)
+                vgeom.append(np.full(len(v), g))
+                fgeom.append(np.full(len(f), g))
+                n += len(v)
+            if verts:
+                self._local.append((np.concatenate(verts), np.concatenate(faces), np.concatenate(vgeom),
+                                    np.concatenate(fgeom)))
+            else:
+                self._local.append((np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0, int),
+                                    np.zeros(0, int)))
+        self._cache: dict[int, tuple[bytes, MeshScene | None, np.ndarray]] = {}
 
-    def bounding_spheres(self) -> tuple[np.ndarray, np.ndarray]:
-        """(R,3) centres and (R,) radii enclosing each robot's visual geoms now."""
-        centres = np.zeros((len(self._geoms), 3))
-        radii = np.zeros(len(self._geoms))
-        for k, g in enumerate(self._geoms):
-            if len(g) == 0:
-                radii[k] = -1.0
+    def _scene(self, exclude_robot: int) -> tuple[MeshScene | None, np.ndarray]:
+        """Embree scene of every robot but ``exclude_robot`` at the current poses, and face -> geom."""
+        mine = self.geom_robot >= 0
+        key = self.data.geom_xpos[mine].tobytes() + self.data.geom_xmat[mine].tobytes()
+        hit = self._cache.get(exclude_robot)
+        if hit is not None and hit[0] == key:
+            return hit[1], hit[2]
+        verts, faces, fgeom, n = [], [], [], 0
+        for k, (v, f, vg, fg) in enumerate(self._local):
+            if k == exclude_robot or len(f) == 0:
                 continue
-            pos = self.data.geom_xpos[g]
-            c = pos.mean(axis=0)
-            centres[k] = c
-            radii[k] = float(np.max(np.linalg.norm(pos - c, axis=1) + self.model.geom_rbound[g]))
-        return centres, radii
+            rot = self.data.geom_xmat[vg].reshape(-1, 3, 3)
+            verts.append(np.einsum("nij,nj->ni", rot, v) + self.data.geom_xpos[vg])
+            faces.append(f + n)
+            fgeom.append(fg)
+            n += len(v)
+        if not verts:
+            scene, fg_all = None, np.zeros(0, int)
+        else:
+            scene, fg_all = MeshScene(np.concatenate(verts), np.concatenate(faces)), np.concatenate(fgeom)
+        self._cache[exclude_robot] = (key, scene, fg_all)
+        return scene, fg_all
 
     def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float,
-             exclude_robot: int = -1) -> tuple[np.ndarray, np.ndarray]:
-        """Distance (inf = miss) and robot index (-1) per ray, ignoring robot ``exclude_robot``."""
+             exclude_robot: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance (inf = miss), robot index (-1) and |cos incidence| per ray, ignoring
+        robot ``exclude_robot`` (the one carrying the sensor)."""
         n = len(directions)
-        dist = np.full(n, np.inf)
+        scene, fgeom = self._scene(exclude_robot)
+        if scene is None:
+            return np.full(n, np.inf), np.full(n, -1, np.int16), np.zeros(n)
+        dist, face = scene.cast(origins, directions, max_range)
         robot = np.full(n, -1, np.int16)
-        origins = np.broadcast_to(origins, directions.shape)
-        centres, radii = self.bounding_spheres()
-        cand = np.zeros(n, bool)
-        for k in range(len(centres)):
-            if k == exclude_robot or radii[k] <= 0:
-                continue
-            oc = centres[k] - origins
-            t = np.einsum("ij,ij->i", oc, directions)
-            miss2 = np.einsum("ij,ij->i", oc, oc) - t * t
-            cand |= (miss2 <= radii[k] ** 2) & (t > -radii[k]) & (t - radii[k] < max_range)
-        idx = np.flatnonzero(cand)
-        if len(idx) == 0:
-            return dist, robot
-        own = self._geoms[exclude_robot] if exclude_robot >= 0 else np.zeros(0, int)
-        saved = self.model.geom_group[own].copy()
-        self.model.geom_group[own] = 5  # hide the casting robot from its own rays
-        try:
-            o = origins[idx]
-            # mj_multiRay casts from one point: group the candidate rays by origin (a LiDAR column).
-            _, first, inverse = np.unique(o, axis=0, return_index=True, return_inverse=True)
-            inverse = inverse.ravel()
-            for u in range(len(first)):
-                sel = idx[inverse == u]
-                vec = np.ascontiguousarray(directions[sel], dtype=np.float64)
-                gid = np.zeros(len(sel), np.int32)
-                dd = np.zeros(len(sel))
-                mujoco.mj_multiRay(self.model, self.data, np.ascontiguousarray(o[first[u]], np.float64),
-                                   vec.ravel(), self._group, 0, -1, gid, dd, None, len(sel), max_range)
-                ok = gid >= 0
-                dist[sel[ok]] = dd[ok]
-                robot[sel[ok]] = self.geom_robot[gid[ok]]
-        finally:
-            self.model.geom_group[own] = saved
-        return dist, robot
+        cos_inc = np.zeros(n)
+        hit = face >= 0
+        robot[hit] = self.geom_robot[fgeom[face[hit]]]
+        cos_inc[hit] = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[hit]], directions[hit]))
+        return dist, robot, cos_inc
 
 
 class RayCaster:
@@ -189,14 +221,14 @@ class RayCaster:
         cos_inc[hit] = np.abs(np.einsum("ij,ij->i", self.mesh.face_normals[face[hit]], directions[hit]))
         robot = np.full(len(dist), -1, np.int16)
         if self.bodies is not None:
-            bd, br = self.bodies.cast(origins, directions, max_range, exclude_robot)
+            bd, br, bc = self.bodies.cast(origins, directions, max_range, exclude_robot)
             nearer = bd < dist
             if nearer.any():
                 dist[nearer] = bd[nearer]
                 material[nearer] = self.robot_material
                 instance[nearer] = -1
                 robot[nearer] = br[nearer]
-                cos_inc[nearer] = 1.0  # robot surfaces: no normal from mj_multiRay, treat as facing
+                cos_inc[nearer] = bc[nearer]
         return RayHits(dist, material, instance, cos_inc, robot)
 
 
