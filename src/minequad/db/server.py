@@ -94,13 +94,15 @@ class DatabaseServer:
             if not poller.poll(100):
                 continue
             try:
-                frames = self.sock.recv_multipart(copy=False)
+                first = self.sock.recv(copy=False)  # a Frame: it carries the ZAP User-Id
+                peer = first.get("User-Id")
+                frames = [first.bytes]
+                while self.sock.rcvmore:
+                    frames.append(self.sock.recv())
             except zmq.ZMQError as e:
                 log.warning("receive failed: %s", e)
                 continue
-            peer = frames[0].get("User-Id") if frames else ""
-            reply = self.handle(peer, [f.buffer for f in frames])
-            self.sock.send_multipart(reply)
+            self.sock.send_multipart(self.handle(peer, frames))
 
     def stop(self) -> None:
         self._stop.set()
