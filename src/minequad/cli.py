@@ -31,6 +31,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "mine": ("minequad.worlds.cli", "Generate, check and view mine worlds."),
     "db": ("minequad.db.cli", "Distributed database: serve, put, get, list, sync, keys."),
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
+    "walk": ("minequad.robot.cli", "Walk a Vision 60 on a terrain or in a mine."),
 }
 
 def _load(name: str):
