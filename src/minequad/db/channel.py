@@ -236,7 +236,7 @@ class Channel:
             has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
             req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, self.cfg.list_page)
             try:
-                head, blob = self.request([P.LIST, req], stats)
+                reply = self.request([P.LIST, req], stats)
             except P.RemoteError as e:
                 if r.until or r.since == 0 or "out of order" not in str(e):
                     raise
@@ -245,9 +245,10 @@ class Channel:
                             self.db.node_id, self.peer, e)
                 r.since = 0
                 continue
+            if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
+                raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
+            head, blob = reply
             until, more, lp, ls = P.LIST_REP.unpack(head)
-            if len(blob) % HASH_BYTES:
-                raise P.ProtocolError(f"{self.peer}: LIST reply of {len(blob)} bytes")
             r.until = until
             r.pending = deque(bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES))
             r.after = (lp, ls) if more else None
