@@ -59,6 +59,7 @@ stereo:
   depth: true
   pixel_noise_std: 2.0
   min_depth_m: 0.1
+  min_match_depth_m: 0.3
   max_depth_m: 15.0
   block_size: 5
   uniqueness_ratio: 10
@@ -101,3 +102,5 @@ radio:
   bandwidth_cap_bps: 20000000.0
   basestation: null
 materials: {}
+render_range_m: 40.0
+render_tile_m: 20.0

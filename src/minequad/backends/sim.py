@@ -158,7 +158,7 @@ class SimBackend(Backend):
         self.basestation = (np.asarray(cfg.radio.basestation, float) if cfg.radio.basestation is not None
                             else start + np.array([0.0, 0.0, 1.0]))
         self._rig: CameraRig | None = None
-        self.stats: Counter[str] = Counter()  # wall seconds spent per sensor kind and in the world's step
+        self.stats: Counter[str] = Counter()  # CPU seconds (all threads) per sensor kind and in world steps
 
         self._sensors = [_RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
         self._subs: dict[tuple[str, str], list[Callable[[Any], None]]] = defaultdict(list)
@@ -233,16 +233,16 @@ class SimBackend(Backend):
     def advance(self, t: float) -> None:
         while self._queue and self._queue[0][0] <= t + 1e-12:
             due, order, k, t0, rate, kind, r = heapq.heappop(self._queue)
-            t_a = time.perf_counter()
+            t_a = time.process_time()
             self._step_to(due)
-            t_b = time.perf_counter()
+            t_b = time.process_time()
             self._fire(kind, r, self.world.time)
             self.stats["world"] += t_b - t_a
-            self.stats[kind] += time.perf_counter() - t_b
+            self.stats[kind] += time.process_time() - t_b
             heapq.heappush(self._queue, (t0 + (k + 1) / rate, order, k + 1, t0, rate, kind, r))
-        t_a = time.perf_counter()
+        t_a = time.process_time()
         self._step_to(t)
-        self.stats["world"] += time.perf_counter() - t_a
+        self.stats["world"] += time.process_time() - t_a
         self.clock.sleep_until(t)
 
     def close(self) -> None:

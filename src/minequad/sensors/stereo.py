@@ -25,6 +25,7 @@ class StereoConfig(BaseConfig):
     depth: bool = True
     pixel_noise_std: float = pydantic.Field(2.0, ge=0)  # grey levels
     min_depth_m: float = pydantic.Field(0.1, ge=0)
+    min_match_depth_m: float = pydantic.Field(0.3, gt=0)  # nearest depth the disparity search covers
     max_depth_m: float = pydantic.Field(15.0, gt=0)
     block_size: int = pydantic.Field(5, ge=3, le=11)
     uniqueness_ratio: int = pydantic.Field(10, ge=0, le=50)
@@ -39,8 +40,12 @@ class StereoConfig(BaseConfig):
 def add_pixel_noise(img: np.ndarray, std: float, rng: np.random.Generator | None) -> np.ndarray:
     if rng is None or std <= 0:
         return img
-    noisy = img.astype(np.float32) + rng.normal(scale=std, size=img.shape).astype(np.float32)
-    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
+    noisy *= std
+    noisy += img
+    noisy += 0.5  # round on the truncating cast below
+    np.clip(noisy, 0, 255, out=noisy)
+    return noisy.astype(np.uint8)
 
 
 def num_disparities(k: CameraIntrinsics, baseline_m: float, min_depth_m: float) -> int:
@@ -54,7 +59,7 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, k: CameraIntrinsics, basel
     """Left-camera z-depth (H, W) float32 from a rectified RGB pair by SGBM; 0 = no match."""
     gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
     gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
-    ndisp = num_disparities(k, baseline_m, max(cfg.min_depth_m, 0.25))
+    ndisp = num_disparities(k, baseline_m, cfg.min_match_depth_m)
     bs = cfg.block_size
     sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=bs,
                                  P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,

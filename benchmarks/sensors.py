@@ -1,0 +1,162 @@
+"""Sensor benchmark in the NIOSH Experimental course (issue 5).
+
+Measures, pinned to one CPU core (compute = process CPU time, which also
+counts Mesa's render threads):
+- Ouster scans 64x1024 and 64x2048 with motion distortion and noise (Embree), rays/s;
+- the same 64x1024 rays with ``mujoco.mj_multiRay`` on the mine mesh as one MuJoCo mesh geom, in
+  the same run: time ratio and the largest range difference with noise off;
+- render times per camera (ZED pair, segmentation, Boson) and SGBM;
+- the whole sensor suite's compute per simulated second per robot at the default rates.
+
+Usage: python benchmarks/sensors.py [--mine DIR] [--sim-seconds S]
+Without --mine the course is generated into /tmp first (~1 min). Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from minequad.backend import STREAMS  # noqa: E402
+from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
+from minequad.messages import Mode, Twist  # noqa: E402
+from minequad.sensors import lidar  # noqa: E402
+from minequad.sensors.camera import camera_intrinsics  # noqa: E402
+from minequad.sensors.motion import PoseHistory  # noqa: E402
+from minequad.sensors.raycast import RayCaster, mesh_model, mj_multiray_cast  # noqa: E402
+from minequad.sensors.stereo import StereoConfig, stereo_depth  # noqa: E402
+from minequad.worlds import load_mine  # noqa: E402
+
+
+def cpu(fn, reps: int) -> tuple[float, object]:
+    """Median process CPU seconds of ``fn()`` over ``reps`` runs (after one warm-up) and its last result."""
+    out = fn()
+    times = []
+    for _ in range(reps):
+        t = time.process_time()
+        out = fn()
+        times.append(time.process_time() - t)
+    return float(np.median(times)), out
+
+
+def moving_history(start: np.ndarray, yaw: float, v: float, wz: float, t_end: float) -> PoseHistory:
+    h = PoseHistory()
+    for t in np.arange(0.0, t_end + 1e-9, 0.005):
+        a = yaw + wz * t
+        p = start + np.array([np.cos(yaw), np.sin(yaw), 0.0]) * v * t
+        h.add(t, p, [np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+    return h
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mine", type=Path, default=None, help="existing NIOSH EX mine directory")
+    ap.add_argument("--sim-seconds", type=float, default=5.0)
+    args = ap.parse_args()
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+    res: dict[str, object] = {"one_core": True}
+
+    mine_dir = args.mine
+    if mine_dir is None:
+        mine_dir = Path(tempfile.mkdtemp(prefix="minequad_bench_sensors_")) / "niosh_ex"
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "minequad.cli", "mine", "generate", "--preset", "niosh-ex",
+                        "--out", str(mine_dir)], check=True, stdout=subprocess.DEVNULL)
+        res["mine_generate_s"] = round(time.perf_counter() - t, 1)
+    mine = load_mine(mine_dir)
+    res["triangles"] = int(len(mine.faces))
+
+    # --- Ray casting: Embree vs mj_multiRay on the same mesh, same rays.
+    t = time.process_time()
+    caster = RayCaster(mine.vertices, mine.faces, mine.face_material, mine.face_instance,
+                       mine.meta["materials"])
+    res["embree_build_s"] = round(time.process_time() - t, 3)
+    start = np.asarray(mine.meta["start"]["position"], float) + np.array([0.0, 0.0, 0.7])
+    yaw = float(mine.meta["start"].get("yaw", 0.0))
+    refl = np.full(len(caster.materials), 0.2)
+    rng = np.random.default_rng(0)
+    hist = moving_history(start, yaw, 1.5, 0.5, 0.2)
+    for cols in (1024, 2048):
+        cfg = lidar.LidarConfig(columns=cols)
+        pos, rot = hist.interpolate(lidar.column_stamps(0.2, cfg))
+        def scan_once(cfg=cfg, pos=pos, rot=rot):
+            return lidar.lidar_scan(caster, pos, rot, 0.2, cfg, refl, rng)
+
+        sec, scan = cpu(scan_once, 10)
+        res[f"lidar_{cols}_ms"] = round(sec * 1e3, 2)
+        res[f"lidar_{cols}_mrays_per_s"] = round(64 * cols / sec / 1e6, 2)
+        res[f"lidar_{cols}_valid_frac"] = round(float((scan.ranges > 0).mean()), 3)
+
+    t = time.process_time()
+    model = mesh_model(mine.vertices, mine.faces)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    res["mj_compile_s"] = round(time.process_time() - t, 2)
+    cfg = lidar.LidarConfig(columns=1024, noise=False)
+    dirs = lidar.beam_directions(*lidar.beam_angles(cfg)).reshape(-1, 3)
+    sec_mj, ref = cpu(lambda: mj_multiray_cast(model, data, start, dirs, cfg.max_range_m), 3)
+    sec_em, ours = cpu(lambda: caster.cast(start, dirs, cfg.max_range_m).distance, 3)
+    both = np.isfinite(ref) & np.isfinite(ours)
+    res["mj_multiray_1024_ms"] = round(sec_mj * 1e3, 2)
+    res["embree_1024_cast_ms"] = round(sec_em * 1e3, 2)
+    res["mj_multiray_ratio"] = round(sec_mj / sec_em, 1)
+    res["max_abs_range_diff_m"] = float(np.abs(ours[both] - ref[both]).max())
+    res["hit_mismatch_rays"] = int((np.isfinite(ref) != np.isfinite(ours)).sum())
+
+    # --- Cameras: one robot in the mine, renders and stereo matching.
+    backend = SimBackend.from_mine(mine_dir, n_robots=1, fidelity="kinematic")
+    rig, robot = backend.rig, backend.world.robot("robot1")
+    st = StereoConfig()
+    for name, (cam, w, h, seg) in {"zed_672x376": ("zed_left", 672, 376, False),
+                                  "zed_1280x720": ("zed_left", 1280, 720, False),
+                                  "segmentation_672x376": ("zed_left", 672, 376, True),
+                                  "boson_320x256": ("boson", 320, 256, True)}.items():
+        full = robot.camera_name(cam)
+        fn = (lambda full=full, w=w, h=h: rig.segmentation(full, w, h)) if seg else \
+             (lambda full=full, w=w, h=h: rig.rgb(full, w, h))
+        res[f"render_{name}_ms"] = round(cpu(fn, 5)[0] * 1e3, 1)
+    zl, zr = robot.camera_name("zed_left"), robot.camera_name("zed_right")
+    intr = camera_intrinsics(backend.world.model, zl, 672, 376)
+    left, right = rig.rgb(zl, 672, 376), rig.rgb(zr, 672, 376)
+    sec, depth = cpu(lambda: stereo_depth(left, right, intr, 0.063, st), 5)
+    res["sgbm_672x376_ms"] = round(sec * 1e3, 1)
+    res["stereo_valid_frac_at_start"] = round(float((depth > 0).mean()), 3)
+    rig.render_range_m = 0.0
+    res["render_zed_672x376_no_culling_ms"] = round(cpu(lambda: rig.rgb(zl, 672, 376), 3)[0] * 1e3, 1)
+    backend.close()
+
+    # --- Whole suite, default rates, one robot walking the course.
+    backend = SimBackend.from_mine(mine_dir, n_robots=1, fidelity="kinematic", config=SimBackendConfig())
+    counts = dict.fromkeys(STREAMS, 0)
+    for s in STREAMS:
+        backend.subscribe("robot1", s, lambda m, s=s: counts.__setitem__(s, counts[s] + 1))
+    backend.set_mode("robot1", Mode.WALK)
+    backend.send_twist("robot1", Twist(1.0, 0.0, 0.05))
+    backend.advance(0.5)  # renderer start-up and texture upload happen once
+    backend.stats.clear()
+    t0 = backend.clock.now()
+    backend.advance(t0 + args.sim_seconds)
+    sensors = {k: v for k, v in backend.stats.items() if k != "world"}
+    res["sensor_suite_s_per_sim_s"] = round(sum(sensors.values()) / args.sim_seconds, 3)
+    res["world_step_s_per_sim_s"] = round(backend.stats["world"] / args.sim_seconds, 3)
+    res["per_stream_s_per_sim_s"] = {k: round(v / args.sim_seconds, 4) for k, v in sorted(sensors.items())}
+    res["messages"] = counts
+    backend.close()
+    res["targets"] = {"lidar_2048_ms": 50, "mj_multiray_ratio": 30, "max_abs_range_diff_m": 0.001,
+                      "sensor_suite_s_per_sim_s": 0.5}
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""SimBackend in a small generated mine: artifacts in the cameras, Bluetooth, radio, tiles."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # noqa: E402 - before mujoco's first import
+
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
+from minequad.backends.tiles import tile_render_meshes  # noqa: E402
+from minequad.messages import ARTIFACT_CLASSES  # noqa: E402
+from minequad.robot.arena import load_mine_arena  # noqa: E402
+from minequad.robot.world import RobotSpec, World  # noqa: E402
+from minequad.sensors.propagation import TunnelNetwork  # noqa: E402
+from minequad.worlds import load_mine  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def mine_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("mine") / "small"
+    cmd = [sys.executable, "-m", "minequad.cli", "mine", "generate", "--length-m", "80", "--seed", "3",
+           "--out",
+           str(out)]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return out
+
+
+def on_drift(meta: dict, drift: int, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Point and unit tangent at arc length ``s`` of a drift's centreline."""
+    poly = np.asarray(next(e for e in meta["edges"] if e["id"] == drift)["polyline"], float)
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    s = float(np.clip(s, 0.0, cum[-1]))
+    p = np.array([np.interp(s, cum, poly[:, k]) for k in range(3)])
+    i = min(int(np.searchsorted(cum, s)), len(poly) - 1)
+    t = poly[i] - poly[max(i - 1, 0)]
+    return p, t / np.linalg.norm(t)
+
+
+def facing(meta: dict, artifact: dict, back_m: float) -> tuple[float, float, float]:
+    """A robot pose on the artifact's drift ``back_m`` before it, looking at it."""
+    p, _ = on_drift(meta, artifact["drift"], artifact["s_m"] - back_m)
+    d = np.asarray(artifact["position"], float) - p
+    return float(p[0]), float(p[1]), float(np.arctan2(d[1], d[0]))
+
+
+def backend_at(mine_dir: Path, poses: list[tuple[float, float, float]], streams: list[str]) -> SimBackend:
+    mine = load_mine(mine_dir)
+    arena = load_mine_arena(mine_dir)
+    tile_render_meshes(arena.mjcf_root, 20.0)
+    specs = [RobotSpec(f"robot{i + 1}", "kinematic", pose=p) for i, p in enumerate(poses)]
+    return SimBackend(World(arena, specs), SimBackendConfig().only(streams), mine)
+
+
+def test_survivor_seen_hot_and_segmented_in_the_mine(mine_dir):
+    meta = load_mine(mine_dir).meta
+    survivor = next(a for a in meta["artifacts"] if a["type"] == "survivor" and a["placement"] == "floor")
+    b = backend_at(mine_dir, [facing(meta, survivor, 3.0)], ["segmentation", "thermal", "stereo", "lidar"])
+    got = {s: [] for s in ("segmentation", "thermal", "stereo", "lidar")}
+    for s in got:
+        b.subscribe("robot1", s, got[s].append)
+    b.advance(0.2)
+    seg = got["segmentation"][-1]
+    mask = seg.instance_id == survivor["id"]
+    assert mask.mean() > 0.005
+    assert (seg.class_id[mask] == ARTIFACT_CLASSES.index("survivor")).all()
+    t = got["thermal"][-1].temperature_c
+    assert np.percentile(t, 99.5) > 30.0 and np.median(t) < 14.0
+    left = got["stereo"][-1].left
+    assert left.mean() > 5  # the headlight lights the tunnel
+    scan = got["lidar"][-1]
+    assert (scan.ranges > 0).mean() > 0.9  # a tunnel all around: nearly every beam returns
+    b.close()
+
+
+def test_bluetooth_and_radio_in_the_mine(mine_dir):
+    meta = load_mine(mine_dir).meta
+    phone = next(a for a in meta["artifacts"] if a["type"] == "cell_phone")
+    near = facing(meta, phone, 2.0)
+    # The drift end farthest from the phone along the tunnels, 2 m inside the drift.
+    net = TunnelNetwork(meta)
+    ends = [(e["id"], s) for e in meta["edges"] for s in (2.0, e["length_m"] - 2.0)]
+    spots = [on_drift(meta, d, s)[0] for d, s in ends]
+    far_p = max(spots, key=lambda p: net.path(p, np.asarray(phone["position"])).length_m)
+    far = (float(far_p[0]), float(far_p[1]), 0.0)
+    assert net.path(far_p, np.asarray(phone["position"])).length_m > 35.0
+    b = backend_at(mine_dir, [near, far], ["bluetooth", "link"])
+    scans = {r: [] for r in b.robots()}
+    links = {r: [] for r in b.robots()}
+    for r in b.robots():
+        b.subscribe(r, "bluetooth", scans[r].append)
+        b.subscribe(r, "link", links[r].append)
+    b.advance(10.0)
+    heard = [d for s in scans["robot1"] for d in s.devices if d.name == f"phone-{phone['id']}"]
+    assert len(heard) >= 3 and all(d.rssi_dbm > b.cfg.bluetooth.sensitivity_dbm - 1 for d in heard)
+    assert not any(d.name == f"phone-{phone['id']}" for s in scans["robot2"] for d in s.devices)
+    peers = {q.peer for q in links["robot1"]}
+    assert peers == {"robot2", "basestation"}
+    to_r2 = [q for q in links["robot1"] if q.peer == "robot2"]
+    from_r1 = [q for q in links["robot2"] if q.peer == "robot1"]
+    assert [q.rssi_dbm for q in to_r2] == [q.rssi_dbm for q in from_r1]  # one reciprocal link
+    b.close()
+
+
+def test_render_tiles_keep_the_image(mine_dir):
+    mine = load_mine(mine_dir)
+    start = mine.meta["start"]
+    pose = (start["position"][0], start["position"][1], start["yaw"])
+    images = []
+    for tile in (0.0, 10.0):
+        arena = load_mine_arena(mine_dir)
+        n = tile_render_meshes(arena.mjcf_root, tile) if tile else 0
+        world = World(arena, [RobotSpec("robot1", "kinematic", pose=pose)])
+        cfg = SimBackendConfig().only([])
+        cfg.render_range_m = 15.0 if tile else 0.0
+        b = SimBackend(world, cfg, mine)
+        images.append(b.rig.rgb("robot1/zed_left", 336, 188).astype(float))
+        b.close()
+        if tile:
+            assert n > 8
+    # Same picture with the far tiles culled (what is culled is beyond the headlight anyway).
+    assert np.abs(images[0] - images[1]).mean() < 2.0
