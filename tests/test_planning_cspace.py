@@ -8,7 +8,7 @@ from minequad.planning.cspace import (
     blur_y,
     configuration_space,
     configuration_space_torch,
-    fill_footprint,
+    fill_blind,
     footprint_max,
     footprint_max_naive,
     footprints,
@@ -90,8 +90,17 @@ def test_blur_is_across_the_robot_y_axis_only_and_keeps_inf():
     assert np.all(np.diff(row[20:]) >= 0) and row[29] > row[20] >= 0  # dearer towards the wall
 
 
-def test_the_robot_stands_on_its_own_footprint():
+def test_unknown_ground_next_to_the_robot_counts_as_flat_but_seen_ground_is_kept():
+    cfg = PlannerConfig(window=40, blind_radius=1.0)
     G = np.full((40, 40), np.nan, np.float32)
-    F = fill_footprint(G, CFG)
-    assert np.isfinite(F).sum() == footprints(CFG)[0].sum()
-    assert np.isfinite(configuration_space(F, CFG)[0, 20, 20])
+    G[30, 20] = 0.7  # seen, 1.0 m ahead
+    G[21, 20] = 2.0  # seen, right under the robot's nose
+    F = fill_blind(G, cfg)
+    x = (np.arange(40) - 20) * cfg.cell
+    near = np.hypot(x[:, None], x[None, :]) <= 1.0 + 1e-9
+    assert F[21, 20] == 2.0 and F[30, 20] == 0.7
+    assert np.all(F[near & np.isnan(G)] == 0.0)
+    assert np.isnan(F[~near & np.isnan(G)]).all()
+    C = configuration_space(F, cfg)
+    assert np.isfinite(C[:, 20, 20]).all() and C[0, 20, 20] == 2.0
+    assert np.array_equal(fill_blind(G, PlannerConfig(window=40, blind_radius=0)), G, equal_nan=True)

@@ -98,6 +98,26 @@ def test_reports_no_path_when_boxed_in():
     assert plan(configuration_space(G, CFG), np.array([1.0, 0.0]), CFG).status is PlanStatus.NO_PATH
 
 
+def test_a_robot_inside_an_obstacle_band_backs_out_downhill_but_never_into_another():
+    G = tunnel()
+    G[C0 + 3:C0 + 6, C0 - 3:C0 + 4] = 2.0  # a rock touching the robot's nose: the start is inadmissible
+    C = configuration_space(G, CFG)
+    assert C[0, C0, C0] > CFG.cost_threshold
+    p = plan(C, np.array([1.0, 0.0]), CFG)
+    assert p.status is PlanStatus.OK
+    ii = np.rint(p.path[:, 0] / CFG.cell).astype(int) + C0
+    jj = np.rint(p.path[:, 1] / CFG.cell).astype(int) + C0
+    kk = np.rint(p.path[:, 2] / (2 * np.pi / CFG.headings)).astype(int) % CFG.headings
+    c = C[kk, ii, jj]
+    first_in = int(np.argmax(c <= CFG.cost_threshold))
+    assert np.all(np.diff(c[:first_in + 1]) <= 0)  # out of the band without climbing
+    assert np.all(c[first_in:] <= CFG.cost_threshold)  # and never back into one
+    assert first_in > 0
+    x = (np.arange(CFG.window) - C0) * CFG.cell
+    G = 0.5 + np.hypot(x[:, None], x[None, :]).astype(np.float32)  # every way out climbs
+    assert plan(configuration_space(G, CFG), np.array([1.0, 0.0]), CFG).status is PlanStatus.NO_PATH
+
+
 def test_reports_cost_too_high_when_going_on_is_too_dear():
     cfg = PlannerConfig(window=80, goal_distance=2.5, max_cost_per_m=0.5)
     p = plan(configuration_space(flat(cfg, 0.9), cfg), np.array([1.0, 0.0]), cfg)
@@ -109,30 +129,35 @@ def _brute_force(C, d_des, cfg):
     K, n, _ = C.shape
     N = K * n * n
     half = n // 2
+    thr = cfg.cost_threshold
     rows, cols, w = [], [], []
     theta = 2 * np.pi * np.arange(K) / K
     x = (np.arange(n) - half) * cfg.cell
+
+    def allowed(c_to, c_from):  # into T, or out of it downhill on known ground
+        return c_to <= thr or (c_from > thr and c_to <= c_from and np.isfinite(c_to))
+
     for k in range(K):
         for i in range(n):
             for j in range(n):
                 v = (k * n + i) * n + j
                 along = x[i] * d_des[0] + x[j] * d_des[1]
-                if v != (0 * n + half) * n + half and not C[k, i, j] <= cfg.cost_threshold:
-                    continue
                 if along >= cfg.goal_distance - 1e-9:
                     rows.append(v)
                     cols.append(N)
                     w.append(cfg.L_D * (np.hypot(x[i], x[j]) - along))
                     continue
+                here = C[k, i, j]
                 for (di, dj), cells in zip(MOVES, MOVE_CELLS, strict=True):
                     i2, j2 = i + di, j + dj
-                    passes = all(C[k, i + a, j + b] <= cfg.cost_threshold for a, b in cells)
-                    if 0 <= i2 < n and 0 <= j2 < n and C[k, i2, j2] <= cfg.cost_threshold and passes:
+                    if not (0 <= i2 < n and 0 <= j2 < n) or not allowed(C[k, i2, j2], here):
+                        continue
+                    if all(allowed(C[k, i + a, j + b], here) for a, b in cells):
                         rows.append(v)
                         cols.append((k * n + i2) * n + j2)
-                        w.append(float(step_cost(di * cfg.cell, dj * cfg.cell, 0, theta[k], C[k, i, j], cfg)))
+                        w.append(float(step_cost(di * cfg.cell, dj * cfg.cell, 0, theta[k], here, cfg)))
                 for k2 in ((k + 1) % K, (k - 1) % K):
-                    if C[k2, i, j] <= cfg.cost_threshold:
+                    if allowed(C[k2, i, j], here):
                         rows.append(v)
                         cols.append((k2 * n + i) * n + j)
                         w.append(cfg.L_theta * 2 * np.pi / K)

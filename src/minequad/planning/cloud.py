@@ -12,6 +12,35 @@ import numpy as np
 from minequad.messages import LidarScan, Pose, TofDepth
 
 
+def pose_from_matrix(m: np.ndarray) -> Pose:
+    """A Pose from a 4x4 rigid transform."""
+    import scipy.spatial.transform as st
+
+    x, y, z, w = st.Rotation.from_matrix(m[:3, :3]).as_quat()
+    q = np.array([w, x, y, z])
+    return Pose(np.array(m[:3, 3], dtype=float), q / np.linalg.norm(q))
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (w, x, y, z) quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def compose(a: Pose, b: Pose) -> Pose:
+    """The pose a * b."""
+    q = quat_mul(a.quaternion, b.quaternion)
+    return Pose(a.position + a.rotation_matrix() @ b.position, q / np.linalg.norm(q))
+
+
+def inverse(a: Pose) -> Pose:
+    w, x, y, z = a.quaternion
+    qi = np.array([w, -x, -y, -z])
+    return Pose(-(a.rotation_matrix().T @ a.position), qi)
+
+
 def levelling(body_in_odom: Pose) -> np.ndarray:
     """4x4 taking body-frame points to the levelled robot frame (removes roll and pitch)."""
     yaw = body_in_odom.yaw
@@ -50,11 +79,25 @@ def tof_points(tof: TofDepth, max_range: float, stride: int = 1) -> np.ndarray:
     return np.stack([zz, -(u[ok] - k.cx) * zz / k.fx, -(v[ok] - k.cy) * zz / k.fy], axis=-1)
 
 
-def fused_parts(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]]
-                ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Sensor-frame clouds with their sensor-in-body poses -> (points, 4x4 to the levelled frame)."""
-    lev = levelling(body_in_odom)
-    return [(p, lev @ ext.matrix()) for p, ext in sensors if len(p)]
+def levelled_frame(body_in_odom: Pose) -> np.ndarray:
+    """4x4 pose of the levelled robot frame in odometry: the body's position and yaw only."""
+    yaw = body_in_odom.yaw
+    t = np.eye(4)
+    t[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    t[:3, 3] = body_in_odom.position
+    return t
+
+
+def fused_parts(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]],
+                body_at_stamp: list[Pose] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Sensor-frame clouds with their sensor-in-body pose -> (points, 4x4 to the levelled frame now).
+
+    ``body_at_stamp``: the body pose when each cloud was measured (default: now), so that a cloud
+    measured a few centimetres ago lands where it belongs in the current frame."""
+    inv_now = np.linalg.inv(levelled_frame(body_in_odom))
+    poses = body_at_stamp if body_at_stamp is not None else [body_in_odom] * len(sensors)
+    return [(p, inv_now @ b.matrix() @ ext.matrix()) for (p, ext), b in zip(sensors, poses, strict=True)
+            if len(p)]
 
 
 def fused_cloud(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]]) -> np.ndarray:

@@ -23,7 +23,7 @@ class PlannerConfig(BaseConfig):
 
     # --- height map, eq. (1)-(2) ---
     T_z: float = pydantic.Field(0.1, gt=0, description="half width of the z indicator |p_z - z| < T_z [m]")
-    T_d: float = pydantic.Field(0.3, gt=0, description="xy radius of the points a cell uses [m]")
+    T_d: float = pydantic.Field(0.2, gt=0, description="xy radius of the points a cell uses [m]")
     T_f: float = pydantic.Field(250.0, gt=0, description="d_z must exceed T_f [1/m^2]: filters sparse points")
     dz: float = pydantic.Field(
         0.05, gt=0, description="spacing of the z grid the argmin of eq. 2 runs over [m]")
@@ -38,8 +38,8 @@ class PlannerConfig(BaseConfig):
     # --- costmap, eq. (3)-(4) ---
     propagate_linear: bool = pydantic.Field(
         True, description="eq. 3 resampling: bilinear with a known-mask (True) or nearest (False)")
-    footprint_known: bool = pydantic.Field(
-        True, description="unknown cells under the robot's own footprint count as flat: it stands there")
+    blind_radius: float = pydantic.Field(
+        1.0, ge=0, description="unknown cells this close to the robot count as flat [m], 0 = off: see cspace")
 
     # --- configuration space, eq. (5) ---
     length: float = pydantic.Field(0.9, gt=0, description="robot rectangle along x [m]")

@@ -55,14 +55,21 @@ def unknown_as_inf(G: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(G), G, np.inf).astype(np.float32)
 
 
-def fill_footprint(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
-    """Unknown cells under the robot's own rectangle (heading 0 at the centre) count as flat."""
-    kern = footprints(cfg)[0]
-    r = kern.shape[0] // 2
+def fill_blind(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """Unknown cells within ``blind_radius`` of the robot count as flat (G = 0).
+
+    Our addition to Sec. V: no sensor sees the ground under the body, and on the Vision 60 the
+    two ToF cameras, yawed apart, leave a wedge ahead of the nose unseen. While the robot walks
+    these cells are known from earlier frames (eq. 3-4); at a standstill, e.g. at start-up, all
+    of them would be unknown and every pose but the current one infinite, so the robot could
+    neither step nor turn. Seen cells, walls and rocks included, are never changed."""
+    if cfg.blind_radius <= 0:
+        return G
     c = cfg.window // 2
+    x = (np.arange(G.shape[0]) - c) * cfg.cell
+    near = (x[:, None] ** 2 + x[None, :] ** 2) <= cfg.blind_radius ** 2 + 1e-9
     out = G.copy()
-    sub = out[c - r:c + r + 1, c - r:c + r + 1]
-    sub[kern & ~np.isfinite(sub)] = 0.0
+    out[near & ~np.isfinite(G)] = 0.0
     return out
 
 

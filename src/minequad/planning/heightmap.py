@@ -56,18 +56,24 @@ def _accumulate(pts, T, acc, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no 
         k1 = min(k1, nz - 1)
         ci = int(round(px / cell)) + half
         cj = int(round(py / cell)) + half
+        j0 = max(cj - r, 0)
+        j1 = min(cj + r + 1, n)
         for i in range(max(ci - r, 0), min(ci + r + 1, n)):
             dx = px - (i - half) * cell
-            for j in range(max(cj - r, 0), min(cj + r + 1, n)):
+            dx2 = dx * dx
+            if dx2 >= T_d2:
+                continue
+            for j in range(j0, j1):
                 dy = py - (j - half) * cell
-                d2 = dx * dx + dy * dy
+                d2 = dx2 + dy * dy
                 if d2 >= T_d2:
                     continue
                 wgt = 1.0 / max(d2, eps2)
+                wz = wgt * pz
                 acc[i, j, k0, 0] += wgt
-                acc[i, j, k0, 1] += wgt * pz
+                acc[i, j, k0, 1] += wz
                 acc[i, j, k1 + 1, 0] -= wgt
-                acc[i, j, k1 + 1, 1] -= wgt * pz
+                acc[i, j, k1 + 1, 1] -= wz
 
 
 @numba.njit(cache=True)

@@ -16,7 +16,7 @@ from minequad.planning import cloud
 from minequad.planning.config import PlannerConfig
 from minequad.planning.control import Trajectory, time_parametrise
 from minequad.planning.costmap import Costmap
-from minequad.planning.cspace import configuration_space, fill_footprint
+from minequad.planning.cspace import configuration_space, fill_blind
 from minequad.planning.heightmap import height_map_fused
 from minequad.planning.planner import Plan, plan
 from minequad.planning.prune import prune
@@ -52,18 +52,19 @@ class Pipeline:
         self.cfg = cfg or PlannerConfig()
         self.costmap = Costmap(self.cfg)
 
-    def cycle(self, body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]], d_des_odom: np.ndarray
-              ) -> Cycle:
-        """``sensors``: (points in the sensor frame, sensor-in-body pose) of the latest LiDAR/ToF frames."""
+    def cycle(self, body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]], d_des_odom: np.ndarray,
+              body_at_stamp: list[Pose] | None = None) -> Cycle:
+        """``sensors``: (points in the sensor frame, sensor-in-body pose) of the latest LiDAR/ToF
+        frames; ``body_at_stamp`` the body pose at each one's stamp (default: ``body_in_odom``)."""
         cfg = self.cfg
         ms: dict[str, float] = {}
         t0 = time.perf_counter()
-        h = height_map_fused(cloud.fused_parts(body_in_odom, sensors), cfg)
+        h = height_map_fused(cloud.fused_parts(body_in_odom, sensors, body_at_stamp), cfg)
         t1 = time.perf_counter()
         pose = (float(body_in_odom.position[0]), float(body_in_odom.position[1]), body_in_odom.yaw)
         G = self.costmap.update(h, pose)
         t2 = time.perf_counter()
-        C = configuration_space(fill_footprint(G, cfg) if cfg.footprint_known else G, cfg)
+        C = configuration_space(fill_blind(G, cfg), cfg)
         t3 = time.perf_counter()
         d = robot_direction(d_des_odom, pose[2])
         p = plan(C, d, cfg)

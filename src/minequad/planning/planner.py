@@ -13,8 +13,11 @@ into [-pi/2, pi/2] (walking straight back is a reversal, paid by L_b, not a side
 place has no line of motion and pays no sidestep. log C is taken of max(C, C_min) (a flat floor
 has C = 0) and the config makes L_xy + L_G log C_min > 0 so every step costs more than zero.
 T, the admissible set, is every path whose nodes, and the cells its knight moves pass between
-them, have C at most the cost threshold (the robot's own start node is always allowed, so it can
-leave a bad spot).
+them, have C at most the cost threshold. Our one relaxation: a robot that finds itself in an
+inadmissible pose (an obstacle seen late puts it inside the obstacle's inflation) may leave it by
+steps that never raise C and never enter an unknown cell, until it is back in T; from inside T a
+path can never leave it. Without this no path exists at all from such a pose, and the robot
+would stand there for good.
 
 The direction cost D(tau) = L_D (|Delta| - Delta . d_des), Delta = tau_xy(T) - tau_xy(0), depends
 only on the end node, so it is the weight of an edge from every terminal node (one at least
@@ -153,6 +156,12 @@ def _heap_pop(keys, vals, size):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _allowed(c_to, c_from, thr):  # pragma: no cover - compiled
+    """A step onto cost c_to from cost c_from: into T, or out of it downhill on known ground."""
+    return c_to <= thr or (c_from > thr and c_to <= c_from and c_to < np.inf)
+
+
+@numba.njit(cache=True)
 def _dijkstra(C, i0, j0, k0, move_geo, move_len, move_di, move_dj, move_cells, rot_cost, thr, c_min, L_G,
               cell, half, dx_des, dy_des, goal, L_D, h_per_m, dist, pred, seen, gen):  # pragma: no cover
     # dist/pred of node u are valid when seen[u] >= gen, u is settled when seen[u] == gen + 1:
@@ -187,21 +196,21 @@ def _dijkstra(C, i0, j0, k0, move_geo, move_len, move_di, move_dj, move_cells, r
             D = L_D * (math.sqrt(ax * ax + ay * ay) - ax * dx_des - ay * dy_des)
             keys, vals, size = _heap_push(keys, vals, size, d + D, -1 - v)
             continue  # a path ends at its terminal node
-        c = C[k, i, j]
-        c = min(max(c, c_min), thr)
+        c_here = C[k, i, j]
+        c = min(max(c_here, c_min), thr)
         logc = L_G * math.log(c)
         for m in range(move_di.shape[0]):
             i2 = i + move_di[m]
             j2 = j + move_dj[m]
             if i2 < 0 or i2 >= n0 or j2 < 0 or j2 >= n1:
                 continue
-            if not C[k, i2, j2] <= thr:
+            if not _allowed(C[k, i2, j2], c_here, thr):
                 continue
             ok = True
             for q in range(move_cells.shape[1]):
                 a = i + move_cells[m, q, 0]
                 b = j + move_cells[m, q, 1]
-                if (a != i or b != j) and not C[k, a, b] <= thr:
+                if (a != i or b != j) and not _allowed(C[k, a, b], c_here, thr):
                     ok = False
             if not ok:
                 continue
@@ -217,7 +226,7 @@ def _dijkstra(C, i0, j0, k0, move_geo, move_len, move_di, move_dj, move_cells, r
                 keys, vals, size = _heap_push(keys, vals, size, nd + h_per_m * max(togo, 0.0), u)
         for dk in (1, K - 1):
             k2 = (k + dk) % K
-            if not C[k2, i, j] <= thr:
+            if not _allowed(C[k2, i, j], c_here, thr):
                 continue
             u = (k2 * n0 + i) * n1 + j
             if seen[u] == gen + 1:

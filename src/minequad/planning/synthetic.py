@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from minequad.messages import CameraIntrinsics, LidarScan, Pose, TofDepth
+from minequad.planning.cloud import compose  # noqa: F401  (re-exported for scene building)
 
 
 class BoxDrift:
@@ -81,24 +82,6 @@ def tof_depth(world: BoxDrift, sensor_in_odom: Pose, frame: str, stamp: float = 
     r = world.cast(sensor_in_odom.position, unit @ sensor_in_odom.rotation_matrix().T, max_range=max_range)
     depth = r * unit[..., 0]  # range -> depth along the optical axis
     return TofDepth(stamp=stamp, frame=frame, depth=depth.astype(np.float32), intrinsics=k)
-
-
-def compose(a: Pose, b: Pose) -> Pose:
-    """a * b as poses."""
-    m = a.matrix() @ b.matrix()
-    return pose_from_matrix(m)
-
-
-def pose_from_matrix(m: np.ndarray) -> Pose:
-    R = m[:3, :3]
-    w = np.sqrt(max(1.0 + R[0, 0] + R[1, 1] + R[2, 2], 1e-12)) / 2
-    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
-                  (R[1, 0] - R[0, 1]) / (4 * w)])
-    if w < 1e-3:  # near 180 deg: use a robust path
-        import scipy.spatial.transform as st
-        x, y, z, w_ = st.Rotation.from_matrix(R).as_quat()
-        q = np.array([w_, x, y, z])
-    return Pose(m[:3, 3].copy(), q / np.linalg.norm(q))
 
 
 def default_extrinsics() -> dict[str, Pose]:

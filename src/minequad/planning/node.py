@@ -1,0 +1,170 @@
+"""Thin nodes around the Sec. V pipeline: sensors in, twist and planner status out.
+
+PlannerNode (``rate_hz``) takes the latest LiDAR scan and ToF images, the body pose from the
+T265 odometry (its own drifting frame: the planner needs only the motion between frames, never
+the global mapper) and the desired direction d_des, runs one cycle and keeps tau. ControllerNode
+(``control_hz``) commands the P-controller's twist toward tau(t). Statuses go on the bus under
+``<robot>/planner/status``; d_des comes from ``<robot>/planner/d_des`` (a 2-vector, odometry frame)
+or ``set_direction``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from minequad.backend import Backend
+from minequad.messages import LidarScan, OdomPose, Pose, TofDepth, Twist
+from minequad.planning import cloud
+from minequad.planning.cloud import pose_from_matrix
+from minequad.planning.config import PlannerConfig
+from minequad.planning.control import track
+from minequad.planning.costmap import se2
+from minequad.planning.pipeline import Cycle, Pipeline
+from minequad.planning.planner import PlanStatus
+from minequad.runtime import Bus, Node
+
+log = logging.getLogger(__name__)
+
+SENSORS = ("lidar", "tof_left", "tof_right")
+
+
+@dataclass(frozen=True)
+class PlannerStatus:
+    """What the exploration layer reads: ``status`` not OK means mark that direction untraversable."""
+
+    stamp: float
+    status: PlanStatus
+    cost: float
+    direction_cost: float
+    d_des: tuple[float, float]  # odometry frame
+    waypoints: np.ndarray  # (M, 3) x, y, yaw in the odometry frame
+
+
+def extrinsics_from_robot(robot: Any, sites: tuple[str, ...] = (*SENSORS, "t265")) -> dict[str, Pose]:
+    """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``)."""
+    inv_body = np.linalg.inv(robot.body_pose().matrix())
+    return {s: pose_from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
+
+
+class PoseHistory:
+    """Recent body poses in odometry, looked up by stamp (nearest)."""
+
+    def __init__(self, horizon_s: float = 2.0) -> None:
+        self.horizon = horizon_s
+        self.t: deque[float] = deque()
+        self.p: deque[Pose] = deque()
+
+    def add(self, t: float, pose: Pose) -> None:
+        self.t.append(t)
+        self.p.append(pose)
+        while self.t and self.t[0] < t - self.horizon:
+            self.t.popleft()
+            self.p.popleft()
+
+    def latest(self) -> Pose | None:
+        return self.p[-1] if self.p else None
+
+    def at(self, t: float) -> Pose | None:
+        if not self.t:
+            return None
+        ts = list(self.t)
+        i = bisect.bisect_left(ts, t)
+        if i >= len(ts):
+            return self.p[-1]
+        if i > 0 and t - ts[i - 1] < ts[i] - t:
+            i -= 1
+        return self.p[i]
+
+
+class PlannerNode(Node):
+    name = "planner"
+
+    def __init__(self, backend: Backend, robot: str, extrinsics: dict[str, Pose],
+                 cfg: PlannerConfig | None = None, bus: Bus | None = None, d_des: np.ndarray | None = None
+                 ) -> None:
+        self.cfg = cfg or PlannerConfig()
+        self.rate_hz = self.cfg.rate_hz
+        self.backend, self.robot, self.bus = backend, robot, bus
+        missing = [s for s in (*SENSORS, "t265") if s not in extrinsics]
+        if missing:
+            raise ValueError(f"planner: extrinsics missing for {', '.join(missing)}")
+        self.ext = extrinsics
+        self._t265_inv = cloud.inverse(extrinsics["t265"])
+        self.pipeline = Pipeline(self.cfg)
+        self.poses = PoseHistory()
+        self.latest: dict[str, LidarScan | TofDepth] = {}
+        self.d_des = None if d_des is None else np.asarray(d_des, float)[:2]
+        self.cycle: Cycle | None = None
+        self.plan_time = 0.0
+        self.plan_pose = (0.0, 0.0, 0.0)
+        for s in SENSORS:
+            backend.subscribe(robot, s, lambda m, s=s: self.latest.__setitem__(s, m))
+        backend.subscribe(robot, "odom", self._on_odom)
+        if bus is not None:
+            bus.subscribe(f"{robot}/planner/d_des", self.set_direction)
+
+    def set_direction(self, d_des: np.ndarray) -> None:
+        self.d_des = np.asarray(d_des, dtype=float)[:2]
+
+    def _on_odom(self, msg: OdomPose) -> None:
+        self.poses.add(msg.stamp, cloud.compose(msg.pose, self._t265_inv))
+
+    def tick(self, now: float) -> None:
+        body = self.poses.latest()
+        if body is None or "lidar" not in self.latest or self.d_des is None:
+            return
+        sensors, at = [], []
+        for s, msg in self.latest.items():
+            if isinstance(msg, LidarScan):
+                pts = cloud.lidar_points(msg, self.cfg.max_range)
+            else:
+                pts = cloud.tof_points(msg, self.cfg.max_range, self.cfg.tof_stride)
+            sensors.append((pts, self.ext[s]))
+            at.append(self.poses.at(msg.stamp) or body)
+        cyc = self.pipeline.cycle(body, sensors, self.d_des, at)
+        self.cycle, self.plan_time, self.plan_pose = cyc, now, cyc.pose
+        if cyc.plan.status is not PlanStatus.OK:
+            log.info("%s: planner %s towards %s", self.robot, cyc.plan.status.value, self.d_des)
+        if self.bus is not None:
+            T = se2(*cyc.pose)
+            wp = cyc.waypoints
+            xy = (T[:2, :2] @ wp[:, :2].T).T + T[:2, 2] if len(wp) else np.empty((0, 2))
+            self.bus.publish(f"{self.robot}/planner/status", PlannerStatus(
+                now, cyc.plan.status, cyc.plan.cost, cyc.plan.direction_cost, tuple(self.d_des),
+                np.column_stack([xy, wp[:, 2] + cyc.pose[2]]) if len(wp) else np.empty((0, 3))))
+
+    def body_in_plan_frame(self) -> np.ndarray | None:
+        """The current body (x, y, yaw) in the frame of the last plan, from odometry."""
+        body = self.poses.latest()
+        if body is None:
+            return None
+        rel = np.linalg.inv(se2(*self.plan_pose)) @ se2(body.position[0], body.position[1], body.yaw)
+        return np.array([rel[0, 2], rel[1, 2], np.arctan2(rel[1, 0], rel[0, 0])])
+
+
+class ControllerNode(Node):
+    """P-controller toward tau(t) of the planner's latest trajectory; stops when there is none."""
+
+    name = "controller"
+
+    def __init__(self, planner: PlannerNode) -> None:
+        self.planner = planner
+        self.rate_hz = planner.cfg.control_hz
+        self.last = Twist()
+
+    def tick(self, now: float) -> None:
+        p = self.planner
+        cyc = p.cycle
+        x = p.body_in_plan_frame()
+        if cyc is None or x is None or cyc.trajectory is None or cyc.plan.status is not PlanStatus.OK:
+            tw = Twist()
+        else:
+            tw = track(cyc.trajectory, now - p.plan_time, x, p.cfg)
+        self.last = tw
+        p.backend.send_twist(p.robot, tw)
