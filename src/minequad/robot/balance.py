@@ -89,7 +89,7 @@ class BalanceQP:
         upper = self.upper.copy()
         upper[:4] = self.fz_max * contact
         self.prob.update(Px=H[self._p_order], q=g, Ax=C[self._a_order], u=upper)
-        res = self.prob.solve()
+        res = self.prob.solve(raise_error=False)
         f = res.x
         if f is None or not np.all(np.isfinite(f)):
             f = self.last

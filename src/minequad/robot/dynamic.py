@@ -191,6 +191,8 @@ class DynamicRobot(SimRobot):
             stance = np.ones(4, dtype=bool)
             s = np.zeros(4)
         feet_now = self._feet_world(p, R)
+        if not self.walking:  # all toes down: they are the ground estimate
+            self.ground_z = feet_now[:, 2] - K.TOE_RADIUS
         lifted = self.stance & ~stance
         landed = ~self.stance & stance
         if np.any(lifted):

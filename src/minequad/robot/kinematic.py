@@ -153,7 +153,9 @@ class KinematicRobot(SimRobot):
         c, s = math.cos(yaw), math.sin(yaw)
         ground, z_from = self.world.ground, self.z + 0.3
         x0, y0 = float(xy[0]), float(xy[1])
-        z = [ground.height(x0 + c * hx - s * hy, y0 + s * hx + c * hy, z_from) for hx, hy in _HIPS_LIST]
+        feet = [(x0 + c * hx - s * hy, y0 + s * hx + c * hy) for hx, hy in _HIPS_LIST]
+        z = [ground.height(fx, fy, z_from) for fx, fy in feet]
+        self._last_feet, self._last_z = np.array(feet), z
         if any(math.isnan(v) for v in z):
             return self.plane, "no ground under a foot (hole)"
         lo, a, b, hi = sorted(z)
@@ -242,11 +244,15 @@ class KinematicRobot(SimRobot):
         self.v[:] = 0.0
         self._twist_meas = np.zeros(3)
         log.warning("%s: fell at (%.2f, %.2f): %s", self.name, xy[0], xy[1], why)
-        # topple onto the side, sliding into the hole or down the slope if there is one
-        z = self.world.ground.height(xy[0], xy[1], self.z + 0.3)
-        if not np.isfinite(z):
-            z = self.z - self.height - 0.5
-        p = np.array([xy[0], xy[1], z + K.HIP_OFFSET + 0.05])
+        # topple onto the side towards the lowest foot: into the hole, down the slope
+        feet, z = self._last_feet, np.array(self._last_z)
+        k = int(np.nanargmin(z)) if np.isfinite(z).any() else 0
+        out = feet[k] - xy
+        xy = feet[k] + 0.4 * out / max(float(np.hypot(*out)), 1e-9)  # tumbles over that edge
+        ground = self.world.ground.height(xy[0], xy[1], self.z + 0.3)
+        if not np.isfinite(ground):  # nothing below within reach of a ray: a shaft
+            ground = float(np.nanmin(z)) if np.isfinite(z).any() else self.z - self.height - 1.0
+        p = np.array([xy[0], xy[1], ground + K.HIP_OFFSET + 0.05])
         R = rpy_matrix(1.45, 0.0, yaw)
         self.xy, self.yaw = xy.copy(), yaw
         self._fallen_pose = (p, R)
