@@ -188,7 +188,14 @@ class FloorModel:
         self.all_owner = np.concatenate([np.full(len(ds.c), k) for k, ds in enumerate(samples)])
         self.all_idx = np.concatenate([np.arange(len(ds.c)) for ds in samples])
         self.tree = cKDTree(self.all_c)
+        self.all_n = np.concatenate([ds.n for ds in samples])
+        self.all_w = np.concatenate([ds.w for ds in samples])
         self.reach = np.array([0.5 * ds.w.max() + 1.5 for ds in samples])
+        self.d_lo = np.array([ds.c.min(0) for ds in samples]) - self.reach[:, None] - 1.0
+        self.d_hi = np.array([ds.c.max(0) for ds in samples]) + self.reach[:, None] + 1.0
+        self.d_hi[:, 2] += 7.0  # tunnels rise above their floor centreline
+        self.c_ctr = np.array([c.centre for c in chambers]) if chambers else np.zeros((0, 3))
+        self.c_rad = np.array([c.radius + 1.0 for c in chambers])
 
     def roughness(self, p: np.ndarray) -> np.ndarray:
         return self.rough_m * (0.7 * value_noise(p, 1.8, self.seed) + 0.3 * value_noise(p, 0.6, self.seed + 1))
@@ -231,17 +238,16 @@ class FloorModel:
         rough = self.roughness(p)
         out = np.full(len(p), 1.0)
         lo, hi = p.min(0), p.max(0)
-        for k, ds in enumerate(self.samples):
+        hit = ~((self.d_lo > hi).any(1) | (self.d_hi < lo).any(1))
+        for k in np.flatnonzero(hit):
             if k == exclude:
                 continue
-            if np.any(ds.c.min(0) - self.reach[k] - 1 > hi) or np.any(ds.c.max(0) + self.reach[k] + 1 < lo):
-                continue
-            out = np.minimum(out, self.drift_sdf(k, p, rough))
-        for ch in self.chambers if chambers else []:
-            r = ch.radius + 1.0
-            if np.any(ch.centre[:2] - r > hi[:2]) or np.any(ch.centre[:2] + r < lo[:2]):
-                continue
-            out = np.minimum(out, self.chamber_sdf(ch, p, rough))
+            out = np.minimum(out, self.drift_sdf(int(k), p, rough))
+        if chambers and len(self.chambers):
+            r = self.c_rad[:, None]
+            near = ~((self.c_ctr[:, :2] - r > hi[:2]).any(1) | (self.c_ctr[:, :2] + r < lo[:2]).any(1))
+            for k in np.flatnonzero(near):
+                out = np.minimum(out, self.chamber_sdf(self.chambers[k], p, rough))
         for al in self.alcoves:
             if al.drift == exclude:
                 continue
@@ -251,36 +257,32 @@ class FloorModel:
         return out
 
     def locate(self, p: np.ndarray, k_near: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For each point: owning drift (-1 = chamber only), sample index, lateral offset u."""
+        """For each point: owning drift (-1 = chamber only), sample index, lateral offset u.
+
+        The owner is the drift of the nearest sample whose cross-section contains the point in plan.
+        """
         _, nn = self.tree.query(p, k=k_near)
-        own = self.all_owner[nn]
-        idx = self.all_idx[nn]
-        best_own = np.full(len(p), -1)
-        best_idx = np.zeros(len(p), np.int64)
+        best = np.full(len(p), -1)
         best_u = np.zeros(len(p))
-        done = np.zeros(len(p), bool)
         for col in range(k_near):
-            o, i = own[:, col], idx[:, col]
-            c = self.all_c[nn[:, col]]
-            nvec = np.stack([self.samples[oo].n[ii] for oo, ii in zip(o, i, strict=True)]) if len(p) < 64 \
-                else _gather_n(self.samples, o, i)
-            u = np.einsum("ij,ij->i", p - c, nvec)
-            wv = _gather(self.samples, "w", o, i)
-            ok = (~done) & (np.abs(u) <= 0.5 * wv + 0.3)
-            best_own[ok], best_idx[ok], best_u[ok] = o[ok], i[ok], u[ok]
-            done |= ok
-        # fall back on the nearest sample outside any chamber
-        rest = ~done
-        if rest.any():
-            o, i = own[rest, 0], idx[rest, 0]
-            c = self.all_c[nn[rest, 0]]
-            u = np.einsum("ij,ij->i", p[rest] - c, _gather_n(self.samples, o, i))
+            g = nn[:, col]
+            u = np.einsum("ij,ij->i", p - self.all_c[g], self.all_n[g])
+            ok = (best < 0) & (np.abs(u) <= 0.5 * self.all_w[g] + 0.3)
+            best[ok], best_u[ok] = g[ok], u[ok]
+        rest = best < 0
+        own = np.full(len(p), -1)
+        idx = np.zeros(len(p), np.int64)
+        if rest.any():  # nearest sample, unless the point is in a junction chamber
+            g = nn[rest, 0]
+            u = np.einsum("ij,ij->i", p[rest] - self.all_c[g], self.all_n[g])
             inch = np.zeros(rest.sum(), bool)
             for ch in self.chambers:
                 inch |= np.hypot(*(p[rest, :2] - ch.centre[:2]).T) < ch.radius
-            best_own[rest] = np.where(inch, -1, o)
-            best_idx[rest], best_u[rest] = i, u
-        return best_own, best_idx, best_u
+            own[rest] = np.where(inch, -1, self.all_owner[g])
+            idx[rest], best_u[rest] = self.all_idx[g], u
+        hit = ~rest
+        own[hit], idx[hit] = self.all_owner[best[hit]], self.all_idx[best[hit]]
+        return own, idx, best_u
 
     def height(self, p: np.ndarray, detail: bool = True, ties: bool | None = None) -> np.ndarray:
         """Floor height under points p (N, 3); z of p picks the level where drifts overlap in plan."""
@@ -312,22 +314,6 @@ class FloorModel:
         return names[np.where(own < 0, len(self.samples), own)]
 
 
-def _gather(samples: list[DriftSamples], attr: str, o: np.ndarray, i: np.ndarray) -> np.ndarray:
-    out = np.empty(len(o))
-    for k in np.unique(o):
-        m = o == k
-        out[m] = getattr(samples[k], attr)[i[m]]
-    return out
-
-
-def _gather_n(samples: list[DriftSamples], o: np.ndarray, i: np.ndarray) -> np.ndarray:
-    out = np.empty((len(o), 3))
-    for k in np.unique(o):
-        m = o == k
-        out[m] = samples[k].n[i[m]]
-    return out
-
-
 def rock_surface(model: FloorModel, voxel: float, block: int = 16,
                  progress=None) -> tuple[np.ndarray, np.ndarray]:
     """Closed rock surface (vertices, faces) by marching cubes on a sparse block grid.
@@ -340,23 +326,22 @@ def rock_surface(model: FloorModel, voxel: float, block: int = 16,
     origin = np.floor(allp.min(0) / voxel - 2 * block) * voxel
     bsize = block * voxel
     # blocks any free space can reach: around every drift sample, chamber and alcove
-    reach_pts, reach_r = [], []
+    lo_l, hi_l = [], []
     for k, ds in enumerate(model.samples):
-        reach_pts.append(ds.c[:: max(1, int(round(bsize / 2 / SAMPLE_M)))])
-        reach_r.append(np.full(len(reach_pts[-1]), model.reach[k] + bsize))
-        reach_pts.append(ds.c[-1:])
-        reach_r.append(np.array([model.reach[k] + bsize]))
+        r = model.reach[k] + voxel
+        lo_l.append(ds.c - [r, r, 1.0])
+        hi_l.append(ds.c + np.column_stack([np.full(len(ds.c), r), np.full(len(ds.c), r), ds.h + 1.0]))
     for ch in model.chambers:
-        reach_pts.append(ch.centre[None])
-        reach_r.append(np.array([ch.radius + 2 + bsize]))
+        r = ch.radius + 1.0
+        lo_l.append((ch.centre - [r, r, 1.0])[None])
+        hi_l.append((ch.centre + [r, r, ch.height + 1.0])[None])
     for al in model.alcoves:
-        reach_pts.append(al.centre[None])
-        reach_r.append(np.array([2.5 + bsize]))
-    rp, rr = np.concatenate(reach_pts), np.concatenate(reach_r)
+        lo_l.append((al.centre - 2.0)[None])
+        hi_l.append((al.centre + 3.0)[None])
+    blo = np.floor((np.concatenate(lo_l) - origin) / bsize).astype(int)
+    bhi = np.floor((np.concatenate(hi_l) - origin) / bsize).astype(int)
     blocks = set()
-    for p, r in zip(rp, rr, strict=True):
-        lo = np.floor((p - r - origin) / bsize).astype(int)
-        hi = np.floor((p + r - origin) / bsize).astype(int)
+    for lo, hi in zip(blo, bhi, strict=True):
         for bx in range(lo[0], hi[0] + 1):
             for by in range(lo[1], hi[1] + 1):
                 for bz in range(lo[2], hi[2] + 1):

@@ -1,10 +1,11 @@
 """Embedding a listed topology in 3-D so drifts keep their listed lengths and never cross.
 
 1. Stress layout of the nodes in plan (Kamada-Kawai on listed lengths, refined by
-   gradient descent): each drift's chord is pulled to ~92 % of its listed length,
-   nodes, chords and drifts at a junction are pushed apart.
+   gradient descent): each drift's chord is pulled to its listed length (a chord up
+   to 7 % longer stays a straight drift), nodes, chords and drifts at a junction are
+   pushed apart.
 2. Gentle ramps: node heights from a smooth random field (grades of a few %).
-3. Each drift becomes a wavy polyline (``A sin(k pi t) sin(pi t)`` off the chord,
+3. A drift whose chord is shorter than listed becomes a wavy polyline (``A sin(k pi t) sin(pi t)`` off the chord,
    leaving each node along the chord) whose amplitude is solved so the built
    length is the listed length + 1 %; never shorter.
 4. Clearance check (:func:`find_conflicts`); conflicting drifts try other lobe
@@ -31,17 +32,33 @@ from minequad.worlds.topology import Topology
 
 log = logging.getLogger(__name__)
 
-LENGTH_MARGIN = 0.01  # built = listed * (1 + margin): never shorter, well inside 10 %
+LENGTH_MARGIN = 0.01  # a bent drift is built at listed * (1 + margin): never shorter, well inside 10 %
+# chord / listed length the layout aims for: a chord a little longer than listed stays a straight drift
+# (at most 8 % long), a shorter one bends to take up the length
+R_LO, R_AIM, R_HI = 0.85, 1.02, 1.07
 
 
 def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: float,
-              iters: int = 300) -> np.ndarray:
+              r_lo: np.ndarray, cross: np.ndarray, iters: int = 300) -> np.ndarray:
     """Refine plan positions: chord ratios in [0.82, 0.97] of listed length, nodes and chords apart."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: threads only add overhead (and steal shared cores)
+    try:
+        return _optimize1(pos0, edges, lengths, clear, r_lo, cross, iters)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _optimize1(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: float,
+               r_lo: np.ndarray, cross: np.ndarray, iters: int) -> np.ndarray:
     n = len(pos0)
     X = torch.tensor(pos0, dtype=torch.float64, requires_grad=True)
     A = torch.tensor(edges[:, 0])
     B = torch.tensor(edges[:, 1])
     L = torch.tensor(lengths, dtype=torch.float64)
+    RLO = torch.tensor(r_lo, dtype=torch.float64)
+    XC1 = torch.tensor(cross[:, 0] if len(cross) else np.zeros(0, int))
+    XC2 = torch.tensor(cross[:, 1] if len(cross) else np.zeros(0, int))
     adj = np.zeros((n, n), bool)
     adj[edges[:, 0], edges[:, 1]] = adj[edges[:, 1], edges[:, 0]] = True
     iu, ju = np.triu_indices(n, 1)
@@ -59,7 +76,7 @@ def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: f
     e1, e2 = e1[~share], e2[~share]
     # only chord pairs that start near each other matter; the refinement moves nodes little
     near = segment_distance(pos0[edges[e1, 0]], pos0[edges[e1, 1]], pos0[edges[e2, 0]],
-                            pos0[edges[e2, 1]]) < 4 * clear
+                            pos0[edges[e2, 1]]) < 2.5 * clear
     E1, E2 = torch.tensor(e1[near]), torch.tensor(e2[near])
     # pairs of drifts at one node
     inc: list[tuple[int, int, int]] = []
@@ -69,7 +86,7 @@ def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: f
             for y in range(x + 1, len(es)):
                 inc.append((v, es[x], es[y]))
     inc_t = torch.tensor(inc if inc else np.zeros((0, 3), int))
-    ts = torch.linspace(0.05, 0.95, 7, dtype=torch.float64)
+    ts = torch.linspace(0.05, 0.95, 5, dtype=torch.float64)
 
     def point_seg(p, a, b):
         ab = b - a
@@ -83,8 +100,8 @@ def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: f
     def loss():
         d = (X[A] - X[B]).norm(dim=1)
         r = d / L
-        f = 200 * torch.relu(r - 0.97).pow(2).sum() + 20 * torch.relu(0.82 - r).pow(2).sum()
-        f = f + 0.5 * (r - 0.92).pow(2).sum()
+        f = 200 * torch.relu(r - R_HI).pow(2).sum() + 100 * torch.relu(RLO - r).pow(2).sum()
+        f = f + 0.5 * (r - R_AIM).pow(2).sum()
         dn = (X[NI] - X[NJ]).norm(dim=1)
         f = f + 20 * torch.relu(1 - dn / (1.6 * clear)).pow(2).sum()
         dv = point_seg(X[PV], X[A[PE]], X[B[PE]])
@@ -95,6 +112,11 @@ def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: f
             pts2 = X[A[E2]][:, None] + ts[None, :, None] * (X[B[E2]] - X[A[E2]])[:, None]
             de2 = point_seg(pts2, X[A[E1]][:, None], X[B[E1]][:, None]).min(dim=1).values
             f = f + 20 * torch.relu(1 - torch.minimum(de, de2) / (1.3 * clear)).pow(2).sum()
+        if len(XC1):  # untangle: pull the nearest endpoint of each crossing pair across the other chord
+            a1, b1, a2, b2 = X[A[XC1]], X[B[XC1]], X[A[XC2]], X[B[XC2]]
+            dd = torch.stack([point_seg(a1, a2, b2), point_seg(b1, a2, b2),
+                              point_seg(a2, a1, b1), point_seg(b2, a1, b1)], 1).min(1).values
+            f = f + 50 * (dd / clear + 0.5).pow(2).sum()
         if len(inc_t):
             v, ea, eb = inc_t[:, 0], inc_t[:, 1], inc_t[:, 2]
             ua = X[other(v, ea)] - X[v]
@@ -116,16 +138,18 @@ def _optimize(pos0: np.ndarray, edges: np.ndarray, lengths: np.ndarray, clear: f
     return X.detach().numpy().copy()
 
 
-def _chords_cross(P: np.ndarray, edges: np.ndarray) -> int:
+def _chords_cross(P: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Pairs (e1, e2) of straight chords that properly intersect."""
     def orient(a, b, c):
         return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1])
                        - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
     e1, e2 = np.triu_indices(len(edges), 1)
-    share = np.isin(edges[e1], edges[e2]).any(1)
+    A1, B1, A2, B2 = edges[e1, 0], edges[e1, 1], edges[e2, 0], edges[e2, 1]
+    share = (A1 == A2) | (A1 == B2) | (B1 == A2) | (B1 == B2)
     e1, e2 = e1[~share], e2[~share]
     a, b, c, d = P[edges[e1, 0]], P[edges[e1, 1]], P[edges[e2, 0]], P[edges[e2, 1]]
     x = (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
-    return int(x.sum())
+    return np.stack([e1[x], e2[x]], 1)
 
 
 def wavy(pa: np.ndarray, pb: np.ndarray, length: float, lobes: int, side: float,
@@ -199,23 +223,33 @@ def layout_topology(topo: Topology, rng: np.random.Generator, widths: dict[int, 
         pos = nx.kamada_kawai_layout(g, pos=init, weight="length")
         P = np.array([pos[v] for v in range(len(ids))], float)
         d = np.linalg.norm(P[edges[:, 0]] - P[edges[:, 1]], axis=1)
-        P *= 0.92 * (d * lengths).sum() / max((d * d).sum(), 1e-12)
-        P = _optimize(P, edges, lengths, clear)
-        P -= P[index[2]]
-        ncross = _chords_cross(P, edges)
+        P *= R_AIM * (d * lengths).sum() / max((d * d).sum(), 1e-12)
         zf = _height_field(rng, ramp_m)
-        z = zf(P)
-        z -= z[index[2]]
-        z[index[1]] = 0.0  # the staging pad is level with the entrance
-        P3 = np.column_stack([P, z])
-        drifts, nconf = _bend_all(topo, P3, index, widths, wall_m)
-        score = (ncross + nconf, attempt)
-        log.debug("layout attempt %d: %d chord crossings, %d conflicts", attempt, ncross, nconf)
-        if best is None or score < best[0]:
-            best = (score, P3, drifts)
-        if ncross + nconf == 0:
+        r_lo = np.full(len(edges), R_LO)
+        for rnd in range(5):
+            P = _optimize(P, edges, lengths, clear, r_lo, _chords_cross(P, edges))
+            P -= P[index[2]]
+            ncross = len(_chords_cross(P, edges))
+            z = zf(P)
+            z -= z[index[2]]
+            z[index[1]] = 0.0  # the staging pad is level with the entrance
+            P3 = np.column_stack([P, z])
+            drifts, conf = _bend_all(topo, P3, index, widths, wall_m)
+            err = np.array([dr.length_m / dr.listed_m - 1 for dr in drifts])
+            score = (ncross + len(conf), int(np.mean(err <= 0.10) < 0.9), float(np.mean(err)))
+            log.debug("layout attempt %d.%d: %d chord crossings, %d conflicts, %.0f %% within 10 %%",
+                      attempt, rnd, ncross, len(conf), 100 * np.mean(err <= 0.10))
+            if best is None or score < best[0]:
+                best = (score, P3, drifts, attempt)
+            if ncross + len(conf) == 0:
+                break
+            # drifts that had to bend into their neighbours: straighten them and relax again
+            for c in conf:
+                for k in (c.i, c.j):
+                    r_lo[k] = min(0.995, r_lo[k] + 0.05)
+        if best[0][0] == 0:
             break
-    (_, attempt), P3, drifts = best
+    _, P3, drifts, attempt = best
     nodes = {v: P3[index[v]] for v in ids}
     net = Network(nodes=nodes, drifts=drifts)
     conflicts = find_conflicts(drifts, wall_m)
@@ -258,4 +292,4 @@ def _bend_all(topo: Topology, P3: np.ndarray, index: dict[int, int], widths: dic
         drifts[k] = best[1]
         placed.append(SegmentSet(best[1]))
     final = [d for d in drifts if d is not None]
-    return final, len(find_conflicts(final, wall_m))
+    return final, find_conflicts(final, wall_m)

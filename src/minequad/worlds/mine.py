@@ -134,6 +134,7 @@ def generate(cfg: MineConfig, topology: Path | None = None, artifacts_yaml: Path
     floors = _floors(len(net.drifts), rng, cfg.floor_weights, fixed, staging, topology is None)
     for d, f in zip(net.drifts, floors, strict=True):
         d.floor = f
+        d.reserve_m = d.max_width
         wk, hk = knots_for(d.length_m, rng, d.max_width, cfg.width_min_m, (cfg.height_min_m, cfg.height_max_m))
         d.width_knots, d.height_knots = wk, hk
     t_layout = time.perf_counter() - t0
@@ -399,6 +400,7 @@ def _chunks(ds, chunk_m: float, max_turn_deg: float = 12.0) -> list[tuple[int, i
 
 def _collision(model: FloorModel, cfg: MineConfig):
     hfields, boxes, discs = [], [], []
+    walls = []
     res = cfg.hfield_res_m
     for k, ds in enumerate(model.samples):
         for (i0, i1) in _chunks(ds, cfg.chunk_m):
@@ -432,18 +434,23 @@ def _collision(model: FloorModel, cfg: MineConfig):
                     x0, x1 = -ln / 2 + q * ln / npiece, -ln / 2 + (q + 1) * ln / npiece
                     xm = 0.5 * (x0 + x1)
                     zc = mid[2] + (b[2] - a[2]) * xm / ln
-                    inner = mid + xm * ex + side * 0.97 * wmin * ey
-                    probe = np.array([inner + [0, 0, 1.0] + dx * ex for dx in (x0 - xm, 0.0, x1 - xm)])
+                    inner = mid + xm * ex + side * (0.97 * wmin + 0.15) * ey
+                    probe = np.array([inner + dx * ex for dx in (x0 - xm, 0.0, x1 - xm)])
                     probe[:, 2] = zc + 1.0
-                    probe += side * 0.15 * ey
-                    if (model.sdf(probe, exclude=k) < -0.05).any():
-                        continue
                     pos = mid + xm * ex + side * (0.97 * wmin + 0.25) * ey
                     pos[2] = zc + 0.5 * hmax
-                    boxes.append(Box(pos, yaw, np.array([(x1 - x0) / 2 + 0.05, 0.25, 0.5 * hmax + 0.3]), "wall"))
+                    walls.append((k, probe, Box(pos, yaw, np.array([(x1 - x0) / 2 + 0.05, 0.25, 0.5 * hmax + 0.3]),
+                                                "wall")))
             pos = mid.copy()
             pos[2] = min(a[2], b[2]) + hmax + cfg.rough_m + 0.25
             boxes.append(Box(pos, yaw, np.array([ln / 2 + 0.3, wmax + 0.6, 0.25]), "roof"))
+    for k in range(len(model.samples)):
+        mine_w = [w for w in walls if w[0] == k]
+        if not mine_w:
+            continue
+        f = model.sdf(np.concatenate([w[1] for w in mine_w]), exclude=k).reshape(len(mine_w), -1)
+        boxes.extend(w[2] for w, fv in zip(mine_w, f, strict=True) if not (fv < -0.05).any())
+    cw = []
     for chm in model.chambers:
         discs.append(Disc(chm.centre.copy(), chm.radius + 0.3))
         nseg = 24 if chm.node == 1 else 16
@@ -451,13 +458,28 @@ def _collision(model: FloorModel, cfg: MineConfig):
             th = 2 * np.pi * (q + 0.5) / nseg
             d = np.array([np.cos(th), np.sin(th), 0.0])
             probe = chm.centre + d * (chm.radius + 0.15)
-            probe = np.array([probe + [0, 0, 1.0], probe + [0, 0, 0.5]])
-            if (model.sdf(probe, chambers=False) < -0.05).any():
-                continue
             pos = chm.centre + d * (chm.radius * 0.97 + 0.25) + [0, 0, 0.5 * chm.height]
             half = np.array([chm.radius * np.pi / nseg + 0.1, 0.25, 0.5 * chm.height + 0.3])
-            boxes.append(Box(pos, float(th + np.pi / 2), half, "wall"))
+            cw.append((np.array([probe + [0, 0, 1.0], probe + [0, 0, 0.5]]), Box(pos, float(th + np.pi / 2), half,
+                                                                                 "wall")))
+    if cw:
+        f = model.sdf(np.concatenate([c[0] for c in cw]), chambers=False).reshape(len(cw), -1)
+        boxes.extend(c[1] for c, fv in zip(cw, f, strict=True) if not (fv < -0.05).any())
     return hfields, boxes, discs
+
+
+def write_npz(path: Path, **arrays: np.ndarray) -> None:
+    """Like np.savez_compressed, but byte-identical for identical arrays (fixed zip timestamps)."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, arr in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            z.writestr(info, buf.getvalue())
 
 
 def write_mine(b: Built, out: Path, full_mesh_collision: bool = False) -> Path:
@@ -465,9 +487,8 @@ def write_mine(b: Built, out: Path, full_mesh_collision: bool = False) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "mine.json").write_text(json.dumps(b.meta, indent=1) + "\n")
-    with open(out / "mesh.npz", "wb") as f:
-        np.savez_compressed(f, vertices=b.vertices, faces=b.faces, face_material=b.face_material,
-                            face_instance=b.face_instance)
+    write_npz(out / "mesh.npz", vertices=b.vertices, faces=b.faces, face_material=b.face_material,
+              face_instance=b.face_instance)
     visual = {}
     rock = b.face_instance < 0
     for m, name in enumerate(MATERIALS):

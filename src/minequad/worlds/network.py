@@ -22,6 +22,7 @@ class Drift:
     floor: str = "concrete"
     width_knots: np.ndarray = field(default_factory=lambda: np.array([4.0]))  # every KNOT_M along
     height_knots: np.ndarray = field(default_factory=lambda: np.array([3.0]))
+    reserve_m: float = 0.0  # width kept clear at layout time (>= every width knot)
 
     @property
     def length_m(self) -> float:
@@ -29,7 +30,7 @@ class Drift:
 
     @property
     def max_width(self) -> float:
-        return float(self.width_knots.max())
+        return max(float(self.width_knots.max()), self.reserve_m)
 
 
 KNOT_M = 10.0  # spacing of the width/height knots along a drift

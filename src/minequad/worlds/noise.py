@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import map_coordinates
 
 _M = np.uint64(0xFFFFFFFF)
 
@@ -17,21 +18,24 @@ def _hash(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarr
     return (h & _M).astype(np.float64) / float(0xFFFFFFFF)
 
 
+_TABLE_N = 64
+_tables: dict[int, np.ndarray] = {}
+
+
+def _table(seed: int) -> np.ndarray:
+    if seed not in _tables:
+        _tables[seed] = np.random.default_rng(seed).uniform(-1, 1, (_TABLE_N,) * 3)
+    return _tables[seed]
+
+
 def value_noise(p: np.ndarray, scale: float, seed: int) -> np.ndarray:
-    """Smooth noise in [-1, 1] at points ``p`` (N, 3) with feature size ``scale`` metres."""
-    q = p / scale
-    i = np.floor(q).astype(np.int64)
-    f = q - i
-    w = f * f * (3 - 2 * f)
-    out = np.zeros(len(p))
-    for dx in (0, 1):
-        wx = w[:, 0] if dx else 1 - w[:, 0]
-        for dy in (0, 1):
-            wy = w[:, 1] if dy else 1 - w[:, 1]
-            for dz in (0, 1):
-                wz = w[:, 2] if dz else 1 - w[:, 2]
-                out += wx * wy * wz * _hash(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
-    return 2.0 * out - 1.0
+    """Smooth noise in [-1, 1] at points ``p`` (N, 3) with feature size ``scale`` metres.
+
+    Trilinear interpolation of a seeded random lattice that repeats every 64 cells.
+    """
+    q = np.asarray(p, float).T / scale
+    v = map_coordinates(_table(seed), q, order=1, mode="grid-wrap", prefilter=False)
+    return np.clip(v / 0.55, -1.0, 1.0)  # blending shrinks the spread; restore about unit amplitude
 
 
 def cell_random(ix: np.ndarray, key: int, salt: int) -> np.ndarray:

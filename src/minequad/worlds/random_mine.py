@@ -69,14 +69,25 @@ def grow_mine(length_m: float, rng: np.random.Generator, width_of, wall_m: float
     tries = 0
     while total < length_m and tries < max_tries and open_nodes:
         tries += 1
-        v = open_nodes[int(rng.integers(len(open_nodes)))] if rng.random() < 0.5 else open_nodes[-1]
+        r = rng.random()
+        busy = [u for u in open_nodes if 2 <= len(_dirs(drifts, u)) <= 3 and u != 2]
+        if r < 0.25 and busy:
+            v = busy[int(rng.integers(len(busy)))]
+        elif r < 0.6:
+            v = open_nodes[int(rng.integers(len(open_nodes)))]
+        else:
+            v = open_nodes[-1]
         dirs = _dirs(drifts, v)
         if len(dirs) >= 4 or (v == 2 and len(dirs) >= 3):
             open_nodes.remove(v)
             continue
         back = dirs[0] + np.pi
-        turn_choice = rng.choice([0.0, 0.0, np.pi / 2, -np.pi / 2, np.pi / 3, -np.pi / 3])
-        h = back + turn_choice + rng.normal(0, np.radians(12))
+        if len(dirs) >= 2 and rng.random() < 0.6:  # branch off a drift: T- and then X-junctions
+            h = dirs[int(rng.integers(len(dirs)))] + rng.choice([np.pi / 2, -np.pi / 2])
+            h += rng.normal(0, np.radians(6))
+        else:
+            turn_choice = rng.choice([0.0, 0.0, np.pi / 2, -np.pi / 2, np.pi / 3, -np.pi / 3])
+            h = back + turn_choice + rng.normal(0, np.radians(12))
         if not _angle_ok(dirs, h):
             continue
         ln = float(rng.uniform(15.0, min(60.0, max(16.0, length_m - total + 5))))
