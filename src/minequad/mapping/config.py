@@ -1,0 +1,76 @@
+"""Mapper configuration (``configs/mapper.yaml``); the defaults are the benchmarked settings."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import pydantic
+
+from minequad.config import BaseConfig
+
+
+class IcpConfig(BaseConfig):
+    row_step: int = pydantic.Field(2, ge=1)  # sweep subsampling for registration
+    col_step: int = pydantic.Field(8, ge=1)
+    max_iterations: int = pydantic.Field(6, ge=1)
+    min_iterations: int = pydantic.Field(2, ge=1)
+    gate_start_m: float = pydantic.Field(0.5, gt=0)  # association gate, shrinking over the iterations
+    gate_end_m: float = pydantic.Field(0.15, gt=0)
+    huber_m: float = pydantic.Field(0.05, gt=0)
+    min_inliers: int = pydantic.Field(100, ge=6)
+    degeneracy_threshold: float = pydantic.Field(0.01, ge=0)  # normalised eigenvalue below = degenerate
+
+
+class KeyframeConfig(BaseConfig):
+    agree_abs_m: float = pydantic.Field(0.10, gt=0)  # ranges within this (or agree_rel) are averaged
+    agree_rel: float = pydantic.Field(0.02, ge=0)
+    max_confidence: float = pydantic.Field(20.0, ge=1)
+    fuse_col_step: int = pydantic.Field(2, ge=1)  # sweep subsampling for the keyframe update
+    min_coverage: float = pydantic.Field(0.6, ge=0, le=1)  # new keyframe below this represented fraction
+    max_distance_m: float = pydantic.Field(3.0, gt=0)  # new keyframe beyond this from the origin
+    max_angle_deg: float = pydantic.Field(30.0, gt=0)
+
+
+class GraphConfig(BaseConfig):
+    icp_sigma_m: float = pydantic.Field(0.02, gt=0)  # residual noise scaling the ICP information
+    icp_floor_rad: float = pydantic.Field(0.001, gt=0)  # unmodelled error added to every ICP edge
+    icp_floor_m: float = pydantic.Field(0.01, gt=0)
+    degenerate_sigma_m: float = pydantic.Field(10.0, gt=0)
+    odom: bool = True  # T265 edges between consecutive keyframes
+    odom_sigma_m: float = pydantic.Field(0.02, gt=0)
+    odom_sigma_per_m: float = pydantic.Field(0.015, ge=0)
+    odom_sigma_rad: float = pydantic.Field(0.005, gt=0)
+    odom_sigma_rad_per_m: float = pydantic.Field(0.002, ge=0)
+    robust: Literal["cauchy", "huber"] = "cauchy"
+    robust_k: float = pydantic.Field(1.0, gt=0)
+
+
+class LoopConfig(BaseConfig):
+    enabled: bool = True
+    radius_m: float = pydantic.Field(8.0, gt=0)
+    min_index_gap: int = pydantic.Field(5, ge=2)
+    min_path_m: float = pydantic.Field(25.0, ge=0)
+    min_overlap: float = pydantic.Field(0.25, ge=0, le=1)
+    min_inlier_fraction: float = pydantic.Field(0.5, ge=0, le=1)
+    max_rms_m: float = pydantic.Field(0.06, gt=0)
+    drift_fraction: float = pydantic.Field(0.05, ge=0)
+    drift_floor_m: float = pydantic.Field(0.5, ge=0)
+    max_candidates: int = pydantic.Field(2, ge=1)
+
+
+class ExtrinsicsConfig(BaseConfig):
+    """Sensor frames relative to the LiDAR (Vision 60 MJCF sites; all axis-aligned)."""
+
+    t265_in_lidar_m: tuple[float, float, float] = (0.393, 0.0, -0.2615)
+    lidar_from_imu_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+class MapperConfig(BaseConfig):
+    icp: IcpConfig = IcpConfig()
+    keyframe: KeyframeConfig = KeyframeConfig()
+    graph: GraphConfig = GraphConfig()
+    loop: LoopConfig = LoopConfig()
+    extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
+    deskew_translation: bool = True  # besides the IMU de-rotation, remove the odometry translation
+    png_col_step: int = pydantic.Field(2, ge=1)  # keyframe depth downsampling for transmission
+    png_row_step: int = pydantic.Field(1, ge=1)

@@ -1,0 +1,131 @@
+"""Rigid transforms and the LiDAR's spherical projection, over numpy arrays.
+
+Transforms are 4x4 homogeneous matrices. Twists are ordered (rotation,
+translation) as GTSAM's Pose3 tangent space, and applied on the left:
+``T <- exp(xi) @ T`` so a point moves as ``q + w x q + t`` to first order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """4x4 transform of the twist ``xi = (w, t)`` (rotation vector, then translation)."""
+    t = np.eye(4)
+    t[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
+    t[:3, 3] = xi[3:]
+    return t
+
+
+def log_se3(t: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`exp_se3`: (rotation vector, translation)."""
+    return np.concatenate([Rotation.from_matrix(t[:3, :3]).as_rotvec(), t[:3, 3]])
+
+
+def inv(t: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    r = t[:3, :3]
+    out[:3, :3] = r.T
+    out[:3, 3] = -r.T @ t[:3, 3]
+    return out
+
+
+def transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to points (..., 3), in the points' precision."""
+    return p @ t[:3, :3].T.astype(p.dtype) + t[:3, 3].astype(p.dtype)
+
+
+def adjoint(t: np.ndarray) -> np.ndarray:
+    """6x6 adjoint for (rotation, translation) twists: exp(Ad_T xi) T = T exp(xi)."""
+    r, p = t[:3, :3], t[:3, 3]
+    px = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+    a = np.zeros((6, 6))
+    a[:3, :3] = r
+    a[3:, 3:] = r
+    a[3:, :3] = px @ r
+    return a
+
+
+def rotation_angle(t: np.ndarray) -> float:
+    return float(np.linalg.norm(Rotation.from_matrix(t[:3, :3]).as_rotvec()))
+
+
+def pose_to_matrix(position: np.ndarray, quaternion_wxyz: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    w, x, y, z = quaternion_wxyz
+    t[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    t[:3, 3] = position
+    return t
+
+
+def matrix_to_pose(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, quaternion wxyz) of a 4x4 transform."""
+    x, y, z, w = Rotation.from_matrix(t[:3, :3]).as_quat()
+    q = np.array([w, x, y, z])
+    return t[:3, 3].copy(), q / np.linalg.norm(q)
+
+
+@dataclass(frozen=True)
+class Projection:
+    """The LiDAR's spherical image: pixel (row, col) <-> beam direction.
+
+    Rows follow ``elevations`` (top first, any monotonic spacing), columns the
+    evenly spaced ``azimuths`` (Ouster order: decreasing from +pi).
+    """
+
+    elevations: np.ndarray
+    azimuths: np.ndarray
+
+    def __post_init__(self) -> None:
+        el, az = np.asarray(self.elevations, float), np.asarray(self.azimuths, float)
+        if el.ndim != 1 or az.ndim != 1 or len(el) < 2 or len(az) < 4:
+            raise ValueError(f"Projection: need 1-D elevations (>=2) and azimuths (>=4), got {el.shape}, "
+                             f"{az.shape}")
+        if not (np.all(np.diff(el) < 0) or np.all(np.diff(el) > 0)):
+            raise ValueError("Projection: elevations must be strictly monotonic")
+        object.__setattr__(self, "elevations", el)
+        object.__setattr__(self, "azimuths", az)
+        ca, sa = np.cos(az), np.sin(az)
+        ce, se = np.cos(el)[:, None], np.sin(el)[:, None]
+        dirs = np.stack([ce * ca, ce * sa, se * np.ones_like(ca)], -1)
+        object.__setattr__(self, "directions", dirs)  # (H, W, 3) unit rays
+        object.__setattr__(self, "directions32", dirs.astype(np.float32))
+        for name, val in (("cos_el", np.cos(el)), ("sin_el", np.sin(el)), ("cos_az", ca), ("sin_az", sa)):
+            object.__setattr__(self, name, val.astype(np.float32))
+        d_el = np.diff(el)
+        object.__setattr__(self, "_uniform_el", bool(np.allclose(d_el, d_el[0], rtol=1e-6, atol=1e-9)))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.elevations), len(self.azimuths)
+
+    def pixels(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest pixel of points (N, 3): rows, cols (int), ranges, inside-the-image mask."""
+        h, w = self.shape
+        rng = np.sqrt(np.einsum("ij,ij->i", p, p))
+        if len(p) == 0:
+            z = np.zeros(0, np.int64)
+            return z, z, rng, np.zeros(0, bool)
+        el = np.arcsin(np.clip(p[:, 2] / np.maximum(rng, 1e-9), -1.0, 1.0))
+        az = np.arctan2(p[:, 1], p[:, 0])
+        e = self.elevations
+        if self._uniform_el:
+            rowf = (el - e[0]) / (e[1] - e[0])
+        elif e[0] > e[-1]:
+            rowf = np.interp(-el, -e, np.arange(h), left=-1.0, right=h)
+        else:
+            rowf = np.interp(el, e, np.arange(h), left=-1.0, right=h)
+        step = (self.azimuths[0] - self.azimuths[1])  # signed column spacing
+        colf = (self.azimuths[0] - az) / step
+        cols = np.rint(colf).astype(np.int64) % w
+        rows = np.rint(rowf).astype(np.int64)
+        ok = (rowf > -0.5) & (rowf < h - 0.5) & (rng > 0)
+        return np.clip(rows, 0, h - 1), cols, rng, ok
+
+    def points(self, ranges: np.ndarray) -> np.ndarray:
+        """(H, W, 3) points of a range image (0 range -> origin)."""
+        return self.directions * ranges[..., None]

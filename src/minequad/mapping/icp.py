@@ -1,0 +1,114 @@
+"""Projective point-to-plane ICP of a sweep against a panoramic keyframe (frame-to-model).
+
+Data association is projective (KinectFusion style, paper ref. [17]): each
+sweep point, moved by the current estimate into the keyframe frame, is
+projected into the keyframe panorama and paired with the surface stored at
+that pixel; no nearest-neighbour search. The metric is point-to-plane
+(Chen and Medioni, ref. [18]), minimised by a few robust (Huber) Gauss-Newton
+steps with an early stop. The 6x6 normal matrix comes back for the
+degeneracy analysis and the pose-graph covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from minequad.mapping import degeneracy
+from minequad.mapping.geometry import exp_se3, transform
+from minequad.mapping.keyframe import Keyframe
+
+
+@dataclass
+class IcpParams:
+    max_iterations: int = 8
+    min_iterations: int = 2
+    max_distance_m: tuple[float, float] = (0.5, 0.15)  # association gate: first and last iteration
+    huber_m: float = 0.05
+    min_inliers: int = 100
+    converged_rad: float = 1e-4
+    converged_m: float = 1e-4
+    degeneracy_threshold: float = 0.01
+    prior_weight: float = 0.0  # pull towards the initial guess (information per unit weight)
+
+
+@dataclass
+class IcpResult:
+    transform: np.ndarray  # 4x4 keyframe from source
+    normal_matrix: np.ndarray  # 6x6 over (rotation, translation), at the solution
+    total_weight: float
+    n_inliers: int
+    inlier_fraction: float
+    rms_m: float
+    iterations: int
+    converged: bool
+    degeneracy: degeneracy.Degeneracy | None
+    ok: bool  # enough inliers to trust the result
+
+    def covariance(self, sigma_m: float, floor: np.ndarray, degenerate_sigma: float = 10.0) -> np.ndarray:
+        """6x6 covariance (rotation, translation) of the estimate, left-perturbation, with a floor
+        for unmodelled errors and a large variance along degenerate directions."""
+        h = self.normal_matrix / max(sigma_m**2, 1e-12)
+        cov = np.linalg.pinv(h + 1e-9 * np.eye(6))
+        if self.degeneracy is not None and self.degeneracy.is_degenerate:
+            d = self.degeneracy.directions()
+            cov = cov + degenerate_sigma**2 * d.T @ d
+        return cov + np.diag(np.asarray(floor, float) ** 2)
+
+
+def associate(keyframe: Keyframe, q: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray,
+                                                                               np.ndarray]:
+    """Pairs for points ``q`` (N, 3) in the keyframe frame: mask, model vertex, model normal."""
+    rows, cols, _, ok = keyframe.projection.pixels(q)
+    v, n = keyframe.surface_at(rows, cols)
+    diff = q - v
+    ok &= (np.abs(n).sum(axis=1) > 0) & (np.einsum("ij,ij->i", diff, diff) < max_distance**2)
+    return ok, v, n
+
+
+def register(keyframe: Keyframe, source: np.ndarray, initial: np.ndarray, params: IcpParams,
+             length_m: float | None = None) -> IcpResult:
+    """Align ``source`` points (N, 3, own frame) to ``keyframe``; ``initial`` = keyframe from source."""
+    src = np.asarray(source)
+    if src.dtype != np.float32:
+        src = src.astype(np.float64)
+    if src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"source: expected (N, 3) points, got shape {src.shape}")
+    if not np.all(np.isfinite(src)):
+        raise ValueError("source: NaN/inf points")
+    t = np.array(initial, float)
+    if length_m is None:
+        length_m = float(np.median(np.linalg.norm(src, axis=1))) if len(src) else 1.0
+    n_it = max(params.max_iterations, 1)
+    gates = np.geomspace(params.max_distance_m[0], params.max_distance_m[1], n_it)
+    h = np.zeros((6, 6))
+    wsum, n_in, rms, converged, degen = 0.0, 0, np.inf, False, None
+    it = 0
+    for it in range(1, n_it + 1):
+        q = transform(t, src)
+        ok, v, n = associate(keyframe, q, gates[it - 1])
+        q, v, n = q[ok], v[ok], n[ok]
+        n_in = len(q)
+        if n_in < params.min_inliers:
+            break
+        e = np.einsum("ij,ij->i", n, q - v)
+        a = np.abs(e)
+        w = np.where(a <= params.huber_m, 1.0, params.huber_m / np.maximum(a, 1e-12))
+        jac = np.concatenate([np.cross(q, n), n], axis=1)  # d e / d (rotation, translation), left
+        jw = jac * w[:, None].astype(jac.dtype)
+        h = (jw.T @ jac).astype(np.float64)
+        g = (jw.T @ e).astype(np.float64)
+        wsum = float(w.sum())
+        rms = float(np.sqrt(np.mean(e**2)))
+        degen = degeneracy.analyse(h, wsum, length_m, params.degeneracy_threshold)
+        lam = params.prior_weight * wsum
+        delta = -np.linalg.solve(h + (lam + 1e-9 * wsum) * np.eye(6), g)
+        delta = degen.project(delta)
+        t = exp_se3(delta) @ t
+        if (it >= params.min_iterations and np.linalg.norm(delta[:3]) < params.converged_rad
+                and np.linalg.norm(delta[3:]) < params.converged_m):
+            converged = True
+            break
+    ok_res = n_in >= params.min_inliers
+    return IcpResult(t, h, wsum, n_in, n_in / max(len(src), 1), rms, it, converged, degen, ok_res)

@@ -1,0 +1,88 @@
+"""Loop closure between non-consecutive keyframes: propose by proximity, check, verify by ICP.
+
+Candidates are keyframes close to the finished one in the current pose-graph
+estimate but far from it along the graph (so not a neighbour). The geometric
+check re-projects the candidate's panorama into the finished keyframe with
+the estimated relative pose and asks how much of it lands on surfaces the
+finished keyframe also sees; only then does a coarse-to-fine projective ICP
+verify it. A closure is accepted only if ICP converges on many inliers, is
+not degenerate, and moves the relative pose by no more than the drift the
+graph could plausibly have accumulated between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from minequad.mapping.geometry import inv, rotation_angle, transform
+from minequad.mapping.icp import IcpParams, IcpResult, register
+from minequad.mapping.keyframe import Keyframe
+
+
+@dataclass
+class LoopParams:
+    radius_m: float = 8.0
+    min_index_gap: int = 5
+    min_path_m: float = 25.0
+    min_overlap: float = 0.25
+    min_inlier_fraction: float = 0.5
+    max_rms_m: float = 0.06
+    drift_fraction: float = 0.05  # plausible drift per metre travelled between the two
+    drift_floor_m: float = 0.5
+    max_angle_rad: float = 0.35
+    cloud_step: int = 3
+    icp: IcpParams | None = None
+
+
+@dataclass
+class LoopClosure:
+    target: int  # earlier keyframe
+    source: int  # finished keyframe
+    transform: np.ndarray  # pose of source in target
+    icp: IcpResult
+    correction_m: float
+
+
+def candidates(poses: dict[int, np.ndarray], path_m: dict[int, float], current: int, p: LoopParams) -> list[int]:
+    """Earlier keyframes near ``current`` in space but not along the path, nearest first."""
+    here = poses[current][:3, 3]
+    out = []
+    for i, t in poses.items():
+        if i == current or abs(current - i) < p.min_index_gap:
+            continue
+        if abs(path_m[current] - path_m[i]) < p.min_path_m:
+            continue
+        d = float(np.linalg.norm(t[:3, 3] - here))
+        if d <= p.radius_m:
+            out.append((d, i))
+    return [i for _, i in sorted(out)]
+
+
+def overlap(target: Keyframe, source: Keyframe, target_from_source: np.ndarray, step: int = 4) -> float:
+    """Fraction of the source panorama that the target sees at about the same range (coarse, 0.5 m)."""
+    pts = transform(target_from_source, source.cloud(step=step))
+    if len(pts) == 0:
+        return 0.0
+    rows, cols, rng, ok = target.projection.pixels(pts)
+    d = target.depth[rows, cols]
+    return float((ok & (d > 0) & (np.abs(rng - d) < 0.5 + 0.05 * d)).mean())
+
+
+def verify(target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float,
+           p: LoopParams) -> LoopClosure | None:
+    """ICP of the source keyframe's cloud into the target panorama from ``guess``; None if rejected."""
+    if overlap(target, source, guess) < p.min_overlap:
+        return None
+    params = p.icp or IcpParams(max_iterations=25, min_iterations=5, max_distance_m=(2.0, 0.15))
+    res = register(target, source.cloud(step=p.cloud_step), guess, params)
+    if not res.ok or res.inlier_fraction < p.min_inlier_fraction or res.rms_m > p.max_rms_m:
+        return None
+    if res.degeneracy is not None and res.degeneracy.is_degenerate:
+        return None  # a closure in a featureless corridor cannot say where along it we are
+    corr = inv(guess) @ res.transform
+    shift = float(np.linalg.norm(corr[:3, 3]))
+    if shift > p.drift_floor_m + p.drift_fraction * path_between_m or rotation_angle(corr) > p.max_angle_rad:
+        return None
+    return LoopClosure(target.index, source.index, res.transform, res, shift)

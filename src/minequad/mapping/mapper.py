@@ -1,0 +1,269 @@
+"""The mapping pipeline, one sweep at a time (paper Sec. VI).
+
+Per sweep: de-rotate with the IMU to the sweep start, take the T265 pose
+change as the motion guess, register the sweep to the active keyframe by
+projective point-to-plane ICP (directions the scene does not constrain keep
+the odometry), fuse it into the keyframe, and output the pose. A new keyframe
+starts (seeded from the active one re-rendered at the new origin) when the
+active one represents too little of the sweep or the pose is too far from
+its origin; the finished keyframe joins the GTSAM pose graph with its ICP and
+odometry edges, loop closures are sought for it, and the graph is optimised.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from minequad.mapping import loopclosure
+from minequad.mapping.config import MapperConfig
+from minequad.mapping.deskew import check_scan, deskew
+from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle, transform
+from minequad.mapping.icp import IcpParams, IcpResult, register
+from minequad.mapping.keyframe import FusionParams, Keyframe
+from minequad.mapping.posegraph import PoseGraph, left_to_right
+from minequad.messages import Imu, LidarScan, OdomPose
+
+
+@dataclass
+class SweepResult:
+    stamp: float  # the sweep start: the time the pose refers to
+    pose: np.ndarray  # 4x4 world from LiDAR, with the graph as it is now
+    keyframe: int
+    new_keyframe: bool
+    degenerate: int  # number of degenerate directions of this sweep's ICP
+    inliers: int
+    coverage: float
+    loop_closures: int
+    ms: float
+
+
+@dataclass
+class _Track:
+    stamps: list[float] = field(default_factory=list)
+    keyframe: list[int] = field(default_factory=list)
+    local: list[np.ndarray] = field(default_factory=list)  # keyframe from LiDAR
+
+
+def _interp_pose(ta: float, a: np.ndarray, tb: float, b: np.ndarray, t: float) -> np.ndarray:
+    s = 0.0 if tb <= ta else float(np.clip((t - ta) / (tb - ta), 0.0, 1.0))
+    out = np.eye(4)
+    out[:3, 3] = (1 - s) * a[:3, 3] + s * b[:3, 3]
+    rel = Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).as_rotvec()
+    out[:3, :3] = a[:3, :3] @ Rotation.from_rotvec(s * rel).as_matrix()
+    return out
+
+
+class Mapper:
+    """Feed IMU and odometry as they come and each LiDAR sweep; read poses, keyframes, graph."""
+
+    def __init__(self, config: MapperConfig | None = None, initial_pose: np.ndarray | None = None) -> None:
+        self.cfg = cfg = config or MapperConfig()
+        self.initial_pose = np.eye(4) if initial_pose is None else np.array(initial_pose, float)
+        g = cfg.graph
+        self.graph = PoseGraph(robust=g.robust, robust_k=g.robust_k)
+        self.keyframes: dict[int, Keyframe] = {}
+        self.active: Keyframe | None = None
+        self.projection: Projection | None = None
+        self.track = _Track()
+        self.loops: list[loopclosure.LoopClosure] = []
+        self.path_m: dict[int, float] = {}
+        self._imu: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
+        self._odom: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
+        self._kf_odom: dict[int, np.ndarray | None] = {}
+        self._last_odom: np.ndarray | None = None  # odom LiDAR pose at the previous sweep start
+        self._last_delta = np.eye(4)  # constant-velocity guess when there is no odometry
+        self._path = 0.0
+        self._last_world: np.ndarray | None = None
+        self._last_result: IcpResult | None = None
+        lw = cfg.extrinsics.lidar_from_imu_wxyz
+        self._lidar_from_imu = pose_to_matrix(np.zeros(3), np.array(lw, float))[:3, :3]
+        self._lidar_in_t265 = np.eye(4)
+        self._lidar_in_t265[:3, 3] = -np.asarray(cfg.extrinsics.t265_in_lidar_m, float)
+        k, ic = cfg.keyframe, cfg.icp
+        self._fusion = FusionParams(k.agree_abs_m, k.agree_rel, k.max_confidence)
+        self._icp = IcpParams(max_iterations=ic.max_iterations, min_iterations=ic.min_iterations,
+                              max_distance_m=(ic.gate_start_m, ic.gate_end_m), huber_m=ic.huber_m,
+                              min_inliers=ic.min_inliers, degeneracy_threshold=ic.degeneracy_threshold)
+        lc = cfg.loop
+        self._loop = loopclosure.LoopParams(radius_m=lc.radius_m, min_index_gap=lc.min_index_gap,
+                                            min_path_m=lc.min_path_m, min_overlap=lc.min_overlap,
+                                            min_inlier_fraction=lc.min_inlier_fraction, max_rms_m=lc.max_rms_m,
+                                            drift_fraction=lc.drift_fraction, drift_floor_m=lc.drift_floor_m)
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, msg: Imu) -> None:
+        w = np.asarray(msg.angular_velocity, float)
+        if not np.all(np.isfinite(w)):
+            raise ValueError(f"imu.angular_velocity: NaN/inf at stamp {msg.stamp}")
+        self._imu.append((float(msg.stamp), w))
+
+    def add_odom(self, msg: OdomPose) -> None:
+        t = msg.pose.matrix()
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"odom.pose: NaN/inf at stamp {msg.stamp}")
+        if msg.confidence <= 0:
+            return  # the T265 lost tracking: no motion guess from it
+        self._odom.append((float(msg.stamp), t @ self._lidar_in_t265))
+
+    def odom_at(self, t: float) -> np.ndarray | None:
+        """Odometry pose of the LiDAR at ``t`` (interpolated; None outside what is buffered)."""
+        if not self._odom or t > self._odom[-1][0] + 0.05 or t < self._odom[0][0] - 0.05:
+            return None
+        stamps = np.fromiter((s for s, _ in self._odom), float, len(self._odom))
+        j = int(np.searchsorted(stamps, t))
+        if j <= 0:
+            return self._odom[0][1].copy()
+        if j >= len(stamps):
+            return self._odom[-1][1].copy()
+        (ta, a), (tb, b) = self._odom[j - 1], self._odom[j]
+        return _interp_pose(ta, a, tb, b, t)
+
+    # ------------------------------------------------------------------ one sweep
+    def process(self, scan: LidarScan) -> SweepResult:
+        t_start = time.perf_counter()
+        if self.projection is None:
+            check_scan(scan)
+            self.projection = Projection(scan.elevations, scan.azimuths)
+        check_scan(scan, self.projection)
+        cfg = self.cfg
+        t0, t1 = float(scan.column_stamps[0]), float(scan.column_stamps[-1])
+        o0, o1 = self.odom_at(t0), self.odom_at(t1)
+        velocity = None
+        if cfg.deskew_translation and o0 is not None and o1 is not None and t1 > t0:
+            velocity = o0[:3, :3].T @ (o1[:3, 3] - o0[:3, 3]) / (t1 - t0)
+        imu = [(s, w) for s, w in self._imu if t0 - 0.02 <= s <= t1 + 0.02]
+        stamps = np.array([s for s, _ in imu])
+        gyro = np.array([w for _, w in imu]).reshape(-1, 3)
+        sweep = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity)
+
+        if self.active is None:
+            kf = self._new_keyframe(t0, self.initial_pose, None, None, sweep.points[sweep.valid], o0)
+            self._last_odom, self._last_world = o0, self.initial_pose.copy()
+            return self._finish(t0, np.eye(4), kf, True, None, 1.0, 0, t_start)
+
+        # Motion guess: the T265 pose change since the last sweep start, else constant velocity.
+        kf = self.active
+        prev_local = self.track.local[-1]
+        delta = inv(self._last_odom) @ o0 if (o0 is not None and self._last_odom is not None) else self._last_delta
+        guess = prev_local @ delta
+        ic = cfg.icp
+        sub = sweep.points[::ic.row_step, ::ic.col_step][sweep.valid[::ic.row_step, ::ic.col_step]]
+        res = register(kf, sub, guess, self._icp)
+        local = res.transform if res.ok else guess
+        self._last_result = res
+        cov = kf.coverage(transform(local, sub))
+        self._last_delta = inv(prev_local) @ local
+        self._last_odom = o0
+        world = kf.pose @ local
+        if self._last_world is not None:
+            self._path += float(np.linalg.norm(world[:3, 3] - self._last_world[:3, 3]))
+        self._last_world = world
+
+        k = cfg.keyframe
+        far = (np.linalg.norm(local[:3, 3]) > k.max_distance_m
+               or np.rad2deg(rotation_angle(local)) > k.max_angle_deg)
+        n_loops = 0
+        if cov < k.min_coverage or far:
+            before = len(self.loops)
+            kf = self._new_keyframe(t0, world, kf, local, sweep.points[sweep.valid], o0, res)
+            n_loops = len(self.loops) - before
+            return self._finish(t0, np.eye(4), kf, True, res, cov, n_loops, t_start)
+        pts = sweep.points[:, ::k.fuse_col_step][sweep.valid[:, ::k.fuse_col_step]]
+        kf.integrate(transform(local, pts))
+        return self._finish(t0, local, kf, False, res, cov, 0, t_start)
+
+    def _finish(self, t0: float, local: np.ndarray, kf: Keyframe, new: bool, res: IcpResult | None,
+                cov: float, n_loops: int, t_start: float) -> SweepResult:
+        self.track.stamps.append(t0)
+        self.track.keyframe.append(kf.index)
+        self.track.local.append(local)
+        degen = res.degeneracy.n_degenerate if (res is not None and res.degeneracy is not None) else 0
+        return SweepResult(t0, kf.pose @ local, kf.index, new, degen, res.n_inliers if res else 0, cov,
+                           n_loops, 1e3 * (time.perf_counter() - t_start))
+
+    # ------------------------------------------------------------------ keyframes and the graph
+    def _new_keyframe(self, stamp: float, pose: np.ndarray, prev: Keyframe | None, prev_from_new: np.ndarray | None,
+                      points: np.ndarray, odom: np.ndarray | None, res: IcpResult | None = None) -> Keyframe:
+        i = len(self.keyframes)
+        kf = Keyframe(i, stamp, self.projection, pose, self._fusion)
+        if prev is not None:
+            kf.seeded_from(prev, prev_from_new)
+        kf.integrate(points)
+        self.keyframes[i] = kf
+        self._kf_odom[i] = odom
+        self.path_m[i] = self._path
+        self.active = kf
+        g = self.cfg.graph
+        self.graph.add_node(i, pose, stamp, fixed=prev is None)
+        if prev is not None:
+            if res is not None and res.ok:
+                cov_l = res.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3,
+                                       g.degenerate_sigma_m)
+                self.graph.add_edge(prev.index, i, prev_from_new, left_to_right(cov_l, prev_from_new), "icp")
+            o_prev = self._kf_odom.get(prev.index)
+            if g.odom and odom is not None and o_prev is not None:
+                rel = inv(o_prev) @ odom
+                d = float(np.linalg.norm(rel[:3, 3]))
+                sr = g.odom_sigma_rad + g.odom_sigma_rad_per_m * d
+                st = g.odom_sigma_m + g.odom_sigma_per_m * d
+                self.graph.add_edge(prev.index, i, rel, np.diag([sr] * 3 + [st] * 3) ** 2, "odom")
+            elif res is None or not res.ok:  # no ICP and no odometry: keep the graph connected, loosely
+                self.graph.add_edge(prev.index, i, prev_from_new, np.diag([0.1] * 3 + [1.0] * 3) ** 2, "odom")
+            extra = 0
+            if self.cfg.loop.enabled:
+                extra = self._close_loops(prev)
+            self.graph.optimise(extra_iterations=2 if extra else 0)
+            self._refresh_poses()
+        else:
+            self.graph.optimise()
+        return kf
+
+    def _close_loops(self, finished: Keyframe) -> int:
+        poses = {i: k.pose for i, k in self.keyframes.items() if i != self.active.index}
+        found = 0
+        for j in loopclosure.candidates(poses, self.path_m, finished.index, self._loop)[:self.cfg.loop.max_candidates]:
+            target = self.keyframes[j]
+            guess = inv(target.pose) @ finished.pose
+            between = abs(self.path_m[finished.index] - self.path_m[j])
+            lc = loopclosure.verify(target, finished, guess, between, self._loop)
+            if lc is None:
+                continue
+            g = self.cfg.graph
+            cov_l = lc.icp.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3)
+            cov_r = left_to_right(cov_l, lc.transform)
+            bound = self._loop.drift_floor_m + self._loop.drift_fraction * between
+            sigma_t = float(np.sqrt(np.linalg.eigvalsh(cov_r[3:, 3:]).max()))
+            self.graph.add_edge(j, finished.index, lc.transform, cov_r, "loop", robust_scale=bound / sigma_t)
+            self.loops.append(lc)
+            found += 1
+        return found
+
+    def _refresh_poses(self) -> None:
+        for i, p in self.graph.poses().items():
+            self.keyframes[i].pose = p
+
+    # ------------------------------------------------------------------ outputs
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sweep-start stamps (N,) and world poses (N, 4, 4) with the latest keyframe poses."""
+        kp = {i: k.pose for i, k in self.keyframes.items()}
+        poses = np.array([kp[k] @ loc for k, loc in zip(self.track.keyframe, self.track.local, strict=True)])
+        return np.array(self.track.stamps), poses.reshape(-1, 4, 4)
+
+    def pose(self) -> np.ndarray | None:
+        if not self.track.local:
+            return None
+        return self.keyframes[self.track.keyframe[-1]].pose @ self.track.local[-1]
+
+    def summary(self) -> dict[str, float]:
+        return {"keyframes": len(self.keyframes), "loop_closures": len(self.loops),
+                "path_m": self._path, "edges": len(self.graph.edges)}
+
+
+def twist_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(rotation, translation) of a^-1 b."""
+    return log_se3(inv(a) @ b)

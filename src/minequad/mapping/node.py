@@ -1,0 +1,88 @@
+"""Thin mapping node: Backend streams in, mapper out, results on the Bus.
+
+Subscribes to the robot's ``imu``, ``odom`` and ``lidar`` streams; each sweep
+runs the mapper at once (the LiDAR sets the rate). Publishes on the Bus:
+``<robot>/map/pose`` (:class:`minequad.messages.Pose`, world from LiDAR at the
+sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe:
+index, stamp, pose, 16-bit PNG depth) and ``<robot>/map/pose_graph`` (the
+compact optimised graph, after every new keyframe).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from minequad.backend import Backend
+from minequad.mapping import export
+from minequad.mapping.config import MapperConfig
+from minequad.mapping.geometry import matrix_to_pose
+from minequad.mapping.mapper import Mapper, SweepResult
+from minequad.messages import Imu, LidarScan, OdomPose, Pose
+from minequad.runtime import Bus, Node
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class KeyframeMessage:
+    robot: str
+    index: int
+    stamp: float
+    pose: Pose
+    depth_png: bytes  # 16-bit PNG, export.DEPTH_UNIT_M per count
+    row_step: int
+    col_step: int
+
+
+class MappingNode(Node):
+    name = "mapping"
+    rate_hz = 10.0  # bookkeeping only: the work happens on each sweep's arrival
+
+    def __init__(self, backend: Backend, robot: str, bus: Bus, config: MapperConfig | None = None,
+                 initial_pose: np.ndarray | None = None) -> None:
+        self.robot, self.bus = robot, bus
+        self.mapper = Mapper(config, initial_pose)
+        self.last: SweepResult | None = None
+        self.errors = 0
+        backend.subscribe(robot, "imu", self._on_imu)
+        backend.subscribe(robot, "odom", self._on_odom)
+        backend.subscribe(robot, "lidar", self._on_lidar)
+
+    def _on_imu(self, msg: Imu) -> None:
+        self.mapper.add_imu(msg)
+
+    def _on_odom(self, msg: OdomPose) -> None:
+        self.mapper.add_odom(msg)
+
+    def _on_lidar(self, scan: LidarScan) -> None:
+        try:
+            res = self.mapper.process(scan)
+        except ValueError as e:  # a bad sweep is dropped, not fatal to the robot
+            self.errors += 1
+            log.warning("%s: sweep at %.3f dropped: %s", self.robot, scan.stamp, e)
+            return
+        self.last = res
+        p, q = matrix_to_pose(res.pose)
+        self.bus.publish(f"{self.robot}/map/pose", Pose(p, q))
+        if res.new_keyframe and res.keyframe > 0:
+            self._publish_finished(res.keyframe - 1)
+
+    def _publish_finished(self, index: int) -> None:
+        kf = self.mapper.keyframes[index]
+        cfg = self.mapper.cfg
+        p, q = matrix_to_pose(kf.pose)
+        png = export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
+        self.bus.publish(f"{self.robot}/map/keyframe",
+                         KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step,
+                                         cfg.png_col_step))
+        self.bus.publish(f"{self.robot}/map/pose_graph", export.pose_graph_to_bytes(self.mapper.graph))
+
+    def tick(self, now: float) -> None:
+        return None
+
+    def stats(self) -> dict[str, Any]:
+        return {**self.mapper.summary(), "dropped_sweeps": self.errors}

@@ -1,0 +1,109 @@
+"""The atlas skeleton: a GTSAM pose graph over keyframe origins, optimised incrementally (ISAM2).
+
+Nodes are keyframe poses (world from keyframe). Edges: the ICP pose of each
+new keyframe in the previous one (covariance from the ICP normal equations),
+the T265 odometry between the same keyframes (an independent estimate that
+carries the directions ICP could not see), and loop closures under a robust
+(Cauchy or Huber) noise model so that a wrong closure cannot drag the map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from minequad.mapping.geometry import adjoint, inv
+
+
+def _key(i: int) -> int:
+    return gtsam.symbol("k", i)
+
+
+@dataclass(frozen=True)
+class Edge:
+    i: int
+    j: int
+    kind: str  # "icp", "odom" or "loop"
+    measured: np.ndarray  # 4x4 pose of j in i
+
+
+def left_to_right(cov_left: np.ndarray, t_ij: np.ndarray) -> np.ndarray:
+    """Covariance of a left perturbation (exp(xi) T) as GTSAM's right one (T exp(xi))."""
+    a = adjoint(inv(t_ij))
+    return a @ cov_left @ a.T
+
+
+class PoseGraph:
+    def __init__(self, relinearize_threshold: float = 0.01, robust: str = "cauchy", robust_k: float = 1.0,
+                 prior_sigma: float = 1e-3) -> None:
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(relinearize_threshold)
+        p.relinearizeSkip = 1
+        self.isam = gtsam.ISAM2(p)
+        self.robust, self.robust_k = robust, robust_k
+        self.prior_sigma = prior_sigma
+        self._factors = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self._estimate: dict[int, np.ndarray] = {}
+        self.edges: list[Edge] = []
+        self.stamps: dict[int, float] = {}
+
+    def __len__(self) -> int:
+        return len(self._estimate)
+
+    @property
+    def nodes(self) -> list[int]:
+        return sorted(self._estimate)
+
+    def add_node(self, i: int, pose: np.ndarray, stamp: float = 0.0, fixed: bool = False) -> None:
+        if i in self._estimate:
+            raise ValueError(f"pose graph: node {i} already exists")
+        self._values.insert(_key(i), gtsam.Pose3(np.asarray(pose, float)))
+        self._estimate[i] = np.array(pose, float)
+        self.stamps[i] = float(stamp)
+        if fixed:
+            noise = gtsam.noiseModel.Isotropic.Sigma(6, self.prior_sigma)
+            self._factors.add(gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(np.asarray(pose, float)), noise))
+
+    def add_edge(self, i: int, j: int, measured: np.ndarray, covariance: np.ndarray, kind: str = "icp",
+                 robust_scale: float = 1.0) -> None:
+        """A relative pose ``measured`` (pose of j in i, 4x4) with a 6x6 covariance over GTSAM's
+        (rotation, translation) right-perturbation tangent. ``kind == "loop"`` is robust, with the
+        kernel's width ``robust_k * robust_scale`` in whitened units: give the drift the graph may
+        have accumulated over this closure divided by the measurement's sigma, so that a consistent
+        closure pulls fully while one beyond that drift is down-weighted."""
+        cov = 0.5 * (covariance + covariance.T)
+        if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov).min() <= 0:
+            raise ValueError(f"pose graph: edge {i}->{j} covariance is not positive definite")
+        noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+        if kind == "loop":
+            k = self.robust_k * robust_scale
+            est = (gtsam.noiseModel.mEstimator.Cauchy.Create(k) if self.robust == "cauchy"
+                   else gtsam.noiseModel.mEstimator.Huber.Create(k))
+            noise = gtsam.noiseModel.Robust.Create(est, noise)
+        self._factors.add(gtsam.BetweenFactorPose3(_key(i), _key(j), gtsam.Pose3(np.asarray(measured, float)),
+                                                   noise))
+        self.edges.append(Edge(i, j, kind, np.array(measured, float)))
+
+    def optimise(self, extra_iterations: int = 0) -> None:
+        """Fold pending nodes and edges into ISAM2 and refresh every estimate."""
+        self.isam.update(self._factors, self._values)
+        for _ in range(extra_iterations):
+            self.isam.update()
+        self._factors = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        est = self.isam.calculateEstimate()
+        for i in self._estimate:
+            if est.exists(_key(i)):
+                self._estimate[i] = est.atPose3(_key(i)).matrix()
+
+    def pose(self, i: int) -> np.ndarray:
+        return self._estimate[i].copy()
+
+    def poses(self) -> dict[int, np.ndarray]:
+        return {i: p.copy() for i, p in self._estimate.items()}
+
+    def marginal(self, i: int) -> np.ndarray:
+        return np.asarray(self.isam.marginalCovariance(_key(i)))
