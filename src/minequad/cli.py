@@ -32,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "db": ("minequad.db.cli", "Distributed database: serve, put, get, list, sync, keys."),
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
     "walk": ("minequad.robot.cli", "Walk a Vision 60 on a terrain or in a mine."),
+    "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
 }
 
 def _load(name: str):
