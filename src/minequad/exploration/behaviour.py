@@ -1,0 +1,154 @@
+"""Exploration behaviour (paper Sec. IV-B): which tunnel to follow.
+
+Follow the tracked tunnel closest to the current heading; keep it while it is tracked. When the
+terrain planner reports the cost of going on too high, that frontier is marked untraversable and the
+next closest is taken; with none left, return to base. A mission specification is a queue of turns
+("L,R,R"): when a new frontier appears on the side of the next turn it becomes the current tunnel and
+the turn is popped; with the queue empty the robot keeps to its current tunnel.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from minequad.errors import UserError
+from minequad.exploration.ekf import Track
+from minequad.exploration.tunnels import wrap
+
+TURNS = {"L": 1.0, "R": -1.0}
+
+
+def parse_turns(text: str | None) -> list[str]:
+    """"L,R,R" (or "left,right") -> ["L", "R", "R"]; a bad item is a UserError naming it."""
+    if text is None or not text.strip():
+        return []
+    out = []
+    for i, item in enumerate(text.split(",")):
+        t = item.strip().upper()
+        t = {"LEFT": "L", "RIGHT": "R"}.get(t, t)
+        if t not in TURNS:
+            raise UserError(f"--turns: item {i + 1} {item.strip()!r} is not L or R (e.g. --turns L,R,R)")
+        out.append(t)
+    return out
+
+
+@dataclass
+class BehaviourParams:
+    turn_min: float = np.radians(40.0)  # a tunnel is on a side when its relative bearing is in
+    turn_max: float = np.radians(140.0)  # [turn_min, turn_max] (left) or the negative (right)
+    blocked_cycles: int = 5  # planner statuses in a row not OK before the frontier is untraversable
+    untraversable_gate: float = np.radians(30.0)  # a new track this near a marked bearing ...
+    untraversable_radius_m: float = 6.0  # ... marked this close is the same blocked tunnel
+    junction_merge_m: float = 8.0  # branch events this close are the same junction
+
+
+@dataclass
+class Junction:
+    """A decision point met: two or more frontiers at once."""
+
+    stamp: float
+    xy: np.ndarray  # odometry frame
+    heading: float  # reference heading when met (odometry frame)
+    branches: list[float]  # frontier bearings relative to the heading [rad]
+    chosen: float | None = None  # relative bearing of the tunnel followed
+    action: str = ""  # "L", "R" (a queued turn popped) or "S" (kept the current tunnel)
+
+
+@dataclass
+class Decision:
+    bearing: float | None  # desired direction (odometry frame), None = no opinion yet
+    return_to_base: bool = False
+    reason: str = ""
+
+
+@dataclass
+class Explorer:
+    """Holds the current tunnel, the turn queue and the frontiers marked untraversable."""
+
+    turns: list[str] = field(default_factory=list)
+    params: BehaviourParams = field(default_factory=BehaviourParams)
+
+    def __post_init__(self) -> None:
+        self.queue: deque[str] = deque(self.turns)
+        self.taken: list[str] = []
+        self.current: int | None = None
+        self.bearing: float | None = None  # last desired direction
+        self.blocked_ids: set[int] = set()
+        self.blocked: list[tuple[float, np.ndarray]] = []  # (bearing, where marked)
+        self.junctions: list[Junction] = []
+        self._bad = 0
+        self.events: list[tuple[float, str]] = []
+
+    def is_blocked(self, tr: Track, xy: np.ndarray) -> bool:
+        if tr.id in self.blocked_ids:
+            return True
+        p = self.params
+        return any(abs(wrap(tr.bearing - b)) < p.untraversable_gate
+                   and np.hypot(*(xy - at)) < p.untraversable_radius_m for b, at in self.blocked)
+
+    def planner_status(self, ok: bool) -> None:
+        """Feed each planner status for the current direction; counts the failures in a row."""
+        self._bad = 0 if ok else self._bad + 1
+
+    def _side(self, rel: float, turn: str) -> bool:
+        p = self.params
+        return p.turn_min <= TURNS[turn] * rel <= p.turn_max
+
+    def step(self, now: float, frontiers: list[Track], new: list[Track], heading: float,
+             xy: np.ndarray) -> Decision:
+        """``frontiers``: confirmed, non-backtrack tracks alive now; ``new`` those confirmed this update."""
+        p = self.params
+        xy = np.asarray(xy, float)[:2]
+        reason = ""
+        if self._bad >= p.blocked_cycles and self.bearing is not None:
+            # Cost too high toward the current frontier: never take it again from here.
+            if self.current is not None:
+                self.blocked_ids.add(self.current)
+            self.blocked.append((self.bearing, xy.copy()))
+            reason = f"cost too high toward {np.degrees(self.bearing):.0f} deg: untraversable"
+            self.events.append((now, reason))
+            self.current, self._bad = None, 0
+            self.bearing = None
+        cands = [t for t in frontiers if not self.is_blocked(t, xy)]
+        ids = {t.id: t for t in cands}
+        ref = self.bearing if self.bearing is not None else heading
+        new_ids = {t.id for t in new}
+        if self.current in ids and len(cands) >= 2 and any(t.id in new_ids for t in cands):
+            self._junction(now, xy, ref, cands)
+        # A queued turn: a new frontier on that side becomes the current tunnel.
+        if self.queue:
+            side = [t for t in cands if t.id in new_ids and self._side(float(wrap(t.bearing - ref)), self.queue[0])]
+            if side:
+                pick = min(side, key=lambda t: abs(abs(float(wrap(t.bearing - ref))) - np.pi / 2))
+                turn = self.queue.popleft()
+                self.taken.append(turn)
+                self.current = pick.id
+                reason = f"turn {turn}: new tunnel at {np.degrees(wrap(pick.bearing - ref)):+.0f} deg"
+                self.events.append((now, reason))
+                if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < p.junction_merge_m:
+                    j = self.junctions[-1]
+                    j.chosen, j.action = float(wrap(pick.bearing - j.heading)), turn
+        if self.current not in ids:
+            if cands:
+                pick = min(cands, key=lambda t: abs(float(wrap(t.bearing - ref))))
+                self.current = pick.id
+                reason = reason or f"following the tunnel at {np.degrees(wrap(pick.bearing - heading)):+.0f} deg"
+            else:
+                self.current = None
+                if self.bearing is None and self.blocked:
+                    return Decision(None, True, "no traversable frontier left")
+        if self.current is not None:
+            self.bearing = ids[self.current].bearing
+        return Decision(self.bearing, False, reason)
+
+    def _junction(self, now: float, xy: np.ndarray, ref: float, cands: list[Track]) -> None:
+        rel = sorted(float(wrap(t.bearing - ref)) for t in cands)
+        if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < self.params.junction_merge_m:
+            j = self.junctions[-1]
+            j.branches = sorted(set(np.round(j.branches, 3)) | set(np.round(rel, 3)))
+            return
+        cur = next(t for t in cands if t.id == self.current)
+        self.junctions.append(Junction(now, xy.copy(), ref, rel, float(wrap(cur.bearing - ref)), "S"))

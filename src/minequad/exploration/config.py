@@ -1,0 +1,84 @@
+"""ExplorationConfig (``configs/exploration.yaml``): detection, tracking, behaviours, return to base."""
+
+from __future__ import annotations
+
+import math
+
+import pydantic
+
+from minequad.config import BaseConfig
+from minequad.exploration.behaviour import BehaviourParams
+from minequad.exploration.ekf import TrackerParams
+
+
+def _r(deg: float) -> float:
+    return math.radians(deg)
+
+
+class DetectionConfig(BaseConfig):
+    threshold_m: float = pydantic.Field(7.0, gt=0, description="depth panorama threshold: farther is tunnel")
+    min_area_px: int = pydantic.Field(150, ge=1, description="smallest component of far returns")
+    min_width_deg: float = pydantic.Field(4.0, ge=0, description="narrowest component in azimuth")
+    elevation_deg: tuple[float, float] = pydantic.Field(
+        (-10.0, 17.0), description="beams used: below the lower bound they see the floor")
+
+
+class TrackingConfig(BaseConfig):
+    init_sigma_deg: float = pydantic.Field(20.0, gt=0)
+    meas_sigma_deg: float = pydantic.Field(6.0, gt=0)
+    process_sigma_deg_per_sqrt_s: float = pydantic.Field(8.0, ge=0)
+    gate_sigmas: float = pydantic.Field(3.0, gt=0, description="association gate on the innovation")
+    frontier_sigma_deg: float = pydantic.Field(4.0, gt=0, description="'new frontier' below this")
+    max_age_s: float = pydantic.Field(1.0, gt=0, description="a track unseen this long is deleted")
+
+    def params(self) -> TrackerParams:
+        return TrackerParams(_r(self.init_sigma_deg) ** 2, _r(self.meas_sigma_deg) ** 2,
+                             _r(self.process_sigma_deg_per_sqrt_s) ** 2, self.gate_sigmas,
+                             _r(self.frontier_sigma_deg) ** 2, self.max_age_s)
+
+
+class BacktrackConfig(BaseConfig):
+    horizon_s: float = pydantic.Field(60.0, gt=0, description="recent pose history kept")
+    min_dist_m: float = pydantic.Field(2.0, ge=0, description="poses nearer than this are not projected")
+    max_dist_m: float = pydantic.Field(20.0, gt=0)
+    gate_deg: float = pydantic.Field(25.0, gt=0, description="centroids this near a projected pose are ignored")
+
+
+class BehaviourConfig(BaseConfig):
+    turn_min_deg: float = pydantic.Field(40.0, ge=0, le=180)
+    turn_max_deg: float = pydantic.Field(140.0, ge=0, le=180)
+    blocked_cycles: int = pydantic.Field(5, ge=1, description="planner 'cost too high' in a row")
+    untraversable_gate_deg: float = pydantic.Field(30.0, gt=0)
+    untraversable_radius_m: float = pydantic.Field(6.0, gt=0)
+    junction_merge_m: float = pydantic.Field(8.0, gt=0)
+
+    def params(self) -> BehaviourParams:
+        return BehaviourParams(_r(self.turn_min_deg), _r(self.turn_max_deg), self.blocked_cycles,
+                               _r(self.untraversable_gate_deg), self.untraversable_radius_m,
+                               self.junction_merge_m)
+
+
+class ReturnConfig(BaseConfig):
+    reach_m: float = pydantic.Field(2.5, gt=0, description="move on to the next vertex this near")
+    base_radius_m: float = pydantic.Field(2.0, gt=0, description="back at base this near the start")
+    follow_tunnel_deg: float = pydantic.Field(35.0, ge=0, description="follow a tunnel this near the vector")
+    breadcrumb_m: float = pydantic.Field(2.0, gt=0, description="spacing of the dead-reckoned trail")
+    mapper_timeout_s: float = pydantic.Field(2.0, gt=0, description="no mapper pose this long: failed")
+
+
+class ExplorationConfig(BaseConfig):
+    rate_hz: float = pydantic.Field(10.0, gt=0, description="one update per LiDAR sweep")
+    detection: DetectionConfig = DetectionConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    backtrack: BacktrackConfig = BacktrackConfig()
+    behaviour: BehaviourConfig = BehaviourConfig()
+    return_to_base: ReturnConfig = ReturnConfig()
+
+    @pydantic.model_validator(mode="after")
+    def _check(self) -> ExplorationConfig:
+        if self.behaviour.turn_max_deg <= self.behaviour.turn_min_deg:
+            raise ValueError("behaviour.turn_max_deg must be above turn_min_deg")
+        lo, hi = self.detection.elevation_deg
+        if hi <= lo:
+            raise ValueError("detection.elevation_deg: upper bound must be above the lower")
+        return self

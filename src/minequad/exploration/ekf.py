@@ -1,0 +1,118 @@
+"""Tunnel bearing tracks: one 1-D EKF per tunnel (paper Sec. IV-A).
+
+The state of a track is the bearing of a tunnel axis in the odometry frame (so the robot's own
+rotation does not move it) and its variance. The bearing is an angle: innovations are wrapped into
+[-pi, pi). A centroid is associated with a track when it lies within the track's bearing uncertainty
+(``gate`` standard deviations of the innovation); unassociated centroids start tracks. A track whose
+variance first drops below ``frontier_var`` is published as a "new frontier"; a track not observed for
+``max_age_s`` is deleted. Random-walk process noise lets a bearing turn as the robot walks past a
+junction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from minequad.exploration.tunnels import wrap
+
+
+@dataclass
+class Track:
+    id: int
+    bearing: float  # odometry frame [rad]
+    var: float  # [rad^2]
+    born: float
+    last_seen: float
+    hits: int = 1
+    frontier: bool = False  # variance went below the frontier threshold at least once
+    width: float = 0.0
+    depth: float = 0.0
+
+
+@dataclass
+class TrackerParams:
+    init_var: float = np.radians(20.0) ** 2
+    meas_var: float = np.radians(6.0) ** 2
+    process_var_per_s: float = np.radians(8.0) ** 2
+    gate: float = 3.0  # association: |innovation| <= gate * sqrt(P + R)
+    frontier_var: float = np.radians(4.0) ** 2
+    max_age_s: float = 1.0
+
+
+@dataclass
+class Update:
+    """What one update did: ``new_frontiers`` are the tracks that just became frontiers."""
+
+    new_frontiers: list[Track] = field(default_factory=list)
+    deleted: list[Track] = field(default_factory=list)
+    associated: dict[int, int] = field(default_factory=dict)  # measurement index -> track id
+
+
+class BearingTracker:
+    """Every tunnel bearing being tracked."""
+
+    def __init__(self, params: TrackerParams | None = None) -> None:
+        self.p = params or TrackerParams()
+        self.tracks: dict[int, Track] = {}
+        self._next = 0
+        self._t: float | None = None
+
+    def predict(self, now: float) -> None:
+        dt = 0.0 if self._t is None else max(0.0, now - self._t)
+        self._t = now
+        for tr in self.tracks.values():
+            tr.var += self.p.process_var_per_s * dt
+
+    def update(self, now: float, bearings: np.ndarray, widths: np.ndarray | None = None,
+               depths: np.ndarray | None = None) -> Update:
+        """Predict to ``now``, associate ``bearings`` (odometry frame), correct, spawn, delete."""
+        p = self.p
+        self.predict(now)
+        z = np.asarray(bearings, float).reshape(-1)
+        out = Update()
+        # Greedy nearest-neighbour association in normalised innovation, each side used once.
+        pairs = []
+        for i, zi in enumerate(z):
+            for tr in self.tracks.values():
+                nu = float(wrap(zi - tr.bearing))
+                s = tr.var + p.meas_var
+                if abs(nu) <= p.gate * np.sqrt(s):
+                    pairs.append((nu * nu / s, i, tr.id))
+        used_z, used_t = set(), set()
+        for _, i, tid in sorted(pairs):
+            if i in used_z or tid in used_t:
+                continue
+            used_z.add(i)
+            used_t.add(tid)
+            tr = self.tracks[tid]
+            nu = float(wrap(z[i] - tr.bearing))
+            k = tr.var / (tr.var + p.meas_var)
+            tr.bearing = float(wrap(tr.bearing + k * nu))
+            tr.var = (1.0 - k) * tr.var
+            tr.last_seen, tr.hits = now, tr.hits + 1
+            if widths is not None:
+                tr.width = float(widths[i])
+            if depths is not None:
+                tr.depth = float(depths[i])
+            out.associated[i] = tid
+            if not tr.frontier and tr.var < p.frontier_var:
+                tr.frontier = True
+                out.new_frontiers.append(tr)
+        for i, zi in enumerate(z):
+            if i in used_z:
+                continue
+            tr = Track(self._next, float(wrap(zi)), p.init_var, now, now,
+                       width=float(widths[i]) if widths is not None else 0.0,
+                       depth=float(depths[i]) if depths is not None else 0.0)
+            self.tracks[tr.id] = tr
+            out.associated[i] = tr.id
+            self._next += 1
+        for tid in [t for t, tr in self.tracks.items() if now - tr.last_seen > p.max_age_s]:
+            out.deleted.append(self.tracks.pop(tid))
+        return out
+
+    def frontiers(self) -> list[Track]:
+        """Tracks confirmed as frontiers and still alive."""
+        return [t for t in self.tracks.values() if t.frontier]

@@ -1,0 +1,280 @@
+"""Exploration algorithms on hand-made inputs: detection, EKF tracks, backtrack suppression, behaviours,
+return to base and the state machine (paper Sec. III-A, IV)."""
+
+import functools
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from minequad.errors import UserError
+from minequad.exploration import synthetic as sy
+from minequad.exploration import tunnels as tu
+from minequad.exploration.behaviour import BehaviourParams, Explorer, parse_turns
+from minequad.exploration.ekf import BearingTracker, Track, TrackerParams
+from minequad.exploration.return_to_base import Breadcrumbs, GoToNode, bfs_path, nearest_vertex
+from minequad.exploration.state_machine import State, StateMachine
+
+TH, AREA, WIDTH = 7.0, 150, np.radians(4.0)
+
+
+@functools.lru_cache(maxsize=None)
+def _sweep(layout: str, x: float, y: float = 0.0, yaw: float = 0.0):
+    return sy.sweep(getattr(sy, layout)(), x, y, yaw)
+
+
+def bearings(layout, x, y=0.0, yaw=0.0):
+    _, cands = tu.detect_scan(_sweep(layout, x, y, yaw), TH, AREA, WIDTH)
+    return sorted(float(np.degrees(tu.wrap(c.azimuth + yaw))) for c in cands)
+
+
+def near(got, want, tol=6.0):
+    assert len(got) == len(want), (got, want)
+    for w in want:  # each wanted bearing has a detection within tol (angles compared across the seam)
+        assert min(abs(tu.wrap(np.radians(g - w))) for g in got) < np.radians(tol), (got, want)
+
+
+def test_straight_drift_gives_ahead_and_behind_with_the_seam_merged():
+    got = bearings("straight", 0.0)
+    near(got, [-180.0, 0.0])  # behind straddles the azimuth seam (+-pi): one tunnel, not two
+
+
+def test_seam_merge_joins_components_cut_by_the_image_edges():
+    img = np.zeros((10, 40), np.float32)
+    img[2:8, :3] = 50.0
+    img[2:8, -3:] = 50.0
+    az = np.pi - 2 * np.pi * np.arange(40) / 40
+    c = tu.detect(img, az, 7.0, 1)
+    assert len(c) == 1 and abs(abs(c[0].azimuth) - np.pi) < 0.1 and c[0].area == 36
+
+
+def test_t_junction_three_branches_x_junction_four():
+    near(bearings("tee", 20.0), [-180.0, -90.0, 90.0])
+    near(bearings("cross", 20.0), [-180.0, -90.0, 0.0, 90.0])
+
+
+def test_dead_end_shows_only_the_way_back():
+    near(bearings("dead_end", 17.0), [-180.0])
+
+
+def test_junction_seen_while_turning_keeps_its_world_bearings():
+    for yaw in (0.0, np.radians(35.0), np.radians(80.0), np.radians(-120.0)):
+        near(bearings("tee", 20.0, 0.0, yaw), [-180.0, -90.0, 90.0])
+
+
+def test_tracks_survive_a_turn_and_become_frontiers():
+    tr = BearingTracker(TrackerParams())
+    ids = None
+    new_total = 0
+    for k, yaw in enumerate(np.radians(np.linspace(0, 90, 10))):
+        _, cands = tu.detect_scan(sy.sweep(sy.tee(), 20.0, 0.0, float(yaw)), TH, AREA, WIDTH)
+        up = tr.update(0.1 * k, np.array([tu.wrap(c.azimuth + yaw) for c in cands]))
+        new_total += len(up.new_frontiers)
+        if ids is None:
+            ids = set(tr.tracks)
+    assert set(tr.tracks) == ids and len(ids) == 3  # same three tunnels throughout the turn
+    assert new_total == 3 and len(tr.frontiers()) == 3
+
+
+def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
+    p = TrackerParams(init_var=np.radians(20) ** 2, meas_var=np.radians(5) ** 2, process_var_per_s=0.0,
+                      gate=3.0, frontier_var=np.radians(3) ** 2, max_age_s=0.5)
+    tr = BearingTracker(p)
+    tr.update(0.0, np.radians([179.0]))
+    assert len(tr.tracks) == 1
+    up = tr.update(0.1, np.radians([-179.0]))  # 2 deg away across the seam: same track
+    assert up.associated == {0: 0} and len(tr.tracks) == 1
+    assert abs(tu.wrap(tr.tracks[0].bearing - np.pi)) < np.radians(2)
+    up = tr.update(0.2, np.radians([120.0]))  # far outside the gate: a new track
+    assert up.associated[0] == 1 and len(tr.tracks) == 2
+    # Frontier: published once, on the update that takes the variance below the threshold.
+    news = []
+    for k in range(3, 10):
+        up = tr.update(0.1 * k, np.radians([180.0, 120.0]))
+        news.append([t.id for t in up.new_frontiers])
+        var = tr.tracks[0].var
+        if news[-1] and 0 in news[-1]:
+            assert var < p.frontier_var
+    flat = [i for n in news for i in n]
+    assert flat.count(0) == 1 and flat.count(1) == 1
+    # Unobserved for longer than max_age_s: deleted.
+    tr.update(1.2, np.radians([180.0]))
+    assert set(tr.tracks) == {0, 1}  # 0.3 s unseen: kept
+    up = tr.update(1.5, np.radians([180.0]))
+    assert [t.id for t in up.deleted] == [1] and set(tr.tracks) == {0}
+
+
+def test_ekf_gate_is_the_bearing_uncertainty():
+    p = TrackerParams(init_var=np.radians(10) ** 2, meas_var=np.radians(2) ** 2, process_var_per_s=0.0, gate=2.0)
+    tr = BearingTracker(p)
+    tr.update(0.0, np.array([0.0]))
+    for _ in range(20):
+        tr.update(0.0, np.array([0.0]))
+    s = np.sqrt(tr.tracks[0].var + p.meas_var)
+    up = tr.update(0.0, np.array([2.5 * s]))
+    assert up.associated[0] != 0  # outside 2 sigma of a confident track: not this tunnel
+    tr2 = BearingTracker(p)
+    tr2.update(0.0, np.array([0.0]))
+    up = tr2.update(0.0, np.array([np.radians(15.0)]))  # within 2 sigma of a fresh, uncertain track
+    assert up.associated[0] == 0
+
+
+def test_backtrack_suppression_removes_the_way_back_only():
+    history = np.column_stack([np.linspace(0, 19.5, 40), np.zeros(40)])  # walked along +x to (20, 0)
+    back = tu.backtrack_bearings(history, np.array([20.0, 0.0]), 2.0, 20.0)
+    assert len(back) and np.all(np.abs(tu.wrap(back - np.pi)) < 1e-6)
+    b = np.radians([-180.0, -90.0, 90.0])
+    keep = tu.suppress_backtrack(b, back, np.radians(25.0))
+    assert keep.tolist() == [False, True, True]
+    # Poses too near are not projected (their bearing is meaningless), nor ones beyond the horizon.
+    assert len(tu.backtrack_bearings(history, np.array([19.6, 0.0]), 2.0, 1.0)) == 0
+
+
+def _track(i, deg, frontier=True):
+    return Track(i, float(np.radians(deg)), 1e-4, 0.0, 0.0, frontier=frontier)
+
+
+def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
+    ex = Explorer(["L", "R"], BehaviourParams())
+    xy = np.zeros(2)
+    ahead = _track(0, 0.0)
+    d = ex.step(0.0, [ahead], [ahead], 0.0, xy)
+    assert ex.current == 0 and abs(d.bearing) < 1e-9
+    right = _track(1, -90.0)
+    ex.step(0.1, [ahead, right], [right], 0.0, xy)  # a right branch while the next turn is L: ignored
+    assert ex.current == 0 and list(ex.queue) == ["L", "R"]
+    left = _track(2, 85.0)
+    d = ex.step(0.2, [ahead, right, left], [left], 0.0, xy)
+    assert ex.current == 2 and ex.taken == ["L"] and list(ex.queue) == ["R"]
+    assert abs(d.bearing - np.radians(85.0)) < 1e-9
+    # Next turn R is judged against the new tunnel's direction (85 deg): -5 deg is to its right.
+    far = np.array([30.0, 30.0])
+    new_right = _track(3, -5.0)
+    d = ex.step(0.3, [left, new_right], [new_right], np.radians(85.0), far)
+    assert ex.current == 3 and ex.taken == ["L", "R"] and not ex.queue
+    # Queue empty: a new branch does not pull it away from its tunnel.
+    other = _track(4, 80.0)
+    ex.step(0.4, [new_right, other], [other], np.radians(-5.0), far + 20)
+    assert ex.current == 3
+
+
+def test_junctions_are_recorded_with_the_branch_chosen():
+    ex = Explorer(["R"], BehaviourParams())
+    a, r, s = _track(0, 0.0), _track(1, -90.0), _track(2, 0.0)
+    ex.step(0.0, [a], [a], 0.0, np.zeros(2))
+    ex.step(0.1, [a, r], [r], 0.0, np.array([1.0, 0.0]))
+    assert len(ex.junctions) == 1 and ex.junctions[0].action == "R"
+    assert abs(ex.junctions[0].chosen + np.pi / 2) < 1e-9
+    assert len(ex.junctions[0].branches) == 2
+    del s
+
+
+def test_cost_too_high_marks_untraversable_takes_next_then_returns():
+    ex = Explorer([], BehaviourParams(blocked_cycles=3))
+    xy = np.zeros(2)
+    a, b = _track(0, 10.0), _track(1, 60.0)
+    ex.step(0.0, [a, b], [a, b], 0.0, xy)
+    assert ex.current == 0
+    for _ in range(3):
+        ex.planner_status(False)
+    d = ex.step(0.1, [a, b], [], 0.0, xy)
+    assert ex.current == 1 and 0 in ex.blocked_ids and not d.return_to_base
+    # The same tunnel re-tracked under a new id is still the blocked one.
+    a2 = _track(5, 12.0)
+    ex.step(0.2, [a2, b], [a2], 0.0, xy)
+    assert ex.current == 1
+    ex.planner_status(True)
+    for _ in range(3):
+        ex.planner_status(False)
+    d = ex.step(0.3, [a2, b], [], 0.0, xy)
+    assert d.return_to_base and d.reason == "no traversable frontier left"
+
+
+def test_parse_turns():
+    assert parse_turns("L,R,R") == ["L", "R", "R"]
+    assert parse_turns(" left, Right ") == ["L", "R"]
+    assert parse_turns("") == []
+    with pytest.raises(UserError, match="item 2"):
+        parse_turns("L,X")
+
+
+def test_every_state_transition():
+    sm = StateMachine(60.0, ["L"])
+    assert sm.state is State.START
+    assert sm.set_time_limit(0.0, 30.0, in_contact=False)  # in START it is always settable
+    assert not sm.resume(0.5)  # nothing to resume
+    assert sm.go(1.0) and sm.state is State.EXPLORE and not sm.go(1.1)
+    assert not sm.set_turns(["R"])  # the turn spec is set in START only
+    assert not sm.set_time_limit(2.0, 10.0, in_contact=False)  # out of contact: unchanged
+    assert sm.set_time_limit(2.0, 40.0, in_contact=True) and sm.time_limit == 40.0
+    sm.tick(30.0)
+    assert sm.state is State.EXPLORE
+    assert sm.stop(31.0) and sm.state is State.STOP and not sm.stop(31.5)
+    assert sm.estop(32.0) and sm.state is State.ESTOP  # STOP -> ESTOP keeps EXPLORE to resume to
+    assert sm.resume(33.0) and sm.state is State.EXPLORE
+    sm.tick(41.5)  # elapsed 40.5 s > 40 s
+    assert sm.state is State.MOVEBASE and "time limit" in sm.log[-1].reason
+    assert sm.estop(42.0) and sm.resume(43.0) and sm.state is State.MOVEBASE
+    assert not sm.return_to_base(44.0, "x")
+    assert sm.arrived(60.0, 1.2) and sm.state is State.ATBASE
+    assert not sm.arrived(61.0, 1.0)
+    assert sm.stop(62.0) and sm.resume(63.0) and sm.state is State.ATBASE
+    states = [t["state"] for t in sm.history()]
+    assert states == ["START", "START", "EXPLORE", "EXPLORE", "STOP", "ESTOP", "EXPLORE", "MOVEBASE",
+                      "ESTOP", "MOVEBASE", "ATBASE", "STOP", "ATBASE"]
+    assert all(t["reason"] for t in sm.history())
+
+
+def test_no_frontier_left_enters_movebase_before_the_time_limit():
+    sm = StateMachine(100.0)
+    sm.go(0.0)
+    assert sm.return_to_base(5.0, "no traversable frontier left") and sm.state is State.MOVEBASE
+    with pytest.raises(ValueError):
+        sm.set_time_limit(6.0, -1.0)
+
+
+def _loop_graph():
+    """Keyframes every ~3 m: out along x, round a loop (4..11) and on; 0 is the start."""
+    pts = [(0, 0), (3, 0), (6, 0), (9, 0), (12, 0), (15, 3), (15, 6), (12, 9), (9, 9), (6, 6), (6, 3)]
+    g = nx.Graph()
+    for i, p in enumerate(pts):
+        g.add_node(i, position=np.array([*p, 0.0], float))
+        if i:
+            g.add_edge(i - 1, i)
+    g.add_edge(10, 2)  # the loop closure: 10 is next to 2
+    return g
+
+
+def test_bfs_over_a_keyframe_graph_with_a_loop_takes_the_short_way():
+    g = _loop_graph()
+    assert bfs_path(g, 10, 0) == [10, 2, 1, 0]
+    assert bfs_path(g, 7, 0) in ([7, 8, 9, 10, 2, 1, 0], [7, 6, 5, 4, 3, 2, 1, 0])[:1]
+    assert nearest_vertex(g, np.array([8.8, 9.3])) == 8
+    g.add_node(99, position=np.zeros(3))
+    assert bfs_path(g, 99, 0) == []
+
+
+def test_go_to_node_brings_a_point_robot_back_and_follows_tunnels_near_the_vector():
+    g = _loop_graph()
+    nav = GoToNode(g, 9, 0, reach_m=1.5, arrive_m=1.0)
+    xy = np.array(g.nodes[9]["position"][:2])
+    for _ in range(400):
+        s = nav.step(xy, np.array([]), np.radians(30))
+        if s.arrived:
+            break
+        xy = xy + 0.2 * np.array([np.cos(s.bearing), np.sin(s.bearing)])
+    assert s.arrived and np.hypot(*xy) < 1.0
+    nav = GoToNode(g, 3, 0)
+    s = nav.step(np.array([9.0, 0.0]), np.radians([175.0, 90.0]), np.radians(30))
+    assert s.follow_tunnel and abs(s.bearing - np.radians(175.0)) < 1e-9
+    s = nav.step(np.array([9.0, 0.0]), np.radians([90.0]), np.radians(30))
+    assert not s.follow_tunnel and abs(abs(s.bearing) - np.pi) < 1e-6  # turn round: plan straight back
+
+
+def test_breadcrumb_trail_is_a_chain_back_to_the_start():
+    bc = Breadcrumbs(2.0)
+    for x in np.linspace(0, 10, 101):
+        bc.add(np.array([x, 0.5 * x]))
+    g = bc.graph()
+    assert nx.is_path(g, list(range(g.number_of_nodes()))) and g.number_of_nodes() >= 5
+    assert bfs_path(g, g.number_of_nodes() - 1, 0) == list(range(g.number_of_nodes()))[::-1]
