@@ -66,7 +66,7 @@ def test_imu_noise_statistics_match_settings():
     assert np.std(finals) == pytest.approx(1e-3 * np.sqrt(2.0), rel=0.1)
 
 
-def walk_straight(model: T265Model, distance: float, speed: float = 1.0, rate: float = 200.0):
+def walk_straight(model: T265Model, distance: float, speed: float = 1.0, rate: float = 20.0):
     n = int(distance / speed * rate)
     out = None
     for i in range(n + 1):
@@ -77,7 +77,7 @@ def walk_straight(model: T265Model, distance: float, speed: float = 1.0, rate: f
 
 def test_t265_drift_is_about_one_percent_of_distance():
     errs = []
-    for seed in range(12):
+    for seed in range(20):  # fed at 20 Hz: the drift model is per metre and per second, not per sample
         odom = walk_straight(T265Model(T265Config(jump_rate_hz=0.0), np.random.default_rng(seed)), 100.0)
         errs.append(np.linalg.norm(odom.pose.position - [100.0, 0, 0]))
     rms = float(np.sqrt(np.mean(np.square(errs))))
@@ -162,3 +162,14 @@ def test_bluetooth_rssi_falls_with_distance_and_bends():
     # Noise spread matches the shadowing setting.
     vals = [bluetooth.rssi_dbm(10, 0, cfg, rng) for _ in range(4000)]
     assert np.std(vals) == pytest.approx(cfg.shadowing_std_db, rel=0.08)
+
+
+def test_t265_rare_jumps_flagged():
+    cfg = T265Config(jump_rate_hz=0.5, jump_std_m=0.5)
+    model = T265Model(cfg, np.random.default_rng(4))
+    out = [model.update(i / 200, Pose(np.array([0.5 * i / 200, 0.0, 0.0]))) for i in range(200 * 20)]
+    low = [i for i, o in enumerate(out) if o.confidence < 3]
+    assert 3 <= len(low) <= 25  # ~10 jumps in 20 s at 0.5 Hz
+    steps = np.linalg.norm(np.diff([o.pose.position for o in out], axis=0), axis=1)
+    big = np.flatnonzero(steps > 0.05)
+    assert set(big + 1) <= set(low)  # every jump in position is reported with low confidence

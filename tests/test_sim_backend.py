@@ -146,3 +146,31 @@ def test_robot_rays_match_mj_multiray():
     err = np.abs(dist[both] - ref[both])
     assert np.median(err) < 1e-4 and np.percentile(err, 90) < 3e-3  # curved surfaces: chords
     assert (robot[both] == 1).all()
+
+
+def test_executor_drives_sim_backend():
+    # The runtime's executor runs nodes on the backend's simulated clock, messages arriving in between.
+    from minequad.runtime import Executor, Node
+
+    b = SimBackend.from_terrain("flat", fidelity="kinematic", config=cheap_config())
+    scans = collect(b, ["lidar"])["lidar"]
+
+    class Walker(Node):
+        name, rate_hz = "walker", 20.0
+
+        def __init__(self):
+            self.ticks = []
+
+        def tick(self, now):
+            self.ticks.append((now, len(scans)))
+            b.set_mode("robot1", Mode.WALK)
+            b.send_twist("robot1", Twist(1.0, 0.0, 0.0))
+
+    node = Walker()
+    ex = Executor(b)
+    ex.add(node)
+    ex.run_until(2.0)
+    assert len(node.ticks) == 40
+    # When the node runs at t, every scan due by t has been delivered.
+    assert all(n == int(np.floor(t * 10 + 1e-9)) for t, n in node.ticks)
+    assert b.state("robot1").pose.position[0] > 1.0

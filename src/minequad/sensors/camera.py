@@ -71,7 +71,8 @@ class CameraRig:
         mujoco.mj_camlight(self.model, self.data)
 
     def _update(self, r: mujoco.Renderer, camera: str) -> None:
-        """Fill the renderer's scene for ``camera``, leaving out static geoms out of range."""
+        """Fill the renderer's scene for ``camera``, leaving out static geoms that are out of range
+        or wholly outside the camera's view cone."""
         if self.render_range_m <= 0 or len(self._static) == 0:
             r.update_scene(self.data, camera=camera, scene_option=self.option)
             return
@@ -80,8 +81,13 @@ class CameraRig:
         look = -self.data.cam_xmat[cam].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
         g = self._static
         rel = self.data.geom_xpos[g] - pos
+        dist = np.linalg.norm(rel, axis=1)
         rb = self.model.geom_rbound[g]
-        far = (np.linalg.norm(rel, axis=1) - rb > self.render_range_m) | (rel @ look < -rb)
+        # Cone around the optical axis through the image corners (fovy and the widest aspect used).
+        half = np.arctan(np.tan(np.deg2rad(self.model.cam_fovy[cam]) / 2) * np.hypot(1.0, 16 / 9))
+        off_axis = np.arccos(np.clip(rel @ look / np.maximum(dist, 1e-9), -1.0, 1.0))
+        margin = np.arcsin(np.clip(rb / np.maximum(dist, 1e-9), 0.0, 1.0))
+        far = (dist - rb > self.render_range_m) | ((dist > rb) & (off_axis - margin > half))
         hidden = g[far]
         saved = self.model.geom_group[hidden].copy()
         self.model.geom_group[hidden] = 5

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 
+import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -75,11 +76,33 @@ class PoseHistory:
         return pos, Slerp(t, rots)(tc).as_matrix()
 
 
+def quat_matrix(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q_wxyz
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def matrix_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).ravel())
+    return q if q[0] >= 0 else -q
+
+
+def log_so3(r: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (angle below pi)."""
+    c = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(c)
+    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    s = np.sin(angle)
+    return v * (0.5 if angle < 1e-6 else angle / (2.0 * s))
+
+
 def body_rates(q_prev_wxyz: np.ndarray, q_wxyz: np.ndarray, dt: float) -> np.ndarray:
     """Angular velocity (3,) in the body frame that turns ``q_prev`` into ``q`` over ``dt``."""
-    r0 = Rotation.from_quat(wxyz_to_xyzw(q_prev_wxyz))
-    r1 = Rotation.from_quat(wxyz_to_xyzw(q_wxyz))
-    return (r0.inv() * r1).as_rotvec() / dt
+    return log_so3(quat_matrix(q_prev_wxyz).T @ quat_matrix(q_wxyz)) / dt
 
 
 def specific_force(times: np.ndarray, positions: np.ndarray, q_wxyz: np.ndarray) -> np.ndarray:
@@ -88,5 +111,4 @@ def specific_force(times: np.ndarray, positions: np.ndarray, q_wxyz: np.ndarray)
     t0, t1, t2 = np.asarray(times, float)
     p0, p1, p2 = np.asarray(positions, float)
     acc = 2.0 * ((p2 - p1) / (t2 - t1) - (p1 - p0) / (t1 - t0)) / (t2 - t0)
-    r = Rotation.from_quat(wxyz_to_xyzw(q_wxyz)).as_matrix()
-    return r.T @ (acc - GRAVITY)
+    return quat_matrix(q_wxyz).T @ (acc - GRAVITY)

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import pydantic
-from scipy.spatial.transform import Rotation
 
 from minequad.config import BaseConfig
 from minequad.messages import OdomPose, Pose
-from minequad.sensors.motion import wxyz_to_xyzw, xyzw_to_wxyz
+from minequad.sensors.motion import log_so3, matrix_quat, quat_matrix
 
 
 class T265Config(BaseConfig):
@@ -37,21 +36,23 @@ class T265Model:
         self.cfg = cfg
         self.rng = rng
         self.scale = 1.0 + (rng.normal() * cfg.scale_error_std if cfg.noise else 0.0)
-        self._prev: tuple[float, np.ndarray, Rotation] | None = None
+        self._prev: tuple[float, np.ndarray, np.ndarray] | None = None
         self._pos = np.zeros(3)
-        self._rot = Rotation.identity()
+        self._rot = np.eye(3)
+        self._steps = 0
 
     def update(self, stamp: float, true_pose: Pose, frame: str = "t265_odom") -> OdomPose:
         cfg = self.cfg
         p = np.asarray(true_pose.position, float)
-        r = Rotation.from_quat(wxyz_to_xyzw(true_pose.quaternion))
+        r = quat_matrix(true_pose.quaternion)
         lin_vel = np.zeros(3)
         ang_vel = np.zeros(3)
+        confidence = 3
         if self._prev is not None:
             t0, p0, r0 = self._prev
             dt = max(stamp - t0, 1e-9)
-            d_body = r0.inv().apply(p - p0)  # increment in the previous sensor frame
-            d_rot = r0.inv() * r
+            d_body = r0.T @ (p - p0)  # increment in the previous sensor frame
+            d_rot = r0.T @ r
             ds = float(np.linalg.norm(d_body))
             if cfg.noise:
                 d_body = d_body * self.scale
@@ -59,16 +60,19 @@ class T265Model:
                 dyaw = (self.rng.normal() * cfg.yaw_walk_per_sqrt_m * np.sqrt(ds)
                         + self.rng.normal() * cfg.yaw_walk_per_sqrt_s * np.sqrt(dt))
                 # Heading error is about gravity: the T265 sees gravity, so roll/pitch do not drift.
-                d_world_yaw = Rotation.from_rotvec([0.0, 0.0, dyaw])
-                self._rot = d_world_yaw * self._rot
+                c, s = np.cos(dyaw), np.sin(dyaw)
+                self._rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ self._rot
                 if self.rng.random() < cfg.jump_rate_hz * dt:
                     self._pos = self._pos + self.rng.normal(size=3) * cfg.jump_std_m * np.array([1, 1, 0.3])
-            step = self._rot.apply(d_body)
+                    confidence = 1  # the tracker reports low confidence while it relocalises
+            step = self._rot @ d_body
             self._pos = self._pos + step
-            self._rot = self._rot * d_rot
+            self._rot = self._rot @ d_rot
+            self._steps += 1
+            if self._steps % 100 == 0:  # keep the integrated rotation orthonormal
+                self._rot = quat_matrix(matrix_quat(self._rot))
             lin_vel = step / dt
-            ang_vel = d_rot.as_rotvec() / dt
+            ang_vel = log_so3(d_rot) / dt
         self._prev = (float(stamp), p, r)
-        q = xyzw_to_wxyz(self._rot.as_quat())
-        return OdomPose(stamp=float(stamp), frame=frame, pose=Pose(self._pos.copy(), q / np.linalg.norm(q)),
-                        linear_velocity=lin_vel, angular_velocity=ang_vel)
+        return OdomPose(stamp=float(stamp), frame=frame, pose=Pose(self._pos.copy(), matrix_quat(self._rot)),
+                        linear_velocity=lin_vel, angular_velocity=ang_vel, confidence=confidence)
