@@ -15,6 +15,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
+from rich.progress import Progress  # noqa: E402
 
 from minequad.config import load_config, save_config  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
@@ -141,16 +142,19 @@ def command(
     t0 = time.perf_counter()
     path: dict[str, list[np.ndarray]] = {r: [] for r in backend.robots()}
     steps = int(np.ceil(duration / 0.1))
-    for k in range(1, steps + 1):
-        t = min(k * 0.1, duration)
-        backend.advance(t)
-        rec.set_time("sim_time", duration=t)
-        for r in backend.robots():
-            st = backend.state(r)
-            path[r].append(st.pose.position)
-            rec.log(f"world/{r}/path", rr.LineStrips3D([np.array(path[r])], radii=0.03))
-            rec.log(f"world/{r}/body", rr.Transform3D(translation=st.pose.position,
-                                                      quaternion=st.pose.quaternion[[1, 2, 3, 0]]))
+    with Progress(*Progress.get_default_columns(), console=console, transient=True) as bar:
+        task = bar.add_task("simulating", total=steps)
+        for k in range(1, steps + 1):
+            t = min(k * 0.1, duration)
+            backend.advance(t)
+            rec.set_time("sim_time", duration=t)
+            for r in backend.robots():
+                st = backend.state(r)
+                path[r].append(st.pose.position)
+                rec.log(f"world/{r}/path", rr.LineStrips3D([np.array(path[r])], radii=0.03))
+                rec.log(f"world/{r}/body", rr.Transform3D(translation=st.pose.position,
+                                                          quaternion=st.pose.quaternion[[1, 2, 3, 0]]))
+            bar.advance(task)
     backend.close()
     wall = time.perf_counter() - t0
     for r, rc in recorders.items():
