@@ -1,7 +1,7 @@
 # Mine generation (minequad.worlds.MineConfig). Every key is optional; these are the defaults.
 seed: 0
 length_m: 1000.0        # total drift length of a random mine
-voxel_m: 0.35           # marching-cubes voxel of the rock surface
+voxel_m: 0.4            # marching-cubes voxel of the rock surface
 wall_m: 1.0             # rock kept between neighbouring drifts (beyond their half widths)
 rough_m: 0.12           # wall and roof roughness amplitude
 width_min_m: 2.5

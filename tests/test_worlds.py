@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import mujoco
@@ -150,3 +151,15 @@ def test_same_seed_same_bytes(mine_dir, tmp_path):
     assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
     for f in files:
         assert (mine_dir / f).read_bytes() == (again / f).read_bytes(), f
+
+
+def test_view_writes_valid_rrd(mine_dir, tmp_path):
+    import subprocess
+
+    from minequad.worlds.view import log_mine
+
+    rrd = log_mine(mine_dir, tmp_path / "mine.rrd")
+    assert rrd.stat().st_size > 10_000
+    rerun = Path(sys.executable).with_name("rerun")
+    r = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr

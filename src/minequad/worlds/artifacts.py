@@ -14,8 +14,9 @@ import trimesh
 
 from minequad.worlds.topology import ARTIFACT_TYPES
 
-RED, BLACK, ORANGE, GREY = (0.78, 0.05, 0.04, 1), (0.05, 0.05, 0.05, 1), (0.95, 0.4, 0.05, 1), (0.2, 0.2, 0.22, 1)
-YELLOW, HIVIS, NAVY, SKIN = (0.95, 0.75, 0.05, 1), (0.8, 1.0, 0.1, 1), (0.1, 0.12, 0.3, 1), (0.85, 0.65, 0.5, 1)
+RED, BLACK, ORANGE = (0.78, 0.05, 0.04, 1), (0.05, 0.05, 0.05, 1), (0.95, 0.4, 0.05, 1)
+GREY, YELLOW, HIVIS = (0.2, 0.2, 0.22, 1), (0.95, 0.75, 0.05, 1), (0.8, 1.0, 0.1, 1)
+NAVY, SKIN = (0.1, 0.12, 0.3, 1), (0.85, 0.65, 0.5, 1)
 
 
 @dataclass

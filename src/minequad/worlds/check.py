@@ -87,8 +87,9 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
     leak = np.flatnonzero(face < 0)
     if len(leak):
         k = leak[0]
-        problems.append(f"{len(leak)} rays escape the mine (no rock hit), e.g. from ({o[k, 0]:.1f}, {o[k, 1]:.1f}, "
-                        f"{o[k, 2]:.1f}) in drift {owner[k // len(dirs)]} towards "
+        problems.append(f"{len(leak)} rays escape the mine (no rock hit), e.g. from "
+                        f"({o[k, 0]:.1f}, {o[k, 1]:.1f}, {o[k, 2]:.1f}) in drift {owner[k // len(dirs)]} "
+                        "towards "
                         f"({d[k, 0]:.2f}, {d[k, 1]:.2f}, {d[k, 2]:.2f})")
     back = (face >= 0) & (np.einsum("ij,ij->i", rays.normals[np.maximum(face, 0)], d) > 0)
     frac_back = back.reshape(len(O), len(dirs)).mean(1)
@@ -124,7 +125,8 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
             fc, dist = rays.first(np.repeat(p[None], len(near), 0), seg / ln[:, None])
             ok = dist >= ln - 1e-3
             if not ok.any():
-                problems.append(f"{where} cannot be seen or reached from any drift centreline (rock in between)")
+                problems.append(f"{where} cannot be seen or reached from any drift centreline "
+                                "(rock in between)")
                 continue
             e = cl_edge[near[int(np.argmax(ok))]]
             if e["from"] not in reach:

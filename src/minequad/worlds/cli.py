@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -19,21 +20,26 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "mine.yaml"
 
 @app.command()
 def generate(
-    out: Path = typer.Option(..., "--out", help="Directory to write mine.json, mesh.npz and world.xml into."),
-    seed: int = typer.Option(None, "--seed", help="Random seed (default from the config)."),
-    topology: Path = typer.Option(None, "--topology", help="Edge list CSV (FROM,TO,LENGTH,NOTES)."),
-    artifacts: Path = typer.Option(None, "--artifacts", help="DARPA artifact list YAML."),
-    length_m: float = typer.Option(None, "--length-m", help="Total drift length of a random mine (m)."),
-    preset: str = typer.Option(None, "--preset", help="niosh-ex, niosh-ex-b, niosh-sr, niosh-sr-b."),
-    config: Path = typer.Option(None, "--config", help="Mine config YAML (default configs/mine.yaml)."),
-    set_: list[str] = typer.Option([], "--set", help="Config override key=value (repeatable)."),
+    out: Annotated[Path, typer.Option("--out", help="Directory for mine.json, mesh.npz and world.xml.")],
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default from the config).")] = None,
+    topology: Annotated[Path | None, typer.Option("--topology", help="Edge list CSV (FROM,TO,LENGTH,NOTES).")]
+    = None,
+    artifacts: Annotated[Path | None, typer.Option("--artifacts", help="DARPA artifact list YAML.")] = None,
+    length_m: Annotated[float | None, typer.Option("--length-m", help="Random mine total length (m).")]
+    = None,
+    preset: Annotated[str | None, typer.Option("--preset", help="niosh-ex(-b), niosh-sr(-b).")]
+    = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Config (default configs/mine.yaml).")]
+    = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")]
+    = None,
 ) -> None:
     """Generate a mine: random (--length-m) or laid out from an edge list (--topology / --preset)."""
     from minequad.worlds.mine import PRESETS, REPO, MineConfig, write_mine
     from minequad.worlds.mine import generate as gen
 
     cfg_path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
-    overrides = list(set_)
+    overrides = list(set_ or [])
     if seed is not None:
         overrides.append(f"seed={seed}")
     if length_m is not None:
@@ -65,15 +71,16 @@ def generate(
         tick("write", 1.0)
     m = built.meta
     err = m["layout"]["edge_length_error"]
+    nconf = len(m["layout"]["clearance_conflicts"])
     console.print(f"[green]wrote[/] {out}: {len(m['nodes'])} nodes, {len(m['edges'])} drifts, "
-                  f"{m['total_length_m']:.0f} m, {len(built.faces)} triangles, {len(m['artifacts'])} artifacts, "
-                  f"length error p50 {100 * err['p50']:.1f} % p90 {100 * err['p90']:.1f} % "
-                  f"max {100 * err['max']:.1f} %, {len(m['layout']['clearance_conflicts'])} clearance conflicts "
+                  f"{m['total_length_m']:.0f} m, {len(built.faces)} triangles, "
+                  f"{len(m['artifacts'])} artifacts, length error p50 {100 * err['p50']:.1f} % "
+                  f"p90 {100 * err['p90']:.1f} % max {100 * err['max']:.1f} %, {nconf} clearance conflicts "
                   f"({time.perf_counter() - t0:.1f} s)", highlight=False)
 
 
 @app.command()
-def check(mine_dir: Path = typer.Argument(..., help="A mine directory.")) -> None:
+def check(mine_dir: Annotated[Path, typer.Argument(help="A mine directory.")]) -> None:
     """Check a mine: closed tunnels, artifacts inside drifts and reachable, MuJoCo world compiles."""
     from minequad.worlds.check import check_mine
 
@@ -86,8 +93,9 @@ def check(mine_dir: Path = typer.Argument(..., help="A mine directory.")) -> Non
 
 
 @app.command()
-def view(mine_dir: Path = typer.Argument(..., help="A mine directory."),
-         rrd: Path = typer.Option(None, "--rrd", help="Write a Rerun .rrd file instead of opening a viewer.")) -> None:
+def view(mine_dir: Annotated[Path, typer.Argument(help="A mine directory.")],
+         rrd: Annotated[Path | None, typer.Option("--rrd", help="Write a .rrd file, no viewer.")]
+         = None) -> None:
     """Show the mesh (by material), topology, floor types and artifacts in Rerun."""
     from minequad.worlds.view import log_mine
 

@@ -198,7 +198,8 @@ class FloorModel:
         self.c_rad = np.array([c.radius + 1.0 for c in chambers])
 
     def roughness(self, p: np.ndarray) -> np.ndarray:
-        return self.rough_m * (0.7 * value_noise(p, 1.8, self.seed) + 0.3 * value_noise(p, 0.6, self.seed + 1))
+        big, small = value_noise(p, 1.8, self.seed), value_noise(p, 0.6, self.seed + 1)
+        return self.rough_m * (0.7 * big + 0.3 * small)
 
     def drift_sdf(self, k: int, p: np.ndarray, rough: np.ndarray | None = None) -> np.ndarray:
         """Signed distance (approximate, m; negative = free) of drift k's tunnel."""

@@ -5,8 +5,9 @@
    to 7 % longer stays a straight drift), nodes, chords and drifts at a junction are
    pushed apart.
 2. Gentle ramps: node heights from a smooth random field (grades of a few %).
-3. A drift whose chord is shorter than listed becomes a wavy polyline (``A sin(k pi t) sin(pi t)`` off the chord,
-   leaving each node along the chord) whose amplitude is solved so the built
+3. A drift whose chord is shorter than listed becomes a wavy polyline
+   (``A sin(k pi t) sin(pi t)`` off the chord, leaving each node along the chord)
+   whose amplitude is solved so the built
    length is the listed length + 1 %; never shorter.
 4. Clearance check (:func:`find_conflicts`); conflicting drifts try other lobe
    counts and sides, then the whole layout is retried from another start.

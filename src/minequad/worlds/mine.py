@@ -54,7 +54,7 @@ class MineConfig(BaseConfig):
 
     seed: int = 0
     length_m: float = pydantic.Field(1000.0, gt=20)
-    voxel_m: float = pydantic.Field(0.35, ge=0.1, le=1.0)
+    voxel_m: float = pydantic.Field(0.4, ge=0.1, le=1.0)
     wall_m: float = pydantic.Field(1.0, ge=0.0)  # rock kept between neighbouring drifts
     rough_m: float = pydantic.Field(0.12, ge=0.0, le=0.4)
     width_min_m: float = pydantic.Field(2.5, ge=1.5)
@@ -135,7 +135,8 @@ def generate(cfg: MineConfig, topology: Path | None = None, artifacts_yaml: Path
     for d, f in zip(net.drifts, floors, strict=True):
         d.floor = f
         d.reserve_m = d.max_width
-        wk, hk = knots_for(d.length_m, rng, d.max_width, cfg.width_min_m, (cfg.height_min_m, cfg.height_max_m))
+        wk, hk = knots_for(d.length_m, rng, d.max_width, cfg.width_min_m,
+                           (cfg.height_min_m, cfg.height_max_m))
         d.width_knots, d.height_knots = wk, hk
     t_layout = time.perf_counter() - t0
     tick("layout", 1.0)
@@ -220,9 +221,10 @@ def generate(cfg: MineConfig, topology: Path | None = None, artifacts_yaml: Path
                   for k, p in sorted(net.nodes.items())],
         "edges": [{"id": i, "from": int(d.a), "to": int(d.b), "length_m": round(lengths[i], 3),
                    "listed_length_m": round(d.listed_m, 3),
-                   "width_m": round(float(samples[i].w.mean()), 3), "height_m": round(float(samples[i].h.mean()), 3),
-                   "width_range_m": [round(float(samples[i].w.min()), 3), round(float(samples[i].w.max()), 3)],
-                   "height_range_m": [round(float(samples[i].h.min()), 3), round(float(samples[i].h.max()), 3)],
+                   "width_m": round(float(samples[i].w.mean()), 3),
+                   "height_m": round(float(samples[i].h.mean()), 3),
+                   "width_range_m": _r([samples[i].w.min(), samples[i].w.max()]),
+                   "height_range_m": _r([samples[i].h.min(), samples[i].h.max()]),
                    "floor": d.floor, "friction": cfg.friction[d.floor],
                    "polyline": [_r(p) for p in d.polyline[:: max(1, len(d.polyline) // 200)]]
                    + ([_r(d.polyline[-1])] if (len(d.polyline) - 1) % max(1, len(d.polyline) // 200) else [])}
@@ -273,7 +275,8 @@ def _chambers(net: Network, samples, cfg: MineConfig) -> list[Chamber]:
     return out
 
 
-def _box_mesh(centre: np.ndarray, t: np.ndarray, n: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _box_mesh(centre: np.ndarray, t: np.ndarray, n: np.ndarray,
+              half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     z = np.array([0.0, 0.0, 1.0])
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float) * half
     V = centre + corners[:, :1] * t + corners[:, 1:2] * n + corners[:, 2:3] * z
@@ -297,7 +300,8 @@ def _track_parts(model: FloorModel) -> tuple[np.ndarray, np.ndarray]:
             t = ds.t[i].copy()
             t[2] = 0
             t /= np.linalg.norm(t)
-            v, f = _box_mesh(c + [0, 0, TIE_H / 2 - 0.02], t, ds.n[i], np.array([TIE_LEN / 2, TIE_HALF, TIE_H / 2 + 0.02]))
+            half = np.array([TIE_LEN / 2, TIE_HALF, TIE_H / 2 + 0.02])
+            v, f = _box_mesh(c + [0, 0, TIE_H / 2 - 0.02], t, ds.n[i], half)
             vs.append(v)
             fs.append(f + nv)
             nv += 8
@@ -439,8 +443,8 @@ def _collision(model: FloorModel, cfg: MineConfig):
                     probe[:, 2] = zc + 1.0
                     pos = mid + xm * ex + side * (0.97 * wmin + 0.25) * ey
                     pos[2] = zc + 0.5 * hmax
-                    walls.append((k, probe, Box(pos, yaw, np.array([(x1 - x0) / 2 + 0.05, 0.25, 0.5 * hmax + 0.3]),
-                                                "wall")))
+                    half = np.array([(x1 - x0) / 2 + 0.05, 0.25, 0.5 * hmax + 0.3])
+                    walls.append((k, probe, Box(pos, yaw, half, "wall")))
             pos = mid.copy()
             pos[2] = min(a[2], b[2]) + hmax + cfg.rough_m + 0.25
             boxes.append(Box(pos, yaw, np.array([ln / 2 + 0.3, wmax + 0.6, 0.25]), "roof"))
@@ -460,8 +464,8 @@ def _collision(model: FloorModel, cfg: MineConfig):
             probe = chm.centre + d * (chm.radius + 0.15)
             pos = chm.centre + d * (chm.radius * 0.97 + 0.25) + [0, 0, 0.5 * chm.height]
             half = np.array([chm.radius * np.pi / nseg + 0.1, 0.25, 0.5 * chm.height + 0.3])
-            cw.append((np.array([probe + [0, 0, 1.0], probe + [0, 0, 0.5]]), Box(pos, float(th + np.pi / 2), half,
-                                                                                 "wall")))
+            probes = np.array([probe + [0, 0, 1.0], probe + [0, 0, 0.5]])
+            cw.append((probes, Box(pos, float(th + np.pi / 2), half, "wall")))
     if cw:
         f = model.sdf(np.concatenate([c[0] for c in cw]), chambers=False).reshape(len(cw), -1)
         boxes.extend(c[1] for c, fv in zip(cw, f, strict=True) if not (fv < -0.05).any())

@@ -114,7 +114,8 @@ def world_xml(out: Path, materials: list[str], visual: dict[str, tuple[np.ndarra
             rz = max(float(h.data.max()), 0.005)
             asset.append(f'<hfield name="{h.name}" file="{h.name}.bin" size="{_f(h.half)} {rz:.4f} 0.3"/>')
             body.append(f'<geom name="{h.name}" class="mine_collision" type="hfield" hfield="{h.name}" '
-                        f'pos="{_f(h.pos)}" euler="0 0 {h.yaw:.5f}" friction="{h.friction:.3f} 0.005 0.0001"/>')
+                        f'pos="{_f(h.pos)}" euler="0 0 {h.yaw:.5f}" '
+                        f'friction="{h.friction:.3f} 0.005 0.0001"/>')
         for k, b in enumerate(boxes):
             body.append(f'<geom name="{b.kind}_{k}" class="mine_collision" type="box" pos="{_f(b.pos)}" '
                         f'euler="0 0 {b.yaw:.5f}" size="{_f(b.half)}"/>')
@@ -125,8 +126,8 @@ def world_xml(out: Path, materials: list[str], visual: dict[str, tuple[np.ndarra
     for i, a in enumerate(artifacts):
         geoms = []
         for j, p in enumerate(MODELS[a["type"]]):
-            geoms.append(f'<geom name="artifact_{i}_{j}" class="artifact" type="{p.kind}" size="{_f(p.size)}" '
-                         f'pos="{_f(p.pos)}" euler="{_f(p.euler)}" rgba="{_f(p.rgba)}"/>')
+            geoms.append(f'<geom name="artifact_{i}_{j}" class="artifact" type="{p.kind}" '
+                         f'size="{_f(p.size)}" pos="{_f(p.pos)}" euler="{_f(p.euler)}" rgba="{_f(p.rgba)}"/>')
         body.append(f'<body name="artifact_{i}" pos="{_f(a["base"])}" euler="0 0 {a["yaw"]:.5f}">'
                     + "".join(geoms) + "</body>")
     lines = [

@@ -61,7 +61,8 @@ def _node_id(raw: str, path: Path, line: int, name: str) -> int:
     try:
         v = int(raw.strip())
     except ValueError:
-        raise UserError(f"{path}:{line}: {name}: unknown node {raw.strip()!r} (node ids are integers)") from None
+        raise UserError(f"{path}:{line}: {name}: unknown node {raw.strip()!r} (node ids are integers)") \
+            from None
     if v < 1:
         raise UserError(f"{path}:{line}: {name}: unknown node {v} (node ids start at 1)")
     return v
@@ -97,7 +98,8 @@ def read_edgelist(path: Path | str) -> Topology:
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) < 3 or len(row) > 4:
-            raise UserError(f"{path}:{ln}: row: expected 3 or 4 fields (FROM,TO,LENGTH[,NOTES]), got {len(row)}")
+            raise UserError(f"{path}:{ln}: row: expected 3 or 4 fields (FROM,TO,LENGTH[,NOTES]), "
+                            f"got {len(row)}")
         a = _node_id(row[0], path, ln, "FROM")
         b = _node_id(row[1], path, ln, "TO")
         if a == b:
@@ -110,7 +112,8 @@ def read_edgelist(path: Path | str) -> Topology:
             raise UserError(f"{path}:{ln}: LENGTH: must be a positive number of metres, got {row[2].strip()}")
         key = (min(a, b), max(a, b))
         if key in seen:
-            raise UserError(f"{path}:{ln}: FROM,TO: duplicate edge {a}-{b} (first listed on line {seen[key]})")
+            raise UserError(f"{path}:{ln}: FROM,TO: duplicate edge {a}-{b} "
+                            f"(first listed on line {seen[key]})")
         seen[key] = ln
         notes = row[3].strip() if len(row) > 3 else ""
         edges.append(TopoEdge(a, b, length, notes, parse_floor(notes, path, ln), ln))
