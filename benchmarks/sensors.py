@@ -113,6 +113,19 @@ def main() -> None:
     res["mj_multiray_ratio"] = round(sec_mj / sec_em, 1)
     res["max_abs_range_diff_m"] = float(np.abs(ours[both] - ref[both]).max())
     res["hit_mismatch_rays"] = int((np.isfinite(ref) != np.isfinite(ours)).sum())
+    # The distorted scan casts each column from its own pose: mj_multiRay needs one call per column.
+    cfg = lidar.LidarConfig(columns=1024, noise=False)
+    pos, rot = hist.interpolate(lidar.column_stamps(0.2, cfg))
+    d_sensor = lidar.beam_directions(*lidar.beam_angles(cfg))  # (H, W, 3)
+
+    def mj_distorted():
+        return [mj_multiray_cast(model, data, pos[c], d_sensor[:, c] @ rot[c].T, cfg.max_range_m)
+                for c in range(cfg.columns)]
+
+    sec_mjd, _ = cpu(mj_distorted, 2)
+    sec_emd, _ = cpu(lambda: lidar.cast_scan(caster, pos, rot, cfg), 3)
+    res["mj_multiray_distorted_1024_ms"] = round(sec_mjd * 1e3, 2)
+    res["mj_multiray_distorted_ratio"] = round(sec_mjd / sec_emd, 1)
 
     # --- Cameras: one robot in the mine, renders and stereo matching.
     backend = SimBackend.from_mine(mine_dir, n_robots=1, fidelity="kinematic")
@@ -151,6 +164,8 @@ def main() -> None:
     res["sensor_suite_s_per_sim_s"] = round(sum(sensors.values()) / args.sim_seconds, 3)
     res["world_step_s_per_sim_s"] = round(backend.stats["world"] / args.sim_seconds, 3)
     res["per_stream_s_per_sim_s"] = {k: round(v / args.sim_seconds, 4) for k, v in sorted(sensors.items())}
+    listed = ("lidar", "tof_left", "tof_right", "stereo", "thermal", "motion", "odom")  # the list
+    res["listed_suite_s_per_sim_s"] = round(sum(sensors.get(k, 0.0) for k in listed) / args.sim_seconds, 3)
     res["messages"] = counts
     backend.close()
     res["targets"] = {"lidar_2048_ms": 50, "mj_multiray_ratio": 30, "max_abs_range_diff_m": 0.001,

@@ -12,6 +12,12 @@ last physics step at or before its nominal time and is stamped with that
 the LiDAR and IMU site poses: the LiDAR casts each column from the pose
 interpolated at the column's time (motion distortion), the IMU differentiates
 them. A stream nobody subscribed to is not computed.
+
+Rays (LiDAR, ToF, Bluetooth/radio line of sight) go to the mine's ``mesh.npz``
+in Embree plus the other robots (:mod:`minequad.sensors.raycast`); cameras
+render the MuJoCo scene, where every robot is, with the mine's render mesh cut
+into tiles (:mod:`minequad.backends.tiles`) so only what the headlight reaches
+is drawn. ``stats`` holds the CPU seconds spent per sensor and in world steps.
 """
 
 from __future__ import annotations
