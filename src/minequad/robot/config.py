@@ -30,7 +30,7 @@ class GaitConfig(BaseConfig):
     swing_height: float = pydantic.Field(0.12, ge=0.05, le=0.2, description="m, toe clearance")
     stand_height: float = pydantic.Field(0.47, ge=0.35, le=0.6, description="m, trunk (hip) height")
     sit_height: float = pydantic.Field(0.2, description="m, trunk height when sitting")
-    raibert_gain: float = pydantic.Field(0.08, ge=0, description="s, foot placement feedback on velocity")
+    raibert_gain: float = pydantic.Field(0.15, ge=0, description="s, foot placement feedback on velocity")
     mode_ramp: float = pydantic.Field(1.2, gt=0, description="s, sit <-> stand transition")
 
 
@@ -50,7 +50,7 @@ class DynamicConfig(BaseConfig):
     kd_vel: list[float] = [6.0, 6.0, 40.0]
     kp_rot: list[float] = [300.0, 300.0, 150.0]
     kd_rot: list[float] = [30.0, 30.0, 30.0]
-    mu: float = pydantic.Field(0.6, gt=0, description="friction coefficient assumed by the QP")
+    mu: float = pydantic.Field(0.4, gt=0, description="friction the QP assumes (wet rock, mud: keep it low)")
     fz_max: float = pydantic.Field(800.0, gt=0, description="N per foot")
     tau_ff_max: float = pydantic.Field(87.5, gt=0, le=87.5, description="N m of feed-forward per joint "
                                        "(the rest of the 87.5 N m is left to the joint PD)")
