@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-kiss", action="store_true")
     ap.add_argument("--no-baseline-loop-off", action="store_true")
+    ap.add_argument("--save", type=Path, help="write the trajectories (.npz) for inspection")
     args = ap.parse_args()
 
     from minequad.worlds import load_mine
@@ -77,7 +78,7 @@ def main() -> None:
     ours_off = None if args.no_baseline_loop_off else Mapper(cfg_off)
     kiss = None if args.no_kiss else kiss_poses(100.0)
     truth, truth_end, odom, kiss_traj = [], [], [], []
-    t_ours, t_kiss, t_sim = [], [], []
+    t_ours, t_kiss, t_sim, degen = [], [], [], []
     t_prev = time.perf_counter()
     for k, fr in enumerate(sy.simulate(trav, caster, refl, duration, seed=args.seed)):
         t_sim.append(time.perf_counter() - t_prev)
@@ -96,6 +97,7 @@ def main() -> None:
                 m.add_odom(x)
             res = m.process(fr.scan)
             if m is ours:
+                degen.append(res.degenerate)
                 t_ours.append(time.perf_counter() - t0)
                 o = m.odom_at(res.stamp)
                 odom.append(o if o is not None else np.eye(4))
@@ -130,6 +132,7 @@ def main() -> None:
         "ms_per_sweep_p90": round(1e3 * float(np.percentile(t_ours, 90)), 2),
         "keyframes": len(ours.keyframes),
         "loop_closures": len(ours.loops),
+        "degenerate_sweeps": int(np.sum(np.array(degen) > 0)),
     }
     if ours_off is not None:
         _, est_off = ours_off.trajectory()
@@ -146,6 +149,10 @@ def main() -> None:
         out["kiss_icp_drift_pct"] = round(best[1], 3)
         out["kiss_icp_ms_per_sweep"] = round(1e3 * float(np.mean(t_kiss)), 2)
     out["sim_ms_per_sweep"] = round(1e3 * float(np.mean(t_sim)), 1)
+    if args.save is not None:
+        np.savez(args.save, truth=truth, truth_end=truth_end, odom=odom, ours=est,
+                 ours_no_loop=ours_off.trajectory()[1] if ours_off is not None else np.zeros(0),
+                 kiss=np.array(kiss_traj), degenerate=np.array(degen), keyframe=np.array(ours.track.keyframe))
     out["targets"] = {"drift_pct": "<= 0.5", "ate_m": "< kiss_icp_ate_m",
                       "ms_per_sweep": "<= 20 and < kiss_icp_ms_per_sweep"}
     print(json.dumps(out))

@@ -9,7 +9,7 @@ icp:
   gate_end_m: 0.15
   huber_m: 0.05
   min_inliers: 100         # fewer: the sweep keeps the odometry guess
-  degeneracy_threshold: 0.01  # normalised eigenvalue of the ICP normal matrix below which a direction is degenerate
+  degeneracy_threshold: 0.025  # normalised eigenvalue of the ICP normal matrix below which a direction is degenerate
 keyframe:
   agree_abs_m: 0.10        # ranges within max(agree_abs_m, agree_rel * range) are averaged
   agree_rel: 0.02
@@ -36,7 +36,7 @@ loop:
   min_index_gap: 5         # ... that are not neighbours in the graph ...
   min_path_m: 25.0         # ... nor close along the path
   min_overlap: 0.25        # geometric check before ICP
-  min_inlier_fraction: 0.5
+  min_inlier_fraction: 0.25  # of the source points the target sees
   max_rms_m: 0.06
   drift_fraction: 0.05     # accepted correction <= drift_floor_m + drift_fraction * path between
   drift_floor_m: 0.5
@@ -45,5 +45,6 @@ extrinsics:
   t265_in_lidar_m: [0.393, 0.0, -0.2615]
   lidar_from_imu_wxyz: [1.0, 0.0, 0.0, 0.0]
 deskew_translation: true   # besides the IMU de-rotation, remove the odometry translation within a sweep
+odom_jump_mps: 0.3         # a T265 velocity this far from ICP's last one is a relocalisation jump: ignored
 png_col_step: 2            # keyframe depth downsampling for transmission
 png_row_step: 1

@@ -18,7 +18,7 @@ class IcpConfig(BaseConfig):
     gate_end_m: float = pydantic.Field(0.15, gt=0)
     huber_m: float = pydantic.Field(0.05, gt=0)
     min_inliers: int = pydantic.Field(100, ge=6)
-    degeneracy_threshold: float = pydantic.Field(0.01, ge=0)  # normalised eigenvalue below = degenerate
+    degeneracy_threshold: float = pydantic.Field(0.025, ge=0)  # normalised eigenvalue below = degenerate
 
 
 class KeyframeConfig(BaseConfig):
@@ -51,7 +51,7 @@ class LoopConfig(BaseConfig):
     min_index_gap: int = pydantic.Field(5, ge=2)
     min_path_m: float = pydantic.Field(25.0, ge=0)
     min_overlap: float = pydantic.Field(0.25, ge=0, le=1)
-    min_inlier_fraction: float = pydantic.Field(0.5, ge=0, le=1)
+    min_inlier_fraction: float = pydantic.Field(0.25, ge=0, le=1)
     max_rms_m: float = pydantic.Field(0.06, gt=0)
     drift_fraction: float = pydantic.Field(0.05, ge=0)
     drift_floor_m: float = pydantic.Field(0.5, ge=0)
@@ -72,5 +72,6 @@ class MapperConfig(BaseConfig):
     loop: LoopConfig = LoopConfig()
     extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
     deskew_translation: bool = True  # besides the IMU de-rotation, remove the odometry translation
+    odom_jump_mps: float = pydantic.Field(0.3, gt=0)  # T265 velocity this far from ICP's: a jump, ignored
     png_col_step: int = pydantic.Field(2, ge=1)  # keyframe depth downsampling for transmission
     png_row_step: int = pydantic.Field(1, ge=1)

@@ -85,25 +85,29 @@ def gyro_rotations(times: np.ndarray, t0: float, imu_stamps: np.ndarray, gyro: n
 
 
 def deskew(scan: LidarScan, projection: Projection, imu_stamps: np.ndarray, gyro: np.ndarray,
-           sensor_from_imu: np.ndarray | None = None, velocity: np.ndarray | None = None) -> DeskewedScan:
+           sensor_from_imu: np.ndarray | None = None, velocity: np.ndarray | None = None,
+           col_step: int = 1) -> DeskewedScan:
     """Points of ``scan`` expressed in the sensor frame at its first column's time.
 
     ``gyro`` (K, 3) is in the IMU frame; ``sensor_from_imu`` (3x3) rotates it into the LiDAR
     frame. ``velocity`` (3,), in the sensor frame, adds the translation during the sweep.
+    ``col_step`` > 1 de-skews every so many columns only (what the mapper uses).
     """
     check_scan(scan, projection)
     t0 = float(scan.column_stamps[0])
     g = np.asarray(gyro, float).reshape(-1, 3)
     if sensor_from_imu is not None:
         g = g @ np.asarray(sensor_from_imu, float).T
-    mats = gyro_rotations(scan.column_stamps, t0, np.asarray(imu_stamps, float).ravel(), g)  # column -> start
-    raw = projection.directions32 * scan.ranges[..., None].astype(np.float32)
+    stamps = scan.column_stamps[::col_step]
+    mats = gyro_rotations(stamps, t0, np.asarray(imu_stamps, float).ravel(), g)  # column -> start
+    ranges = scan.ranges[:, ::col_step]
+    raw = projection.directions32[:, ::col_step] * ranges[..., None].astype(np.float32)
     m = mats.astype(np.float32)
     x, y, z = raw[..., 0], raw[..., 1], raw[..., 2]
     pts = np.stack([m[:, 0, 0] * x + m[:, 0, 1] * y + m[:, 0, 2] * z,
                     m[:, 1, 0] * x + m[:, 1, 1] * y + m[:, 1, 2] * z,
                     m[:, 2, 0] * x + m[:, 2, 1] * y + m[:, 2, 2] * z], axis=-1)
     if velocity is not None:
-        dt = (scan.column_stamps - t0).astype(np.float32)[None, :, None]
+        dt = (stamps - t0).astype(np.float32)[None, :, None]
         pts = pts + np.asarray(velocity, np.float32)[None, None, :] * dt
-    return DeskewedScan(t0, pts, scan.ranges > 0, mats[-1])
+    return DeskewedScan(t0, pts, ranges > 0, mats[-1])

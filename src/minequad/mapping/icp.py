@@ -29,7 +29,7 @@ class IcpParams:
     min_inliers: int = 100
     converged_rad: float = 1e-4
     converged_m: float = 1e-4
-    degeneracy_threshold: float = 0.01
+    degeneracy_threshold: float = 0.025
     prior_weight: float = 0.0  # pull towards the initial guess (information per unit weight)
 
 

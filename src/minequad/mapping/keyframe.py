@@ -20,11 +20,12 @@ class FusionParams:
     """Thresholds of the keyframe update (copied from the mapper config)."""
 
     def __init__(self, agree_abs_m: float = 0.10, agree_rel: float = 0.02, max_confidence: float = 20.0,
-                 edge_rel: float = 0.05) -> None:
+                 edge_rel: float = 0.05, normal_cols: int = 2) -> None:
         self.agree_abs_m = agree_abs_m
         self.agree_rel = agree_rel
         self.max_confidence = max_confidence
         self.edge_rel = edge_rel  # neighbours further apart than this (relative) do not make a normal
+        self.normal_cols = normal_cols  # normals from the pixels this many columns left and right
 
     def tolerance(self, depth: np.ndarray) -> np.ndarray:
         return np.maximum(self.agree_abs_m, self.agree_rel * depth)
@@ -128,7 +129,8 @@ class Keyframe:
         h, w = self.depth.shape
         pj = self.projection
         d = self.depth.ravel()
-        cl, cr = (cols - 1) % w, (cols + 1) % w
+        k = self.params.normal_cols
+        cl, cr = (cols - k) % w, (cols + k) % w  # columns are dense: a wider baseline tames range noise
         ru, rd = np.maximum(rows - 1, 0), np.minimum(rows + 1, h - 1)
         d0, dl, dr = d.take(rows * w + cols), d.take(rows * w + cl), d.take(rows * w + cr)
         du, dd = d.take(ru * w + cols), d.take(rd * w + cols)

@@ -27,7 +27,7 @@ class LoopParams:
     min_index_gap: int = 5
     min_path_m: float = 25.0
     min_overlap: float = 0.25
-    min_inlier_fraction: float = 0.5
+    min_inlier_fraction: float = 0.25
     max_rms_m: float = 0.06
     drift_fraction: float = 0.05  # plausible drift per metre travelled between the two
     drift_floor_m: float = 0.5
@@ -60,23 +60,34 @@ def candidates(poses: dict[int, np.ndarray], path_m: dict[int, float], current: 
     return [i for _, i in sorted(out)]
 
 
-def overlap(target: Keyframe, source: Keyframe, target_from_source: np.ndarray, step: int = 4) -> float:
-    """Fraction of the source panorama that the target sees at about the same range (coarse, 0.5 m)."""
-    pts = transform(target_from_source, source.cloud(step=step))
-    if len(pts) == 0:
-        return 0.0
-    rows, cols, rng, ok = target.projection.pixels(pts)
+def seen(target: Keyframe, points: np.ndarray, target_from_source: np.ndarray) -> np.ndarray:
+    """Mask of source points the target panorama sees at about the same range (coarse: 0.5 m + 5 %)."""
+    if len(points) == 0:
+        return np.zeros(0, bool)
+    rows, cols, rng, ok = target.projection.pixels(transform(target_from_source, points))
     d = target.depth[rows, cols]
-    return float((ok & (d > 0) & (np.abs(rng - d) < 0.5 + 0.05 * d)).mean())
+    return ok & (d > 0) & (np.abs(rng - d) < 0.5 + 0.05 * d)
+
+
+def overlap(target: Keyframe, source: Keyframe, target_from_source: np.ndarray, step: int = 4) -> float:
+    """Fraction of the source panorama that the target sees at about the same range."""
+    m = seen(target, source.cloud(step=step), target_from_source)
+    return float(m.mean()) if len(m) else 0.0
 
 
 def verify(target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float,
            p: LoopParams) -> LoopClosure | None:
-    """ICP of the source keyframe's cloud into the target panorama from ``guess``; None if rejected."""
-    if overlap(target, source, guess) < p.min_overlap:
+    """ICP of the source keyframe's cloud into the target panorama from ``guess``; None if rejected.
+
+    Only the part of the source the target can see takes part (the rest of the tunnel is not in
+    the other panorama), and the inlier fraction is counted over that part.
+    """
+    cloud = source.cloud(min_confidence=2.0, step=p.cloud_step)
+    mask = seen(target, cloud, guess)
+    if len(cloud) == 0 or mask.mean() < p.min_overlap:
         return None
-    params = p.icp or IcpParams(max_iterations=25, min_iterations=5, max_distance_m=(2.0, 0.15))
-    res = register(target, source.cloud(step=p.cloud_step), guess, params)
+    params = p.icp or IcpParams(max_iterations=25, min_iterations=5, max_distance_m=(1.0, 0.1))
+    res = register(target, cloud[mask], guess, params)
     if not res.ok or res.inlier_fraction < p.min_inlier_fraction or res.rms_m > p.max_rms_m:
         return None
     if res.degeneracy is not None and res.degeneracy.is_degenerate:

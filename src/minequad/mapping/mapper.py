@@ -134,15 +134,27 @@ class Mapper:
         t0, t1 = float(scan.column_stamps[0]), float(scan.column_stamps[-1])
         o0, o1 = self.odom_at(t0), self.odom_at(t1)
         velocity = None
-        if cfg.deskew_translation and o0 is not None and o1 is not None and t1 > t0:
-            velocity = o0[:3, :3].T @ (o1[:3, 3] - o0[:3, 3]) / (t1 - t0)
+        if cfg.deskew_translation:
+            # Constant velocity from the last registered motion (KISS-ICP's model), or the T265's
+            # over this sweep, which follows accelerations, unless it jumped (a relocalisation).
+            velocity = self._cv_velocity()
+            if o0 is not None and o1 is not None and t1 > t0:
+                v_odom = o0[:3, :3].T @ (o1[:3, 3] - o0[:3, 3]) / (t1 - t0)
+                if velocity is None or np.linalg.norm(v_odom - velocity) < cfg.odom_jump_mps:
+                    velocity = v_odom
         imu = [(s, w) for s, w in self._imu if t0 - 0.02 <= s <= t1 + 0.02]
         stamps = np.array([s for s, _ in imu])
         gyro = np.array([w for _, w in imu]).reshape(-1, 3)
-        sweep = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity)
+        # Only the columns the keyframe update uses are de-skewed; ICP takes a subset of those.
+        fs = cfg.keyframe.fuse_col_step
+        sweep = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity, fs)
+
+        def full() -> np.ndarray:  # a new keyframe starts from every column of its first sweep
+            sw = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity)
+            return sw.points[sw.valid]
 
         if self.active is None:
-            kf = self._new_keyframe(t0, self.initial_pose, None, None, sweep.points[sweep.valid], o0)
+            kf = self._new_keyframe(t0, self.initial_pose, None, None, full(), o0)
             self._last_odom, self._last_world = o0, self.initial_pose.copy()
             return self._finish(t0, np.eye(4), kf, True, None, 1.0, 0, t_start)
 
@@ -152,7 +164,8 @@ class Mapper:
         delta = inv(self._last_odom) @ o0 if (o0 is not None and self._last_odom is not None) else self._last_delta
         guess = prev_local @ delta
         ic = cfg.icp
-        sub = sweep.points[::ic.row_step, ::ic.col_step][sweep.valid[::ic.row_step, ::ic.col_step]]
+        cs = max(ic.col_step // fs, 1)
+        sub = sweep.points[::ic.row_step, ::cs][sweep.valid[::ic.row_step, ::cs]]
         res = register(kf, sub, guess, self._icp)
         local = res.transform if res.ok else guess
         self._last_result = res
@@ -170,12 +183,18 @@ class Mapper:
         n_loops = 0
         if cov < k.min_coverage or far:
             before = len(self.loops)
-            kf = self._new_keyframe(t0, world, kf, local, sweep.points[sweep.valid], o0, res)
+            kf = self._new_keyframe(t0, world, kf, local, full(), o0, res)
             n_loops = len(self.loops) - before
             return self._finish(t0, np.eye(4), kf, True, res, cov, n_loops, t_start)
-        pts = sweep.points[:, ::k.fuse_col_step][sweep.valid[:, ::k.fuse_col_step]]
-        kf.integrate(transform(local, pts))
+        kf.integrate(transform(local, sweep.points[sweep.valid]))
         return self._finish(t0, local, kf, False, res, cov, 0, t_start)
+
+    def _cv_velocity(self) -> np.ndarray | None:
+        tr = self.track
+        if len(tr.stamps) < 2 or tr.keyframe[-1] != tr.keyframe[-2] or tr.stamps[-1] <= tr.stamps[-2]:
+            return None
+        d = inv(tr.local[-2]) @ tr.local[-1]
+        return d[:3, 3] / (tr.stamps[-1] - tr.stamps[-2])
 
     def _finish(self, t0: float, local: np.ndarray, kf: Keyframe, new: bool, res: IcpResult | None,
                 cov: float, n_loops: int, t_start: float) -> SweepResult:

@@ -1,0 +1,192 @@
+"""The mapper end to end on ray-cast traverses: keyframe rules, degeneracy, loop closure, CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from minequad.mapping import metrics
+from minequad.mapping import synthetic as sy
+from minequad.mapping.config import MapperConfig
+from minequad.mapping.mapper import Mapper
+from minequad.mapping.scans import ScanRecorder, load_scans
+from minequad.messages import LidarScan
+from minequad.sensors.lidar import LidarConfig
+
+LIDAR = LidarConfig(beams=32, columns=512)
+
+
+def run(mapper: Mapper, frames, recorder: ScanRecorder | None = None):
+    results, truth, odom = [], [], []
+    for fr in frames:
+        for x in fr.imu:
+            mapper.add_imu(x)
+        for x in fr.odom:
+            mapper.add_odom(x)
+        results.append(mapper.process(fr.scan))
+        truth.append(fr.truth)
+        odom.append(mapper.odom_at(results[-1].stamp))
+        if recorder is not None:
+            recorder.scans.append(fr.scan)
+            recorder.imu += fr.imu
+            recorder.odom += fr.odom
+            recorder.truth.append(fr.truth)
+    return results, np.array(truth), np.array(odom)
+
+
+def small_config(**keyframe) -> MapperConfig:
+    cfg = MapperConfig()
+    cfg.icp.col_step = 4  # 512 columns: keep as many ICP points as the 1024-column default
+    for k, v in keyframe.items():
+        setattr(cfg.keyframe, k, v)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def rough_frames():
+    cl = np.array([[0.0, 0, 0], [20, 0, 0], [35, 6, 0.4]])
+    caster, refl = sy.caster_for(*sy.tunnel_mesh(cl, roughness_m=0.15, seed=5))
+    return list(sy.simulate(sy.Traverse(cl, 1.0), caster, refl, 8.0, lidar=LIDAR, seed=1))
+
+
+def test_new_keyframe_by_distance_and_mapper_beats_odometry(rough_frames):
+    cfg = small_config(max_distance_m=1.5)
+    m = Mapper(cfg)
+    res, truth, odom = run(m, rough_frames)
+    starts = [r for r in res if r.new_keyframe]
+    assert 5 <= len(m.keyframes) <= 7  # ~8 m at one keyframe per 1.5 m
+    origins = np.array([m.keyframes[r.keyframe].pose[:3, 3] for r in starts])
+    assert np.all(np.linalg.norm(np.diff(origins, axis=0), axis=1) < 1.5 + 0.15)
+    _, est = m.trajectory()
+    assert metrics.ate_m(est, truth) < 0.5 * metrics.ate_m(odom, truth)
+    assert metrics.ate_m(est, truth) < 0.03
+
+
+def test_new_keyframe_when_the_sweep_is_not_represented(rough_frames):
+    m = Mapper(small_config(max_distance_m=50.0))
+    res, _, _ = run(m, rough_frames[:10])
+    assert [r.new_keyframe for r in res] == [True] + [False] * 9
+    # An occluder right in front of the sensor over most of the view (a robot, a closed door).
+    fr = rough_frames[10]
+    r = fr.scan.ranges.copy()
+    r[:, 64:448] = np.where(r[:, 64:448] > 0, 1.2, 0.0).astype(np.float32)
+    blocked = LidarScan(fr.scan.stamp, "lidar", r, fr.scan.intensity, fr.scan.column_stamps,
+                        fr.scan.elevations, fr.scan.azimuths)
+    for x in fr.imu:
+        m.add_imu(x)
+    for x in fr.odom:
+        m.add_odom(x)
+    out = m.process(blocked)
+    assert out.new_keyframe and out.coverage < m.cfg.keyframe.min_coverage
+    assert len(m.graph.edges) >= 1 and len(m.graph) == 2
+
+
+def test_featureless_corridor_is_degenerate_and_pose_does_not_jump():
+    cl = np.array([[0.0, 0, 0], [80, 0, 0]])
+    caster, refl = sy.caster_for(*sy.tunnel_mesh(cl, roughness_m=0.0, end_caps=False))
+    frames = list(sy.simulate(sy.Traverse(cl, 1.0, weave_m=0.0), caster, refl, 5.0, lidar=LIDAR, seed=2))
+    m = Mapper(small_config())
+    res, truth, odom = run(m, frames)
+    assert sum(r.degenerate > 0 for r in res[1:]) >= 0.9 * (len(res) - 1)
+    _, est = m.trajectory()
+    e = metrics.relative_to_start(est)[:, :3, 3]
+    t = metrics.relative_to_start(truth)[:, :3, 3]
+    o = metrics.relative_to_start(odom)[:, :3, 3]
+    steps = np.diff(e[:, 0])
+    assert np.all(steps > 0.05) and np.all(steps < 0.15)  # moves on at ~0.1 m per sweep, no jumps
+    assert abs(e[-1, 0] - o[-1, 0]) < 0.02  # along the axis: the odometry
+    assert np.max(np.abs(e[:, 1:] - t[:, 1:])) < 0.03  # across it: ICP holds the walls
+
+
+def test_loop_verification_corrects_a_drifted_guess_and_rejects_a_wrong_one(rough_frames):
+    from minequad.mapping import loopclosure
+    from minequad.mapping.geometry import exp_se3, inv, log_se3
+
+    m = Mapper(small_config(max_distance_m=2.0))
+    run(m, rough_frames[:45])
+    a, b = m.keyframes[0], m.keyframes[2]
+    truth = inv(a.pose) @ b.pose  # the map's own consistent relative pose (tracking is tested elsewhere)
+    p = loopclosure.LoopParams()
+    drifted = exp_se3(np.array([0.0, 0.0, 0.03, 0.25, -0.2, 0.05])) @ truth
+    lc = loopclosure.verify(a, b, drifted, 40.0, p)
+    assert lc is not None
+    err = log_se3(inv(truth) @ lc.transform)
+    assert np.linalg.norm(err[3:]) < 0.03 and np.linalg.norm(err[:3]) < 0.005
+    assert lc.correction_m > 0.25
+    wrong = exp_se3(np.array([0.0, 0.0, 0.0, 6.0, 0.0, 0.0])) @ truth  # a different stretch of tunnel
+    assert loopclosure.verify(a, b, wrong, 40.0, p) is None
+
+
+@pytest.mark.slow
+def test_loop_closure_on_a_ring_tunnel():
+    ang = np.linspace(0, 2 * np.pi, 73)[:-1]
+    ring = np.stack([6.5 * np.cos(ang), 6.5 * np.sin(ang), np.zeros_like(ang)], 1)
+    caster, refl = sy.caster_for(*sy.tunnel_mesh(ring, roughness_m=0.15, seed=7, closed=True))
+    trav = sy.Traverse(ring, 2.0, closed=True, weave_m=0.0)
+    from minequad.sensors.t265 import T265Config
+
+    odom = T265Config(yaw_walk_per_sqrt_m=4e-3, scale_error_std=0.02)  # a poor odometry
+    frames = list(sy.simulate(trav, caster, refl, 1.3 * trav.length_m / 2.0, lidar=LIDAR, odom=odom, seed=3))
+    cfg = small_config()
+    cfg.graph.icp_floor_rad = 0.004  # make the chain drift visibly: weak ICP edges
+    cfg.loop.min_path_m = 20.0
+    cfg.loop.min_index_gap = 4
+    on = Mapper(cfg)
+    _, truth, _ = run(on, frames)
+    assert len(on.loops) >= 1
+    lc = on.loops[0]
+    assert lc.target < lc.source - 4
+    cfg_off = cfg.model_copy(deep=True)
+    cfg_off.loop.enabled = False
+    off = Mapper(cfg_off)
+    run(off, frames)
+    _, e_on = on.trajectory()
+    _, e_off = off.trajectory()
+    assert metrics.ate_m(e_on, truth) < metrics.ate_m(e_off, truth)
+
+
+def test_recorded_scans_round_trip_and_cli(rough_frames, tmp_path):
+    rec = ScanRecorder()
+    m = Mapper(small_config())
+    run(m, rough_frames[:15], rec)
+    path = tmp_path / "scans.npz"
+    rec.save(path)
+    back = load_scans(path)
+    assert back.n_sweeps == 15 and back.truth.shape == (15, 4, 4)
+    kinds = [k for k, _ in back.events()]
+    assert kinds.count("lidar") == 15 and kinds.count("imu") == len(rec.imu)
+    rrd, out = tmp_path / "map.rrd", tmp_path / "out"
+    cmd = [sys.executable, "-m", "minequad.cli", "map", "--scans", str(path), "--rrd", str(rrd), "--out", str(out),
+           "--set", "icp.col_step=4"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "keyframes" in p.stdout and "ATE" in p.stdout
+    assert rrd.stat().st_size > 10_000
+    assert (out / "pose_graph.bin").stat().st_size > 0 and list((out / "keyframes").glob("*.png"))
+
+
+def test_bad_recordings_and_arguments_get_one_line_errors(tmp_path):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, format=np.array("minequad-scans-1"), elevations=np.zeros(4))
+    nan = tmp_path / "nan.npz"
+    rec = ScanRecorder()
+    rec.scans.append(LidarScan(0.1, "lidar", np.full((4, 8), 5.0, np.float32), np.zeros((4, 8), np.float32),
+                               np.linspace(0, 0.1, 8), np.linspace(0.2, -0.2, 4), np.linspace(3, -3, 8)))
+    rec.save(nan)
+    d = dict(np.load(nan))
+    d["lidar_ranges"][0, 1, 1] = np.nan
+    np.savez(nan, **d)
+    for args, needle in ((["--scans", str(bad)], "azimuths: missing"),
+                         (["--scans", str(nan)], "lidar_ranges: contains NaN"),
+                         (["--scans", str(tmp_path / "none.npz")], "no such file"),
+                         (["--mine", str(tmp_path)], "no mine.json"),
+                         (["--scans", str(bad), "--set", "icp.col_step=0"], "icp.col_step")):
+        p = subprocess.run([sys.executable, "-m", "minequad.cli", "map", *args], capture_output=True, text=True,
+                           timeout=60)
+        assert p.returncode == 2, (args, p.stdout, p.stderr)
+        msg = " ".join(p.stderr.split())  # rich wraps long lines at the terminal width
+        assert needle in msg and "Traceback" not in msg
+        assert msg.startswith("error:") and msg.count("error:") == 1
