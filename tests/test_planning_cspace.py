@@ -57,11 +57,15 @@ def test_unknown_cells_block_and_the_window_edge_is_unknown():
 
 def test_ours_equals_the_straightforward_definition():
     rng = np.random.default_rng(0)
-    G = rng.random((40, 40)).astype(np.float32)
+    G = 1.5 * rng.random((40, 40)).astype(np.float32)
     G[rng.random((40, 40)) < 0.03] = np.nan
     ours = footprint_max(G, CFG)
     naive = footprint_max_naive(G, CFG)
     assert np.array_equal(ours, naive)
+    # the slice-by-slice volume is exactly the blur of the footprint maximum
+    assert np.array_equal(configuration_space(G, CFG), blur_y(naive, CFG))
+    cfg = PlannerConfig(window=40, blur_sigma=0)
+    assert np.array_equal(configuration_space(G, cfg), naive)
 
 
 def test_torch_path_gives_the_same_volume():

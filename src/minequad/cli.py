@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
     "walk": ("minequad.robot.cli", "Walk a Vision 60 on a terrain or in a mine."),
     "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
+    "plan": ("minequad.planning.cli", "One planning cycle at a pose in a mine, shown in Rerun."),
 }
 
 def _load(name: str):

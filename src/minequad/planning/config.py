@@ -26,7 +26,7 @@ class PlannerConfig(BaseConfig):
     T_d: float = pydantic.Field(0.2, gt=0, description="xy radius of the points a cell uses [m]")
     T_f: float = pydantic.Field(250.0, gt=0, description="d_z must exceed T_f [1/m^2]: filters sparse points")
     dz: float = pydantic.Field(
-        0.05, gt=0, description="spacing of the z grid the argmin of eq. 2 runs over [m]")
+        0.1, gt=0, description="spacing of the z grid the argmin of eq. 2 runs over [m]")
     z_lo: float = pydantic.Field(-1.5, description="lowest z of the grid, levelled body frame [m]")
     z_hi: float = pydantic.Field(1.0, description="highest z of the grid, levelled body frame [m]")
     d_eps: float = pydantic.Field(0.005, gt=0, description="floor on d_i in 1/d_i^2 (point at a cell centre)")
@@ -37,9 +37,9 @@ class PlannerConfig(BaseConfig):
 
     # --- costmap, eq. (3)-(4) ---
     propagate_linear: bool = pydantic.Field(
-        True, description="eq. 3 resampling: bilinear with a known-mask (True) or nearest (False)")
+        True, description="eq. 3 resampling: bilinear carrying a known weight (True) or nearest (False)")
     blind_radius: float = pydantic.Field(
-        1.0, ge=0, description="unknown cells this close to the robot count as flat [m], 0 = off: see cspace")
+        1.0, ge=0, description="unknown cells this near count as flat [m], 0 = off (cspace.fill_blind)")
 
     # --- configuration space, eq. (5) ---
     length: float = pydantic.Field(0.9, gt=0, description="robot rectangle along x [m]")

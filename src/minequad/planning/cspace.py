@@ -102,18 +102,40 @@ def blur_y(C: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     (inf included) enter at the threshold and come out unchanged."""
     if cfg.blur_sigma <= 0:
         return C
-    thr = np.float32(cfg.cost_threshold)
-    flat = np.minimum(C, thr).reshape(-1, C.shape[-1])
-    out = cv2.filter2D(flat, -1, gaussian_kernel(cfg.blur_sigma)[None, :],
-                       borderType=cv2.BORDER_REPLICATE).reshape(C.shape)
-    np.putmask(out, C > thr, C)
-    return out
+    thr = float(cfg.cost_threshold)
+    flat = cv2.min(C.reshape(-1, C.shape[-1]), thr)
+    out = cv2.filter2D(flat, -1, gaussian_kernel(cfg.blur_sigma)[None, :], borderType=cv2.BORDER_REPLICATE)
+    # blurred values are <= thr < the cells kept above it, and >= 0 = what TOZERO leaves elsewhere
+    above = cv2.threshold(C.reshape(flat.shape), thr, 0.0, cv2.THRESH_TOZERO)[1]
+    return cv2.max(out, above).reshape(C.shape)
 
 
 def configuration_space(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
-    """Eq. (5) plus the blur: (headings, n, n) float32 cost volume, inf = not traversable."""
-    C = blur_y(footprint_max(G, cfg, unique_only=True), cfg)
-    return C if C.shape[0] == cfg.headings else np.concatenate([C, C])
+    """Eq. (5) plus the blur: (headings, n, n) float32 cost volume, inf = not traversable.
+
+    The same operations as ``blur_y(footprint_max(G))``, done one heading slice at a time into
+    preallocated slices: a 100 kB slice stays in cache through the five passes, where whole
+    1.6 MB volumes per pass spill it (measured 1.4 ms against 3.5 ms)."""
+    src = unknown_as_inf(G)
+    kerns = footprints(cfg)
+    half = _unique_headings(cfg)
+    n0, n1 = G.shape
+    out = np.empty((cfg.headings, n0, n1), dtype=np.float32)
+    thr = float(cfg.cost_threshold)
+    g = gaussian_kernel(cfg.blur_sigma)[None, :] if cfg.blur_sigma > 0 else None
+    dil, low, blur = (np.empty((n0, n1), np.float32) for _ in range(3))
+    for k in range(half):
+        cv2.dilate(src, kerns[k].astype(np.uint8), dst=dil if g is not None else out[k],
+                   borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+        if g is None:
+            continue
+        cv2.min(dil, thr, dst=low)
+        cv2.filter2D(low, -1, g, dst=blur, borderType=cv2.BORDER_REPLICATE)
+        cv2.threshold(dil, thr, 0.0, cv2.THRESH_TOZERO, dst=low)
+        cv2.max(blur, low, dst=out[k])
+    if half < cfg.headings:
+        out[half:] = out[:half]
+    return out
 
 
 def footprint_max_naive(G: np.ndarray, cfg: PlannerConfig, headings: list[int] | None = None) -> np.ndarray:

@@ -39,7 +39,9 @@ def _accumulate(pts, T, acc, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no 
     # acc[i, j, k, 0] / [..., 1]: difference arrays of d_z / w_z along k, side by side in memory.
     n = acc.shape[0]
     nz = acc.shape[2] - 1
-    r = int(math.ceil(T_d / cell)) + 1
+    # a point is within cell/2 of its nearest centre ci, so cells farther than T_d + cell/2 from it
+    # in either axis cannot be within T_d
+    r = int(math.floor((T_d + 0.5 * cell) / cell + 1e-9))
     T_d2 = T_d * T_d
     for p in range(pts.shape[0]):
         qx, qy, qz = pts[p, 0], pts[p, 1], pts[p, 2]

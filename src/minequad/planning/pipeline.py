@@ -34,7 +34,8 @@ class Cycle:
     plan: Plan
     waypoints: np.ndarray  # pruned, (M, 3) x, y, theta
     trajectory: Trajectory | None
-    ms: dict[str, float] = field(default_factory=dict)
+    ms: dict[str, float] = field(default_factory=dict)  # wall time per stage
+    cpu_ms: dict[str, float] = field(default_factory=dict)  # this thread's CPU time per stage
 
 
 def robot_direction(d_des_odom: np.ndarray, yaw: float) -> np.ndarray:
@@ -57,24 +58,30 @@ class Pipeline:
         """``sensors``: (points in the sensor frame, sensor-in-body pose) of the latest LiDAR/ToF
         frames; ``body_at_stamp`` the body pose at each one's stamp (default: ``body_in_odom``)."""
         cfg = self.cfg
-        ms: dict[str, float] = {}
-        t0 = time.perf_counter()
+        marks = [(time.perf_counter(), time.thread_time())]
+
+        def mark() -> None:
+            marks.append((time.perf_counter(), time.thread_time()))
+
         h = height_map_fused(cloud.fused_parts(body_in_odom, sensors, body_at_stamp), cfg)
-        t1 = time.perf_counter()
+        mark()
         pose = (float(body_in_odom.position[0]), float(body_in_odom.position[1]), body_in_odom.yaw)
         G = self.costmap.update(h, pose)
-        t2 = time.perf_counter()
+        mark()
         C = configuration_space(fill_blind(G, cfg), cfg)
-        t3 = time.perf_counter()
+        mark()
         d = robot_direction(d_des_odom, pose[2])
         p = plan(C, d, cfg)
-        t4 = time.perf_counter()
+        mark()
         if len(p.path):
             wp = prune(p.path, C, cfg)
             traj = time_parametrise(wp, cfg)
         else:
             wp, traj = p.path, None
-        t5 = time.perf_counter()
-        ms.update(heightmap=1e3 * (t1 - t0), costmap=1e3 * (t2 - t1), cspace=1e3 * (t3 - t2),
-                  plan=1e3 * (t4 - t3), prune=1e3 * (t5 - t4), total=1e3 * (t5 - t0))
-        return Cycle(pose, d, h, G, C, p, wp, traj, ms)
+        mark()
+        names = ("heightmap", "costmap", "cspace", "plan", "prune")
+        ms = {k: 1e3 * (b[0] - a[0]) for k, a, b in zip(names, marks[:-1], marks[1:], strict=True)}
+        cpu = {k: 1e3 * (b[1] - a[1]) for k, a, b in zip(names, marks[:-1], marks[1:], strict=True)}
+        ms["total"] = 1e3 * (marks[-1][0] - marks[0][0])
+        cpu["total"] = 1e3 * (marks[-1][1] - marks[0][1])
+        return Cycle(pose, d, h, G, C, p, wp, traj, ms, cpu)
