@@ -61,8 +61,21 @@ def main() -> None:
     if not (args.mine / "mine.json").exists():
         import subprocess
 
-        subprocess.run([sys.executable, "-m", "minequad.cli", "mine", "generate", "--out", str(args.mine),
-                        "--preset", "niosh-ex"], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "minequad.cli",
+                "mine",
+                "generate",
+                "--out",
+                str(args.mine),
+                "--preset",
+                "niosh-ex",
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
     mine = load_mine(args.mine)
     caster, refl = sy.caster_for(mine.vertices, mine.faces)
     nodes = sy.loop_route(mine.meta, args.min_length_m)
@@ -70,7 +83,9 @@ def main() -> None:
     trav = sy.Traverse(poly, args.speed)
     length = trav.length_m if args.max_m <= 0 else min(args.max_m, trav.length_m)
     duration = length / args.speed
-    print(f"route {nodes}: {trav.length_m:.0f} m, driving {length:.0f} m in {duration:.0f} s", file=sys.stderr)
+    print(
+        f"route {nodes}: {trav.length_m:.0f} m, driving {length:.0f} m in {duration:.0f} s", file=sys.stderr
+    )
 
     ours = Mapper(MapperConfig())
     cfg_off = MapperConfig()
@@ -105,16 +120,23 @@ def main() -> None:
             sc = fr.scan
             valid = sc.ranges > 0
             pts = sc.points().astype(np.float64)
-            ts = np.broadcast_to(((sc.column_stamps - sc.column_stamps[0])
-                                  / (sc.column_stamps[-1] - sc.column_stamps[0]))[None, :], sc.ranges.shape)[valid]
+            ts = np.broadcast_to(
+                ((sc.column_stamps - sc.column_stamps[0]) / (sc.column_stamps[-1] - sc.column_stamps[0]))[
+                    None, :
+                ],
+                sc.ranges.shape,
+            )[valid]
             t0 = time.perf_counter()
             kiss.register_frame(pts, ts.astype(np.float64))
             t_kiss.append(time.perf_counter() - t0)
             kiss_traj.append(kiss.last_pose.copy())
         if k % 200 == 0:
-            print(f"sweep {k}: ours {1e3 * np.mean(t_ours[-200:]):.1f} ms, kiss "
-                  f"{1e3 * np.mean(t_kiss[-200:]) if t_kiss else 0:.1f} ms, sim {1e3 * np.mean(t_sim[-200:]):.0f} ms",
-                  file=sys.stderr)
+            print(
+                f"sweep {k}: ours {1e3 * np.mean(t_ours[-200:]):.1f} ms, kiss "
+                f"{1e3 * np.mean(t_kiss[-200:]) if t_kiss else 0:.1f} ms, "
+                f"sim {1e3 * np.mean(t_sim[-200:]):.0f} ms",
+                file=sys.stderr,
+            )
         t_prev = time.perf_counter()
 
     truth, truth_end, odom = np.array(truth), np.array(truth_end), np.array(odom)
@@ -150,11 +172,22 @@ def main() -> None:
         out["kiss_icp_ms_per_sweep"] = round(1e3 * float(np.mean(t_kiss)), 2)
     out["sim_ms_per_sweep"] = round(1e3 * float(np.mean(t_sim)), 1)
     if args.save is not None:
-        np.savez(args.save, truth=truth, truth_end=truth_end, odom=odom, ours=est,
-                 ours_no_loop=ours_off.trajectory()[1] if ours_off is not None else np.zeros(0),
-                 kiss=np.array(kiss_traj), degenerate=np.array(degen), keyframe=np.array(ours.track.keyframe))
-    out["targets"] = {"drift_pct": "<= 0.5", "ate_m": "< kiss_icp_ate_m",
-                      "ms_per_sweep": "<= 20 and < kiss_icp_ms_per_sweep"}
+        np.savez(
+            args.save,
+            truth=truth,
+            truth_end=truth_end,
+            odom=odom,
+            ours=est,
+            ours_no_loop=ours_off.trajectory()[1] if ours_off is not None else np.zeros(0),
+            kiss=np.array(kiss_traj),
+            degenerate=np.array(degen),
+            keyframe=np.array(ours.track.keyframe),
+        )
+    out["targets"] = {
+        "drift_pct": "<= 0.5",
+        "ate_m": "< kiss_icp_ate_m",
+        "ms_per_sweep": "<= 20 and < kiss_icp_ms_per_sweep",
+    }
     print(json.dumps(out))
 
 

@@ -93,7 +93,9 @@ def test_keyframe_update_averages_and_drops_confidence():
     kf.integrate(ray[None] * 5.06)
     assert kf.depth[3, 5] == pytest.approx(5.03, abs=1e-5) and kf.confidence[3, 5] == 2
     out = kf.integrate(ray[None] * 7.0)  # disagrees: confidence drops, range kept
-    assert out["disagree"] == 1 and kf.depth[3, 5] == pytest.approx(5.03, abs=1e-5) and kf.confidence[3, 5] == 1
+    assert (
+        out["disagree"] == 1 and kf.depth[3, 5] == pytest.approx(5.03, abs=1e-5) and kf.confidence[3, 5] == 1
+    )
     out = kf.integrate(ray[None] * 7.0)  # no confidence left: the new range replaces it
     assert out["replaced"] == 1 and kf.depth[3, 5] == pytest.approx(7.0) and kf.confidence[3, 5] == 1
     assert kf.coverage(ray[None] * 7.0) == 1.0 and kf.coverage(ray[None] * 3.0) == 0.0
@@ -118,7 +120,8 @@ def test_corridor_normal_matrix_is_degenerate_along_axis(projection):
     assert not rough.is_degenerate
 
 
-def test_png_round_trip_is_lossless(rng=np.random.default_rng(0)):
+def test_png_round_trip_is_lossless():
+    rng = np.random.default_rng(0)
     q = rng.integers(0, 65535, size=(64, 512)).astype(np.uint16)
     q[rng.random(q.shape) < 0.2] = 0
     depth = q.astype(np.float64) * export.DEPTH_UNIT_M
@@ -139,8 +142,12 @@ def _square_loop(n_side: int = 10, step: float = 3.0):
     for k in range(4 * n_side):
         side, i = divmod(k, n_side)
         yaw = side * np.pi / 2
-        start = [np.array([0, 0]), np.array([n_side * step, 0]), np.array([n_side * step, n_side * step]),
-                 np.array([0, n_side * step])][side]
+        start = [
+            np.array([0, 0]),
+            np.array([n_side * step, 0]),
+            np.array([n_side * step, n_side * step]),
+            np.array([0, n_side * step]),
+        ][side]
         p = start + i * step * np.array([np.cos(yaw), np.sin(yaw)])
         poses.append(pose_xyz(p[0], p[1], 0.0, yaw))
     return poses
@@ -204,8 +211,15 @@ def test_bad_scans_get_clear_errors(projection):
     el, az = projection.elevations, projection.azimuths
 
     def scan(r, cols=w):
-        return LidarScan(0.0, "lidar", r, np.zeros_like(r), np.linspace(0, 0.1, cols), el if r.shape[0] == len(el)
-                         else np.linspace(0.2, -0.2, r.shape[0]), az if cols == w else np.linspace(3, -3, cols))
+        return LidarScan(
+            0.0,
+            "lidar",
+            r,
+            np.zeros_like(r),
+            np.linspace(0, 0.1, cols),
+            el if r.shape[0] == len(el) else np.linspace(0.2, -0.2, r.shape[0]),
+            az if cols == w else np.linspace(3, -3, cols),
+        )
 
     good = np.full(projection.shape, 5.0, np.float32)
     nan = good.copy()

@@ -73,8 +73,15 @@ def test_new_keyframe_when_the_sweep_is_not_represented(rough_frames):
     fr = rough_frames[10]
     r = fr.scan.ranges.copy()
     r[:, 64:448] = np.where(r[:, 64:448] > 0, 1.2, 0.0).astype(np.float32)
-    blocked = LidarScan(fr.scan.stamp, "lidar", r, fr.scan.intensity, fr.scan.column_stamps,
-                        fr.scan.elevations, fr.scan.azimuths)
+    blocked = LidarScan(
+        fr.scan.stamp,
+        "lidar",
+        r,
+        fr.scan.intensity,
+        fr.scan.column_stamps,
+        fr.scan.elevations,
+        fr.scan.azimuths,
+    )
     for x in fr.imu:
         m.add_imu(x)
     for x in fr.odom:
@@ -159,8 +166,20 @@ def test_recorded_scans_round_trip_and_cli(rough_frames, tmp_path):
     kinds = [k for k, _ in back.events()]
     assert kinds.count("lidar") == 15 and kinds.count("imu") == len(rec.imu)
     rrd, out = tmp_path / "map.rrd", tmp_path / "out"
-    cmd = [sys.executable, "-m", "minequad.cli", "map", "--scans", str(path), "--rrd", str(rrd), "--out", str(out),
-           "--set", "icp.col_step=4"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "minequad.cli",
+        "map",
+        "--scans",
+        str(path),
+        "--rrd",
+        str(rrd),
+        "--out",
+        str(out),
+        "--set",
+        "icp.col_step=4",
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "keyframes" in p.stdout and "ATE" in p.stdout
@@ -173,19 +192,31 @@ def test_bad_recordings_and_arguments_get_one_line_errors(tmp_path):
     np.savez(bad, format=np.array("minequad-scans-1"), elevations=np.zeros(4))
     nan = tmp_path / "nan.npz"
     rec = ScanRecorder()
-    rec.scans.append(LidarScan(0.1, "lidar", np.full((4, 8), 5.0, np.float32), np.zeros((4, 8), np.float32),
-                               np.linspace(0, 0.1, 8), np.linspace(0.2, -0.2, 4), np.linspace(3, -3, 8)))
+    rec.scans.append(
+        LidarScan(
+            0.1,
+            "lidar",
+            np.full((4, 8), 5.0, np.float32),
+            np.zeros((4, 8), np.float32),
+            np.linspace(0, 0.1, 8),
+            np.linspace(0.2, -0.2, 4),
+            np.linspace(3, -3, 8),
+        )
+    )
     rec.save(nan)
     d = dict(np.load(nan))
     d["lidar_ranges"][0, 1, 1] = np.nan
     np.savez(nan, **d)
-    for args, needle in ((["--scans", str(bad)], "azimuths: missing"),
-                         (["--scans", str(nan)], "lidar_ranges: contains NaN"),
-                         (["--scans", str(tmp_path / "none.npz")], "no such file"),
-                         (["--mine", str(tmp_path)], "no mine.json"),
-                         (["--scans", str(bad), "--set", "icp.col_step=0"], "icp.col_step")):
-        p = subprocess.run([sys.executable, "-m", "minequad.cli", "map", *args], capture_output=True, text=True,
-                           timeout=60)
+    for args, needle in (
+        (["--scans", str(bad)], "azimuths: missing"),
+        (["--scans", str(nan)], "lidar_ranges: contains NaN"),
+        (["--scans", str(tmp_path / "none.npz")], "no such file"),
+        (["--mine", str(tmp_path)], "no mine.json"),
+        (["--scans", str(bad), "--set", "icp.col_step=0"], "icp.col_step"),
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "minequad.cli", "map", *args], capture_output=True, text=True, timeout=60
+        )
         assert p.returncode == 2, (args, p.stdout, p.stderr)
         msg = " ".join(p.stderr.split())  # rich wraps long lines at the terminal width
         assert needle in msg and "Traceback" not in msg

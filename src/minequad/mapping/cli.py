@@ -171,15 +171,20 @@ def _log_rerun(rrd: Path, mapper, truth: np.ndarray | None) -> None:
         rec.log("map/truth", rr.LineStrips3D([truth[:, :3, 3]], colors=[(0, 200, 0)]), static=True)
     poses = mapper.graph.poses()
     origins = np.array([poses[i][:3, 3] for i in sorted(poses)])
-    rec.log("map/keyframes", rr.Points3D(origins, radii=0.15, colors=[(80, 160, 255)],
-                                         labels=[str(i) for i in sorted(poses)]), static=True)
+    rec.log(
+        "map/keyframes",
+        rr.Points3D(origins, radii=0.15, colors=[(80, 160, 255)], labels=[str(i) for i in sorted(poses)]),
+        static=True,
+    )
     for kind, color in (("icp", (120, 120, 255)), ("loop", (255, 0, 255))):
         strips = [[poses[e.i][:3, 3], poses[e.j][:3, 3]] for e in mapper.graph.edges if e.kind == kind]
         if strips:
             rec.log(f"map/pose_graph/{kind}", rr.LineStrips3D(strips, colors=[color]), static=True)
     cfg = mapper.cfg
-    depths = {i: export.png_to_depth(export.depth_to_png(k.depth, cfg.png_row_step, cfg.png_col_step))
-              for i, k in mapper.keyframes.items()}
+    depths = {
+        i: export.png_to_depth(export.depth_to_png(k.depth, cfg.png_row_step, cfg.png_col_step))
+        for i, k in mapper.keyframes.items()
+    }
     cloud = export.global_cloud(depths, poses, mapper.projection, cfg.png_row_step, cfg.png_col_step)
     if len(cloud) > 400_000:
         cloud = cloud[:: int(np.ceil(len(cloud) / 400_000))]
@@ -193,8 +198,9 @@ def _write_out(out: Path, mapper, truth: np.ndarray | None) -> None:
     (out / "keyframes").mkdir(parents=True, exist_ok=True)
     cfg = mapper.cfg
     for i, kf in mapper.keyframes.items():
-        (out / "keyframes" / f"{i:05d}.png").write_bytes(export.depth_to_png(kf.depth, cfg.png_row_step,
-                                                                             cfg.png_col_step))
+        (out / "keyframes" / f"{i:05d}.png").write_bytes(
+            export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
+        )
     (out / "pose_graph.bin").write_bytes(export.pose_graph_to_bytes(mapper.graph))
     stamps, est = mapper.trajectory()
     cols = [stamps[:, None], est[:, :3, 3]]
@@ -207,20 +213,32 @@ def _write_out(out: Path, mapper, truth: np.ndarray | None) -> None:
 
 
 def command(
-    mine: Annotated[Path | None, typer.Option("--mine", help="Mine directory from `minequad mine generate`.")] = None,
-    scans: Annotated[Path | None, typer.Option("--scans", help="Recorded scans (.npz, minequad-scans-1).")] = None,
+    mine: Annotated[
+        Path | None, typer.Option("--mine", help="Mine directory from `minequad mine generate`.")
+    ] = None,
+    scans: Annotated[
+        Path | None, typer.Option("--scans", help="Recorded scans (.npz, minequad-scans-1).")
+    ] = None,
     duration: Annotated[float, typer.Option("--duration", help="Seconds of simulated time.")] = 30.0,
     twist: Annotated[str, typer.Option("--twist", help="Constant body twist vx,vy,wz.")] = "0.6,0,0",
-    route: Annotated[bool, typer.Option("--route", help="Scripted walk round a loop of the mine "
-                                        "instead of the simulator.")] = False,
+    route: Annotated[
+        bool, typer.Option("--route", help="Scripted walk round a loop of the mine instead of the simulator.")
+    ] = False,
     speed: Annotated[float, typer.Option("--speed", help="Walking speed for --route, m/s.")] = 1.2,
-    save_scans: Annotated[Path | None, typer.Option("--save-scans", help="Record the traverse here (.npz).")] = None,
+    save_scans: Annotated[
+        Path | None, typer.Option("--save-scans", help="Record the traverse here (.npz).")
+    ] = None,
     rrd: Annotated[Path | None, typer.Option("--rrd", help="Write a Rerun recording here.")] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Write keyframe PNGs, pose graph, trajectory.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write keyframe PNGs, pose graph, trajectory.")
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Sensor noise seed.")] = 0,
-    config: Annotated[Path | None, typer.Option("--config", help="Mapper config YAML "
-                                                "(default configs/mapper.yaml).")] = None,
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Mapper config YAML (default configs/mapper.yaml).")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")
+    ] = None,
 ) -> None:
     """Map a simulated traverse (--mine) or recorded scans (--scans); report accuracy and speed."""
     from minequad.config import load_config
@@ -236,7 +254,9 @@ def command(
     if not speed > 0:
         raise UserError(f"--speed {speed}: must be positive")
     if mine is not None and not (mine / "mine.json").is_file():
-        raise UserError(f"--mine {mine}: no mine.json there (make one with `minequad mine generate --out DIR`)")
+        raise UserError(
+            f"--mine {mine}: no mine.json there (make one with `minequad mine generate --out DIR`)"
+        )
     if scans is not None and save_scans is not None:
         raise UserError("--save-scans records a simulated traverse; it cannot be used with --scans")
     cfg_path = config if config is not None else (_DEFAULT_CONFIG if _DEFAULT_CONFIG.is_file() else None)

@@ -23,10 +23,12 @@ def check_scan(scan: LidarScan, projection: Projection | None = None) -> None:
         raise ValueError(f"scan: expected a LidarScan, got {type(scan).__name__}")
     r = scan.ranges
     if r.size == 0:
-        raise ValueError("scan.ranges: empty sweep (shape %s)" % (r.shape,))
+        raise ValueError(f"scan.ranges: empty sweep (shape {r.shape})")
     if not np.all(np.isfinite(r)):
-        raise ValueError(f"scan.ranges: {int((~np.isfinite(r)).sum())} NaN/inf ranges at stamp "
-                         f"{scan.stamp}; use 0 for no return")
+        raise ValueError(
+            f"scan.ranges: {int((~np.isfinite(r)).sum())} NaN/inf ranges at stamp "
+            f"{scan.stamp}; use 0 for no return"
+        )
     if np.any(r < 0):
         raise ValueError(f"scan.ranges: negative ranges at stamp {scan.stamp}")
     if not np.all(np.isfinite(scan.column_stamps)):
@@ -34,8 +36,10 @@ def check_scan(scan: LidarScan, projection: Projection | None = None) -> None:
     if not np.any(r > 0):
         raise ValueError(f"scan.ranges: no returns at all at stamp {scan.stamp}")
     if projection is not None and r.shape != projection.shape:
-        raise ValueError(f"scan.ranges: shape {r.shape} does not match the mapper's LiDAR "
-                         f"{projection.shape} (lidar.beams x lidar.columns)")
+        raise ValueError(
+            f"scan.ranges: shape {r.shape} does not match the mapper's LiDAR "
+            f"{projection.shape} (lidar.beams x lidar.columns)"
+        )
 
 
 @dataclass
@@ -84,9 +88,15 @@ def gyro_rotations(times: np.ndarray, t0: float, imu_stamps: np.ndarray, gyro: n
     return np.einsum("nij,njk->nik", cum[seg], rest)
 
 
-def deskew(scan: LidarScan, projection: Projection, imu_stamps: np.ndarray, gyro: np.ndarray,
-           sensor_from_imu: np.ndarray | None = None, velocity: np.ndarray | None = None,
-           col_step: int = 1) -> DeskewedScan:
+def deskew(
+    scan: LidarScan,
+    projection: Projection,
+    imu_stamps: np.ndarray,
+    gyro: np.ndarray,
+    sensor_from_imu: np.ndarray | None = None,
+    velocity: np.ndarray | None = None,
+    col_step: int = 1,
+) -> DeskewedScan:
     """Points of ``scan`` expressed in the sensor frame at its first column's time.
 
     ``gyro`` (K, 3) is in the IMU frame; ``sensor_from_imu`` (3x3) rotates it into the LiDAR
@@ -104,9 +114,14 @@ def deskew(scan: LidarScan, projection: Projection, imu_stamps: np.ndarray, gyro
     raw = projection.directions32[:, ::col_step] * ranges[..., None].astype(np.float32)
     m = mats.astype(np.float32)
     x, y, z = raw[..., 0], raw[..., 1], raw[..., 2]
-    pts = np.stack([m[:, 0, 0] * x + m[:, 0, 1] * y + m[:, 0, 2] * z,
-                    m[:, 1, 0] * x + m[:, 1, 1] * y + m[:, 1, 2] * z,
-                    m[:, 2, 0] * x + m[:, 2, 1] * y + m[:, 2, 2] * z], axis=-1)
+    pts = np.stack(
+        [
+            m[:, 0, 0] * x + m[:, 0, 1] * y + m[:, 0, 2] * z,
+            m[:, 1, 0] * x + m[:, 1, 1] * y + m[:, 1, 2] * z,
+            m[:, 2, 0] * x + m[:, 2, 1] * y + m[:, 2, 2] * z,
+        ],
+        axis=-1,
+    )
     if velocity is not None:
         dt = (stamps - t0).astype(np.float32)[None, :, None]
         pts = pts + np.asarray(velocity, np.float32)[None, None, :] * dt

@@ -47,7 +47,7 @@ def png_to_depth(data: bytes) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.ndim != 2:
         raise ValueError("keyframe PNG: not a single-channel 16-bit PNG")
-    return (img.astype(np.float32) * np.float32(DEPTH_UNIT_M))
+    return img.astype(np.float32) * np.float32(DEPTH_UNIT_M)
 
 
 def png_to_raw(data: bytes) -> np.ndarray:
@@ -73,7 +73,9 @@ def pose_graph_to_bytes(graph: PoseGraph) -> bytes:
     return _HEADER.pack(b"MQPG", 1, len(nodes), len(edges)) + nodes.tobytes() + edges.tobytes()
 
 
-def pose_graph_from_bytes(data: bytes) -> tuple[dict[int, tuple[float, np.ndarray]], list[tuple[int, int, str]]]:
+def pose_graph_from_bytes(
+    data: bytes,
+) -> tuple[dict[int, tuple[float, np.ndarray]], list[tuple[int, int, str]]]:
     """``{id: (stamp, 4x4 pose)}`` and ``[(i, j, kind)]`` from :func:`pose_graph_to_bytes`."""
     if len(data) < _HEADER.size:
         raise ValueError("pose graph: truncated header")
@@ -85,8 +87,10 @@ def pose_graph_from_bytes(data: bytes) -> tuple[dict[int, tuple[float, np.ndarra
         raise ValueError(f"pose graph: expected {need} bytes, got {len(data)}")
     nodes = np.frombuffer(data, _NODE, n, _HEADER.size)
     edges = np.frombuffer(data, _EDGE, m, _HEADER.size + n * _NODE.itemsize)
-    out = {int(r["id"]): (float(r["stamp"]), pose_to_matrix(r["position"], r["quaternion"].astype(float)))
-           for r in nodes}
+    out = {
+        int(r["id"]): (float(r["stamp"]), pose_to_matrix(r["position"], r["quaternion"].astype(float)))
+        for r in nodes
+    }
     return out, [(int(e["i"]), int(e["j"]), _EDGE_KINDS[int(e["kind"])]) for e in edges]
 
 
@@ -104,20 +108,30 @@ def topological_graph(graph: PoseGraph) -> nx.Graph:
     return g
 
 
-def keyframe_cloud(depth: np.ndarray, projection: Projection, pose: np.ndarray, row_step: int = 1,
-                   col_step: int = 1) -> np.ndarray:
+def keyframe_cloud(
+    depth: np.ndarray, projection: Projection, pose: np.ndarray, row_step: int = 1, col_step: int = 1
+) -> np.ndarray:
     """World points (N, 3) of a (possibly downsampled) keyframe depth image at ``pose``."""
     dirs = projection.directions[::row_step, ::col_step]
     if dirs.shape[:2] != depth.shape:
-        raise ValueError(f"depth: shape {depth.shape} does not match the projection downsampled "
-                         f"({dirs.shape[:2]})")
+        raise ValueError(
+            f"depth: shape {depth.shape} does not match the projection downsampled ({dirs.shape[:2]})"
+        )
     m = depth > 0
     return transform(pose, dirs[m] * depth[m][:, None].astype(float))
 
 
-def global_cloud(depths: dict[int, np.ndarray], poses: dict[int, np.ndarray], projection: Projection,
-                 row_step: int = 1, col_step: int = 2) -> np.ndarray:
+def global_cloud(
+    depths: dict[int, np.ndarray],
+    poses: dict[int, np.ndarray],
+    projection: Projection,
+    row_step: int = 1,
+    col_step: int = 2,
+) -> np.ndarray:
     """The map: every keyframe's depth placed at its latest pose."""
-    parts = [keyframe_cloud(depths[i], projection, poses[i], row_step, col_step) for i in sorted(depths)
-             if i in poses]
+    parts = [
+        keyframe_cloud(depths[i], projection, poses[i], row_step, col_step)
+        for i in sorted(depths)
+        if i in poses
+    ]
     return np.concatenate(parts) if parts else np.zeros((0, 3))

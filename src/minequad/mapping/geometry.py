@@ -83,8 +83,9 @@ class Projection:
     def __post_init__(self) -> None:
         el, az = np.asarray(self.elevations, float), np.asarray(self.azimuths, float)
         if el.ndim != 1 or az.ndim != 1 or len(el) < 2 or len(az) < 4:
-            raise ValueError(f"Projection: need 1-D elevations (>=2) and azimuths (>=4), got {el.shape}, "
-                             f"{az.shape}")
+            raise ValueError(
+                f"Projection: need 1-D elevations (>=2) and azimuths (>=4), got {el.shape}, {az.shape}"
+            )
         if not (np.all(np.diff(el) < 0) or np.all(np.diff(el) > 0)):
             raise ValueError("Projection: elevations must be strictly monotonic")
         object.__setattr__(self, "elevations", el)
@@ -119,7 +120,7 @@ class Projection:
             rowf = np.interp(-el, -e, np.arange(h), left=-1.0, right=h)
         else:
             rowf = np.interp(el, e, np.arange(h), left=-1.0, right=h)
-        step = (self.azimuths[0] - self.azimuths[1])  # signed column spacing
+        step = self.azimuths[0] - self.azimuths[1]  # signed column spacing
         colf = (self.azimuths[0] - az) / step
         cols = np.rint(colf).astype(np.int64) % w
         rows = np.rint(rowf).astype(np.int64)

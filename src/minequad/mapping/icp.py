@@ -57,8 +57,9 @@ class IcpResult:
         return cov + np.diag(np.asarray(floor, float) ** 2)
 
 
-def associate(keyframe: Keyframe, q: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray,
-                                                                               np.ndarray]:
+def associate(
+    keyframe: Keyframe, q: np.ndarray, max_distance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pairs for points ``q`` (N, 3) in the keyframe frame: mask, model vertex, model normal."""
     rows, cols, _, ok = keyframe.projection.pixels(q)
     v, n = keyframe.surface_at(rows, cols)
@@ -67,8 +68,13 @@ def associate(keyframe: Keyframe, q: np.ndarray, max_distance: float) -> tuple[n
     return ok, v, n
 
 
-def register(keyframe: Keyframe, source: np.ndarray, initial: np.ndarray, params: IcpParams,
-             length_m: float | None = None) -> IcpResult:
+def register(
+    keyframe: Keyframe,
+    source: np.ndarray,
+    initial: np.ndarray,
+    params: IcpParams,
+    length_m: float | None = None,
+) -> IcpResult:
     """Align ``source`` points (N, 3, own frame) to ``keyframe``; ``initial`` = keyframe from source."""
     src = np.asarray(source)
     if src.dtype != np.float32:
@@ -106,8 +112,11 @@ def register(keyframe: Keyframe, source: np.ndarray, initial: np.ndarray, params
         delta = -np.linalg.solve(h + (lam + 1e-9 * wsum) * np.eye(6), g)
         delta = degen.project(delta)
         t = exp_se3(delta) @ t
-        if (it >= params.min_iterations and np.linalg.norm(delta[:3]) < params.converged_rad
-                and np.linalg.norm(delta[3:]) < params.converged_m):
+        if (
+            it >= params.min_iterations
+            and np.linalg.norm(delta[:3]) < params.converged_rad
+            and np.linalg.norm(delta[3:]) < params.converged_m
+        ):
             converged = True
             break
     ok_res = n_in >= params.min_inliers

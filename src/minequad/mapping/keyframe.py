@@ -19,8 +19,14 @@ from minequad.mapping.geometry import Projection, transform
 class FusionParams:
     """Thresholds of the keyframe update (copied from the mapper config)."""
 
-    def __init__(self, agree_abs_m: float = 0.10, agree_rel: float = 0.02, max_confidence: float = 20.0,
-                 edge_rel: float = 0.05, normal_cols: int = 2) -> None:
+    def __init__(
+        self,
+        agree_abs_m: float = 0.10,
+        agree_rel: float = 0.02,
+        max_confidence: float = 20.0,
+        edge_rel: float = 0.05,
+        normal_cols: int = 2,
+    ) -> None:
         self.agree_abs_m = agree_abs_m
         self.agree_rel = agree_rel
         self.max_confidence = max_confidence
@@ -34,8 +40,14 @@ class FusionParams:
 class Keyframe:
     """One local map. ``pose`` (4x4, world from keyframe) is owned by the pose graph."""
 
-    def __init__(self, index: int, stamp: float, projection: Projection, pose: np.ndarray,
-                 params: FusionParams | None = None) -> None:
+    def __init__(
+        self,
+        index: int,
+        stamp: float,
+        projection: Projection,
+        pose: np.ndarray,
+        params: FusionParams | None = None,
+    ) -> None:
         self.index = index
         self.stamp = stamp
         self.projection = projection
@@ -80,8 +92,12 @@ class Keyframe:
         self.depth.ravel()[px] = d_out
         self.confidence.ravel()[px] = c_out
         self.n_updates += 1
-        return {"new": int(empty.sum()), "agree": int(agree.sum()), "disagree": int(disagree.sum()),
-                "replaced": int(gone.sum())}
+        return {
+            "new": int(empty.sum()),
+            "agree": int(agree.sum()),
+            "disagree": int(disagree.sum()),
+            "replaced": int(gone.sum()),
+        }
 
     def _along_pixel_ray(self, px: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Range along each pixel's own ray of the surface seen at ``q``.
@@ -138,16 +154,33 @@ class Keyframe:
         ca, sa = pj.cos_az.take(cols), pj.sin_az.take(cols)
         v = np.stack([d0 * ce * ca, d0 * ce * sa, d0 * se], axis=1)
         # Horizontal tangent: right minus left neighbour; vertical: down minus up.
-        a = np.stack([ce * (dr * pj.cos_az.take(cr) - dl * pj.cos_az.take(cl)),
-                      ce * (dr * pj.sin_az.take(cr) - dl * pj.sin_az.take(cl)), se * (dr - dl)], axis=1)
+        a = np.stack(
+            [
+                ce * (dr * pj.cos_az.take(cr) - dl * pj.cos_az.take(cl)),
+                ce * (dr * pj.sin_az.take(cr) - dl * pj.sin_az.take(cl)),
+                se * (dr - dl),
+            ],
+            axis=1,
+        )
         ceu, seu, ced, sed = pj.cos_el.take(ru), pj.sin_el.take(ru), pj.cos_el.take(rd), pj.sin_el.take(rd)
         b = np.stack([(dd * ced - du * ceu) * ca, (dd * ced - du * ceu) * sa, dd * sed - du * seu], axis=1)
         n = np.cross(a, b)
         norm = np.sqrt(np.einsum("ij,ij->i", n, n))
         lim = self.params.edge_rel * d0 + 0.05
-        ok = ((d0 > 0) & (dl > 0) & (dr > 0) & (du > 0) & (dd > 0) & (ru != rows) & (rd != rows)
-              & (np.abs(dl - d0) < lim) & (np.abs(dr - d0) < lim) & (np.abs(du - d0) < lim)
-              & (np.abs(dd - d0) < lim) & (norm > 1e-12))
+        ok = (
+            (d0 > 0)
+            & (dl > 0)
+            & (dr > 0)
+            & (du > 0)
+            & (dd > 0)
+            & (ru != rows)
+            & (rd != rows)
+            & (np.abs(dl - d0) < lim)
+            & (np.abs(dr - d0) < lim)
+            & (np.abs(du - d0) < lim)
+            & (np.abs(dd - d0) < lim)
+            & (norm > 1e-12)
+        )
         scale = np.where(ok, 1.0, 0.0).astype(n.dtype) / np.maximum(norm, 1e-12)
         scale[np.einsum("ij,ij->i", n, v) > 0] *= -1
         return v, n * scale[:, None]
@@ -213,9 +246,18 @@ def surface_normals(vertices: np.ndarray, depth: np.ndarray, edge_rel: float = 0
     n = np.cross(right - left, down - up)
     norm = np.linalg.norm(n, axis=-1)
     lim = edge_rel * depth + 0.05
-    ok = ((depth > 0) & (dl > 0) & (dr > 0) & (du > 0) & (dd > 0) & (norm > 1e-12)
-          & (np.abs(dl - depth) < lim) & (np.abs(dr - depth) < lim)
-          & (np.abs(du - depth) < lim) & (np.abs(dd - depth) < lim))
+    ok = (
+        (depth > 0)
+        & (dl > 0)
+        & (dr > 0)
+        & (du > 0)
+        & (dd > 0)
+        & (norm > 1e-12)
+        & (np.abs(dl - depth) < lim)
+        & (np.abs(dr - depth) < lim)
+        & (np.abs(du - depth) < lim)
+        & (np.abs(dd - depth) < lim)
+    )
     n = np.where(ok[..., None], n / np.maximum(norm, 1e-12)[..., None], 0.0)
     flip = np.einsum("hwi,hwi->hw", n, v) > 0
     n[flip] *= -1

@@ -45,7 +45,9 @@ class LoopClosure:
     correction_m: float
 
 
-def candidates(poses: dict[int, np.ndarray], path_m: dict[int, float], current: int, p: LoopParams) -> list[int]:
+def candidates(
+    poses: dict[int, np.ndarray], path_m: dict[int, float], current: int, p: LoopParams
+) -> list[int]:
     """Earlier keyframes near ``current`` in space but not along the path, nearest first."""
     here = poses[current][:3, 3]
     out = []
@@ -75,8 +77,9 @@ def overlap(target: Keyframe, source: Keyframe, target_from_source: np.ndarray, 
     return float(m.mean()) if len(m) else 0.0
 
 
-def verify(target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float,
-           p: LoopParams) -> LoopClosure | None:
+def verify(
+    target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float, p: LoopParams
+) -> LoopClosure | None:
     """ICP of the source keyframe's cloud into the target panorama from ``guess``; None if rejected.
 
     Only the part of the source the target can see takes part (the rest of the tunnel is not in

@@ -86,14 +86,25 @@ class Mapper:
         self._lidar_in_t265[:3, 3] = -np.asarray(cfg.extrinsics.t265_in_lidar_m, float)
         k, ic = cfg.keyframe, cfg.icp
         self._fusion = FusionParams(k.agree_abs_m, k.agree_rel, k.max_confidence)
-        self._icp = IcpParams(max_iterations=ic.max_iterations, min_iterations=ic.min_iterations,
-                              max_distance_m=(ic.gate_start_m, ic.gate_end_m), huber_m=ic.huber_m,
-                              min_inliers=ic.min_inliers, degeneracy_threshold=ic.degeneracy_threshold)
+        self._icp = IcpParams(
+            max_iterations=ic.max_iterations,
+            min_iterations=ic.min_iterations,
+            max_distance_m=(ic.gate_start_m, ic.gate_end_m),
+            huber_m=ic.huber_m,
+            min_inliers=ic.min_inliers,
+            degeneracy_threshold=ic.degeneracy_threshold,
+        )
         lc = cfg.loop
-        self._loop = loopclosure.LoopParams(radius_m=lc.radius_m, min_index_gap=lc.min_index_gap,
-                                            min_path_m=lc.min_path_m, min_overlap=lc.min_overlap,
-                                            min_inlier_fraction=lc.min_inlier_fraction, max_rms_m=lc.max_rms_m,
-                                            drift_fraction=lc.drift_fraction, drift_floor_m=lc.drift_floor_m)
+        self._loop = loopclosure.LoopParams(
+            radius_m=lc.radius_m,
+            min_index_gap=lc.min_index_gap,
+            min_path_m=lc.min_path_m,
+            min_overlap=lc.min_overlap,
+            min_inlier_fraction=lc.min_inlier_fraction,
+            max_rms_m=lc.max_rms_m,
+            drift_fraction=lc.drift_fraction,
+            drift_floor_m=lc.drift_floor_m,
+        )
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, msg: Imu) -> None:
@@ -161,11 +172,15 @@ class Mapper:
         # Motion guess: the T265 pose change since the last sweep start, else constant velocity.
         kf = self.active
         prev_local = self.track.local[-1]
-        delta = inv(self._last_odom) @ o0 if (o0 is not None and self._last_odom is not None) else self._last_delta
+        delta = (
+            inv(self._last_odom) @ o0
+            if (o0 is not None and self._last_odom is not None)
+            else self._last_delta
+        )
         guess = prev_local @ delta
         ic = cfg.icp
         cs = max(ic.col_step // fs, 1)
-        sub = sweep.points[::ic.row_step, ::cs][sweep.valid[::ic.row_step, ::cs]]
+        sub = sweep.points[:: ic.row_step, ::cs][sweep.valid[:: ic.row_step, ::cs]]
         res = register(kf, sub, guess, self._icp)
         local = res.transform if res.ok else guess
         self._last_result = res
@@ -178,8 +193,10 @@ class Mapper:
         self._last_world = world
 
         k = cfg.keyframe
-        far = (np.linalg.norm(local[:3, 3]) > k.max_distance_m
-               or np.rad2deg(rotation_angle(local)) > k.max_angle_deg)
+        far = (
+            np.linalg.norm(local[:3, 3]) > k.max_distance_m
+            or np.rad2deg(rotation_angle(local)) > k.max_angle_deg
+        )
         n_loops = 0
         if cov < k.min_coverage or far:
             before = len(self.loops)
@@ -196,18 +213,44 @@ class Mapper:
         d = inv(tr.local[-2]) @ tr.local[-1]
         return d[:3, 3] / (tr.stamps[-1] - tr.stamps[-2])
 
-    def _finish(self, t0: float, local: np.ndarray, kf: Keyframe, new: bool, res: IcpResult | None,
-                cov: float, n_loops: int, t_start: float) -> SweepResult:
+    def _finish(
+        self,
+        t0: float,
+        local: np.ndarray,
+        kf: Keyframe,
+        new: bool,
+        res: IcpResult | None,
+        cov: float,
+        n_loops: int,
+        t_start: float,
+    ) -> SweepResult:
         self.track.stamps.append(t0)
         self.track.keyframe.append(kf.index)
         self.track.local.append(local)
         degen = res.degeneracy.n_degenerate if (res is not None and res.degeneracy is not None) else 0
-        return SweepResult(t0, kf.pose @ local, kf.index, new, degen, res.n_inliers if res else 0, cov,
-                           n_loops, 1e3 * (time.perf_counter() - t_start))
+        return SweepResult(
+            t0,
+            kf.pose @ local,
+            kf.index,
+            new,
+            degen,
+            res.n_inliers if res else 0,
+            cov,
+            n_loops,
+            1e3 * (time.perf_counter() - t_start),
+        )
 
     # ------------------------------------------------------------------ keyframes and the graph
-    def _new_keyframe(self, stamp: float, pose: np.ndarray, prev: Keyframe | None, prev_from_new: np.ndarray | None,
-                      points: np.ndarray, odom: np.ndarray | None, res: IcpResult | None = None) -> Keyframe:
+    def _new_keyframe(
+        self,
+        stamp: float,
+        pose: np.ndarray,
+        prev: Keyframe | None,
+        prev_from_new: np.ndarray | None,
+        points: np.ndarray,
+        odom: np.ndarray | None,
+        res: IcpResult | None = None,
+    ) -> Keyframe:
         i = len(self.keyframes)
         kf = Keyframe(i, stamp, self.projection, pose, self._fusion)
         if prev is not None:
@@ -221,8 +264,9 @@ class Mapper:
         self.graph.add_node(i, pose, stamp, fixed=prev is None)
         if prev is not None:
             if res is not None and res.ok:
-                cov_l = res.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3,
-                                       g.degenerate_sigma_m)
+                cov_l = res.covariance(
+                    g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3, g.degenerate_sigma_m
+                )
                 self.graph.add_edge(prev.index, i, prev_from_new, left_to_right(cov_l, prev_from_new), "icp")
             o_prev = self._kf_odom.get(prev.index)
             if g.odom and odom is not None and o_prev is not None:
@@ -245,7 +289,9 @@ class Mapper:
     def _close_loops(self, finished: Keyframe) -> int:
         poses = {i: k.pose for i, k in self.keyframes.items() if i != self.active.index}
         found = 0
-        for j in loopclosure.candidates(poses, self.path_m, finished.index, self._loop)[:self.cfg.loop.max_candidates]:
+        for j in loopclosure.candidates(poses, self.path_m, finished.index, self._loop)[
+            : self.cfg.loop.max_candidates
+        ]:
             target = self.keyframes[j]
             guess = inv(target.pose) @ finished.pose
             between = abs(self.path_m[finished.index] - self.path_m[j])
@@ -279,8 +325,12 @@ class Mapper:
         return self.keyframes[self.track.keyframe[-1]].pose @ self.track.local[-1]
 
     def summary(self) -> dict[str, float]:
-        return {"keyframes": len(self.keyframes), "loop_closures": len(self.loops),
-                "path_m": self._path, "edges": len(self.graph.edges)}
+        return {
+            "keyframes": len(self.keyframes),
+            "loop_closures": len(self.loops),
+            "path_m": self._path,
+            "edges": len(self.graph.edges),
+        }
 
 
 def twist_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -42,8 +42,14 @@ class MappingNode(Node):
     name = "mapping"
     rate_hz = 10.0  # bookkeeping only: the work happens on each sweep's arrival
 
-    def __init__(self, backend: Backend, robot: str, bus: Bus, config: MapperConfig | None = None,
-                 initial_pose: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        backend: Backend,
+        robot: str,
+        bus: Bus,
+        config: MapperConfig | None = None,
+        initial_pose: np.ndarray | None = None,
+    ) -> None:
         self.robot, self.bus = robot, bus
         self.mapper = Mapper(config, initial_pose)
         self.last: SweepResult | None = None
@@ -76,9 +82,10 @@ class MappingNode(Node):
         cfg = self.mapper.cfg
         p, q = matrix_to_pose(kf.pose)
         png = export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
-        self.bus.publish(f"{self.robot}/map/keyframe",
-                         KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step,
-                                         cfg.png_col_step))
+        self.bus.publish(
+            f"{self.robot}/map/keyframe",
+            KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step, cfg.png_col_step),
+        )
         self.bus.publish(f"{self.robot}/map/pose_graph", export.pose_graph_to_bytes(self.mapper.graph))
 
     def tick(self, now: float) -> None:

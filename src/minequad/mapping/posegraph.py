@@ -36,8 +36,13 @@ def left_to_right(cov_left: np.ndarray, t_ij: np.ndarray) -> np.ndarray:
 
 
 class PoseGraph:
-    def __init__(self, relinearize_threshold: float = 0.01, robust: str = "cauchy", robust_k: float = 1.0,
-                 prior_sigma: float = 1e-3) -> None:
+    def __init__(
+        self,
+        relinearize_threshold: float = 0.01,
+        robust: str = "cauchy",
+        robust_k: float = 1.0,
+        prior_sigma: float = 1e-3,
+    ) -> None:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(relinearize_threshold)
         p.relinearizeSkip = 1
@@ -67,8 +72,15 @@ class PoseGraph:
             noise = gtsam.noiseModel.Isotropic.Sigma(6, self.prior_sigma)
             self._factors.add(gtsam.PriorFactorPose3(_key(i), gtsam.Pose3(np.asarray(pose, float)), noise))
 
-    def add_edge(self, i: int, j: int, measured: np.ndarray, covariance: np.ndarray, kind: str = "icp",
-                 robust_scale: float = 1.0) -> None:
+    def add_edge(
+        self,
+        i: int,
+        j: int,
+        measured: np.ndarray,
+        covariance: np.ndarray,
+        kind: str = "icp",
+        robust_scale: float = 1.0,
+    ) -> None:
         """A relative pose ``measured`` (pose of j in i, 4x4) with a 6x6 covariance over GTSAM's
         (rotation, translation) right-perturbation tangent. ``kind == "loop"`` is robust, with the
         kernel's width ``robust_k * robust_scale`` in whitened units: give the drift the graph may
@@ -80,11 +92,15 @@ class PoseGraph:
         noise = gtsam.noiseModel.Gaussian.Covariance(cov)
         if kind == "loop":
             k = self.robust_k * robust_scale
-            est = (gtsam.noiseModel.mEstimator.Cauchy.Create(k) if self.robust == "cauchy"
-                   else gtsam.noiseModel.mEstimator.Huber.Create(k))
+            est = (
+                gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+                if self.robust == "cauchy"
+                else gtsam.noiseModel.mEstimator.Huber.Create(k)
+            )
             noise = gtsam.noiseModel.Robust.Create(est, noise)
-        self._factors.add(gtsam.BetweenFactorPose3(_key(i), _key(j), gtsam.Pose3(np.asarray(measured, float)),
-                                                   noise))
+        self._factors.add(
+            gtsam.BetweenFactorPose3(_key(i), _key(j), gtsam.Pose3(np.asarray(measured, float)), noise)
+        )
         self.edges.append(Edge(i, j, kind, np.array(measured, float)))
 
     def optimise(self, extra_iterations: int = 0) -> None:

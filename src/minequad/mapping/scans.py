@@ -24,9 +24,17 @@ from minequad.messages import Imu, LidarScan, OdomPose, Pose
 
 FORMAT = "minequad-scans-1"
 _SHAPES = {
-    "elevations": (None,), "azimuths": (None,), "lidar_stamp": (None,), "lidar_ranges": (None, None, None),
-    "lidar_column_stamps": (None, None), "imu_stamp": (None,), "imu_gyro": (None, 3), "imu_accel": (None, 3),
-    "odom_stamp": (None,), "odom_position": (None, 3), "odom_quaternion": (None, 4),
+    "elevations": (None,),
+    "azimuths": (None,),
+    "lidar_stamp": (None,),
+    "lidar_ranges": (None, None, None),
+    "lidar_column_stamps": (None, None),
+    "imu_stamp": (None,),
+    "imu_gyro": (None, 3),
+    "imu_accel": (None, 3),
+    "odom_stamp": (None,),
+    "odom_position": (None, 3),
+    "odom_quaternion": (None, 4),
 }
 
 
@@ -44,7 +52,9 @@ class ScanRecorder:
             raise UserError(f"{path}: no LiDAR sweeps recorded, nothing to save")
         s0 = self.scans[0]
         data = {
-            "format": np.array(FORMAT), "elevations": s0.elevations, "azimuths": s0.azimuths,
+            "format": np.array(FORMAT),
+            "elevations": s0.elevations,
+            "azimuths": s0.azimuths,
             "lidar_stamp": np.array([s.stamp for s in self.scans]),
             "lidar_ranges": np.stack([s.ranges for s in self.scans]).astype(np.float32),
             "lidar_column_stamps": np.stack([s.column_stamps for s in self.scans]),
@@ -77,9 +87,11 @@ class Recording:
     def events(self) -> Iterator[tuple[str, object]]:
         """("imu"|"odom"|"lidar", message) in time order (IMU/odom first at equal stamps)."""
         d = self.data
-        ev = ([(float(t), 0, "imu", i) for i, t in enumerate(d["imu_stamp"])]
-              + [(float(t), 0, "odom", i) for i, t in enumerate(d["odom_stamp"])]
-              + [(float(t), 1, "lidar", i) for i, t in enumerate(d["lidar_stamp"])])
+        ev = (
+            [(float(t), 0, "imu", i) for i, t in enumerate(d["imu_stamp"])]
+            + [(float(t), 0, "odom", i) for i, t in enumerate(d["odom_stamp"])]
+            + [(float(t), 1, "lidar", i) for i, t in enumerate(d["lidar_stamp"])]
+        )
         ev.sort(key=lambda e: (e[0], e[1]))
         el, az = d["elevations"], d["azimuths"]
         for t, _, kind, i in ev:
@@ -87,11 +99,20 @@ class Recording:
                 yield kind, Imu(t, "imu", d["imu_gyro"][i].astype(float), d["imu_accel"][i].astype(float))
             elif kind == "odom":
                 q = d["odom_quaternion"][i].astype(float)
-                yield kind, OdomPose(t, "t265_odom", Pose(d["odom_position"][i].astype(float), q / np.linalg.norm(q)))
+                yield (
+                    kind,
+                    OdomPose(
+                        t, "t265_odom", Pose(d["odom_position"][i].astype(float), q / np.linalg.norm(q))
+                    ),
+                )
             else:
                 r = d["lidar_ranges"][i]
-                yield kind, LidarScan(t, "lidar", r, np.zeros_like(r), d["lidar_column_stamps"][i].astype(float),
-                                      el, az)
+                yield (
+                    kind,
+                    LidarScan(
+                        t, "lidar", r, np.zeros_like(r), d["lidar_column_stamps"][i].astype(float), el, az
+                    ),
+                )
 
 
 def load_scans(path: Path) -> Recording:
@@ -121,12 +142,20 @@ def load_scans(path: Path) -> Recording:
     if n == 0:
         raise UserError(f"{path}: lidar_ranges: no sweeps")
     if (h, w) != (len(data["elevations"]), len(data["azimuths"])):
-        raise UserError(f"{path}: lidar_ranges: sweeps are {h}x{w} but elevations x azimuths is "
-                        f"{len(data['elevations'])}x{len(data['azimuths'])}")
+        raise UserError(
+            f"{path}: lidar_ranges: sweeps are {h}x{w} but elevations x azimuths is "
+            f"{len(data['elevations'])}x{len(data['azimuths'])}"
+        )
     if data["lidar_column_stamps"].shape != (n, w) or len(data["lidar_stamp"]) != n:
-        raise UserError(f"{path}: lidar_column_stamps: expected shape {(n, w)} (one stamp per column per sweep)")
-    for key, ref in (("imu_gyro", "imu_stamp"), ("imu_accel", "imu_stamp"), ("odom_position", "odom_stamp"),
-                     ("odom_quaternion", "odom_stamp")):
+        raise UserError(
+            f"{path}: lidar_column_stamps: expected shape {(n, w)} (one stamp per column per sweep)"
+        )
+    for key, ref in (
+        ("imu_gyro", "imu_stamp"),
+        ("imu_accel", "imu_stamp"),
+        ("odom_position", "odom_stamp"),
+        ("odom_quaternion", "odom_stamp"),
+    ):
         if len(data[key]) != len(data[ref]):
             raise UserError(f"{path}: {key}: {len(data[key])} rows but {len(data[ref])} in {ref}")
     if np.any(data["lidar_ranges"] < 0):

@@ -51,9 +51,17 @@ def _tangents(c: np.ndarray, closed: bool) -> np.ndarray:
     return t / np.linalg.norm(t, axis=1, keepdims=True)
 
 
-def tunnel_mesh(centreline: np.ndarray, width_m: float = 4.0, height_m: float = 3.0, roughness_m: float = 0.12,
-                seed: int = 0, closed: bool = False, step_m: float = 0.25, ring: int = 48,
-                end_caps: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def tunnel_mesh(
+    centreline: np.ndarray,
+    width_m: float = 4.0,
+    height_m: float = 3.0,
+    roughness_m: float = 0.12,
+    seed: int = 0,
+    closed: bool = False,
+    step_m: float = 0.25,
+    ring: int = 48,
+    end_caps: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and faces of a tunnel of rounded-rectangle section whose floor follows ``centreline``.
 
     ``roughness_m`` is the standard deviation of the rock surface relief (smooth at 0: the
@@ -86,17 +94,20 @@ def tunnel_mesh(centreline: np.ndarray, width_m: float = 4.0, height_m: float = 
         relief *= (1.0 - 0.8 * floor)[None, :]
     rr = r0[None, :] + relief
     centre = c + up * b
-    v = (centre[:, None, :] + rr[..., None] * (np.cos(theta)[None, :, None] * lat[:, None, :]
-                                                + np.sin(theta)[None, :, None] * up[:, None, :]))
+    v = centre[:, None, :] + rr[..., None] * (
+        np.cos(theta)[None, :, None] * lat[:, None, :] + np.sin(theta)[None, :, None] * up[:, None, :]
+    )
     verts = v.reshape(-1, 3)
     n = len(c)
     i = np.arange(n if closed else n - 1)
     j = np.arange(ring)
-    a0 = (i[:, None] * ring + j[None, :])
-    a1 = (i[:, None] * ring + (j[None, :] + 1) % ring)
+    a0 = i[:, None] * ring + j[None, :]
+    a1 = i[:, None] * ring + (j[None, :] + 1) % ring
     b0 = ((i[:, None] + 1) % n) * ring + j[None, :]
     b1 = ((i[:, None] + 1) % n) * ring + (j[None, :] + 1) % ring
-    faces = np.concatenate([np.stack([a0, b0, b1], -1).reshape(-1, 3), np.stack([a0, b1, a1], -1).reshape(-1, 3)])
+    faces = np.concatenate(
+        [np.stack([a0, b0, b1], -1).reshape(-1, 3), np.stack([a0, b1, a1], -1).reshape(-1, 3)]
+    )
     if end_caps and not closed:
         caps = []
         for k, sign in ((0, -1.0), (n - 1, 1.0)):
@@ -177,9 +188,16 @@ def caster_for(vertices: np.ndarray, faces: np.ndarray) -> tuple[RayCaster, np.n
     return caster, reflectivity_table(default_materials(), caster.materials)
 
 
-def simulate(traverse: Traverse, caster: RayCaster, reflectivity: np.ndarray, duration_s: float,
-             lidar: LidarConfig | None = None, imu: ImuConfig | None = None, odom: T265Config | None = None,
-             seed: int = 0) -> Iterator[Frame]:
+def simulate(
+    traverse: Traverse,
+    caster: RayCaster,
+    reflectivity: np.ndarray,
+    duration_s: float,
+    lidar: LidarConfig | None = None,
+    imu: ImuConfig | None = None,
+    odom: T265Config | None = None,
+    seed: int = 0,
+) -> Iterator[Frame]:
     """Sweeps at the LiDAR rate for ``duration_s``, with IMU and T265 messages at their rates."""
     lidar = lidar or LidarConfig()
     imu_cfg = imu or ImuConfig()
@@ -227,8 +245,14 @@ def mine_graph(meta: dict):
     for n in meta["nodes"]:
         g.add_node(int(n["id"]), position=np.asarray(n["position"], float))
     for k, e in enumerate(meta["edges"]):
-        g.add_edge(int(e["from"]), int(e["to"]), key=k, length=float(e["length_m"]),
-                   polyline=np.asarray(e["polyline"], float), id=k)
+        g.add_edge(
+            int(e["from"]),
+            int(e["to"]),
+            key=k,
+            length=float(e["length_m"]),
+            polyline=np.asarray(e["polyline"], float),
+            id=k,
+        )
     return g
 
 
@@ -263,7 +287,9 @@ def loop_route(meta: dict, min_length_m: float, overlap_m: float = 25.0) -> list
     for a, b, d in g.edges(data=True):
         if not simple.has_edge(a, b) or simple[a][b]["length"] > d["length"]:
             simple.add_edge(a, b, length=d["length"])
-    start = min(g.nodes, key=lambda n: np.linalg.norm(g.nodes[n]["position"] - np.asarray(meta["start"]["position"])))
+    start = min(
+        g.nodes, key=lambda n: np.linalg.norm(g.nodes[n]["position"] - np.asarray(meta["start"]["position"]))
+    )
     dist = nx.single_source_dijkstra_path_length(simple, start, weight="length")
 
     def cyc_len(c: list[int]) -> float:
@@ -273,8 +299,9 @@ def loop_route(meta: dict, min_length_m: float, overlap_m: float = 25.0) -> list
     if not cycles:
         raise ValueError("mine: no cycle of 80-400 m to drive round")
     # The cycle whose route (approach + round + overlap) is nearest the wanted length.
-    cyc = min(cycles, key=lambda c: abs(min(dist.get(n, np.inf) for n in c) + cyc_len(c) + overlap_m
-                                         - min_length_m))
+    cyc = min(
+        cycles, key=lambda c: abs(min(dist.get(n, np.inf) for n in c) + cyc_len(c) + overlap_m - min_length_m)
+    )
     entry = min(cyc, key=lambda n: dist.get(n, np.inf))
     i = cyc.index(entry)
     cyc = cyc[i:] + cyc[:i]
@@ -301,7 +328,9 @@ def loop_route(meta: dict, min_length_m: float, overlap_m: float = 25.0) -> list
     return route
 
 
-def follow_floor(caster: RayCaster, polyline: np.ndarray, step_m: float = 0.25, smooth_m: float = 2.0) -> np.ndarray:
+def follow_floor(
+    caster: RayCaster, polyline: np.ndarray, step_m: float = 0.25, smooth_m: float = 2.0
+) -> np.ndarray:
     """Resample a route and set its height to the floor under it (ray cast down), smoothed over
     ``smooth_m`` as a walking robot's body is."""
     p = resample(polyline, step_m)
