@@ -185,6 +185,20 @@ def test_shove_that_topples_it_is_reported_within_half_a_second():
     assert r.state().fallen and world.time - toppled_at <= 0.5
 
 
+def test_fallen_robot_on_its_belly_stands_back_up():
+    world = World.terrain("flat")
+    r = world.robot("robot1")
+    world.step(0.5)
+    r.fallen = True  # as after a fall: the controller goes limp and the trunk drops onto its belly
+    world.step(3.0)
+    assert r.state().pose.position[2] < 0.12 and r.state().fallen
+    r.set_mode(Mode.STAND)
+    world.step(3.5)
+    s = r.state()
+    assert not s.fallen and abs(s.pose.position[2] - RobotConfig().gait.stand_height) < 0.02
+    assert tilt_deg(s.pose) < 3.0
+
+
 # ---------------------------------------------------------------------------------------------- kinematic
 
 

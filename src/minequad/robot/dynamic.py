@@ -214,7 +214,10 @@ class DynamicRobot(SimRobot):
             hip_xy = p[:2] + np.stack([hx, hy], 1) + v_des[:2] * t_rem[:, None]
             gain = 0.0 if cfg.dynamic.open_loop else gc.raibert_gain
             xy = G.raibert_foothold(hip_xy, v_des[:2], v[:2], wz_des, t_stance, self.height_des, gain)
-            z = self.world.ground.heights(xy, p[2] + 0.3)
+            heading = Rz[:2, 0]
+            z = np.empty(len(xy))
+            for k in range(len(xy)):  # step over edges, not onto them
+                xy[k], z[k] = G.choose_foothold(self.world.ground.height, xy[k], heading, p[2] + 0.3)
             z = np.where(np.isfinite(z), z, self.ground_z[swing])
             self.foothold_ground[swing] = z
             self.foothold[swing] = np.column_stack([xy, z + K.TOE_RADIUS - 0.01])

@@ -47,3 +47,38 @@ def raibert_foothold(hip_xy: np.ndarray, v_des: np.ndarray, v_meas: np.ndarray, 
     """
     centripetal = 0.5 * np.sqrt(height / GRAVITY) * wz_des * np.array([v_des[1], -v_des[0]])  # v x w
     return hip_xy + 0.5 * t_stance * v_des + gain * (v_meas - v_des) + centripetal
+
+
+_PROBES = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+_SHIFTS = (0.0, 0.05, -0.05, 0.1, -0.1, 0.15)
+_SHIN_PROBES = (0.05, 0.1)  # m behind the toe, under the shank (the knee points backwards)
+
+
+def choose_foothold(height, xy: np.ndarray, heading: np.ndarray, z_from: float, probe: float = 0.035,
+                    tolerance: float = 0.02) -> tuple[np.ndarray, float]:
+    """Move a nominal foothold off edges (rail ties, rut rims, rocks) onto locally flat ground.
+
+    ``height(x, y, z_from)`` is the terrain height (NaN where there is none). The toe needs
+    the ground within ``probe`` of its centre to be level to ``tolerance``; the nearest such
+    spot along the walking direction (``heading``, unit xy) is taken, else the nominal one.
+    The ground just behind the toe must not rise by more than 3 cm either, or the shank
+    would rest on it. Returns the foothold xy and the ground height there.
+    """
+    lateral = np.array([-heading[1], heading[0]])
+    frame = np.stack([heading, lateral])
+    offsets = probe * (_PROBES @ frame)
+    nominal = None
+    for shift in _SHIFTS:
+        c = xy + shift * heading
+        zc = height(c[0], c[1], z_from)
+        if nominal is None:
+            nominal = (c, zc)
+        if not np.isfinite(zc):
+            continue
+        zs = [height(c[0] + o[0], c[1] + o[1], z_from) for o in offsets]
+        if not all(np.isfinite(z) and abs(z - zc) <= tolerance for z in zs):
+            continue
+        shin = [height(c[0] - b * heading[0], c[1] - b * heading[1], z_from) for b in _SHIN_PROBES]
+        if all(not np.isfinite(z) or z - zc <= 0.03 for z in shin):
+            return c, zc
+    return nominal
