@@ -26,12 +26,28 @@ API (what SimBackend and the CLI use)::
     world.ground.height(x, y, z_from)      # ground z under a point (static scene only), NaN = hole
     world.time                             # seconds of simulated time
 
-Fidelities: ``dynamic`` (physics at 2 ms, joint impedance in the actuators every
-step, trot controller with Raibert footholds and a balance QP) and
-``kinematic`` (no physics; trunk follows the twist with lag, slip noise and
-acceleration limits, height and attitude from the ground under the feet, legs
-animated, rock stops it, falls into holes or off steep ground). Worlds may mix
-both. Robots collide with the scene, not with each other.
+Fidelities:
+
+- ``dynamic`` (:mod:`.dynamic`): MuJoCo physics at 2 ms; joint impedance
+  (kp, kd, feed-forward torque, clamped to 87.5 N m) inside the actuators every
+  physics step (500 Hz); trot (0.4 s) with Raibert footholds moved off edges
+  (:func:`.gait.choose_foothold`, rays on the static scene), swing arcs clearing
+  12 cm, stance forces from a torque- and friction-limited balance QP (OSQP) at
+  125 Hz mapped to torques by -J^T f; outer integral loop on the measured twist.
+  Falls (tilt > 50 deg or trunk height out of range for 0.1 s) set ``fallen``;
+  ``set_mode`` on a fallen robot that lies roughly upright folds its legs and
+  stands up; on its side it stays down.
+- ``kinematic`` (:mod:`.kinematic`): no physics. The trunk follows the twist
+  through a first-order lag, acceleration limits and slip noise; height, roll and
+  pitch come from a plane through the ground under the four hips; legs animate
+  with the same trot schedule and IK (the trunk bobs and sways); MuJoCo collision
+  detection on the trunk and payload boxes rejects motion into rock (sliding along
+  it); a foot over a hole, a drop of more than 0.25 m or ground steeper than 30 deg
+  topples it (reported in ``fallen``). Internal step <= 0.02 s.
+
+Worlds may mix both. Robots collide with the scene, not with each other.
+Settings: :class:`RobotConfig` (``configs/robot.yaml``). Command line:
+``minequad walk`` (:mod:`.cli`); benchmark: ``benchmarks/locomotion.py``.
 """
 
 import os

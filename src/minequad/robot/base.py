@@ -83,6 +83,7 @@ class SimRobot:
         self._smoothed = np.zeros(3)  # rate-limited command (vx, vy, wz)
         self._twist_meas = np.zeros(3)
         self._fall_timer = 0.0
+        self._clamp_warned = False  # warn once per robot, then log clamping at debug level
 
     def _in_robot(self, m: mujoco.MjModel, body: int) -> bool:
         while body > 0:
@@ -106,8 +107,10 @@ class SimRobot:
         lim = np.array([self.cfg.limits.vx, self.cfg.limits.vy, self.cfg.limits.wz])
         c = np.clip(v, -lim, lim)
         if np.any(c != v):
-            log.warning("%s: twist %s clamped to (%.2f, %.2f, %.2f) (limits vx %.1f, vy %.1f, wz %.1f)",
-                        self.name, tuple(v), *c, *lim)
+            say = log.debug if self._clamp_warned else log.warning
+            say("%s: twist %s clamped to (%.2f, %.2f, %.2f) (limits vx %.1f, vy %.1f, wz %.1f)",
+                self.name, tuple(map(float, v)), *c, *lim)
+            self._clamp_warned = True
         if self.mode == Mode.ESTOP:
             log.debug("%s: ESTOP active, twist ignored", self.name)
             self._target = Twist()
@@ -128,6 +131,7 @@ class SimRobot:
         """Fidelity-specific reaction to a mode change."""
 
     def state(self) -> RobotState:
+        """Pose (ground truth), mode, fall flag and the measured body twist (low-passed, ~0.2 s)."""
         return RobotState(stamp=float(self.world.time), pose=self.body_pose(), mode=self.mode,
                           fallen=self.fallen, twist=Twist(*map(float, self._twist_meas)))
 

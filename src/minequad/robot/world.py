@@ -94,8 +94,10 @@ class World:
             frame.pos = [x, y, gz + h]
             frame.quat = mat_to_quat(rpy_matrix(0.0, 0.0, yaw))
         self.mjcf_root = root
+        self.robots_specs = [spec.name for spec in robots]
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self._fill_hfields(self.model)
+        self._scene_contacts()
         self.data = mujoco.MjData(self.model)
 
         from minequad.robot.dynamic import DynamicRobot
@@ -144,6 +146,27 @@ class World:
                 raise UserError(f"robot {r.name}: fidelity {r.fidelity!r} not one of {', '.join(FIDELITIES)}")
         if len(set(names)) != len(names):
             raise UserError(f"robot names must be unique, got {names}")
+
+    def _scene_contacts(self) -> None:
+        """The scene owns the friction (mud is slippery), the toes own the contact softness.
+
+        Scene geoms get contact priority 2 (their friction wins over the toes'); those left at
+        MuJoCo's default softness get the toes' stiffer solref/solimp (a few mm of give).
+        """
+        m = self.model
+        toe = m.geom(f"{next(iter(self.robots_specs))}/FL_toe").id
+        frame_bodies = {m.body(f"{name}/").id for name in self.robots_specs}
+        in_robot = np.zeros(m.ngeom, dtype=bool)
+        for g in range(m.ngeom):
+            b = m.geom_bodyid[g]
+            while b > 0 and b not in frame_bodies:
+                b = m.body_parentid[b]
+            in_robot[g] = b > 0
+        scene = ~in_robot
+        m.geom_priority[scene] = np.maximum(m.geom_priority[scene], 2)
+        default = scene & np.all(np.isclose(m.geom_solref, [0.02, 1.0]), axis=1)
+        m.geom_solref[default] = m.geom_solref[toe]
+        m.geom_solimp[default] = m.geom_solimp[toe]
 
     def _fill_hfields(self, model: mujoco.MjModel) -> None:
         for name, samples in self.arena.heightfields.items():
