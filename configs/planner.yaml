@@ -22,6 +22,7 @@ blind_radius: 1.0  # unknown cells this near count as flat [m], 0 = off (cspace.
 # --- configuration space, eq. (5)
 length: 0.9  # robot rectangle along x [m]
 width: 0.5  # robot rectangle along y [m]
+cspace_device: cpu  # cpu: OpenCV; cuda[:N]: torch on that GPU (same C)
 blur_sigma: 1.5  # 1-D Gaussian blur across the robot's y axis [cells]
 # --- planner, eq. (6)
 L_theta: 0.3  # rotation cost per radian

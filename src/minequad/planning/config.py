@@ -44,6 +44,8 @@ class PlannerConfig(BaseConfig):
     # --- configuration space, eq. (5) ---
     length: float = pydantic.Field(0.9, gt=0, description="robot rectangle along x [m]")
     width: float = pydantic.Field(0.5, gt=0, description="robot rectangle along y [m]")
+    cspace_device: str = pydantic.Field(
+        "cpu", pattern=r"^(cpu|cuda(:\d+)?)$", description="cpu: OpenCV; cuda[:N]: torch on that GPU, same C")
     blur_sigma: float = pydantic.Field(
         1.5, ge=0, description="1-D Gaussian blur across the robot's y axis [cells]")
 

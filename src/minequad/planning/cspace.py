@@ -55,6 +55,14 @@ def unknown_as_inf(G: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(G), G, np.inf).astype(np.float32)
 
 
+@functools.lru_cache(maxsize=8)
+def _blind_mask(n: int, cell: float, radius: float) -> np.ndarray:
+    x = (np.arange(n) - n // 2) * cell
+    m = (x[:, None] ** 2 + x[None, :] ** 2) <= radius ** 2 + 1e-9
+    m.setflags(write=False)
+    return m
+
+
 def fill_blind(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     """Unknown cells within ``blind_radius`` of the robot count as flat (G = 0).
 
@@ -65,9 +73,7 @@ def fill_blind(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     neither step nor turn. Seen cells, walls and rocks included, are never changed."""
     if cfg.blind_radius <= 0:
         return G
-    c = cfg.window // 2
-    x = (np.arange(G.shape[0]) - c) * cfg.cell
-    near = (x[:, None] ** 2 + x[None, :] ** 2) <= cfg.blind_radius ** 2 + 1e-9
+    near = _blind_mask(G.shape[0], cfg.cell, cfg.blind_radius)
     out = G.copy()
     out[near & ~np.isfinite(G)] = 0.0
     return out
@@ -154,6 +160,13 @@ def footprint_max_naive(G: np.ndarray, cfg: PlannerConfig, headings: list[int] |
             for j in range(n1):
                 C[k, i, j] = pad[i:i + 2 * r + 1, j:j + 2 * r + 1][kern].max()
     return C
+
+
+def cost_volume(G: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """The C-space on the configured device: OpenCV on the CPU, or torch on ``cfg.cspace_device``."""
+    if cfg.cspace_device == "cpu":
+        return configuration_space(G, cfg)
+    return configuration_space_torch(G, cfg, device=cfg.cspace_device).cpu().numpy()
 
 
 def configuration_space_torch(G, cfg: PlannerConfig, device: str | None = None):

@@ -16,7 +16,7 @@ from minequad.planning import cloud
 from minequad.planning.config import PlannerConfig
 from minequad.planning.control import Trajectory, time_parametrise
 from minequad.planning.costmap import Costmap
-from minequad.planning.cspace import configuration_space, fill_blind
+from minequad.planning.cspace import cost_volume, fill_blind
 from minequad.planning.heightmap import height_map_fused
 from minequad.planning.planner import Plan, plan
 from minequad.planning.prune import prune
@@ -68,7 +68,7 @@ class Pipeline:
         pose = (float(body_in_odom.position[0]), float(body_in_odom.position[1]), body_in_odom.yaw)
         G = self.costmap.update(h, pose)
         mark()
-        C = configuration_space(fill_blind(G, cfg), cfg)
+        C = cost_volume(fill_blind(G, cfg), cfg)
         mark()
         d = robot_direction(d_des_odom, pose[2])
         p = plan(C, d, cfg)
