@@ -8,7 +8,7 @@ motion distortion, range noise, dropouts), a 200 Hz IMU and the T265 model
 (~1 % drift). The trajectory is scripted along the drift centrelines rather
 than stepped through MuJoCo, so 3000 sweeps fit in minutes. KISS-ICP (its
 default config, its own deskew from per-point timestamps) gets the same raw
-sweeps. Ours runs twice: with and without loop closure, for its effect.
+sweeps. The effect of loop closure: the same pose graph re-optimised without its loop edges.
 
 Prints one JSON object as the last line.
 """
@@ -52,7 +52,6 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=1.2, help="walking speed, m/s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-kiss", action="store_true")
-    ap.add_argument("--no-baseline-loop-off", action="store_true")
     ap.add_argument("--save", type=Path, help="write the trajectories (.npz) for inspection")
     args = ap.parse_args()
 
@@ -88,9 +87,6 @@ def main() -> None:
     )
 
     ours = Mapper(MapperConfig())
-    cfg_off = MapperConfig()
-    cfg_off.loop.enabled = False
-    ours_off = None if args.no_baseline_loop_off else Mapper(cfg_off)
     kiss = None if args.no_kiss else kiss_poses(100.0)
     truth, truth_end, odom, kiss_traj = [], [], [], []
     t_ours, t_kiss, t_sim, degen = [], [], [], []
@@ -102,20 +98,16 @@ def main() -> None:
         p_end, r_end = trav.site(np.array([fr.scan.column_stamps[-1]]), sy.LIDAR_OFFSET)
         end[:3, :3], end[:3, 3] = r_end[0], p_end[0]
         truth_end.append(end)
-        for m in (ours, ours_off):
-            if m is None:
-                continue
-            t0 = time.perf_counter()
-            for x in fr.imu:
-                m.add_imu(x)
-            for x in fr.odom:
-                m.add_odom(x)
-            res = m.process(fr.scan)
-            if m is ours:
-                degen.append(res.degenerate)
-                t_ours.append(time.perf_counter() - t0)
-                o = m.odom_at(res.stamp)
-                odom.append(o if o is not None else np.eye(4))
+        t0 = time.perf_counter()
+        for x in fr.imu:
+            ours.add_imu(x)
+        for x in fr.odom:
+            ours.add_odom(x)
+        res = ours.process(fr.scan)
+        t_ours.append(time.perf_counter() - t0)
+        degen.append(res.degenerate)
+        o = ours.odom_at(res.stamp)
+        odom.append(o if o is not None else np.eye(4))
         if kiss is not None:
             sc = fr.scan
             valid = sc.ranges > 0
@@ -156,10 +148,11 @@ def main() -> None:
         "loop_closures": len(ours.loops),
         "degenerate_sweeps": int(np.sum(np.array(degen) > 0)),
     }
-    if ours_off is not None:
-        _, est_off = ours_off.trajectory()
-        out["no_loop_drift_pct"] = round(metrics.drift_pct(est_off, truth), 3)
-        out["no_loop_ate_m"] = round(metrics.ate_m(est_off, truth), 3)
+    # The same graph without its loop-closure edges (tracking is local to keyframes, so this is
+    # the map a run with loop closure off would have made).
+    _, est_off = ours.trajectory(ours.graph.batch_without(("loop",)))
+    out["no_loop_drift_pct"] = round(metrics.drift_pct(est_off, truth), 3)
+    out["no_loop_ate_m"] = round(metrics.ate_m(est_off, truth), 3)
     if kiss is not None:
         kt = np.array(kiss_traj)
         # KISS-ICP's pose refers to its deskew reference time: score it against the sweep start and
@@ -178,7 +171,7 @@ def main() -> None:
             truth_end=truth_end,
             odom=odom,
             ours=est,
-            ours_no_loop=ours_off.trajectory()[1] if ours_off is not None else np.zeros(0),
+            ours_no_loop=est_off,
             kiss=np.array(kiss_traj),
             degenerate=np.array(degen),
             keyframe=np.array(ours.track.keyframe),

@@ -221,3 +221,33 @@ def test_bad_recordings_and_arguments_get_one_line_errors(tmp_path):
         msg = " ".join(p.stderr.split())  # rich wraps long lines at the terminal width
         assert needle in msg and "Traceback" not in msg
         assert msg.startswith("error:") and msg.count("error:") == 1
+
+
+def test_mapping_node_on_the_sim_backend():
+    from minequad.backends.sim import SimBackend, SimBackendConfig
+    from minequad.mapping.node import MappingNode
+    from minequad.messages import Mode, Pose, Twist
+    from minequad.runtime import Bus
+
+    backend = SimBackend.from_terrain(
+        "flat", fidelity="kinematic", config=SimBackendConfig().only(["lidar", "imu", "odom"])
+    )
+    robot = backend.robots()[0]
+    bus = Bus()
+    poses: list[Pose] = []
+    bus.subscribe(f"{robot}/map/pose", poses.append)
+    node = MappingNode(backend, robot, bus)
+    backend.set_mode(robot, Mode.WALK)
+    backend.send_twist(robot, Twist(0.5, 0.0, 0.0))
+    backend.advance(backend.clock.now() + 1.0)
+    assert len(poses) == 10 and all(isinstance(p, Pose) for p in poses)
+    assert poses[-1].position[0] > poses[0].position[0]  # walking forward
+    scan = node.mapper.projection  # a sweep with NaNs is dropped with a warning, not raised
+    bad = np.full(scan.shape, np.nan, np.float32)
+    node._on_lidar(
+        LidarScan(
+            99.0, "lidar", bad, bad, np.linspace(98.9, 99.0, scan.shape[1]), scan.elevations, scan.azimuths
+        )
+    )
+    assert node.errors == 1 and len(poses) == 10
+    backend.close()

@@ -52,41 +52,34 @@ def _interp_truth(stamps: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.nd
     return np.array(out)
 
 
-def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float], mapper, recorder, seed: int):
+def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float], cfg, recorder, seed: int):
+    """Walk the robot in the simulator with the mapping node on the bus; returns the mapper too."""
     from minequad.backends.sim import SimBackend, SimBackendConfig
     from minequad.mapping.geometry import pose_to_matrix
+    from minequad.mapping.node import MappingNode
     from minequad.messages import Mode, Twist
+    from minequad.runtime import Bus
 
-    cfg = SimBackendConfig(seed=seed).only(["lidar", "imu", "odom"])
-    backend = SimBackend.from_mine(mine, n_robots=1, fidelity="kinematic", config=cfg)
+    sensors = SimBackendConfig(seed=seed).only(["lidar", "imu", "odom"])
+    backend = SimBackend.from_mine(mine, n_robots=1, fidelity="kinematic", config=sensors)
     robot = backend.robots()[0]
     site = backend.world.robot(robot)
-    truth_t, truth_p, errors = [], [], []
+    truth_t, truth_p = [], []
 
     def on_lidar(scan):
         p = site.site_pose("lidar")
         truth_t.append(scan.stamp)
         truth_p.append(pose_to_matrix(p.position, p.quaternion))
-        if recorder is not None:
-            recorder.scans.append(scan)
-        try:
-            mapper.process(scan)
-        except ValueError as e:
-            errors.append(str(e))
 
-    def on_imu(m):
-        mapper.add_imu(m)
-        if recorder is not None:
-            recorder.imu.append(m)
-
-    def on_odom(m):
-        mapper.add_odom(m)
-        if recorder is not None:
-            recorder.odom.append(m)
-
-    backend.subscribe(robot, "imu", on_imu)
-    backend.subscribe(robot, "odom", on_odom)
     backend.subscribe(robot, "lidar", on_lidar)
+    bus = Bus()
+    node = MappingNode(backend, robot, bus, cfg)
+    if recorder is not None:
+        backend.subscribe(robot, "imu", recorder.imu.append)
+        backend.subscribe(robot, "odom", recorder.odom.append)
+        backend.subscribe(robot, "lidar", recorder.scans.append)
+    sent: list = []  # what the node would transmit: finished keyframes as 16-bit PNGs
+    bus.subscribe(f"{robot}/map/keyframe", sent.append)
     backend.set_mode(robot, Mode.WALK)
     backend.send_twist(robot, Twist(*twist))
     t0 = backend.clock.now()
@@ -95,13 +88,18 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float], map
         t = min(t + 0.1, t0 + duration)
         backend.advance(t)
     backend.close()
+    mapper = node.mapper
     # Ground truth at each sweep start, from the LiDAR site at the sweep ends.
     stamps, _ = mapper.trajectory()
     tt, tp = np.array(truth_t), np.array(truth_p)
-    truth = _interp_truth(stamps, tt, tp) if len(tt) >= 2 else None
-    if recorder is not None and truth is not None:
+    truth = _interp_truth(stamps, tt, tp) if len(tt) >= 2 and len(stamps) else None
+    if recorder is not None and len(tt) >= 2:
         recorder.truth = list(_interp_truth(np.array([s.column_stamps[0] for s in recorder.scans]), tt, tp))
-    return truth, errors
+    errors = [f"{node.errors} sweeps dropped (see the log)"] if node.errors else []
+    if sent:
+        size = sum(len(m.depth_png) for m in sent)
+        console.print(f"mapping node sent {len(sent)} keyframe PNGs, {size} bytes")
+    return mapper, truth, errors
 
 
 def _run_route(mine: Path, duration: float, mapper, recorder, seed: int, speed: float):
@@ -166,6 +164,10 @@ def _log_rerun(rrd: Path, mapper, truth: np.ndarray | None) -> None:
         if k > 0 and mapper.track.keyframe[k] != mapper.track.keyframe[k - 1]:
             kf = mapper.keyframes[mapper.track.keyframe[k - 1]]
             rec.log("map/keyframe_depth", rr.DepthImage(kf.depth, meter=1.0))
+            rec.log("map/keyframe_confidence", rr.Image(kf.confidence))
+    active = mapper.keyframes[mapper.track.keyframe[-1]]  # the last, still active local map
+    rec.log("map/keyframe_depth", rr.DepthImage(active.depth, meter=1.0))
+    rec.log("map/keyframe_confidence", rr.Image(active.confidence))
     rec.log("map/trajectory", rr.LineStrips3D([est[:, :3, 3]], colors=[(255, 160, 0)]), static=True)
     if truth is not None and len(truth) == len(est):
         rec.log("map/truth", rr.LineStrips3D([truth[:, :3, 3]], colors=[(0, 200, 0)]), static=True)
@@ -269,7 +271,7 @@ def command(
     elif route:
         truth, errors = _run_route(mine, duration, mapper, recorder, seed, speed)
     else:
-        truth, errors = _run_sim(mine, duration, _parse_twist(twist), mapper, recorder, seed)
+        mapper, truth, errors = _run_sim(mine, duration, _parse_twist(twist), cfg, recorder, seed)
     wall = time.perf_counter() - t0
     if not mapper.track.stamps:
         raise UserError("no usable LiDAR sweeps: " + (errors[0] if errors else "none arrived"))

@@ -313,9 +313,12 @@ class Mapper:
             self.keyframes[i].pose = p
 
     # ------------------------------------------------------------------ outputs
-    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
-        """Sweep-start stamps (N,) and world poses (N, 4, 4) with the latest keyframe poses."""
-        kp = {i: k.pose for i, k in self.keyframes.items()}
+    def trajectory(
+        self, keyframe_poses: dict[int, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sweep-start stamps (N,) and world poses (N, 4, 4) with the latest keyframe poses (or
+        ``keyframe_poses``, e.g. :meth:`PoseGraph.batch_without`)."""
+        kp = keyframe_poses or {i: k.pose for i, k in self.keyframes.items()}
         poses = np.array([kp[k] @ loc for k, loc in zip(self.track.keyframe, self.track.local, strict=True)])
         return np.array(self.track.stamps), poses.reshape(-1, 4, 4)
 

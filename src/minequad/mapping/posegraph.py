@@ -27,6 +27,8 @@ class Edge:
     j: int
     kind: str  # "icp", "odom" or "loop"
     measured: np.ndarray  # 4x4 pose of j in i
+    covariance: np.ndarray  # 6x6, GTSAM tangent order (rotation, translation)
+    robust_scale: float = 1.0
 
 
 def left_to_right(cov_left: np.ndarray, t_ij: np.ndarray) -> np.ndarray:
@@ -101,7 +103,7 @@ class PoseGraph:
         self._factors.add(
             gtsam.BetweenFactorPose3(_key(i), _key(j), gtsam.Pose3(np.asarray(measured, float)), noise)
         )
-        self.edges.append(Edge(i, j, kind, np.array(measured, float)))
+        self.edges.append(Edge(i, j, kind, np.array(measured, float), cov, robust_scale))
 
     def optimise(self, extra_iterations: int = 0) -> None:
         """Fold pending nodes and edges into ISAM2 and refresh every estimate."""
@@ -114,6 +116,35 @@ class PoseGraph:
         for i in self._estimate:
             if est.exists(_key(i)):
                 self._estimate[i] = est.atPose3(_key(i)).matrix()
+
+    def batch_without(self, kinds: tuple[str, ...] = ("loop",)) -> dict[int, np.ndarray]:
+        """Poses of the same graph optimised in batch (Levenberg-Marquardt) without the edges of
+        ``kinds``: e.g. what the map would be without its loop closures."""
+        g = gtsam.NonlinearFactorGraph()
+        init = gtsam.Values()
+        first = min(self._estimate)
+        for i, p in self._estimate.items():
+            init.insert(_key(i), gtsam.Pose3(p))
+        g.add(
+            gtsam.PriorFactorPose3(
+                _key(first),
+                gtsam.Pose3(self._estimate[first]),
+                gtsam.noiseModel.Isotropic.Sigma(6, self.prior_sigma),
+            )
+        )
+        for e in self.edges:
+            if e.kind in kinds:
+                continue
+            g.add(
+                gtsam.BetweenFactorPose3(
+                    _key(e.i),
+                    _key(e.j),
+                    gtsam.Pose3(e.measured),
+                    gtsam.noiseModel.Gaussian.Covariance(e.covariance),
+                )
+            )
+        res = gtsam.LevenbergMarquardtOptimizer(g, init).optimize()
+        return {i: res.atPose3(_key(i)).matrix() for i in self._estimate}
 
     def pose(self, i: int) -> np.ndarray:
         return self._estimate[i].copy()
