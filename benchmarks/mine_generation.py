@@ -53,17 +53,19 @@ def probe_collisions(xml: Path, meta: dict, n: int = 150) -> float:
 
 
 def run(name: str, cfg: MineConfig, topo: Path | None, arts: Path | None, out: Path, naive: bool) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     built = generate(cfg, topo, arts)
     xml = write_mine(built, out)
     t_gen = time.perf_counter() - t0
     t1 = time.perf_counter()
     model = mujoco.MjModel.from_xml_path(str(xml))
     t_compile = time.perf_counter() - t1
+    cpu = time.process_time() - c0  # one thread: CPU time is what one core needs, whatever the load
     err = built.meta["layout"]["edge_length_error"]
     res = {
         "generate_s": round(t_gen, 2), "compile_s": round(t_compile, 2),
         "generate_and_compile_s": round(t_gen + t_compile, 2),
+        "generate_and_compile_cpu_s": round(cpu, 2),
         "stages_s": {k: round(v, 2) for k, v in built.timings.items()},
         "triangles": int(len(built.faces)), "drifts": len(built.meta["edges"]),
         "total_length_m": built.meta["total_length_m"],
@@ -98,6 +100,7 @@ def main() -> None:
         "target_ex_generate_and_compile_s": 30.0,
         "niosh_ex": ex,
         "random_2km": rnd,
+        "ex_generate_and_compile_cpu_s": ex["generate_and_compile_cpu_s"],
         "ex_ours_compile_s": ex["compile_s"],
         "ex_naive_compile_s": ex.get("naive_full_mesh_compile_s"),
         "random_naive_compile_s": rnd.get("naive_full_mesh_compile_s"),

@@ -16,7 +16,7 @@ from minequad.worlds.topology import read_edgelist
 NIOSH = Path(__file__).resolve().parents[1] / "assets" / "mines" / "niosh"
 
 
-def _check_listed(topo, net, no_crossings: bool = True):
+def _check_listed(topo, net):
     built = np.array([d.length_m for d in net.drifts])
     listed = np.array([d.listed_m for d in net.drifts])
     err = built / listed - 1
@@ -30,8 +30,7 @@ def _check_listed(topo, net, no_crossings: bool = True):
     # polylines start and end at their nodes
     for d in net.drifts:
         assert np.allclose(d.polyline[0], net.nodes[d.a]) and np.allclose(d.polyline[-1], net.nodes[d.b])
-    if no_crossings:
-        assert crossings(net.drifts) == []
+    assert crossings(net.drifts) == []
     return err
 
 
@@ -49,15 +48,15 @@ def test_niosh_ex_layout():
 
 
 @pytest.mark.slow
-def test_niosh_sr_layout_lengths():
-    # SR (71 nodes, 90 drifts, many ~10 m) is laid out with honoured lengths, but a few drift pairs
-    # still cross (see the benchmark); only lengths and connectivity are asserted here
+def test_niosh_sr_layout():
+    # SR (71 nodes, 90 drifts, many ~10 m) needs the fold repair and a second start (~20 s CPU)
     topo = read_edgelist(NIOSH / "sr_edgelist.csv")
     rng = np.random.default_rng(0)
     widths = {k: float(rng.uniform(4.0, 5.5)) for k in range(len(topo.edges))}
     net, info = layout_topology(topo, rng, widths, wall_m=1.0)
-    err = _check_listed(topo, net, no_crossings=False)
+    err = _check_listed(topo, net)
     assert np.percentile(err, 90) <= 0.10
+    assert find_conflicts(net.drifts, 1.0) == [], info
 
 
 def test_wavy_never_shorter():

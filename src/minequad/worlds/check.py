@@ -10,6 +10,7 @@ import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from minequad.worlds.mine import Mine, load_mine
+from minequad.worlds.network import Drift, crossings
 
 
 def sphere_dirs(n: int = 48) -> np.ndarray:
@@ -96,7 +97,14 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
     for k in np.flatnonzero(frac_back > 0.5)[:5]:
         problems.append(f"drift {owner[k]} centreline point ({O[k, 0]:.1f}, {O[k, 1]:.1f}, {O[k, 2]:.1f}) "
                         f"is inside rock")
-    # 3. artifacts inside a drift and reachable from the entrance
+    # 3. drifts meet only at their nodes
+    drifts = [Drift(e["from"], e["to"], e.get("listed_length_m", e["length_m"]), np.array(e["polyline"]),
+                    width_knots=np.array([e.get("width_range_m", [e["width_m"]] * 2)[1]]))
+              for e in meta["edges"]]
+    for i, j in crossings(drifts):
+        problems.append(f"drifts {i} ({drifts[i].a}-{drifts[i].b}) and {j} ({drifts[j].a}-{drifts[j].b}) "
+                        "cross away from their nodes")
+    # 4. artifacts inside a drift and reachable from the entrance
     g = nx.Graph()
     for e in meta["edges"]:
         g.add_edge(e["from"], e["to"])
@@ -131,11 +139,11 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
             e = cl_edge[near[int(np.argmax(ok))]]
             if e["from"] not in reach:
                 problems.append(f"{where} lies in drift {e['id']} which is not connected to the entrance")
-    # 4. the start is in the staging area's free space
+    # 5. the start is in the staging area's free space
     st = np.array(meta["start"]["position"], float) + [0, 0, 0.5]
     if rays.inside_free(st[None], dirs)[0] < 0.75:
         problems.append(f"start position {tuple(np.round(st, 1))} is not in free space")
-    # 5. the MuJoCo world compiles, with one body per artifact
+    # 6. the MuJoCo world compiles, with one body per artifact
     import mujoco
 
     try:

@@ -10,7 +10,9 @@
    whose amplitude is solved so the built
    length is the listed length + 1 %; never shorter.
 4. Clearance check (:func:`find_conflicts`); conflicting drifts try other lobe
-   counts and sides, then the whole layout is retried from another start.
+   counts and sides and are straightened in the next relaxation; a folded drawing
+   (crossing chords) is repaired by reflecting nodes back across the chord they
+   crossed; failing all that the layout is retried from another start.
 """
 
 from __future__ import annotations
@@ -153,6 +155,36 @@ def _chords_cross(P: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.stack([e1[x], e2[x]], 1)
 
 
+def _untangle(P: np.ndarray, edges: np.ndarray, rounds: int = 40) -> np.ndarray:
+    """Greedy repair of a folded drawing: reflect one endpoint of a crossing pair across the other
+    chord (or pull it to its neighbours' centroid) when that lowers the number of crossings."""
+    P = P.copy()
+    nbrs = [np.concatenate([edges[edges[:, 0] == v, 1], edges[edges[:, 1] == v, 0]]) for v in range(len(P))]
+    for _ in range(rounds):
+        cross = _chords_cross(P, edges)
+        if len(cross) == 0:
+            break
+        base = len(cross)
+        best = (base, None, None)
+        for e1, e2 in cross[:8]:
+            for mover, other in ((e1, e2), (e2, e1)):
+                a, b = P[edges[other, 0]], P[edges[other, 1]]
+                u = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+                for v in edges[mover]:
+                    rel = P[v] - a
+                    refl = a + 2 * (rel @ u) * u - rel
+                    for cand in (refl + 0.1 * (refl - P[v]), P[nbrs[v]].mean(0)):
+                        Q = P.copy()
+                        Q[v] = cand
+                        n = len(_chords_cross(Q, edges))
+                        if n < best[0]:
+                            best = (n, v, cand)
+        if best[1] is None:
+            break
+        P[best[1]] = best[2]
+    return P
+
+
 def wavy(pa: np.ndarray, pb: np.ndarray, length: float, lobes: int, side: float,
          step: float = 0.5) -> np.ndarray:
     """Polyline from pa to pb (3-D) of 3-D length ``length``, bowed off the chord.
@@ -227,8 +259,11 @@ def layout_topology(topo: Topology, rng: np.random.Generator, widths: dict[int, 
         P *= R_AIM * (d * lengths).sum() / max((d * d).sum(), 1e-12)
         zf = _height_field(rng, ramp_m)
         r_lo = np.full(len(edges), R_LO)
+        prev = None
         for rnd in range(5):
             P = _optimize(P, edges, lengths, clear, r_lo, _chords_cross(P, edges))
+            if len(_chords_cross(P, edges)):
+                P = _optimize(_untangle(P, edges), edges, lengths, clear, r_lo, _chords_cross(P, edges))
             P -= P[index[2]]
             ncross = len(_chords_cross(P, edges))
             z = zf(P)
@@ -242,8 +277,9 @@ def layout_topology(topo: Topology, rng: np.random.Generator, widths: dict[int, 
                       attempt, rnd, ncross, len(conf), 100 * np.mean(err <= 0.10))
             if best is None or score < best[0]:
                 best = (score, P3, drifts, attempt)
-            if ncross + len(conf) == 0:
-                break
+            if ncross + len(conf) == 0 or (ncross > 0 and prev is not None and ncross >= prev):
+                break  # done, or this start is stuck folded: try another
+            prev = ncross
             # drifts that had to bend into their neighbours: straighten them and relax again
             for c in conf:
                 for k in (c.i, c.j):
