@@ -15,7 +15,7 @@ z_lo: -1.5  # lowest z of the grid, levelled body frame [m]
 z_hi: 1.0  # highest z of the grid, levelled body frame [m]
 d_eps: 0.005  # floor on d_i in 1/d_i^2 (point at a cell centre)
 max_range: 12.0  # sensor points farther than this are dropped [m]
-tof_stride: 2  # use every n-th ToF pixel each way: 224x171 px at ~1 cm is finer than the grid
+tof_stride: 3  # use every n-th ToF pixel each way: 224x171 px at ~1 cm is finer than the grid
 # --- costmap, eq. (3)-(4)
 propagate_linear: true  # eq. 3 resampling: bilinear carrying a known weight (True) or nearest (False)
 blind_radius: 1.0  # unknown cells this near count as flat [m], 0 = off (cspace.fill_blind)

@@ -55,15 +55,29 @@ def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T.astype(points.dtype) + T[:3, 3].astype(points.dtype)
 
 
+_DIRS: dict[bytes, np.ndarray] = {}
+
+
+def _beam_directions(elevations: np.ndarray, azimuths: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32 unit vectors of a scan's beams, cached per scan geometry."""
+    key = elevations.tobytes() + azimuths.tobytes()
+    d = _DIRS.get(key)
+    if d is None:
+        el = elevations.astype(np.float64)[:, None]
+        az = azimuths.astype(np.float64)[None, :]
+        d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)],
+                     axis=-1).astype(np.float32)
+        if len(_DIRS) > 4:
+            _DIRS.clear()
+        _DIRS[key] = d
+    return d
+
+
 def lidar_points(scan: LidarScan, max_range: float) -> np.ndarray:
     """(N, 3) float32 points of a scan in its sensor frame, no-returns and far returns dropped."""
-    r = scan.ranges.astype(np.float32)
-    el = scan.elevations.astype(np.float32)[:, None]
-    az = scan.azimuths.astype(np.float32)[None, :]
+    r = scan.ranges
     ok = (r > 0) & (r <= max_range)
-    ce = np.cos(el)
-    xyz = np.stack([r * ce * np.cos(az), r * ce * np.sin(az), r * np.sin(el) * np.ones_like(az)], axis=-1)
-    return xyz[ok]
+    return _beam_directions(scan.elevations, scan.azimuths)[ok] * r[ok].astype(np.float32)[:, None]
 
 
 def tof_points(tof: TofDepth, max_range: float, stride: int = 1) -> np.ndarray:

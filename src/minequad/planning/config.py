@@ -33,7 +33,7 @@ class PlannerConfig(BaseConfig):
     max_range: float = pydantic.Field(
         12.0, gt=0, description="sensor points farther than this are dropped [m]")
     tof_stride: int = pydantic.Field(
-        2, ge=1, description="use every n-th ToF pixel each way: 224x171 px at ~1 cm is finer than the grid")
+        3, ge=1, description="use every n-th ToF pixel each way: 224x171 px at ~1 cm is finer than the grid")
 
     # --- costmap, eq. (3)-(4) ---
     propagate_linear: bool = pydantic.Field(

@@ -27,7 +27,10 @@ def se2(x: float, y: float, yaw: float) -> np.ndarray:
 
 def relative_motion(prev_xy_yaw: tuple[float, float, float], new_xy_yaw: tuple[float, float, float]
                     ) -> np.ndarray:
-    """T_2(t+1)^-1 T_2(t): takes a point in the robot frame at t to the robot frame at t+1."""
+    """T_2(t+1)^-1 T_2(t): takes a point in the robot frame at t to the robot frame at t+1.
+
+    With T_2(t) the robot's pose (robot -> odometry), this is the paper's eq. (3) operator: its
+    "T_2(t+1) T_2^-1(t)" reads the other way round, as the motion applied to the map's frame."""
     return np.linalg.inv(se2(*new_xy_yaw)) @ se2(*prev_xy_yaw)
 
 

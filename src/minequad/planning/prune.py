@@ -50,13 +50,18 @@ def interpolate(a: np.ndarray, b: np.ndarray, max_len: float, max_dtheta: float)
     return out
 
 
-def poses_cost(poses: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> float:
-    """L(tau) of a sequence of poses taken as its steps."""
+def step_costs(poses: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """The terms of L(tau), one per step between consecutive poses."""
     if len(poses) < 2:
-        return 0.0
+        return np.zeros(0)
     d = np.diff(poses, axis=0)
     c = lookup(C, poses[:-1], cfg)
-    return float(np.sum(step_cost(d[:, 0], d[:, 1], wrap(d[:, 2]), poses[:-1, 2], c, cfg)))
+    return step_cost(d[:, 0], d[:, 1], wrap(d[:, 2]), poses[:-1, 2], c, cfg)
+
+
+def poses_cost(poses: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> float:
+    """L(tau) of a sequence of poses taken as its steps."""
+    return float(np.sum(step_costs(poses, C, cfg)))
 
 
 def _bins(cfg: PlannerConfig) -> tuple[float, float]:
@@ -85,8 +90,9 @@ def prune(path: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     path = np.asarray(path, dtype=float)
     if len(path) <= 2:
         return path.copy()
-    edge = np.array([segment_cost(path[m], path[m + 1], C, cfg) for m in range(len(path) - 1)])
-    cum = np.concatenate([[0.0], np.cumsum(edge)])
+    # a lattice edge is one interpolation step (no move is longer than sqrt(5) cells or one
+    # heading bin), so its segment cost is its step cost: all of them in one go
+    cum = np.concatenate([[0.0], np.cumsum(step_costs(path, C, cfg))])
     keep = np.zeros(len(path), dtype=bool)
     keep[0] = keep[-1] = True
 
