@@ -21,7 +21,7 @@ from pathlib import Path  # noqa: E402
 import mujoco  # noqa: E402
 import torch  # noqa: E402
 
-from minequad.worlds.mine import PRESETS, REPO, MineConfig, generate, write_mine  # noqa: E402
+from minequad.worlds.mine import MineConfig, generate, load_preset, write_mine  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -91,7 +91,7 @@ def run(name: str, cfg: MineConfig, topo: Path | None, arts: Path | None, out: P
 
 
 def main() -> None:
-    topo, arts = (REPO / p for p in PRESETS["niosh-ex"])
+    topo, arts, _ = load_preset("niosh-ex")
     with tempfile.TemporaryDirectory() as tmp:
         ex = run("niosh_ex", MineConfig(seed=0), topo, arts, Path(tmp) / "ex", naive=True)
         rnd = run("random_2km", MineConfig(seed=1, length_m=2000.0), None, None, Path(tmp) / "rnd",

@@ -72,3 +72,28 @@ def test_unknown_preset_and_missing_file(tmp_path, monkeypatch, capsys):
 def test_check_reports_missing_mine(tmp_path, monkeypatch, capsys):
     code, err = _run(monkeypatch, capsys, "check", str(tmp_path))
     assert code == 2 and "mine.json" in err
+
+
+def test_presets_resolve():
+    from minequad.worlds.mine import MineConfig, load_preset, preset_names
+
+    names = preset_names()
+    assert {"niosh-ex", "niosh-sr", "small"} <= set(names)
+    for n in names:
+        topo, arts, cfg = load_preset(n)
+        assert topo is None or topo.is_file()
+        assert arts is None or arts.is_file()
+        MineConfig(**cfg)
+
+
+def test_generate_small_preset_via_cli(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["minequad", "mine", "generate", "--out", str(tmp_path / "m"),
+                                      "--preset", "small", "--set", "n_artifacts=5", "--set", "length_m=150"])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    assert e.value.code in (0, None)
+    for f in ("mine.json", "mesh.npz", "world.xml", "mine_config.yaml"):
+        assert (tmp_path / "m" / f).is_file()
+    import json
+    meta = json.loads((tmp_path / "m" / "mine.json").read_text())
+    assert len(meta["artifacts"]) == 5 and meta["config"]["voxel_m"] == 0.45

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Annotated
@@ -27,7 +28,7 @@ def generate(
     artifacts: Annotated[Path | None, typer.Option("--artifacts", help="DARPA artifact list YAML.")] = None,
     length_m: Annotated[float | None, typer.Option("--length-m", help="Random mine total length (m).")]
     = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="niosh-ex(-b), niosh-sr(-b).")]
+    preset: Annotated[str | None, typer.Option("--preset", help="assets/mines/presets/NAME.yaml")]
     = None,
     config: Annotated[Path | None, typer.Option("--config", help="Config (default configs/mine.yaml).")]
     = None,
@@ -35,22 +36,22 @@ def generate(
     = None,
 ) -> None:
     """Generate a mine: random (--length-m) or laid out from an edge list (--topology / --preset)."""
-    from minequad.worlds.mine import PRESETS, REPO, MineConfig, write_mine
+    from minequad.worlds.mine import MineConfig, load_preset, write_mine
     from minequad.worlds.mine import generate as gen
 
     cfg_path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
-    overrides = list(set_ or [])
+    overrides = []
+    if preset is not None:
+        p_topo, p_arts, p_cfg = load_preset(preset)
+        topology = topology or p_topo
+        artifacts = artifacts or p_arts
+        overrides += [f"{k}={json.dumps(v)}" for k, v in p_cfg.items()]
+    overrides += list(set_ or [])
     if seed is not None:
         overrides.append(f"seed={seed}")
     if length_m is not None:
         overrides.append(f"length_m={length_m}")
     cfg = load_config(MineConfig, cfg_path, overrides)
-    if preset is not None:
-        if preset not in PRESETS:
-            raise UserError(f"--preset: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
-        topo_p, art_p = PRESETS[preset]
-        topology = topology or REPO / topo_p
-        artifacts = artifacts or REPO / art_p
     for p, flag in ((topology, "--topology"), (artifacts, "--artifacts")):
         if p is not None and not Path(p).is_file():
             raise UserError(f"{flag}: {p}: no such file")

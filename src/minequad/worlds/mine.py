@@ -41,12 +41,35 @@ from minequad.worlds.topology import ARTIFACT_TYPES, FLOOR_TYPES, read_artifacts
 MATERIALS: tuple[str, ...] = ("rock", *FLOOR_TYPES, "track", *ARTIFACT_TYPES)
 ROCK, TRACK = 0, MATERIALS.index("track")
 REPO = Path(__file__).resolve().parents[3]
-PRESETS = {
-    "niosh-ex": ("assets/mines/niosh/ex_edgelist.csv", "assets/mines/niosh/ex_artifacts_a.yaml"),
-    "niosh-ex-b": ("assets/mines/niosh/ex_edgelist.csv", "assets/mines/niosh/ex_artifacts_b.yaml"),
-    "niosh-sr": ("assets/mines/niosh/sr_edgelist.csv", "assets/mines/niosh/sr_artifacts_a.yaml"),
-    "niosh-sr-b": ("assets/mines/niosh/sr_edgelist.csv", "assets/mines/niosh/sr_artifacts_b.yaml"),
-}
+PRESET_DIR = REPO / "assets" / "mines" / "presets"
+
+
+class Preset(BaseConfig):
+    """``assets/mines/presets/<name>.yaml``: inputs (paths from the repository root), config overrides."""
+
+    topology: str | None = None
+    artifacts: str | None = None
+    config: dict = {}
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def load_preset(name: str) -> tuple[Path | None, Path | None, dict]:
+    """(topology CSV, artifacts YAML, config overrides) of a named preset."""
+    from minequad.config import read_yaml, validation_error
+
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise UserError(f"--preset: unknown preset {name!r} (known: {', '.join(preset_names())})")
+    raw, text = read_yaml(path)
+    try:
+        pre = Preset.model_validate(raw or {})
+    except pydantic.ValidationError as e:
+        raise validation_error(path, text, e) from None
+    return (REPO / pre.topology if pre.topology else None, REPO / pre.artifacts if pre.artifacts else None,
+            dict(pre.config))
 
 
 class MineConfig(BaseConfig):
