@@ -18,7 +18,7 @@ from minequad.exploration.state_machine import State, StateMachine
 TH, AREA, WIDTH = 7.0, 150, np.radians(4.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _sweep(layout: str, x: float, y: float = 0.0, yaw: float = 0.0):
     return sy.sweep(getattr(sy, layout)(), x, y, yaw)
 
@@ -77,8 +77,14 @@ def test_tracks_survive_a_turn_and_become_frontiers():
 
 
 def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
-    p = TrackerParams(init_var=np.radians(20) ** 2, meas_var=np.radians(5) ** 2, process_var_per_s=0.0,
-                      gate=3.0, frontier_var=np.radians(3) ** 2, max_age_s=0.5)
+    p = TrackerParams(
+        init_var=np.radians(20) ** 2,
+        meas_var=np.radians(5) ** 2,
+        process_var_per_s=0.0,
+        gate=3.0,
+        frontier_var=np.radians(3) ** 2,
+        max_age_s=0.5,
+    )
     tr = BearingTracker(p)
     tr.update(0.0, np.radians([179.0]))
     assert len(tr.tracks) == 1
@@ -105,7 +111,9 @@ def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
 
 
 def test_ekf_gate_is_the_bearing_uncertainty():
-    p = TrackerParams(init_var=np.radians(10) ** 2, meas_var=np.radians(2) ** 2, process_var_per_s=0.0, gate=2.0)
+    p = TrackerParams(
+        init_var=np.radians(10) ** 2, meas_var=np.radians(2) ** 2, process_var_per_s=0.0, gate=2.0
+    )
     tr = BearingTracker(p)
     tr.update(0.0, np.array([0.0]))
     for _ in range(20):
@@ -135,7 +143,7 @@ def _track(i, deg, frontier=True):
 
 
 def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
-    ex = Explorer(["L", "R"], BehaviourParams())
+    ex = Explorer(["L", "R"], BehaviourParams(start_radius_m=0.0))
     xy = np.zeros(2)
     ahead = _track(0, 0.0)
     d = ex.step(0.0, [ahead], [ahead], 0.0, xy)
@@ -158,8 +166,25 @@ def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
     assert ex.current == 3
 
 
+def test_turn_waits_while_the_branch_bends_off_and_not_in_the_staging_area():
+    ex = Explorer(["L"], BehaviourParams(start_radius_m=6.0))
+    a, b = _track(0, 0.0), _track(1, 60.0)
+    ex.step(0.0, [a, b], [a, b], 0.0, np.zeros(2))  # the open staging area: no decisions
+    assert ex.taken == [] and ex.current == 0
+    x = np.array([10.0, 0.0])
+    cur, right = _track(0, 30.0), _track(2, -60.0)
+    ex.step(1.0, [cur, right], [right], 0.0, x, approach=0.0)  # right branch appears; current at +30
+    assert ex.taken == []
+    cur = _track(0, 50.0)  # walking on, the current tunnel turns out to be the left branch
+    ex.step(2.0, [cur, right], [], 0.0, x + [1.0, 0.5], approach=0.0)
+    assert ex.taken == ["L"] and ex.current == 0
+    far_left = _track(3, 90.0)
+    ex.step(3.0, [cur, far_left], [far_left], 0.0, x + [2.0, 1.0], approach=0.0)
+    assert ex.taken == ["L"]  # the queue is empty now
+
+
 def test_junctions_are_recorded_with_the_branch_chosen():
-    ex = Explorer(["R"], BehaviourParams())
+    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
     a, r, s = _track(0, 0.0), _track(1, -90.0), _track(2, 0.0)
     ex.step(0.0, [a], [a], 0.0, np.zeros(2))
     ex.step(0.1, [a, r], [r], 0.0, np.array([1.0, 0.0]))
@@ -220,8 +245,21 @@ def test_every_state_transition():
     assert not sm.arrived(61.0, 1.0)
     assert sm.stop(62.0) and sm.resume(63.0) and sm.state is State.ATBASE
     states = [t["state"] for t in sm.history()]
-    assert states == ["START", "START", "EXPLORE", "EXPLORE", "STOP", "ESTOP", "EXPLORE", "MOVEBASE",
-                      "ESTOP", "MOVEBASE", "ATBASE", "STOP", "ATBASE"]
+    assert states == [
+        "START",
+        "START",
+        "EXPLORE",
+        "EXPLORE",
+        "STOP",
+        "ESTOP",
+        "EXPLORE",
+        "MOVEBASE",
+        "ESTOP",
+        "MOVEBASE",
+        "ATBASE",
+        "STOP",
+        "ATBASE",
+    ]
     assert all(t["reason"] for t in sm.history())
 
 

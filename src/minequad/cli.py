@@ -32,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "db": ("minequad.db.cli", "Distributed database: serve, put, get, list, sync, keys."),
     "sensors": ("minequad.sensors.cli", "Walk a robot and record every sensor stream to Rerun."),
     "walk": ("minequad.robot.cli", "Walk a Vision 60 on a terrain or in a mine."),
+    "explore": ("minequad.exploration.cli", "Run one robot end to end: explore a mine and return to base."),
     "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
     "plan": ("minequad.planning.cli", "One planning cycle at a pose in a mine, shown in Rerun."),
 }

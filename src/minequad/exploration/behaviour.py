@@ -22,7 +22,7 @@ TURNS = {"L": 1.0, "R": -1.0}
 
 
 def parse_turns(text: str | None) -> list[str]:
-    """"L,R,R" (or "left,right") -> ["L", "R", "R"]; a bad item is a UserError naming it."""
+    """ "L,R,R" (or "left,right") -> ["L", "R", "R"]; a bad item is a UserError naming it."""
     if text is None or not text.strip():
         return []
     out = []
@@ -43,6 +43,7 @@ class BehaviourParams:
     untraversable_gate: float = np.radians(30.0)  # a new track this near a marked bearing ...
     untraversable_radius_m: float = 6.0  # ... marked this close is the same blocked tunnel
     junction_merge_m: float = 8.0  # branch events this close are the same junction
+    start_radius_m: float = 6.0  # no junction decisions this near the start: the staging area is open
 
 
 @dataclass
@@ -80,14 +81,20 @@ class Explorer:
         self.blocked: list[tuple[float, np.ndarray]] = []  # (bearing, where marked)
         self.junctions: list[Junction] = []
         self._bad = 0
+        self.origin: np.ndarray | None = None
+        self._open: np.ndarray | None = None  # where the junction being passed was met
+        self._turned: np.ndarray | None = None  # where the last queued turn was taken
         self.events: list[tuple[float, str]] = []
 
     def is_blocked(self, tr: Track, xy: np.ndarray) -> bool:
         if tr.id in self.blocked_ids:
             return True
         p = self.params
-        return any(abs(wrap(tr.bearing - b)) < p.untraversable_gate
-                   and np.hypot(*(xy - at)) < p.untraversable_radius_m for b, at in self.blocked)
+        return any(
+            abs(wrap(tr.bearing - b)) < p.untraversable_gate
+            and np.hypot(*(xy - at)) < p.untraversable_radius_m
+            for b, at in self.blocked
+        )
 
     def planner_status(self, ok: bool) -> None:
         """Feed each planner status for the current direction; counts the failures in a row."""
@@ -97,9 +104,18 @@ class Explorer:
         p = self.params
         return p.turn_min <= TURNS[turn] * rel <= p.turn_max
 
-    def step(self, now: float, frontiers: list[Track], new: list[Track], heading: float,
-             xy: np.ndarray) -> Decision:
-        """``frontiers``: confirmed, non-backtrack tracks alive now; ``new`` those confirmed this update."""
+    def step(
+        self,
+        now: float,
+        frontiers: list[Track],
+        new: list[Track],
+        heading: float,
+        xy: np.ndarray,
+        approach: float | None = None,
+    ) -> Decision:
+        """``frontiers``: confirmed, non-backtrack tracks alive now; ``new`` those confirmed this update;
+        ``approach``: the direction the robot came in by (sides are judged against it; default the
+        current tunnel's direction)."""
         p = self.params
         xy = np.asarray(xy, float)[:2]
         reason = ""
@@ -114,19 +130,31 @@ class Explorer:
             self.bearing = None
         cands = [t for t in frontiers if not self.is_blocked(t, xy)]
         ids = {t.id: t for t in cands}
-        ref = self.bearing if self.bearing is not None else heading
+        ref = approach if approach is not None else (self.bearing if self.bearing is not None else heading)
         new_ids = {t.id for t in new}
-        if self.current in ids and len(cands) >= 2 and any(t.id in new_ids for t in cands):
+        if self.origin is None:
+            self.origin = xy.copy()
+        away = np.hypot(*(xy - self.origin)) >= p.start_radius_m
+        branch = away and len(cands) >= 2 and any(t.id in new_ids for t in cands)
+        if branch and self.current in ids:
             self._junction(now, xy, ref, cands)
-        # A queued turn: a new frontier on that side becomes the current tunnel.
-        if self.queue:
-            side = [t for t in cands if t.id in new_ids and self._side(float(wrap(t.bearing - ref)), self.queue[0])]
+        if self._turned is not None and np.hypot(*(xy - self._turned)) > p.junction_merge_m:
+            self._turned = None  # one queued turn per junction
+        if branch and self._open is None and self._turned is None:
+            self._open = xy.copy()
+        if self._open is not None and np.hypot(*(xy - self._open)) > p.junction_merge_m:
+            self._open = None
+        # A queued turn: while passing a junction (a new tunnel appeared nearby), the tunnel on that side
+        # becomes the current one (the new one, or the current one when it is the branch bending off).
+        if self.queue and self._open is not None and len(cands) >= 2:
+            side = [t for t in cands if self._side(float(wrap(t.bearing - ref)), self.queue[0])]
             if side:
+                self._open, self._turned = None, xy.copy()
                 pick = min(side, key=lambda t: abs(abs(float(wrap(t.bearing - ref))) - np.pi / 2))
                 turn = self.queue.popleft()
                 self.taken.append(turn)
                 self.current = pick.id
-                reason = f"turn {turn}: new tunnel at {np.degrees(wrap(pick.bearing - ref)):+.0f} deg"
+                reason = f"turn {turn}: tunnel at {np.degrees(wrap(pick.bearing - ref)):+.0f} deg"
                 self.events.append((now, reason))
                 if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < p.junction_merge_m:
                     j = self.junctions[-1]
@@ -135,7 +163,9 @@ class Explorer:
             if cands:
                 pick = min(cands, key=lambda t: abs(float(wrap(t.bearing - ref))))
                 self.current = pick.id
-                reason = reason or f"following the tunnel at {np.degrees(wrap(pick.bearing - heading)):+.0f} deg"
+                reason = (
+                    reason or f"following the tunnel at {np.degrees(wrap(pick.bearing - heading)):+.0f} deg"
+                )
             else:
                 self.current = None
                 if self.bearing is None and self.blocked:

@@ -16,11 +16,12 @@ def _r(deg: float) -> float:
 
 
 class DetectionConfig(BaseConfig):
-    threshold_m: float = pydantic.Field(7.0, gt=0, description="depth panorama threshold: farther is tunnel")
+    threshold_m: float = pydantic.Field(10.0, gt=0, description="depth panorama threshold: farther is tunnel")
     min_area_px: int = pydantic.Field(150, ge=1, description="smallest component of far returns")
     min_width_deg: float = pydantic.Field(4.0, ge=0, description="narrowest component in azimuth")
     elevation_deg: tuple[float, float] = pydantic.Field(
-        (-10.0, 17.0), description="beams used: below the lower bound they see the floor")
+        (-10.0, 17.0), description="beams used: below the lower bound they see the floor"
+    )
 
 
 class TrackingConfig(BaseConfig):
@@ -32,16 +33,23 @@ class TrackingConfig(BaseConfig):
     max_age_s: float = pydantic.Field(1.0, gt=0, description="a track unseen this long is deleted")
 
     def params(self) -> TrackerParams:
-        return TrackerParams(_r(self.init_sigma_deg) ** 2, _r(self.meas_sigma_deg) ** 2,
-                             _r(self.process_sigma_deg_per_sqrt_s) ** 2, self.gate_sigmas,
-                             _r(self.frontier_sigma_deg) ** 2, self.max_age_s)
+        return TrackerParams(
+            _r(self.init_sigma_deg) ** 2,
+            _r(self.meas_sigma_deg) ** 2,
+            _r(self.process_sigma_deg_per_sqrt_s) ** 2,
+            self.gate_sigmas,
+            _r(self.frontier_sigma_deg) ** 2,
+            self.max_age_s,
+        )
 
 
 class BacktrackConfig(BaseConfig):
     horizon_s: float = pydantic.Field(60.0, gt=0, description="recent pose history kept")
     min_dist_m: float = pydantic.Field(2.0, ge=0, description="poses nearer than this are not projected")
     max_dist_m: float = pydantic.Field(20.0, gt=0)
-    gate_deg: float = pydantic.Field(25.0, gt=0, description="centroids this near a projected pose are ignored")
+    gate_deg: float = pydantic.Field(
+        25.0, gt=0, description="centroids this near a projected pose are ignored"
+    )
 
 
 class BehaviourConfig(BaseConfig):
@@ -53,9 +61,14 @@ class BehaviourConfig(BaseConfig):
     junction_merge_m: float = pydantic.Field(8.0, gt=0)
 
     def params(self) -> BehaviourParams:
-        return BehaviourParams(_r(self.turn_min_deg), _r(self.turn_max_deg), self.blocked_cycles,
-                               _r(self.untraversable_gate_deg), self.untraversable_radius_m,
-                               self.junction_merge_m)
+        return BehaviourParams(
+            _r(self.turn_min_deg),
+            _r(self.turn_max_deg),
+            self.blocked_cycles,
+            _r(self.untraversable_gate_deg),
+            self.untraversable_radius_m,
+            self.junction_merge_m,
+        )
 
 
 class ReturnConfig(BaseConfig):

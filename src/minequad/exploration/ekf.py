@@ -65,8 +65,13 @@ class BearingTracker:
         for tr in self.tracks.values():
             tr.var += self.p.process_var_per_s * dt
 
-    def update(self, now: float, bearings: np.ndarray, widths: np.ndarray | None = None,
-               depths: np.ndarray | None = None) -> Update:
+    def update(
+        self,
+        now: float,
+        bearings: np.ndarray,
+        widths: np.ndarray | None = None,
+        depths: np.ndarray | None = None,
+    ) -> Update:
         """Predict to ``now``, associate ``bearings`` (odometry frame), correct, spawn, delete."""
         p = self.p
         self.predict(now)
@@ -103,9 +108,15 @@ class BearingTracker:
         for i, zi in enumerate(z):
             if i in used_z:
                 continue
-            tr = Track(self._next, float(wrap(zi)), p.init_var, now, now,
-                       width=float(widths[i]) if widths is not None else 0.0,
-                       depth=float(depths[i]) if depths is not None else 0.0)
+            tr = Track(
+                self._next,
+                float(wrap(zi)),
+                p.init_var,
+                now,
+                now,
+                width=float(widths[i]) if widths is not None else 0.0,
+                depth=float(depths[i]) if depths is not None else 0.0,
+            )
             self.tracks[tr.id] = tr
             out.associated[i] = tr.id
             self._next += 1

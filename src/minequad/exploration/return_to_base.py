@@ -52,8 +52,9 @@ class Steer:
 class GoToNode:
     """Follow a BFS path of a graph to ``target``."""
 
-    def __init__(self, graph: nx.Graph, source: int, target: int, reach_m: float = 2.0,
-                 arrive_m: float = 1.5) -> None:
+    def __init__(
+        self, graph: nx.Graph, source: int, target: int, reach_m: float = 2.0, arrive_m: float = 1.5
+    ) -> None:
         self.graph, self.target = graph, target
         self.path = bfs_path(graph, source, target)
         if not self.path:
@@ -67,7 +68,7 @@ class GoToNode:
         xy = np.asarray(xy, float)[:2]
         d = np.hypot(*(self.pos - xy).T)
         # Move on past every vertex already reached (the nearest one ahead within reach).
-        close = np.nonzero(d[self.i:] < self.reach)[0]
+        close = np.nonzero(d[self.i :] < self.reach)[0]
         if len(close):
             self.i = min(self.i + int(close[-1]) + 1, len(self.path) - 1)
         last = len(self.path) - 1

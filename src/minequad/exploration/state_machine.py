@@ -35,8 +35,12 @@ class Transition:
     reason: str
 
     def as_dict(self) -> dict:
-        return {"t": round(self.stamp, 3), "from": self.source.value, "state": self.target.value,
-                "reason": self.reason}
+        return {
+            "t": round(self.stamp, 3),
+            "from": self.source.value,
+            "state": self.target.value,
+            "reason": self.reason,
+        }
 
 
 class StateMachine:
@@ -47,7 +51,9 @@ class StateMachine:
         self.turns = list(turns or [])
         self.started: float | None = None  # when EXPLORE was first entered
         self.resume_to: State | None = None
-        self.log: list[Transition] = [Transition(stamp, State.START, State.START, "powered up in the staging area")]
+        self.log: list[Transition] = [
+            Transition(stamp, State.START, State.START, "powered up in the staging area")
+        ]
 
     @staticmethod
     def _check_limit(t: float) -> None:
@@ -117,8 +123,11 @@ class StateMachine:
 
     def tick(self, stamp: float) -> None:
         if self.state is State.EXPLORE and self.elapsed(stamp) > self.time_limit:
-            self._go(stamp, State.MOVEBASE, f"elapsed {self.elapsed(stamp):.0f} s > time limit "
-                     f"{self.time_limit:.0f} s")
+            self._go(
+                stamp,
+                State.MOVEBASE,
+                f"elapsed {self.elapsed(stamp):.0f} s > time limit {self.time_limit:.0f} s",
+            )
 
     def arrived(self, stamp: float, distance_m: float) -> bool:
         if self.state is not State.MOVEBASE:

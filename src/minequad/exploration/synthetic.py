@@ -26,9 +26,20 @@ def free(p: np.ndarray, drifts: list[tuple[tuple[float, float], tuple[float, flo
     return inside
 
 
-def sweep(drifts, x: float, y: float, yaw: float, columns: int = 1024, beams: int = 64,
-          vfov_deg: float = 33.2, sensor_z: float = 0.6, roof_z: float = 3.0, max_range: float = 60.0,
-          step: float = 0.1, stamp: float = 0.0) -> LidarScan:
+def sweep(
+    drifts,
+    x: float,
+    y: float,
+    yaw: float,
+    columns: int = 1024,
+    beams: int = 64,
+    vfov_deg: float = 33.2,
+    sensor_z: float = 0.6,
+    roof_z: float = 3.0,
+    max_range: float = 60.0,
+    step: float = 0.1,
+    stamp: float = 0.0,
+) -> LidarScan:
     """A sweep from the sensor at (x, y, yaw); azimuths from +pi down as the OS-1 driver orders them."""
     az = np.pi - 2 * np.pi * np.arange(columns) / columns
     el = np.radians(np.linspace(vfov_deg / 2, -vfov_deg / 2, beams))
@@ -40,12 +51,15 @@ def sweep(drifts, x: float, y: float, yaw: float, columns: int = 1024, beams: in
     first = np.where(out.any(axis=1), out.argmax(axis=1), len(t) - 1)
     horiz = np.where(out.any(axis=1), t[first], np.inf)
     with np.errstate(divide="ignore"):
-        lim = np.where(el > 0, (roof_z - sensor_z) / np.tan(el), np.where(el < 0, sensor_z / np.tan(-el), np.inf))
+        lim = np.where(
+            el > 0, (roof_z - sensor_z) / np.tan(el), np.where(el < 0, sensor_z / np.tan(-el), np.inf)
+        )
     h = np.minimum(horiz[None, :], lim[:, None])
     r = h / np.cos(el)[:, None]
     r[~np.isfinite(r) | (r > max_range)] = 0.0
-    return LidarScan(stamp, "lidar", r.astype(np.float32), np.ones_like(r, np.float32),
-                     np.full(columns, stamp), el, az)
+    return LidarScan(
+        stamp, "lidar", r.astype(np.float32), np.ones_like(r, np.float32), np.full(columns, stamp), el, az
+    )
 
 
 def straight(length: float = 60.0, width: float = 4.0):

@@ -29,7 +29,7 @@ class Candidate:
     azimuth: float  # centroid azimuth, sensor frame (from +x towards +y) [rad]
     width: float  # angular extent in azimuth [rad]
     area: int  # pixels
-    depth: float  # median range of its pixels (no-return counted as the threshold) [m]
+    depth: float  # mean range of its pixels (no-return counted as the threshold) [m]
 
 
 def depth_panorama(scan: LidarScan, rows: tuple[float, float] | None = None) -> np.ndarray:
@@ -63,48 +63,56 @@ def _merge_wrap(labels: np.ndarray, n: int) -> np.ndarray:
     return np.array([find(i) for i in range(n)])
 
 
-def detect(panorama: np.ndarray, azimuths: np.ndarray, threshold_m: float, min_area: int,
-           min_width: float = 0.0) -> list[Candidate]:
+def detect(
+    panorama: np.ndarray, azimuths: np.ndarray, threshold_m: float, min_area: int, min_width: float = 0.0
+) -> list[Candidate]:
     """Connected components of ``panorama > threshold_m`` with at least ``min_area`` pixels (and
     ``min_width`` radians of azimuth), their centroid azimuths. ``azimuths`` are the columns' angles."""
     far = (panorama > threshold_m).astype(np.uint8)
     if not far.any():
         return []
-    n, labels = cv2.connectedComponents(far, connectivity=8)
+    n, labels = cv2.connectedComponents(far, connectivity=8, ltype=cv2.CV_32S)
     rep = _merge_wrap(labels, n)
     labels = rep[labels]
+    lab = labels[labels > 0]
+    cols = np.nonzero(labels > 0)[1]
+    area = np.bincount(lab, minlength=n)
+    # Circular mean of the columns' azimuths: correct across the seam.
+    cx = np.bincount(lab, np.cos(azimuths)[cols], minlength=n)
+    cy = np.bincount(lab, np.sin(azimuths)[cols], minlength=n)
+    depth = np.where(np.isfinite(panorama), panorama, threshold_m)[labels > 0]
+    dsum = np.bincount(lab, depth, minlength=n)
+    covered = np.zeros((n, panorama.shape[1]), bool)
+    covered[lab, cols] = True
+    dcol = 2 * np.pi / len(azimuths)
+    width = covered.sum(axis=1) * dcol  # angular extent: the columns it covers
     out = []
-    col_dirs = np.stack([np.cos(azimuths), np.sin(azimuths)], axis=1)
-    depth = np.where(np.isfinite(panorama), panorama, threshold_m)
-    dcol = float(abs(wrap(azimuths[1] - azimuths[0]))) if len(azimuths) > 1 else 2 * np.pi
-    for lab in np.unique(labels):
-        if lab == 0:
+    for k in np.nonzero((area >= max(min_area, 1)) & (width >= min_width))[0]:
+        if k == 0:
             continue
-        rr, cc = np.nonzero(labels == lab)
-        area = len(rr)
-        if area < min_area:
-            continue
-        # Circular mean of the columns: correct across the seam.
-        v = col_dirs[cc].sum(axis=0)
-        az = float(np.arctan2(v[1], v[0]))
-        cols = np.unique(cc)
-        # Angular extent: the columns it covers, in column spacing (robust across the seam).
-        width = len(cols) * dcol
-        if width < min_width:
-            continue
-        out.append(Candidate(az, width, area, float(np.median(depth[rr, cc]))))
+        out.append(
+            Candidate(
+                float(np.arctan2(cy[k], cx[k])), float(width[k]), int(area[k]), float(dsum[k] / area[k])
+            )
+        )
     return out
 
 
-def detect_scan(scan: LidarScan, threshold_m: float, min_area: int, min_width: float = 0.0,
-                rows: tuple[float, float] | None = None) -> tuple[np.ndarray, list[Candidate]]:
+def detect_scan(
+    scan: LidarScan,
+    threshold_m: float,
+    min_area: int,
+    min_width: float = 0.0,
+    rows: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, list[Candidate]]:
     """Panorama and candidates of one sweep."""
     pano = depth_panorama(scan, rows)
     return pano, detect(pano, scan.azimuths, threshold_m, min_area, min_width)
 
 
-def backtrack_bearings(history_xy: np.ndarray, here_xy: np.ndarray, min_dist: float,
-                       max_dist: float) -> np.ndarray:
+def backtrack_bearings(
+    history_xy: np.ndarray, here_xy: np.ndarray, min_dist: float, max_dist: float
+) -> np.ndarray:
     """Bearings (world/odometry frame) from ``here`` to the recent positions between ``min_dist`` and
     ``max_dist`` away: where the robot came from, projected into its panorama."""
     h = np.asarray(history_xy, float).reshape(-1, 2)

@@ -1,0 +1,41 @@
+# One robot's mission (minequad.exploration.mission.MissionConfig). Every key is optional; these are the
+# defaults. Planner and mapper sections take the keys of configs for minequad.planning / minequad.mapping.
+exploration:
+  rate_hz: 10.0                # one update per LiDAR sweep
+  detection:
+    threshold_m: 10.0          # depth panorama threshold: farther is tunnel (beyond the staging chamber)
+    min_area_px: 150           # smallest connected component of far returns (64x1024 image)
+    min_width_deg: 4.0
+    elevation_deg: [-17.0, 17.0]
+  tracking:
+    init_sigma_deg: 20.0
+    meas_sigma_deg: 6.0
+    process_sigma_deg_per_sqrt_s: 8.0
+    gate_sigmas: 3.0           # associate when the centroid is within the bearing uncertainty
+    frontier_sigma_deg: 4.0    # "new frontier" when the track's sigma drops below this
+    max_age_s: 1.0
+  backtrack:
+    horizon_s: 60.0
+    min_dist_m: 2.0
+    max_dist_m: 20.0
+    gate_deg: 25.0
+  behaviour:
+    turn_min_deg: 40.0         # a tunnel is on the left/right between these relative bearings
+    turn_max_deg: 140.0
+    blocked_cycles: 5          # planner "cost too high" in a row marks the frontier untraversable
+    untraversable_gate_deg: 30.0
+    untraversable_radius_m: 6.0
+    junction_merge_m: 8.0
+  return_to_base:
+    reach_m: 2.5
+    base_radius_m: 2.0
+    follow_tunnel_deg: 35.0
+    breadcrumb_m: 2.0
+    mapper_timeout_s: 2.0
+mapping: true
+go_at_s: 1.0
+linger_s: 1.0
+sample_s: 0.5
+record_scan_s: 1.0
+explored_range_m: 30.0
+success_radius_m: 3.0

@@ -1,0 +1,206 @@
+"""Scoring a run against the mine's ground truth (mine.json topology): what was explored, which
+junctions were met and which branch was taken, and how well the frontiers matched the real branches.
+
+The trajectory is the robot's true pose in the simulator; frontier bearings (odometry frame) are
+turned into the world frame with the odometry and true headings of the same instant.
+"""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+
+from minequad.exploration.tunnels import wrap
+
+
+def _resample(poly: np.ndarray, step: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return poly[:1]
+    q = np.arange(0.0, s[-1] + 1e-9, step)
+    return np.stack([np.interp(q, s, poly[:, k]) for k in range(poly.shape[1])], axis=1)
+
+
+def explored_length(
+    graph: nx.Graph,
+    scene,
+    trajectory: np.ndarray,
+    range_m: float = 30.0,
+    step_m: float = 1.0,
+    eye_m: float = 1.0,
+) -> float:
+    """Metres of drift centreline within ``range_m`` and in line of sight (through the rock mesh
+    ``scene``, a :class:`minequad.sensors.raycast.MeshScene`) of some trajectory point."""
+    traj = (
+        _resample(np.asarray(trajectory, float), 2.0)
+        if len(trajectory) > 1
+        else np.asarray(trajectory, float)
+    )
+    traj = traj + np.array([0.0, 0.0, 0.0])
+    total = 0.0
+    for _, _, e in graph.edges(data=True):
+        pts = _resample(np.asarray(e["polyline"], float), step_m) + np.array([0.0, 0.0, eye_m])
+        seen = np.zeros(len(pts), bool)
+        for p in traj:
+            d = pts - p
+            r = np.linalg.norm(d, axis=1)
+            cand = ~seen & (r < range_m) & (r > 1e-6)
+            if not cand.any():
+                continue
+            idx = np.nonzero(cand)[0]
+            dist, _ = scene.cast(np.repeat(p[None], len(idx), 0), d[idx] / r[idx, None])
+            seen[idx[dist >= r[idx] - 0.05]] = True
+        total += float(seen.sum()) * step_m
+    return total
+
+
+def _edge_table(graph: nx.Graph) -> list[tuple[int, int, np.ndarray]]:
+    return [(u, v, np.asarray(e["polyline"], float)) for u, v, e in graph.edges(data=True)]
+
+
+def nearest_edges(graph: nx.Graph, xy: np.ndarray) -> list[tuple[int, int]]:
+    """The drift (edge u, v) each point lies on: nearest centreline."""
+    table = _edge_table(graph)
+    dens = [_resample(p, 0.5)[:, :2] for _, _, p in table]
+    out = []
+    for q in np.asarray(xy, float)[:, :2]:
+        d = [float(np.min(np.hypot(*(s - q).T))) for s in dens]
+        u, v, _ = table[int(np.argmin(d))]
+        out.append((u, v))
+    return out
+
+
+def leaving_bearing(graph: nx.Graph, node: int, other: int, along_m: float = 8.0) -> float:
+    """Direction of drift (node, other) leaving ``node``: toward its point ``along_m`` out."""
+    p = np.asarray(graph.edges[node, other]["polyline"], float)
+    if np.linalg.norm(p[0, :2] - graph.nodes[node]["position"][:2]) > np.linalg.norm(
+        p[-1, :2] - graph.nodes[node]["position"][:2]
+    ):
+        p = p[::-1]
+    r = _resample(p, 0.5)
+    q = r[min(len(r) - 1, int(along_m / 0.5))]
+    return float(np.arctan2(q[1] - p[0, 1], q[0] - p[0, 0]))
+
+
+def point_along(graph: nx.Graph, node: int, other: int, along_m: float) -> np.ndarray:
+    p = np.asarray(graph.edges[node, other]["polyline"], float)
+    if np.linalg.norm(p[0, :2] - graph.nodes[node]["position"][:2]) > np.linalg.norm(
+        p[-1, :2] - graph.nodes[node]["position"][:2]
+    ):
+        p = p[::-1]
+    r = _resample(p, 0.5)
+    return r[min(len(r) - 1, int(along_m / 0.5)), :2]
+
+
+def classify(rel: float, turn_min: float) -> str:
+    return "L" if rel >= turn_min else ("R" if rel <= -turn_min else "S")
+
+
+def junction_passes(
+    graph: nx.Graph, t: np.ndarray, xy: np.ndarray, turn_min: float = np.radians(40.0), hold: int = 4
+) -> list[dict]:
+    """Junctions (nodes of degree >= 3) the trajectory went through: entry and exit drift, the action
+    (L / R / S relative to the way in) and every branch offered, as bearings relative to the way in."""
+    edges = nearest_edges(graph, xy)
+    # Sequence of drifts, keeping only those held for ``hold`` samples (no flicker at a junction).
+    seq: list[tuple[tuple[int, int], int]] = []
+    run = 0
+    for i, e in enumerate(edges):
+        run = run + 1 if i and edges[i - 1] == e else 1
+        if run == hold and (not seq or seq[-1][0] != e):
+            seq.append((e, i - hold + 1))
+    out = []
+    for (a, ia), (b, ib) in zip(seq, seq[1:], strict=False):
+        common = set(a) & set(b)
+        if len(common) != 1:
+            continue
+        n = common.pop()
+        if graph.degree[n] < 3:
+            continue
+        came = a[0] if a[1] == n else a[1]
+        went = b[0] if b[1] == n else b[1]
+        into = float(wrap(leaving_bearing(graph, n, came) + np.pi))
+        branches = {
+            int(o): float(wrap(leaving_bearing(graph, n, o) - into)) for o in graph.neighbors(n) if o != came
+        }
+        d = np.hypot(*(xy[ia : ib + hold, :2] - graph.nodes[n]["position"][:2]).T)
+        k = ia + int(np.argmin(d))
+        out.append(
+            {
+                "node": int(n),
+                "t": float(t[k]),
+                "index": k,
+                "came_from": int(came),
+                "went_to": int(went),
+                "branches_deg": {o: round(float(np.degrees(r)), 1) for o, r in branches.items()},
+                "action": classify(branches[went], turn_min),
+                "closest_m": round(float(d.min()), 2),
+            }
+        )
+    return out
+
+
+def turn_compliance(
+    passes: list[dict], turns: list[str], turn_min: float = np.radians(40.0)
+) -> tuple[int, int]:
+    """(junctions where the robot did what the spec asked, junctions where the spec asked something).
+
+    The spec is replayed on the true topology: at each junction, with a turn queued and a branch on that
+    side, that turn is expected (and popped); with the queue empty, the branch nearest straight ahead
+    (if one is within ``turn_min`` of it)."""
+    queue = list(turns)
+    ok = n = 0
+    for p in passes:
+        rel = {int(o): np.radians(r) for o, r in p["branches_deg"].items()}
+        if queue:
+            side = [o for o, r in rel.items() if classify(r, turn_min) == queue[0]]
+            if not side:
+                continue
+            n += 1
+            ok += int(p["went_to"] in side)
+            queue.pop(0)
+        else:
+            o, r = min(rel.items(), key=lambda kv: abs(kv[1]))
+            if abs(r) >= turn_min:
+                continue
+            n += 1
+            ok += int(p["went_to"] == o)
+    return ok, n
+
+
+def branch_matches(
+    graph: nx.Graph,
+    passes: list[dict],
+    xy_true: np.ndarray,
+    yaw_true: np.ndarray,
+    yaw_odom: np.ndarray,
+    frontiers: list[list[float]],
+    tol: float = np.radians(25.0),
+    along_m: float = 10.0,
+) -> tuple[int, int, int]:
+    """(true positives, false positives, false negatives) of the frontiers at each junction pass,
+    at the moment of closest approach, against the real branches (all but the one the robot came by)."""
+    tp = fp = fn = 0
+    for p in passes:
+        k = p["index"]
+        n = p["node"]
+        here = xy_true[k, :2]
+        want = []
+        for o in graph.neighbors(n):
+            if o == p["came_from"]:
+                continue
+            q = point_along(graph, n, o, along_m)
+            want.append(float(np.arctan2(q[1] - here[1], q[0] - here[0])))
+        got = [float(wrap(b - yaw_odom[k] + yaw_true[k])) for b in frontiers[k]]
+        used = set()
+        for w in want:
+            best = [(abs(float(wrap(g - w))), j) for j, g in enumerate(got) if j not in used]
+            best = [bj for bj in best if bj[0] <= tol]
+            if best:
+                used.add(min(best)[1])
+                tp += 1
+            else:
+                fn += 1
+        fp += len(got) - len(used)
+    return tp, fp, fn

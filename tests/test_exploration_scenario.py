@@ -1,0 +1,93 @@
+"""Closed loop in the simulator (kinematic fidelity): the whole single-robot stack in a T-shaped drift.
+
+The drift is built here from boxes: 19 m along +x into a cross drift (a T). The mapper is killed
+mid-run; the robot must keep exploring on its own local planner and tunnel tracks without its trunk
+touching a wall, say so in its state, and (slow test) come home over its breadcrumb trail.
+"""
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+mjcf = pytest.importorskip("dm_control.mjcf")
+
+from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
+from minequad.exploration import mission as mi  # noqa: E402
+from minequad.exploration.state_machine import State  # noqa: E402
+from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
+from minequad.robot.world import RobotSpec, World  # noqa: E402
+
+WALLS = {  # name: (centre, half sizes)
+    "wall_left": ((6.5, 2.2, 1.5), (9.5, 0.2, 1.6)),
+    "wall_right": ((6.5, -2.2, 1.5), (9.5, 0.2, 1.6)),
+    "wall_back": ((-3.2, 0.0, 1.5), (0.2, 2.4, 1.6)),
+    "wall_far": ((20.2, 0.0, 1.5), (0.2, 15.4, 1.6)),
+    "wall_near_l": ((15.8, 8.7, 1.5), (0.2, 6.5, 1.6)),
+    "wall_near_r": ((15.8, -8.7, 1.5), (0.2, 6.5, 1.6)),
+    "wall_end_l": ((18.0, 15.2, 1.5), (2.4, 0.2, 1.6)),
+    "wall_end_r": ((18.0, -15.2, 1.5), (2.4, 0.2, 1.6)),
+}
+
+
+def tee_arena() -> Arena:
+    root = mjcf.from_path(str(ARENA_XML))
+    root.model = "tee"
+    wb = root.worldbody
+    wb.add("geom", name="ground", type="plane", size=[40, 40, 0.1], dclass="terrain")
+    for name, (c, h) in WALLS.items():
+        wb.add("geom", name=name, type="box", size=list(h), pos=list(c), dclass="terrain")
+    wb.add("geom", name="roof", type="box", size=[12.5, 15.6, 0.1], pos=[8.5, 0, 3.1], dclass="terrain")
+    return Arena(name="tee", mjcf_root=root, start_xy_yaw=(0.0, 0.0, 0.0))
+
+
+def mission(time_limit: float, turns):
+    world = World(tee_arena(), [RobotSpec("robot1", "kinematic", seed=1)])
+    be = SimBackend(world, SimBackendConfig(seed=3).only(mi.STREAMS))
+    return mi.assemble(be, time_limit, turns)
+
+
+def clearance_probe(m):
+    be = m.backend
+    world = be.world
+    robot = world.robot("robot1")
+    mdl, d = world.model, world.data
+    trunk = [g for g in robot.geom_ids if mdl.geom_contype[g] != 0]
+    walls = [mdl.geom(n).id for n in WALLS]
+    worst = [np.inf]
+
+    def on_sample(t, m):
+        for g in trunk:
+            for w in walls:
+                worst[0] = min(worst[0], mujoco.mj_geomDistance(mdl, d, g, w, 1.0, None))
+
+    return worst, on_sample
+
+
+def test_mapper_killed_mid_run_the_robot_keeps_exploring_without_touching_a_wall():
+    m = mission(60.0, ["L"])
+    worst, probe = clearance_probe(m)
+    mi.run(m, 4.0, on_sample=probe)
+    assert m.mapper_link.healthy(m.backend.clock.now(), 2.0)  # the mapper was running ...
+    x_kill = m.trace.true[-1][0]
+    mi.run(m, 9.0, on_sample=probe, kill_mapper_at=4.5)
+    t = m.backend.clock.now()
+    assert not m.mapper_link.healthy(t, 2.0)  # ... and is dead now
+    assert "[mapper failed]" in m.node.state_label and m.sm.state is State.EXPLORE
+    x_end = m.trace.true[-1][0]
+    assert x_end - x_kill > 2.0  # kept going down the drift on the local planner and tunnel tracks
+    assert worst[0] > 0.05
+    assert not any(s == "MOVEBASE" for s in m.trace.state)
+
+
+@pytest.mark.slow
+def test_mapper_killed_the_robot_takes_the_left_branch_and_comes_home_on_breadcrumbs():
+    m = mission(45.0, ["L"])
+    worst, probe = clearance_probe(m)
+    mi.run(m, 120.0, on_sample=probe, kill_mapper_at=8.0)
+    assert m.node.explorer.taken == ["L"]
+    ys = np.array([p[1] for p in m.trace.true])
+    assert ys.max() > 3.0  # went into the left arm of the T
+    assert m.node.nav_frame == "odom"  # returned over the breadcrumb trail
+    assert m.sm.state is State.ATBASE
+    assert np.hypot(*m.trace.true[-1][:2]) < 3.0
+    assert worst[0] > 0.05
