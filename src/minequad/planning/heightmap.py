@@ -34,7 +34,7 @@ def z_grid(cfg: PlannerConfig) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _accumulate(pts, T, acc, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no cover - compiled
+def _accumulate(pts, T, acc, touched, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no cover - compiled
     # pts are taken to the map frame by the 4x4 T on the way in.
     # acc[i, j, k, 0] / [..., 1]: difference arrays of d_z / w_z along k, side by side in memory.
     n = acc.shape[0]
@@ -72,6 +72,7 @@ def _accumulate(pts, T, acc, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no 
                     continue
                 wgt = 1.0 / max(d2, eps2)
                 wz = wgt * pz
+                touched[i, j] = 1
                 acc[i, j, k0, 0] += wgt
                 acc[i, j, k0, 1] += wz
                 acc[i, j, k1 + 1, 0] -= wgt
@@ -79,14 +80,16 @@ def _accumulate(pts, T, acc, cell, half, T_d, z_lo, dz, t, eps2):  # pragma: no 
 
 
 @numba.njit(cache=True)
-def _select(acc, T_f):  # pragma: no cover - compiled
+def _select(acc, touched, T_f):  # pragma: no cover - compiled
+    """Eq. (2) per touched cell; clears what it read, so the buffers are zero for the next frame."""
     n0, n1, nzp, _ = acc.shape
     nz = nzp - 1
     h = np.full((n0, n1), np.nan, dtype=np.float32)
     for i in range(n0):
         for j in range(n1):
-            d = 0.0
-            w = 0.0
+            if touched[i, j] == 0:
+                continue
+            touched[i, j] = 0
             # d_z, w_z by cumulative sum; look one bin ahead for the d_z > d_{z+1} test
             dn = acc[i, j, 0, 0]
             wn = acc[i, j, 0, 1]
@@ -97,6 +100,9 @@ def _select(acc, T_f):  # pragma: no cover - compiled
                 if d > T_f and d > dn:
                     h[i, j] = w / d
                     break
+            for k in range(nzp):
+                acc[i, j, k, 0] = 0.0
+                acc[i, j, k, 1] = 0.0
     return h
 
 
@@ -112,27 +118,26 @@ def height_map(points: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
 def height_map_fused(parts: list[tuple[np.ndarray, np.ndarray]], cfg: PlannerConfig) -> np.ndarray:
     """Eq. (1)-(2) over the fused cloud given as (points (N, 3) in a sensor frame, 4x4 sensor ->
     levelled robot frame) pairs; the transform is applied point by point inside the loop."""
-    acc = _buffer((cfg.window, cfg.window, cfg.nz + 1, 2))
+    acc, touched = _buffers(cfg.window, cfg.nz)
     for points, T in parts:
         pts = np.asarray(points).reshape(-1, 3)
         if pts.dtype not in (np.float32, np.float64):
             pts = pts.astype(np.float64)
-        _accumulate(np.ascontiguousarray(pts), np.ascontiguousarray(T, dtype=np.float64), acc, cfg.cell,
-                    cfg.window // 2, cfg.T_d, cfg.z_lo, cfg.dz, cfg.T_z / cfg.dz, cfg.d_eps ** 2)
-    return _select(acc, cfg.T_f)
+        _accumulate(np.ascontiguousarray(pts), np.ascontiguousarray(T, dtype=np.float64), acc, touched,
+                    cfg.cell, cfg.window // 2, cfg.T_d, cfg.z_lo, cfg.dz, cfg.T_z / cfg.dz, cfg.d_eps ** 2)
+    return _select(acc, touched, cfg.T_f)
 
 
-_BUF: dict[tuple[int, ...], np.ndarray] = {}
+_BUF: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _buffer(shape: tuple[int, ...]) -> np.ndarray:
-    """A zeroed accumulator, reused between frames (allocating 20 MB per frame costs milliseconds)."""
-    buf = _BUF.get(shape)
+def _buffers(n: int, nz: int) -> tuple[np.ndarray, np.ndarray]:
+    """The accumulator (n, n, nz + 1, 2) and its touched-cell mask, zero, reused between frames:
+    _select clears the cells it reads, so a frame costs no 11 MB allocation nor memset."""
+    buf = _BUF.get((n, nz))
     if buf is None:
         _BUF.clear()
-        buf = _BUF[shape] = np.zeros(shape)
-    else:
-        buf.fill(0.0)
+        buf = _BUF[(n, nz)] = (np.zeros((n, n, nz + 1, 2)), np.zeros((n, n), np.uint8))
     return buf
 
 
