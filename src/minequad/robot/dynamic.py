@@ -25,6 +25,7 @@ from minequad.robot.base import SimRobot, quat_to_mat, rpy_matrix
 log = logging.getLogger(__name__)
 
 Q_SIT = np.tile([0.0, 1.35, -2.7], 4)
+ROLL_FOLLOW = 0.0  # fraction of the ground's side slope the trunk follows (0: keep it level sideways)
 
 
 def _rot_error(R_des: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -71,6 +72,7 @@ class DynamicRobot(SimRobot):
         self.q_des = d.qpos[self.jq].copy()
         self.recovery = 0.0  # > 0 while folding the legs before standing up from a fall
         self.twist_filt = np.zeros(3)
+        self.plane_filt = np.array([self.ground_z.mean(), 0.0, 0.0])  # ground z, pitch, roll to follow
         self.hold_xy: np.ndarray | None = None
         self._cmd_prev = np.zeros(3)
 
@@ -127,6 +129,7 @@ class DynamicRobot(SimRobot):
                 self.feet = self._feet_world(p, R)
                 self.ground_z = self.feet[:, 2] - K.TOE_RADIUS
                 self.foothold_ground = self.ground_z.copy()
+                self.plane_filt = np.array([self.ground_z.mean(), 0.0, 0.0])
                 self.height_des = max(height, 0.15)
                 self.yaw_des = yaw
                 self.walking = False
@@ -173,10 +176,13 @@ class DynamicRobot(SimRobot):
         gz = self.ground_z
         front, rear = gz[[0, 2]].mean(), gz[[1, 3]].mean()
         left, right = gz[[0, 1]].mean(), gz[[2, 3]].mean()
-        pitch_des = -np.arctan2(front - rear, 2 * K.ABDUCTION_POS[0, 0])
-        roll_des = 0.5 * np.arctan2(left - right, 2 * K.HIP_POS[0, 1])
-        pitch_des, roll_des = np.clip(pitch_des, -0.35, 0.35), np.clip(roll_des, -0.2, 0.2)
-        z_des = gz.mean() + self.height_des / np.cos(pitch_des)
+        # low-passed (~0.3 s): single footholds on ties or stones must not jerk the trunk about
+        plane = np.array([gz.mean(), -np.arctan2(front - rear, 2 * K.ABDUCTION_POS[0, 0]),
+                          ROLL_FOLLOW * np.arctan2(left - right, 2 * K.HIP_POS[0, 1])])
+        self.plane_filt += min(1.0, dt / 0.3) * (plane - self.plane_filt)
+        pitch_des = float(np.clip(self.plane_filt[1], -0.35, 0.35))
+        roll_des = float(np.clip(self.plane_filt[2], -0.2, 0.2))
+        z_des = self.plane_filt[0] + self.height_des / np.cos(pitch_des)
         R_des = rpy_matrix(roll_des, pitch_des, self.yaw_des)
         if self.walking or self.hold_xy is None:  # standing still: hold the spot instead of creeping
             self.hold_xy = p[:2].copy()

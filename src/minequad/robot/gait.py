@@ -50,8 +50,9 @@ def raibert_foothold(hip_xy: np.ndarray, v_des: np.ndarray, v_meas: np.ndarray, 
 
 
 _PROBES = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-_SHIFTS = (0.0, 0.05, -0.05, 0.1, -0.1, 0.15)
-_SHIN_PROBES = (0.05, 0.1)  # m behind the toe, under the shank (the knee points backwards)
+_SHIFTS = (0.0, 0.05, -0.05, 0.1, -0.1, 0.15, -0.15)
+# under the shank, behind the toe (the knee points backwards): (distance, rise the shank clears)
+_SHIN_PROBES = ((0.04, 0.033), (0.08, 0.051), (0.12, 0.069))
 
 
 def choose_foothold(height, xy: np.ndarray, heading: np.ndarray, z_from: float, probe: float = 0.035,
@@ -61,8 +62,8 @@ def choose_foothold(height, xy: np.ndarray, heading: np.ndarray, z_from: float, 
     ``height(x, y, z_from)`` is the terrain height (NaN where there is none). The toe needs
     the ground within ``probe`` of its centre to be level to ``tolerance``; the nearest such
     spot along the walking direction (``heading``, unit xy) is taken, else the nominal one.
-    The ground just behind the toe must not rise by more than 3 cm either, or the shank
-    would rest on it. Returns the foothold xy and the ground height there.
+    The ground behind the toe must stay under the shank's line (it leans back at up to
+    ~60 deg from vertical) or the shank would rest on it. Returns the foothold xy and the ground height there.
     """
     lateral = np.array([-heading[1], heading[0]])
     frame = np.stack([heading, lateral])
@@ -78,7 +79,8 @@ def choose_foothold(height, xy: np.ndarray, heading: np.ndarray, z_from: float, 
         zs = [height(c[0] + o[0], c[1] + o[1], z_from) for o in offsets]
         if not all(np.isfinite(z) and abs(z - zc) <= tolerance for z in zs):
             continue
-        shin = [height(c[0] - b * heading[0], c[1] - b * heading[1], z_from) for b in _SHIN_PROBES]
-        if all(not np.isfinite(z) or z - zc <= 0.03 for z in shin):
+        shin = [(height(c[0] - b * heading[0], c[1] - b * heading[1], z_from), rise)
+                for b, rise in _SHIN_PROBES]
+        if all(not np.isfinite(z) or z - zc <= rise for z, rise in shin):
             return c, zc
     return nominal
