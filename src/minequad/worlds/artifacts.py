@@ -64,7 +64,20 @@ MODELS: dict[str, list[Prim]] = {
         Prim("capsule", (0.05, 0.24), (0.05, 0.26, 0.55), HIVIS, (0, 0.5, 0)),
         Prim("capsule", (0.05, 0.24), (0.05, -0.26, 0.55), HIVIS, (0, 0.5, 0)),
     ],
+    "survivor_lying": [  # the same mannequin on its back, head towards +x; about 1.8 m long
+        Prim("box", (0.28, 0.19, 0.12), (0.0, 0, 0.12), HIVIS),
+        Prim("box", (0.1, 0.17, 0.1), (-0.36, 0, 0.1), NAVY),
+        Prim("sphere", (0.105,), (0.4, 0, 0.11), SKIN),
+        Prim("sphere", (0.115,), (0.46, 0, 0.12), YELLOW),
+        Prim("capsule", (0.075, 0.38), (-0.85, 0.1, 0.075), NAVY, (0, H, 0)),
+        Prim("capsule", (0.075, 0.38), (-0.85, -0.1, 0.075), NAVY, (0, H, 0)),
+        Prim("capsule", (0.05, 0.24), (0.0, 0.27, 0.06), HIVIS, (0, H, 0)),
+        Prim("capsule", (0.05, 0.24), (0.0, -0.27, 0.06), HIVIS, (0, H, 0)),
+    ],
 }
+# artifact type -> the models it may be shown as
+VARIANTS: dict[str, tuple[str, ...]] = {t: (t,) for t in ARTIFACT_TYPES}
+VARIANTS["survivor"] = ("survivor", "survivor_lying")
 
 # how each type is displayed in the course: (placement, weight)
 PLACEMENTS: dict[str, list[tuple[str, float]]] = {
@@ -98,7 +111,7 @@ def prim_mesh(p: Prim) -> trimesh.Trimesh:
 
 
 def artifact_mesh(kind: str, pos: np.ndarray, yaw: float) -> trimesh.Trimesh:
-    """The artifact's surface in the world frame."""
+    """The surface of model ``kind`` (a key of MODELS) in the world frame."""
     parts = [prim_mesh(p) for p in MODELS[kind]]
     m = trimesh.util.concatenate(parts)
     T = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
@@ -121,6 +134,7 @@ class Placement:
     mode: str  # floor | wall | alcove
     ledge: float = 0.0
     target_m: float | None = None
+    model: str = ""
     extra: dict = field(default_factory=dict)
 
 
@@ -171,8 +185,9 @@ def plan_artifacts(net, rng: np.random.Generator, types: list[str], targets: lis
         modes, w = zip(*PLACEMENTS[kind], strict=True)
         mode = str(rng.choice(modes, p=np.array(w) / sum(w)))
         ledge = float(rng.choice([0.0, 0.6, 1.1])) if mode == "alcove" else 0.0
-        chosen.append(Placement(kind, i, s, int(rng.choice([-1, 1])), mode, ledge,
-                                float(tgt), {"past_corner": bool(C[j, 3])}))
+        model = str(rng.choice(VARIANTS[kind]))
+        chosen.append(Placement(kind, i, s, int(rng.choice([-1, 1])), mode, ledge, target_m=float(tgt),
+                                model=model, extra={"past_corner": bool(C[j, 3])}))
         pos_of[k] = p
     return chosen
 

@@ -217,7 +217,7 @@ def generate(cfg: MineConfig, topology: Path | None = None, artifacts_yaml: Path
     ground = _Ground(np.concatenate(parts_v), np.concatenate(parts_f))
     placed = _place_artifacts(model, plans, rng, cfg, ground)
     for k, a in enumerate(placed):
-        m = art.artifact_mesh(a["type"], np.array(a["base"]), a["yaw"])
+        m = art.artifact_mesh(a["model"], np.array(a["base"]), a["yaw"])
         parts_v.append(np.asarray(m.vertices))
         parts_f.append(np.asarray(m.faces) + nv)
         parts_m.append(np.full(len(m.faces), MATERIALS.index(a["type"]), np.uint8))
@@ -373,10 +373,12 @@ def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: Mi
         ds = model.samples[p.drift]
         i = min(int(round(p.s / SAMPLE_M)), len(ds.s) - 1)
         c, n, W, H = ds.c[i], ds.n[i], 0.5 * ds.w[i], ds.h[i]
-        m = art.artifact_mesh(p.type, np.zeros(3), 0.0)
+        m = art.artifact_mesh(p.model, np.zeros(3), 0.0)
         ext = m.extents
-        depth = 0.5 * max(ext[0], ext[1]) if p.type != "survivor" else 0.25
+        depth = {"survivor": 0.25, "survivor_lying": 0.3}.get(p.model, 0.5 * max(ext[0], ext[1]))
         yaw = float(np.arctan2(-p.side * n[1], -p.side * n[0]))  # facing the drift's centre
+        if p.model == "survivor_lying":  # lies along the drift, beside the wall
+            yaw = float(np.arctan2(ds.t[i, 1], ds.t[i, 0]))
         mode = p.mode
         if mode == "alcove":
             al = model.alcoves[p.extra["alcove"]]
@@ -394,13 +396,17 @@ def _place_artifacts(model: FloorModel, plans, rng: np.random.Generator, cfg: Mi
         else:
             u = p.side * (0.9 * W - depth - cfg.rough_m - 0.15)
             base = c + u * n
-            foot = base[None] + np.array([[0, 0, 0], [0.2, 0, 0], [-0.2, 0, 0], [0, 0.2, 0], [0, -0.2, 0]])
+            lo, hi = m.bounds[0, :2] * 0.9, m.bounds[1, :2] * 0.9  # footprint in the model frame
+            corners = np.array([[0, 0], [lo[0], lo[1]], [lo[0], hi[1]], [hi[0], lo[1]], [hi[0], hi[1]]])
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            foot = base[None] + np.column_stack([corners @ [cy, sy], corners @ [-sy, cy], np.zeros(5)])
             foot[:, 2] = float(model.height(foot, detail=True).max())
             base[2] = float(ground.below(foot).max())
-        mw = art.artifact_mesh(p.type, base, yaw)
+        mw = art.artifact_mesh(p.model, base, yaw)
         centre = mw.bounds.mean(0)
         out.append({
-            "id": k, "type": p.type, "position": _r(centre), "base": _r(base), "yaw": round(yaw, 5),
+            "id": k, "type": p.type, "model": p.model, "position": _r(centre), "base": _r(base),
+            "yaw": round(yaw, 5),
             "placement": mode, "height_above_floor_m": round(float(base[2] - c[2]), 3),
             "drift": int(p.drift), "s_m": round(float(p.s), 3),
             "path_distance_m": round(float(min(dist[model.net.drifts[p.drift].a] + p.s,

@@ -125,7 +125,7 @@ def world_xml(out: Path, materials: list[str], visual: dict[str, tuple[np.ndarra
                         f'friction="{friction["concrete"]:.3f} 0.005 0.0001"/>')
     for i, a in enumerate(artifacts):
         geoms = []
-        for j, p in enumerate(MODELS[a["type"]]):
+        for j, p in enumerate(MODELS[a["model"]]):
             geoms.append(f'<geom name="artifact_{i}_{j}" class="artifact" type="{p.kind}" '
                          f'size="{_f(p.size)}" pos="{_f(p.pos)}" euler="{_f(p.euler)}" rgba="{_f(p.rgba)}"/>')
         body.append(f'<body name="artifact_{i}" pos="{_f(a["base"])}" euler="0 0 {a["yaw"]:.5f}">'
