@@ -32,6 +32,7 @@ from minequad.runtime import Bus, Node
 log = logging.getLogger(__name__)
 
 SENSORS = ("lidar", "tof_left", "tof_right")
+MAX_AGE_S = 1.0  # sensor frames older than this are left out of the cloud (a sensor that stopped)
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,8 @@ class PlannerNode(Node):
             return
         sensors, at = [], []
         for s, msg in self.latest.items():
+            if now - msg.stamp > MAX_AGE_S:
+                continue
             if isinstance(msg, LidarScan):
                 pts = cloud.lidar_points(msg, self.cfg.max_range)
             else:
@@ -128,9 +131,9 @@ class PlannerNode(Node):
             sensors.append((pts, self.ext[s]))
             at.append(self.poses.at(msg.stamp) or body)
         cyc = self.pipeline.cycle(body, sensors, self.d_des, at)
-        self.cycle, self.plan_time, self.plan_pose = cyc, now, cyc.pose
-        if cyc.plan.status is not PlanStatus.OK:
+        if self.cycle is None or cyc.plan.status is not self.cycle.plan.status:
             log.info("%s: planner %s towards %s", self.robot, cyc.plan.status.value, self.d_des)
+        self.cycle, self.plan_time, self.plan_pose = cyc, now, cyc.pose
         if self.bus is not None:
             T = se2(*cyc.pose)
             wp = cyc.waypoints
