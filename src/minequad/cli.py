@@ -15,6 +15,7 @@ import typer
 import typer.core
 import typer.main
 from rich.console import Console
+from rich.markup import escape
 
 from minequad.errors import UserError
 
@@ -83,7 +84,7 @@ def main() -> None:
     try:
         app()  # standalone: click reports usage errors itself (exit 2)
     except UserError as e:
-        Console(stderr=True).print(f"[bold red]error:[/] {e}", highlight=False, markup=True)
+        Console(stderr=True, soft_wrap=True).print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(2)
 
 
