@@ -28,6 +28,8 @@ graph:
   odom_sigma_per_m: 0.015
   odom_sigma_rad: 0.005
   odom_sigma_rad_per_m: 0.002
+  attitude: true           # level every keyframe with the T265's gravity-referenced roll and pitch
+  attitude_sigma_rad: 0.005
   robust: cauchy           # loop-closure noise model: cauchy or huber
   robust_k: 1.0
 loop:

@@ -237,3 +237,28 @@ def test_bad_scans_get_clear_errors(projection):
         register(kf, np.full((10, 3), np.nan), np.eye(4), IcpParams())
     check_scan(scan(good), projection)
     assert transform(np.eye(4), np.ones((2, 3))).shape == (2, 3)
+
+
+def test_attitude_factors_keep_a_biased_chain_level():
+    truth = [pose_xyz(3.0 * k, 0.0, 0.0) for k in range(30)]
+    bias = exp_se3(np.array([0.004, 0.003, 0.0, 0.0, 0.0, 0.0]))  # roll and pitch creep per edge
+
+    def build(attitude: bool) -> PoseGraph:
+        g = PoseGraph()
+        est = truth[0]
+        g.add_node(0, est, fixed=True)
+        for k in range(1, len(truth)):
+            rel = inv(truth[k - 1]) @ truth[k] @ bias
+            est = est @ rel
+            g.add_node(k, est)
+            g.add_edge(k - 1, k, rel, np.diag([1e-6] * 3 + [1e-4] * 3))
+            if attitude:  # the T265 sees gravity: its up, in the body, is the true one
+                g.add_attitude(k, np.array([0.0, 0, 1]), truth[k][:3, :3].T[:, 2], 0.002)
+        g.optimise(extra_iterations=2)
+        return g
+
+    def z_err(g: PoseGraph) -> float:
+        return abs(g.pose(len(truth) - 1)[2, 3])
+
+    assert z_err(build(False)) > 3.0
+    assert z_err(build(True)) < 0.1 * z_err(build(False))

@@ -41,6 +41,8 @@ class GraphConfig(BaseConfig):
     odom_sigma_per_m: float = pydantic.Field(0.015, ge=0)
     odom_sigma_rad: float = pydantic.Field(0.005, gt=0)
     odom_sigma_rad_per_m: float = pydantic.Field(0.002, ge=0)
+    attitude: bool = True  # level every keyframe with the T265's gravity-referenced roll and pitch
+    attitude_sigma_rad: float = pydantic.Field(0.005, gt=0)
     robust: Literal["cauchy", "huber"] = "cauchy"
     robust_k: float = pydantic.Field(1.0, gt=0)
 

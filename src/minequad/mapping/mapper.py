@@ -80,6 +80,7 @@ class Mapper:
         self._path = 0.0
         self._last_world: np.ndarray | None = None
         self._last_result: IcpResult | None = None
+        self._up_world: np.ndarray | None = None
         lw = cfg.extrinsics.lidar_from_imu_wxyz
         self._lidar_from_imu = pose_to_matrix(np.zeros(3), np.array(lw, float))[:3, :3]
         self._lidar_in_t265 = np.eye(4)
@@ -262,6 +263,10 @@ class Mapper:
         self.active = kf
         g = self.cfg.graph
         self.graph.add_node(i, pose, stamp, fixed=prev is None)
+        if g.attitude and odom is not None:
+            if self._up_world is None:  # the odometry frame's up, in the map frame
+                self._up_world = (pose[:3, :3] @ odom[:3, :3].T)[:, 2]
+            self.graph.add_attitude(i, self._up_world, odom[:3, :3].T[:, 2], g.attitude_sigma_rad)
         if prev is not None:
             if res is not None and res.ok:
                 cov_l = res.covariance(

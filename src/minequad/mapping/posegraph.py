@@ -56,6 +56,7 @@ class PoseGraph:
         self._estimate: dict[int, np.ndarray] = {}
         self.edges: list[Edge] = []
         self.stamps: dict[int, float] = {}
+        self.attitudes: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
 
     def __len__(self) -> int:
         return len(self._estimate)
@@ -105,6 +106,20 @@ class PoseGraph:
         )
         self.edges.append(Edge(i, j, kind, np.array(measured, float), cov, robust_scale))
 
+    def add_attitude(self, i: int, up_world: np.ndarray, up_body: np.ndarray, sigma_rad: float) -> None:
+        """Gravity: node i's body frame sees the world's ``up_world`` as ``up_body`` (from the T265,
+        whose roll and pitch do not drift: it sees gravity). Keeps the chain of keyframes level."""
+        noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad)
+        self._factors.add(
+            gtsam.AttitudeFactorPose3(
+                _key(i),
+                gtsam.Unit3(np.asarray(up_world, float)),
+                noise,
+                gtsam.Unit3(np.asarray(up_body, float)),
+            )
+        )
+        self.attitudes[i] = (np.array(up_world, float), np.array(up_body, float), float(sigma_rad))
+
     def optimise(self, extra_iterations: int = 0) -> None:
         """Fold pending nodes and edges into ISAM2 and refresh every estimate."""
         self.isam.update(self._factors, self._values)
@@ -141,6 +156,12 @@ class PoseGraph:
                     _key(e.j),
                     gtsam.Pose3(e.measured),
                     gtsam.noiseModel.Gaussian.Covariance(e.covariance),
+                )
+            )
+        for i, (uw, ub, sig) in self.attitudes.items():
+            g.add(
+                gtsam.AttitudeFactorPose3(
+                    _key(i), gtsam.Unit3(uw), gtsam.noiseModel.Isotropic.Sigma(2, sig), gtsam.Unit3(ub)
                 )
             )
         res = gtsam.LevenbergMarquardtOptimizer(g, init).optimize()
