@@ -9,7 +9,8 @@
 3. Planner (eq. 6): ours (numba Dijkstra with the virtual goal) against scipy's Dijkstra on the
    explicit lattice graph with a virtual goal node: same optimum, time.
 4. The whole cycle (scan + ToF images -> height map -> costmap -> C-space -> plan -> prune -> twist)
-   at successive poses down an analytic drift with rubble and a rail track.
+   at successive poses down an analytic drift with rubble and a rail track, the sensors at the
+   Vision 60 model's sites.
 
 Prints one JSON object as its last line.
 """
@@ -177,7 +178,11 @@ def plan_scipy(C: np.ndarray, d_des: np.ndarray, cfg: PlannerConfig) -> float:
 def main() -> None:
     cfg = PlannerConfig()
     world = drift()
-    ext = syn.default_extrinsics()
+    # the Vision 60 model's sensor sites (sim/vision60), as the simulator and the robot have them
+    from minequad.planning.node import extrinsics_from_robot
+    from minequad.robot.world import World
+
+    ext = extrinsics_from_robot(World.terrain("flat", n_robots=1, fidelity="kinematic").robot("robot1"))
     rng = np.random.default_rng(1)
 
     # a realistic costmap: a few cycles down the drift, G fused over frames
