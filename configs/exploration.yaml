@@ -10,9 +10,9 @@ exploration:
   tracking:
     init_sigma_deg: 20.0
     meas_sigma_deg: 6.0
-    process_sigma_deg_per_sqrt_s: 8.0
+    process_sigma_deg_per_sqrt_s: 6.0
     gate_sigmas: 3.0           # associate when the centroid is within the bearing uncertainty
-    frontier_sigma_deg: 4.0    # "new frontier" when the track's sigma drops below this
+    frontier_sigma_deg: 5.0    # "new frontier" when the track's sigma drops below this
     max_age_s: 1.0
   backtrack:
     horizon_s: 60.0
@@ -23,9 +23,11 @@ exploration:
     turn_min_deg: 40.0         # a tunnel is on the left/right between these relative bearings
     turn_max_deg: 140.0
     blocked_cycles: 5          # planner "cost too high" in a row marks the frontier untraversable
+    settle_s: 1.5              # ... counted from this long after a new direction (the costmap fills in)
     untraversable_gate_deg: 30.0
     untraversable_radius_m: 6.0
     junction_merge_m: 8.0
+    start_radius_m: 6.0        # no junction decisions this near the start (the staging area is open)
   return_to_base:
     reach_m: 2.5
     base_radius_m: 2.0

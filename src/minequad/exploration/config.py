@@ -27,9 +27,9 @@ class DetectionConfig(BaseConfig):
 class TrackingConfig(BaseConfig):
     init_sigma_deg: float = pydantic.Field(20.0, gt=0)
     meas_sigma_deg: float = pydantic.Field(6.0, gt=0)
-    process_sigma_deg_per_sqrt_s: float = pydantic.Field(8.0, ge=0)
+    process_sigma_deg_per_sqrt_s: float = pydantic.Field(6.0, ge=0)
     gate_sigmas: float = pydantic.Field(3.0, gt=0, description="association gate on the innovation")
-    frontier_sigma_deg: float = pydantic.Field(4.0, gt=0, description="'new frontier' below this")
+    frontier_sigma_deg: float = pydantic.Field(5.0, gt=0, description="'new frontier' below this")
     max_age_s: float = pydantic.Field(1.0, gt=0, description="a track unseen this long is deleted")
 
     def params(self) -> TrackerParams:
@@ -56,6 +56,9 @@ class BehaviourConfig(BaseConfig):
     turn_min_deg: float = pydantic.Field(40.0, ge=0, le=180)
     turn_max_deg: float = pydantic.Field(140.0, ge=0, le=180)
     blocked_cycles: int = pydantic.Field(5, ge=1, description="planner 'cost too high' in a row")
+    settle_s: float = pydantic.Field(
+        1.5, ge=0, description="planner statuses this soon after a new direction do not count"
+    )
     untraversable_gate_deg: float = pydantic.Field(30.0, gt=0)
     untraversable_radius_m: float = pydantic.Field(6.0, gt=0)
     junction_merge_m: float = pydantic.Field(8.0, gt=0)

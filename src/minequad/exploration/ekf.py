@@ -5,8 +5,12 @@ rotation does not move it) and its variance. The bearing is an angle: innovation
 [-pi, pi). A centroid is associated with a track when it lies within the track's bearing uncertainty
 (``gate`` standard deviations of the innovation); unassociated centroids start tracks. A track whose
 variance first drops below ``frontier_var`` is published as a "new frontier"; a track not observed for
-``max_age_s`` is deleted. Random-walk process noise lets a bearing turn as the robot walks past a
-junction.
+``max_age_s`` is deleted.
+
+Prediction: a tunnel is modelled as a point down its axis at the range its component was seen at (the
+mean range of its far returns). When the robot moves by (dx, dy) the bearing to that point becomes
+atan2(r sin b - dy, r cos b - dx): a side branch sweeps round as the robot walks past it. The variance
+is propagated through the Jacobian of that map, plus random-walk process noise.
 """
 
 from __future__ import annotations
@@ -59,10 +63,21 @@ class BearingTracker:
         self._next = 0
         self._t: float | None = None
 
-    def predict(self, now: float) -> None:
+    def predict(self, now: float, motion: np.ndarray | None = None) -> None:
+        """To ``now``, the robot having moved by ``motion`` (dx, dy, odometry frame) since the last call."""
         dt = 0.0 if self._t is None else max(0.0, now - self._t)
         self._t = now
         for tr in self.tracks.values():
+            if motion is not None and tr.depth > 0:
+                dx, dy = float(motion[0]), float(motion[1])
+                r, c, s = tr.depth, np.cos(tr.bearing), np.sin(tr.bearing)
+                px, py = r * c - dx, r * s - dy
+                n2 = px * px + py * py
+                if n2 > 1e-6:
+                    jac = (r * r - r * (c * dx + s * dy)) / n2
+                    tr.bearing = float(np.arctan2(py, px))
+                    tr.depth = float(np.sqrt(n2))
+                    tr.var *= jac * jac
             tr.var += self.p.process_var_per_s * dt
 
     def update(
@@ -71,10 +86,12 @@ class BearingTracker:
         bearings: np.ndarray,
         widths: np.ndarray | None = None,
         depths: np.ndarray | None = None,
+        motion: np.ndarray | None = None,
     ) -> Update:
-        """Predict to ``now``, associate ``bearings`` (odometry frame), correct, spawn, delete."""
+        """Predict to ``now`` (the robot moved by ``motion`` since the last update), associate
+        ``bearings`` (odometry frame), correct, spawn, delete."""
         p = self.p
-        self.predict(now)
+        self.predict(now, motion)
         z = np.asarray(bearings, float).reshape(-1)
         out = Update()
         # Greedy nearest-neighbour association in normalised innovation, each side used once.

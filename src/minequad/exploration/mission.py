@@ -2,7 +2,8 @@
 
 SimBackend (LiDAR, IMU, both ToF, T265 at their default rates; cameras, thermal, segmentation,
 Bluetooth and radio off: nothing in this single-robot stack reads them, and rendering them would take
-the run below real time on this machine) -> MappingNode (minequad.mapping, every sweep) and PlannerNode (10 Hz) +
+the run below real time on this machine) -> MappingNode (minequad.mapping, every sweep) and
+PlannerNode (10 Hz) +
 ControllerNode (50 Hz) -> ExplorationNode (every sweep): detection, tracks, behaviours, state machine.
 The operator's "go" comes at ``go_at_s``. Scoring against the mine's ground truth is in
 :mod:`minequad.exploration.groundtruth`.
@@ -58,6 +59,7 @@ class MissionTrace:
     odom: list[tuple[float, float, float]] = field(default_factory=list)
     state: list[str] = field(default_factory=list)
     frontiers: list[list[float]] = field(default_factory=list)
+    raw: list[list[float]] = field(default_factory=list)  # per-sweep candidates: the untracked baseline
 
 
 @dataclass
@@ -78,6 +80,7 @@ class Mission:
     trace: MissionTrace = field(default_factory=MissionTrace)
     falls: int = 0
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # process CPU time, every thread
     sim_s: float = 0.0
 
 
@@ -152,7 +155,7 @@ def run(
     end = t + duration_s
     arrived_at = None
     fallen = False
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     if recorder is not None:
         recorder.start(m)
     while t < end - 1e-9:
@@ -179,6 +182,7 @@ def run(
         )
         tr.state.append(m.sm.state.value)
         tr.frontiers.append(list(m.node.frontiers_now))
+        tr.raw.append(list(m.node.raw_now))
         if on_sample is not None:
             on_sample(t, m)
         if recorder is not None:
@@ -190,6 +194,7 @@ def run(
             if t - arrived_at >= cfg.linger_s:
                 break
     m.wall_s += time.perf_counter() - w0
+    m.cpu_s += time.process_time() - c0
     m.sim_s = t
 
 
@@ -213,6 +218,7 @@ def report(m: Mission) -> dict:
     out_passes = [p for p in passes if p["t"] < explore_end]
     odom = np.array(tr.odom, float).reshape(-1, 3)
     tp, fp, fn = gt.branch_matches(g, out_passes, true[:, :2], true[:, 3], odom[:, 2], tr.frontiers)
+    rtp, rfp, rfn = gt.branch_matches(g, out_passes, true[:, :2], true[:, 3], odom[:, 2], tr.raw)
     ok, asked = gt.turn_compliance(out_passes, m.sm.turns, turn_min)
     final = float(np.hypot(*(true[-1, :2] - start[:2]))) if len(true) else float("nan")
     ex = m.node.explorer
@@ -232,6 +238,7 @@ def report(m: Mission) -> dict:
         "sim_s": round(m.sim_s, 2),
         "wall_s": round(m.wall_s, 2),
         "rtf": round(m.sim_s / m.wall_s, 3) if m.wall_s > 0 else None,
+        "cpu_s": round(m.cpu_s, 2),
         "time_limit_s": m.sm.time_limit,
         "explore_started_s": mine_start,
         "distance_m": round(dist, 2),
@@ -242,6 +249,7 @@ def report(m: Mission) -> dict:
         "turns_taken": list(ex.taken),
         "turn_compliance": {"followed": ok, "junctions": asked},
         "branch_detection": {"tp": tp, "fp": fp, "fn": fn},
+        "branch_detection_raw": {"tp": rtp, "fp": rfp, "fn": rfn},
         "returned_to_base": bool(m.sm.state is State.ATBASE and final <= cfg.success_radius_m),
         "final_distance_to_start_m": round(final, 2),
         "states": m.sm.history(),

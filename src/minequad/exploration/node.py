@@ -119,9 +119,12 @@ class ExplorationNode(Node):
         self.panorama: np.ndarray | None = None
         self.candidates: list[tu.Candidate] = []
         self.d_des: float | None = None
+        self._direction_since = 0.0
+        self._last_xy: np.ndarray | None = None  # where the tracks were last predicted to
         self.nav: GoToNode | None = None
         self.nav_frame = ""  # "map" (mapper's keyframe graph) or "odom" (breadcrumbs)
         self.events: list[tuple[float, str]] = []
+        self.raw_now: list[float] = []  # this sweep's candidates (odometry frame), before tracking
         self.frontiers_now: list[float] = []  # bearings (odometry frame) of the frontiers, after suppression
         self._mode_for: State | None = None
         backend.subscribe(robot, "odom", self._on_odom)
@@ -137,8 +140,13 @@ class ExplorationNode(Node):
         if self.sm.state is not State.EXPLORE or self.d_des is None:
             return
         want = np.array([np.cos(self.d_des), np.sin(self.d_des)])
-        if float(np.dot(want, np.asarray(st.d_des, float))) > np.cos(np.radians(5.0)):
-            self.explorer.planner_status(st.status is PlanStatus.OK)
+        if float(np.dot(want, np.asarray(st.d_des, float))) <= np.cos(np.radians(5.0)):
+            return
+        # A fresh direction (or a robot just set walking) gets a moment before failures count: the
+        # planner's costmap fills in over its first cycles.
+        if st.stamp - self._direction_since < self.cfg.behaviour.settle_s:
+            return
+        self.explorer.planner_status(st.status is PlanStatus.OK)
 
     def event(self, now: float, what: str) -> None:
         self.events.append((now, what))
@@ -211,14 +219,25 @@ class ExplorationNode(Node):
         )
         self.candidates = cands
         b = tu.wrap(np.array([c.azimuth for c in cands]) + yaw + self.lidar_yaw)
+        self.raw_now = [float(v) for v in b]
         keep = tu.suppress_backtrack(b, back, np.radians(self.cfg.backtrack.gate_deg))
+        here = self.body.position[:2].copy()
+        motion = None if self._last_xy is None else here - self._last_xy
+        self._last_xy = here
         up = self.tracker.update(
-            now, b[keep], np.array([c.width for c in cands])[keep], np.array([c.depth for c in cands])[keep]
+            now,
+            b[keep],
+            np.array([c.width for c in cands])[keep],
+            np.array([c.depth for c in cands])[keep],
+            motion,
         )
         self._new.extend(up.new_frontiers)
 
     def _direct(self, bearing: float) -> None:
-        self.d_des = float(tu.wrap(bearing))
+        b = float(tu.wrap(bearing))
+        if self.d_des is None or abs(tu.wrap(b - self.d_des)) > np.radians(20.0):
+            self._direction_since = self.backend.clock.now()
+        self.d_des = b
         if self.bus is not None:
             self.bus.publish(
                 f"{self.robot}/planner/d_des", np.array([np.cos(self.d_des), np.sin(self.d_des)])

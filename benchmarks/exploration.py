@@ -1,0 +1,349 @@
+"""Exploration benchmark: the whole single-robot stack, closed loop, in seeded random mines and the
+NIOSH Experimental course.
+
+Each mission is one robot from the staging area (kinematic fidelity, LiDAR + IMU + both ToF + T265 at
+their default rates, the atlas mapper every sweep, the terrain planner at 10 Hz, exploration every
+sweep), with a seeded random turn specification: explore for ``--time-limit`` seconds, then return to
+base. Scored against the mine's ground-truth topology (minequad.exploration.groundtruth):
+
+- branch detection precision / recall: the frontiers at a junction against its real branches (all but
+  the one the robot came by), 25 deg tolerance, pooled over (a) open-loop approaches: the LiDAR model
+  walked 12 m down a drift centreline into every junction of every mine (``--approaches`` incoming
+  drifts each, one on NIOSH EX; every second sweep of a 1 m/s walk: 0.2 m, 0.2 s apart), scored at the
+  junction centre, and (b) the closed-loop missions' junctions, at the moment of closest approach.
+  The baseline is the untracked per-sweep centroids (no EKF, no backtrack suppression) scored the
+  same way at the same instants;
+- turn compliance: the turn spec replayed on the true topology against the drift the robot left by;
+- return to base: within 3 m of the start before the time limit plus the walk-back allowance
+  (``--walkback-factor`` x time limit) runs out;
+- metres explored per minute (drift centreline within 30 m and in line of sight of the trajectory);
+- rtf: simulated over wall-clock seconds of the whole stack (rtf_cpu: over process CPU seconds, for
+  a machine shared with other work).
+
+Sizing, to run in minutes on 2 cores: small mines (``--length-m``, default 200 m, generated once
+and cached under ``--cache``), a short time limit (default 30 s: enough to reach and pass the first
+junction, which the generator puts ~12 m from the staging area), missions two at a time
+(``--workers``). Prints one JSON object as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def ensure_mine(cache: Path, name: str, args: list[str]) -> Path:
+    out = cache / name
+    if not (out / "mine.json").exists():
+        subprocess.run(
+            [sys.executable, "-m", "minequad.cli", "mine", "generate", "--out", str(out), *args],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    return out
+
+
+def mission(job: dict) -> dict:
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
+    from minequad.exploration import mission as mi
+
+    m = mi.build(Path(job["mine"]), job["time_limit"], job["turns"], "kinematic", job["seed"])
+    mi.run(m, job["duration"])
+    rep = mi.report(m)
+    rep["name"] = job["name"]
+    return rep
+
+
+def approach_scores(
+    mine_dir: Path, rng, approaches: int, step_m: float, dt_s: float, lead_m: float, cfg
+) -> dict:
+    """Open loop: walk the LiDAR along a drift centreline into each junction (every junction of the
+    mine, ``approaches`` incoming drifts each), detect + track + suppress the way back, and score the
+    frontiers at the junction against the real branches; the untracked per-sweep centroids likewise."""
+    import networkx as nx
+    import numpy as np
+
+    from minequad.exploration import groundtruth as gt
+    from minequad.exploration import tunnels as tu
+    from minequad.exploration.ekf import BearingTracker
+    from minequad.mapping.synthetic import caster_for, follow_floor
+    from minequad.sensors.lidar import LidarConfig, lidar_scan
+    from minequad.worlds import load_mine
+
+    mine = load_mine(mine_dir)
+    g: nx.Graph = mine.graph()
+    caster, refl = caster_for(mine.vertices, mine.faces)
+    lc = LidarConfig()
+    d, bt = cfg.detection, cfg.backtrack
+    lo, hi = np.radians(d.elevation_deg)
+    gate = np.radians(bt.gate_deg)
+    totals = {"tp": 0, "fp": 0, "fn": 0, "rtp": 0, "rfp": 0, "rfn": 0, "approaches": 0, "scans": 0}
+    for n in sorted(v for v in g.nodes if g.degree[v] >= 3):
+        others = list(g.neighbors(n))
+        for came in rng.permutation(others)[:approaches]:
+            came = int(came)
+            start = gt.point_along(g, n, came, lead_m)
+            poly = np.asarray(g.edges[n, came]["polyline"], float)
+            if np.linalg.norm(poly[0, :2] - g.nodes[n]["position"][:2]) < np.linalg.norm(
+                poly[-1, :2] - g.nodes[n]["position"][:2]
+            ):
+                poly = poly[::-1]  # from the far end into the junction
+            k0 = int(np.argmin(np.hypot(*(poly[:, :2] - start).T)))
+            route = follow_floor(caster, poly[k0:], step_m) + np.array([0.0, 0.0, 0.6])
+            tr = BearingTracker(cfg.tracking.params())
+            hist = []
+            frontiers, raw = [], []
+            for i, p in enumerate(route):
+                ahead = route[min(i + 1, len(route) - 1)] - route[max(i - 1, 0)]
+                yaw = float(np.arctan2(ahead[1], ahead[0]))
+                c, sn = np.cos(yaw), np.sin(yaw)
+                R = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]])
+                scan = lidar_scan(
+                    caster,
+                    np.repeat(p[None], lc.columns, 0),
+                    np.repeat(R[None], lc.columns, 0),
+                    i * dt_s,
+                    lc,
+                    refl,
+                    rng,
+                )
+                _, cands = tu.detect_scan(
+                    scan, d.threshold_m, d.min_area_px, np.radians(d.min_width_deg), (lo, hi)
+                )
+                b = tu.wrap(np.array([q.azimuth for q in cands]) + yaw)
+                back = tu.backtrack_bearings(
+                    np.array(hist).reshape(-1, 2), p[:2], bt.min_dist_m, bt.max_dist_m
+                )
+                keep = tu.suppress_backtrack(b, back, gate)
+                depth = np.array([q.depth for q in cands])
+                motion = None if i == 0 else p[:2] - route[i - 1, :2]
+                tr.update(i * dt_s, b[keep], depths=depth[keep], motion=motion)
+                frontiers = [
+                    t.bearing
+                    for t in tr.frontiers()
+                    if tu.suppress_backtrack(np.array([t.bearing]), back, gate)[0]
+                ]
+                raw = [float(v) for v in b]
+                hist.append(p[:2].copy())
+                totals["scans"] += 1
+            k = len(route) - 1
+            xy = route[:, :2]
+            yaw_arr = np.zeros(len(route))
+            fr_all = [[] for _ in route]
+            raw_all = [[] for _ in route]
+            fr_all[k], raw_all[k] = frontiers, raw
+            passes = [{"node": int(n), "index": k, "came_from": came}]
+            a = gt.branch_matches(g, passes, xy, yaw_arr, yaw_arr, fr_all)
+            r = gt.branch_matches(g, passes, xy, yaw_arr, yaw_arr, raw_all)
+            for key, v in zip(("tp", "fp", "fn", "rtp", "rfp", "rfn"), (*a, *r), strict=True):
+                totals[key] += v
+            totals["approaches"] += 1
+    return totals
+
+
+def approach_job(job: dict) -> dict:
+    import numpy as np
+
+    from minequad.exploration.config import ExplorationConfig
+
+    out = approach_scores(
+        Path(job["mine"]),
+        np.random.default_rng(job["seed"]),
+        job["approaches"],
+        job["step_m"],
+        job["dt_s"],
+        job["lead_m"],
+        ExplorationConfig(),
+    )
+    out["name"] = job["name"]
+    return out
+
+
+def ratio(a: float, b: float) -> float | None:
+    return round(a / b, 3) if b else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mines", type=int, default=10)
+    ap.add_argument("--length-m", type=float, default=200.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--time-limit", type=float, default=30.0)
+    ap.add_argument("--walkback-factor", type=float, default=1.5)
+    ap.add_argument("--niosh-time-limit", type=float, default=45.0)
+    ap.add_argument("--no-niosh", action="store_true")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--approaches", type=int, default=2, help="open-loop approaches per junction (random mines)"
+    )
+    ap.add_argument("--go-at", type=float, default=1.0, help="the operator's go (MissionConfig.go_at_s)")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/minequad_bench/exploration"))
+    ap.add_argument("--out", type=Path, default=None, help="write every mission's report here")
+    args = ap.parse_args()
+
+    import numpy as np
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(args.seed)
+    jobs = []
+    for i in range(args.mines):
+        s = args.seed * 1000 + i + 1
+        d = ensure_mine(
+            args.cache,
+            f"random_{int(args.length_m)}_{s}",
+            ["--seed", str(s), "--length-m", str(args.length_m)],
+        )
+        turns = [str(t) for t in rng.choice(["L", "R"], 2)]
+        jobs.append(
+            {
+                "name": d.name,
+                "mine": str(d),
+                "turns": turns,
+                "seed": s,
+                "time_limit": args.time_limit,
+                "duration": args.go_at + args.time_limit * (1 + args.walkback_factor),
+            }
+        )
+    if not args.no_niosh:
+        d = ensure_mine(args.cache, "niosh-ex", ["--preset", "niosh-ex"])
+        tl = args.niosh_time_limit
+        jobs.append(
+            {
+                "name": "niosh-ex",
+                "mine": str(d),
+                "turns": ["L", "R", "R"],
+                "seed": args.seed,
+                "time_limit": tl,
+                "duration": args.go_at + tl * (1 + args.walkback_factor),
+            }
+        )
+    t_gen = time.perf_counter() - t0
+    print(
+        f"{len(jobs)} mines ready in {t_gen:.0f} s; running missions, {args.workers} at a time",
+        file=sys.stderr,
+    )
+    ajobs = [
+        {
+            "name": j["name"],
+            "mine": j["mine"],
+            "seed": j["seed"],
+            "step_m": 0.2,
+            "dt_s": 0.2,
+            "lead_m": 12.0,
+            "approaches": 1 if j["name"] == "niosh-ex" else args.approaches,
+        }
+        for j in jobs
+    ]
+    with ProcessPoolExecutor(args.workers) as pool:
+        t1 = time.perf_counter()
+        scores = list(pool.map(approach_job, ajobs))
+        t_open = time.perf_counter() - t1
+        print(f"open-loop junction approaches done in {t_open:.0f} s", file=sys.stderr)
+        reports = list(pool.map(mission, jobs))
+    wall = time.perf_counter() - t0
+    a = {
+        k: sum(sc[k] for sc in scores) for k in ("tp", "fp", "fn", "rtp", "rfp", "rfn", "approaches", "scans")
+    }
+
+    tp = sum(r["branch_detection"]["tp"] for r in reports)
+    fp = sum(r["branch_detection"]["fp"] for r in reports)
+    fn = sum(r["branch_detection"]["fn"] for r in reports)
+    rtp = sum(r["branch_detection_raw"]["tp"] for r in reports)
+    rfp = sum(r["branch_detection_raw"]["fp"] for r in reports)
+    rfn = sum(r["branch_detection_raw"]["fn"] for r in reports)
+    ok = sum(r["turn_compliance"]["followed"] for r in reports)
+    asked = sum(r["turn_compliance"]["junctions"] for r in reports)
+    random_reps = [r for r in reports if r["name"] != "niosh-ex"]
+    rtb = [r["returned_to_base"] for r in random_reps]
+    sim = sum(r["sim_s"] for r in reports)
+    per_mission = []
+    for r in reports:
+        row = {
+            k: r[k]
+            for k in (
+                "name",
+                "turns_requested",
+                "turns_taken",
+                "distance_m",
+                "explored_length_m",
+                "returned_to_base",
+                "final_distance_to_start_m",
+                "falls",
+                "rtf",
+                "sim_s",
+            )
+        }
+        row["junctions"] = [(j["node"], j["action"]) for j in r["junctions"]]
+        row["branch"] = r["branch_detection"]
+        row["turn_compliance"] = r["turn_compliance"]
+        row["return_frame"] = r["return_frame"]
+        per_mission.append(row)
+        print(json.dumps(row), file=sys.stderr)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for r in reports:
+            (args.out / f"{r['name']}.json").write_text(json.dumps(r, indent=1, default=float))
+    explore_min = sum(min(r["time_limit_s"], r["sim_s"]) for r in reports) / 60.0
+    niosh = next((r for r in reports if r["name"] == "niosh-ex"), None)
+    out = {
+        "missions": len(reports),
+        # Branch detection over every junction of every mine (open-loop approaches) and the junctions
+        # the closed-loop missions passed, pooled; the parts are listed after.
+        "branch_precision": ratio(a["tp"] + tp, a["tp"] + tp + a["fp"] + fp),
+        "branch_recall": ratio(a["tp"] + tp, a["tp"] + tp + a["fn"] + fn),
+        "baseline_raw_precision": ratio(a["rtp"] + rtp, a["rtp"] + rtp + a["rfp"] + rfp),
+        "baseline_raw_recall": ratio(a["rtp"] + rtp, a["rtp"] + rtp + a["rfn"] + rfn),
+        "branch_open_loop": {
+            "approaches": a["approaches"],
+            "precision": ratio(a["tp"], a["tp"] + a["fp"]),
+            "recall": ratio(a["tp"], a["tp"] + a["fn"]),
+            "raw_precision": ratio(a["rtp"], a["rtp"] + a["rfp"]),
+            "raw_recall": ratio(a["rtp"], a["rtp"] + a["rfn"]),
+            "wall_s": round(t_open, 1),
+        },
+        "branch_closed_loop": {
+            "junctions": sum(len(r["junctions"]) for r in reports),
+            "precision": ratio(tp, tp + fp),
+            "recall": ratio(tp, tp + fn),
+            "raw_precision": ratio(rtp, rtp + rfp),
+            "raw_recall": ratio(rtp, rtp + rfn),
+        },
+        "turn_compliance": ratio(ok, asked),
+        "turn_junctions": asked,
+        "rtb_success_rate": ratio(sum(rtb), len(rtb)),
+        "rtb_success": f"{sum(rtb)}/{len(rtb)}",
+        "niosh_returned_to_base": None if niosh is None else niosh["returned_to_base"],
+        "explored_m_per_min": round(sum(r["explored_length_m"] for r in reports) / max(explore_min, 1e-9), 1),
+        "falls": sum(r["falls"] for r in reports),
+        "rtf": round(float(np.median([r["rtf"] for r in reports])), 3),
+        "rtf_cpu": round(float(np.median([r["sim_s"] / r["cpu_s"] for r in reports if r["cpu_s"] > 0])), 3),
+        "sim_s": round(sim, 1),
+        "wall_s": round(wall, 1),
+        "mine_generation_s": round(t_gen, 1),
+        "workers": args.workers,
+        "time_limit_s": args.time_limit,
+        "length_m": args.length_m,
+        "targets": {
+            "branch_precision": 0.9,
+            "branch_recall": 0.9,
+            "turn_compliance": 0.95,
+            "rtb_success_rate": 0.9,
+            "rtf": 1.0,
+        },
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
