@@ -10,6 +10,10 @@ than stepped through MuJoCo, so 3000 sweeps fit in minutes. KISS-ICP (its
 default config, its own deskew from per-point timestamps) gets the same raw
 sweeps. The effect of loop closure: the same pose graph re-optimised without its loop edges.
 
+Figures: ``drift_pct`` is the final position error over the distance (both
+trajectories started at the same pose); ``ate_m`` the RMS position error after
+the best rigid fit of the whole trajectory, ``ate_start_m`` without fitting.
+
 Prints one JSON object as the last line.
 """
 
@@ -140,6 +144,7 @@ def main() -> None:
         "lidar": "64x1024 @ 10 Hz",
         "drift_pct": round(metrics.drift_pct(est, truth), 3),
         "ate_m": round(metrics.ate_m(est, truth), 3),
+        "ate_start_m": round(metrics.ate_start_m(est, truth), 3),
         "odom_drift_pct": round(metrics.drift_pct(odom, truth), 3),
         "odom_ate_m": round(metrics.ate_m(odom, truth), 3),
         "ms_per_sweep": round(1e3 * float(np.mean(t_ours)), 2),
@@ -153,15 +158,18 @@ def main() -> None:
     _, est_off = ours.trajectory(ours.graph.batch_without(("loop",)))
     out["no_loop_drift_pct"] = round(metrics.drift_pct(est_off, truth), 3)
     out["no_loop_ate_m"] = round(metrics.ate_m(est_off, truth), 3)
+    out["no_loop_ate_start_m"] = round(metrics.ate_start_m(est_off, truth), 3)
     if kiss is not None:
         kt = np.array(kiss_traj)
         # KISS-ICP's pose refers to its deskew reference time: score it against the sweep start and
-        # the sweep end and report the better, to be fair to it.
-        k_start = (metrics.ate_m(kt, truth), metrics.drift_pct(kt, truth))
-        k_end = (metrics.ate_m(kt, truth_end), metrics.drift_pct(kt, truth_end))
-        best = min(k_start, k_end)
-        out["kiss_icp_ate_m"] = round(best[0], 3)
-        out["kiss_icp_drift_pct"] = round(best[1], 3)
+        # the sweep end and report the better of each figure, to be fair to it.
+        out["kiss_icp_ate_m"] = round(min(metrics.ate_m(kt, truth), metrics.ate_m(kt, truth_end)), 3)
+        out["kiss_icp_drift_pct"] = round(
+            min(metrics.drift_pct(kt, truth), metrics.drift_pct(kt, truth_end)), 3
+        )
+        out["kiss_icp_ate_start_m"] = round(
+            min(metrics.ate_start_m(kt, truth), metrics.ate_start_m(kt, truth_end)), 3
+        )
         out["kiss_icp_ms_per_sweep"] = round(1e3 * float(np.mean(t_kiss)), 2)
     out["sim_ms_per_sweep"] = round(1e3 * float(np.mean(t_sim)), 1)
     if args.save is not None:
