@@ -10,7 +10,7 @@ limits:            # what the mainboard accepts; larger commands are clamped
 gait:
   period: 0.4      # s, trot cycle
   duty: 0.5
-  swing_height: 0.12  # m toe clearance
+  swing_height: 0.15  # m toe clearance (12 cm trips on rail sleepers at 1 m/s)
   stand_height: 0.47  # m trunk (hip) height
   sit_height: 0.2
 dynamic:

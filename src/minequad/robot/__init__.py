@@ -32,7 +32,7 @@ Fidelities:
   (kp, kd, feed-forward torque, clamped to 87.5 N m) inside the actuators every
   physics step (500 Hz); trot (0.4 s) with Raibert footholds moved off edges
   (:func:`.gait.choose_foothold`, rays on the static scene), swing arcs clearing
-  12 cm, stance forces from a torque- and friction-limited balance QP (OSQP) at
+  15 cm, stance forces from a torque- and friction-limited balance QP (OSQP) at
   125 Hz mapped to torques by -J^T f; outer integral loop on the measured twist.
   Falls (tilt > 50 deg or trunk height out of range for 0.1 s) set ``fallen``;
   ``set_mode`` on a fallen robot that lies roughly upright folds its legs and

@@ -27,7 +27,7 @@ class LimitsConfig(BaseConfig):
 class GaitConfig(BaseConfig):
     period: float = pydantic.Field(0.4, ge=0.3, le=0.6, description="s, one trot cycle")
     duty: float = pydantic.Field(0.5, gt=0.3, lt=0.8, description="stance fraction of a cycle")
-    swing_height: float = pydantic.Field(0.12, ge=0.05, le=0.2, description="m, toe clearance")
+    swing_height: float = pydantic.Field(0.15, ge=0.05, le=0.2, description="m, toe clearance")
     stand_height: float = pydantic.Field(0.47, ge=0.35, le=0.6, description="m, trunk (hip) height")
     sit_height: float = pydantic.Field(0.2, description="m, trunk height when sitting")
     raibert_gain: float = pydantic.Field(0.15, ge=0, description="s, foot placement feedback on velocity")
