@@ -33,7 +33,7 @@ from minequad.worlds.geometry import (
     sample_drift,
 )
 from minequad.worlds.layout import layout_topology
-from minequad.worlds.mjcf import Box, Disc, HField, texcoords, world_xml
+from minequad.worlds.mjcf import Box, Disc, HField, textured_mesh, world_xml
 from minequad.worlds.network import Network, find_conflicts
 from minequad.worlds.random_mine import grow_mine
 from minequad.worlds.topology import ARTIFACT_TYPES, FLOOR_TYPES, read_artifacts, read_edgelist
@@ -532,7 +532,7 @@ def write_mine(b: Built, out: Path, full_mesh_collision: bool = False) -> Path:
         used, inv = np.unique(F, return_inverse=True)
         V = b.vertices[used]
         F2 = inv.reshape(-1, 3)
-        visual[name] = (V, F2, texcoords(V, F2))
+        visual[name] = textured_mesh(V, F2)
     xml = world_xml(out, list(MATERIALS), visual, b.hfields, b.boxes, b.discs, b.meta["artifacts"],
                     b.meta["config"]["friction"], full_mesh_collision)
     name = "world_naive.xml" if full_mesh_collision else "world.xml"

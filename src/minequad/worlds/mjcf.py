@@ -9,7 +9,9 @@ function the mesh uses), box walls and roofs, and cylinder junction floors
 
 from __future__ import annotations
 
+import functools
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +19,6 @@ import cv2
 import numpy as np
 
 from minequad.worlds.artifacts import MODELS
-from minequad.worlds.noise import value_noise
 
 
 @dataclass
@@ -48,35 +49,73 @@ def _f(x) -> str:
     return " ".join(f"{v:.4f}".rstrip("0").rstrip(".") if v != 0 else "0" for v in np.ravel(x))
 
 
-TEXTURES = {  # name: (base rgb, contrast, feature size in px)
-    "rock": ((0.36, 0.33, 0.30), 0.55, 24),
-    "concrete": ((0.55, 0.55, 0.53), 0.25, 6),
-    "gravel": ((0.42, 0.40, 0.37), 0.8, 3),
-    "rail": ((0.30, 0.27, 0.24), 0.6, 4),
-    "ruts": ((0.38, 0.32, 0.26), 0.5, 10),
-    "mud": ((0.25, 0.19, 0.13), 0.35, 16),
-    "rubble": ((0.40, 0.37, 0.34), 0.8, 8),
-    "track": ((0.28, 0.2, 0.14), 0.4, 5),
+# Rock textures: seamless, multi-scale (about 1/f: texture at every range, as real rock has), with
+# fine grain down to the texel so SGBM matches surfaces, not only edges. TEXEL_M is chosen so a
+# texel is about a ZED pixel (672x376, f ~ 370 px) at 2 m; the 5 m period keeps repeats beyond
+# the stereo disparity search at any range it covers.
+TEXTURE_PX = 1024
+TEXEL_M = 0.005
+TEXTURES = {  # name: (base rgb, contrast, spectral slope, anisotropy, stones per period, grain)
+    "rock": ((0.36, 0.33, 0.30), 0.5, 1.1, 1.0, 0, 0.4),
+    "concrete": ((0.55, 0.55, 0.53), 0.4, 0.9, 1.0, 0, 0.6),
+    "gravel": ((0.44, 0.41, 0.37), 0.45, 1.0, 1.0, 2600, 0.4),
+    "rail": ((0.32, 0.27, 0.23), 0.5, 1.0, 4.0, 0, 0.5),
+    "ruts": ((0.38, 0.32, 0.26), 0.5, 1.0, 2.5, 0, 0.5),
+    "mud": ((0.30, 0.23, 0.16), 0.5, 1.0, 1.0, 0, 0.5),
+    "rubble": ((0.41, 0.38, 0.35), 0.45, 1.0, 1.0, 700, 0.4),
+    "track": ((0.30, 0.23, 0.17), 0.5, 1.0, 2.0, 0, 0.5),
 }
 
 
-def texture_image(name: str, size: int = 256) -> np.ndarray:
-    """A seamless-enough procedural texture (BGR uint8) so stereo has something to match."""
-    base, contrast, feat = TEXTURES[name]
+def _spectral_noise(rng: np.random.Generator, size: int, slope: float, aniso: float) -> np.ndarray:
+    """Periodic (seamless) noise with amplitude ~ 1/f^slope, unit std; ``aniso`` > 1 stretches it along u."""
+    fy = np.fft.fftfreq(size)[:, None]
+    fx = np.fft.rfftfreq(size)[None, :]
+    f = np.hypot(fx * aniso, fy)
+    f[0, 0] = np.inf
+    amp = np.maximum(f, 1.0 / size) ** -slope
+    amp[0, 0] = 0.0
+    spec = np.fft.rfft2(rng.standard_normal((size, size))) * amp
+    n = np.fft.irfft2(spec, s=(size, size))
+    return n / n.std()
+
+
+def _stones(rng: np.random.Generator, size: int, count: int) -> np.ndarray:
+    """Periodic Voronoi pebbles: per-stone brightness in [-1, 1], dark gaps between stones."""
+    from scipy.spatial import cKDTree
+
+    seeds = rng.uniform(0, size, (count, 2))
+    shade = rng.uniform(-1, 1, count)
     yy, xx = np.mgrid[0:size, 0:size]
-    p = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(size * size)]).astype(float)
-    key = sum(map(ord, name))
-    n = (0.55 * value_noise(p, feat * 4, key) + 0.3 * value_noise(p, feat, key + 1)
-         + 0.15 * value_noise(p, max(1.5, feat / 3), key + 2)).reshape(size, size)
-    img = np.clip(np.array(base)[None, None, :] * (1 + contrast * n[..., None]), 0, 1)
-    return (img[..., ::-1] * 255).astype(np.uint8)
+    q = np.column_stack([xx.ravel(), yy.ravel()]).astype(float)
+    d, i = cKDTree(seeds, boxsize=size).query(q, k=2)
+    gap = np.clip((d[:, 1] - d[:, 0]) / 3.0, 0, 1)  # ~3 px dark joints between stones
+    return (0.7 * shade[i[:, 0]] * gap - 1.2 * (1 - gap)).reshape(size, size)
 
 
-def write_msh(path: Path, V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> None:
-    """MuJoCo's binary mesh format: counts, vertices, (no normals), texcoords, faces."""
+@functools.cache
+def texture_image(name: str, size: int = TEXTURE_PX) -> np.ndarray:
+    """A seamless procedural texture (BGR uint8) of the material ``name``; the same bytes every run."""
+    base, contrast, slope, aniso, stones, grain = TEXTURES[name]
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    n = _spectral_noise(rng, size, slope, aniso)  # blotches down to grain
+    n = n + grain * rng.standard_normal((size, size)) / 0.7  # texel-scale grain (sand, crystals)
+    if stones:
+        n = 0.5 * n + 1.2 * _stones(rng, size, stones)
+    n = np.tanh(n * contrast * 1.6)  # high contrast, saturating softly
+    tint = 1 + 0.03 * _spectral_noise(rng, size, 2.0, 1.0)[..., None] * np.array([1.0, 0.2, -0.8])
+    img = np.clip(np.array(base)[None, None, :] * tint * (1 + n[..., None]), 0, 1)
+    img = (img[..., ::-1] * 255 + 0.5).astype(np.uint8)
+    img.setflags(write=False)
+    return img
+
+
+def write_msh(path: Path, V: np.ndarray, F: np.ndarray, UV: np.ndarray, N: np.ndarray) -> None:
+    """MuJoCo's binary mesh format: counts, vertices, normals, texcoords, faces."""
     with open(path, "wb") as f:
-        f.write(struct.pack("<4i", len(V), 0, len(UV), len(F)))
+        f.write(struct.pack("<4i", len(V), len(N), len(UV), len(F)))
         f.write(V.astype("<f4").tobytes())
+        f.write(N.astype("<f4").tobytes())
         f.write(UV.astype("<f4").tobytes())
         f.write(F.astype("<i4").tobytes())
 
@@ -87,17 +126,18 @@ def write_hfield(path: Path, data: np.ndarray) -> None:
         f.write(data.astype("<f4").tobytes())
 
 
-def world_xml(out: Path, materials: list[str], visual: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+def world_xml(out: Path, materials: list[str],
+              visual: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
               hfields: list[HField], boxes: list[Box], discs: list[Disc], artifacts: list[dict],
               friction: dict[str, float], full_mesh_collision: bool = False) -> str:
     """Write assets under ``out/assets`` and return the MJCF text."""
     assets = out / "assets"
     assets.mkdir(parents=True, exist_ok=True)
     asset, body = [], []
-    for name, (V, F, UV) in visual.items():
+    for name, (V, F, UV, N) in visual.items():
         tex = name if name in TEXTURES else "rock"
         cv2.imwrite(str(assets / f"tex_{tex}.png"), texture_image(tex))
-        write_msh(assets / f"mine_{name}.msh", V, F, UV)
+        write_msh(assets / f"mine_{name}.msh", V, F, UV, N)
     for tex in sorted({n if n in TEXTURES else "rock" for n in visual}):
         asset.append(f'<texture name="tex_{tex}" type="2d" file="tex_{tex}.png"/>')
         asset.append(f'<material name="mat_{tex}" texture="tex_{tex}" specular="0.05" shininess="0.1" '
@@ -154,16 +194,24 @@ def world_xml(out: Path, materials: list[str], visual: dict[str, tuple[np.ndarra
     return "\n".join(lines) + "\n"
 
 
-def texcoords(V: np.ndarray, F: np.ndarray, scale_m: float = 2.0) -> np.ndarray:
-    """Planar projection per vertex along its dominant normal axis (floor: xy, walls: along-wall, z)."""
+def textured_mesh(V: np.ndarray, F: np.ndarray, texel_m: float = TEXEL_M,
+                  texture_px: int = TEXTURE_PX) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Planar texture projection per face along its dominant normal axis (floor: xy, walls: x or y
+    with z). A vertex shared by faces projected along different axes is split, so no triangle
+    smears the texture across two projections; split vertices keep the smooth normal of the
+    original vertex, so the seams do not show in the shading.
+    Returns (V', F', UV in texture periods, normals)."""
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    vn = np.zeros_like(V)
+    vn = np.zeros(V.shape, np.float64)
     for k in range(3):
         np.add.at(vn, F[:, k], fn)
-    ax = np.abs(vn)
-    uv = np.where((ax[:, 2] >= ax[:, 0]) & (ax[:, 2] >= ax[:, 1]), 0, np.where(ax[:, 0] >= ax[:, 1], 1, 2))
-    out = np.empty((len(V), 2))
-    out[uv == 0] = V[uv == 0][:, [0, 1]]
-    out[uv == 1] = V[uv == 1][:, [1, 2]]
-    out[uv == 2] = V[uv == 2][:, [0, 2]]
-    return out / scale_m
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+    ax = np.abs(fn)
+    axis = np.where((ax[:, 2] >= ax[:, 0]) & (ax[:, 2] >= ax[:, 1]), 0, np.where(ax[:, 0] >= ax[:, 1], 1, 2))
+    key = (F.astype(np.int64) * 3 + axis[:, None]).ravel()
+    uniq, inv = np.unique(key, return_inverse=True)
+    vid, vax = uniq // 3, uniq % 3
+    V2 = V[vid]
+    cols = np.array([[0, 1], [1, 2], [0, 2]])[vax]
+    uv = np.take_along_axis(V2.astype(np.float64), cols, axis=1)
+    return V2, inv.reshape(-1, 3).astype(F.dtype), uv / (texel_m * texture_px), vn[vid]
