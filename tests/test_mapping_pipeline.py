@@ -127,7 +127,6 @@ def test_loop_verification_corrects_a_drifted_guess_and_rejects_a_wrong_one(roug
     assert loopclosure.verify(a, b, wrong, 40.0, p) is None
 
 
-@pytest.mark.slow
 def test_loop_closure_on_a_ring_tunnel():
     ang = np.linspace(0, 2 * np.pi, 73)[:-1]
     ring = np.stack([6.5 * np.cos(ang), 6.5 * np.sin(ang), np.zeros_like(ang)], 1)
