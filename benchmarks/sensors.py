@@ -6,6 +6,9 @@ counts Mesa's render threads):
 - the same 64x1024 rays with ``mujoco.mj_multiRay`` on the mine mesh as one MuJoCo mesh geom, in
   the same run: time ratio and the largest range difference with noise off;
 - render times per camera (ZED pair, segmentation, Boson) and SGBM;
+- stereo depth quality at poses along a walk: valid fraction of the pixels that see rock at
+  0.3-15 m (MuJoCo depth render as ground truth) and the depth error against the stereo error
+  model dz = z^2 dd / (f b) with dd = 0.5 px; the texture gate off as the peer;
 - the whole sensor suite's compute per simulated second per robot at the default rates.
 
 Usage: python benchmarks/sensors.py [--mine DIR] [--sim-seconds S]
@@ -35,7 +38,7 @@ from minequad.sensors import lidar  # noqa: E402
 from minequad.sensors.camera import camera_intrinsics  # noqa: E402
 from minequad.sensors.motion import PoseHistory  # noqa: E402
 from minequad.sensors.raycast import RayCaster, mesh_model, mj_multiray_cast  # noqa: E402
-from minequad.sensors.stereo import StereoConfig, stereo_depth  # noqa: E402
+from minequad.sensors.stereo import StereoConfig, add_pixel_noise, num_disparities, stereo_depth  # noqa: E402
 from minequad.worlds import load_mine  # noqa: E402
 
 
@@ -57,6 +60,44 @@ def moving_history(start: np.ndarray, yaw: float, v: float, wz: float, t_end: fl
         p = start + np.array([np.cos(yaw), np.sin(yaw), 0.0]) * v * t
         h.add(t, p, [np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
     return h
+
+
+def stereo_quality(backend: SimBackend, st: StereoConfig, times=(0.5, 3.0, 6.0, 9.0)) -> dict[str, object]:
+    """Stereo valid fraction and depth error on rock at 0.3-15 m, at poses of a straight walk."""
+    rig, robot, model = backend.rig, backend.world.robot("robot1"), backend.world.model
+    zl, zr = robot.camera_name("zed_left"), robot.camera_name("zed_right")
+    w, h = st.size
+    k = camera_intrinsics(model, zl, w, h)
+    base = float(np.linalg.norm(robot.site_pose("zed_left").position - robot.site_pose("zed_right").position))
+    rock_geom = (model.geom_group == 0) & (model.body_weldid[model.geom_bodyid] == 0)
+    rng = np.random.default_rng(0)
+    gate_off = st.model_copy(update={"min_texture": 0.0})
+    backend.set_mode("robot1", Mode.WALK)
+    backend.send_twist("robot1", Twist(1.0, 0.0, 0.0))
+    valid, valid_off, rel, err, outl = [], [], [], [], []
+    for t in times:
+        backend.world.step(t - backend.world.time)
+        left = add_pixel_noise(rig.rgb(zl, w, h), st.pixel_noise_std, rng)
+        right = add_pixel_noise(rig.rgb(zr, w, h), st.pixel_noise_std, rng)
+        seg, gt = rig.segmentation(zl, w, h), rig.depth(zl, w, h)
+        rock = (seg >= 0) & rock_geom[np.maximum(seg, 0)] & (gt >= 0.3) & (gt <= 15.0)
+        for cfg, out in ((st, valid), (gate_off, valid_off)):
+            d = stereo_depth(left, right, k, base, cfg)
+            ok = rock & (d > 0)
+            out.append(float(ok.sum() / max(rock.sum(), 1)))
+            if cfg is st:
+                e = np.abs(d[ok] - gt[ok])
+                model_dz = gt[ok] ** 2 * 0.5 / (k.fx * base)
+                err.append(float(np.median(e)))
+                rel.append(float(np.median(e / model_dz)))
+                outl.append(float((e > 3 * model_dz).mean()))
+    return {"stereo_valid_frac_rock": round(float(np.mean(valid)), 3),
+            "stereo_valid_frac_rock_min": round(float(np.min(valid)), 3),
+            "stereo_valid_frac_rock_gate_off": round(float(np.mean(valid_off)), 3),
+            "stereo_median_abs_err_m": round(float(np.median(err)), 3),
+            "stereo_median_err_over_model": round(float(np.median(rel)), 2),
+            "stereo_frac_err_over_3_model": round(float(np.mean(outl)), 4),
+            "stereo_unmatched_left_band_frac": round(num_disparities(k, base, st.min_match_depth_m) / w, 3)}
 
 
 def main() -> None:
@@ -145,6 +186,7 @@ def main() -> None:
     sec, depth = cpu(lambda: stereo_depth(left, right, intr, 0.063, st), 5)
     res["sgbm_672x376_ms"] = round(sec * 1e3, 1)
     res["stereo_valid_frac_at_start"] = round(float((depth > 0).mean()), 3)
+    res.update(stereo_quality(backend, st))
     rig.render_range_m = 0.0
     res["render_zed_672x376_no_culling_ms"] = round(cpu(lambda: rig.rgb(zl, 672, 376), 3)[0] * 1e3, 1)
     backend.close()
@@ -169,7 +211,8 @@ def main() -> None:
     res["messages"] = counts
     backend.close()
     res["targets"] = {"lidar_2048_ms": 50, "mj_multiray_ratio": 30, "max_abs_range_diff_m": 0.001,
-                      "sensor_suite_s_per_sim_s": 0.5}
+                      "sensor_suite_s_per_sim_s": 0.5, "stereo_valid_frac_rock": 0.5,
+                      "stereo_median_err_over_model": 1.0}
     print(json.dumps(res))
 
 

@@ -61,9 +61,9 @@ stereo:
   min_depth_m: 0.1
   min_match_depth_m: 0.3
   max_depth_m: 15.0
-  block_size: 5
+  block_size: 7
   uniqueness_ratio: 10
-  min_texture: 4
+  min_texture: 1.5
 thermal:
   enabled: true
   rate_hz: 5.0

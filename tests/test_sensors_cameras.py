@@ -128,3 +128,20 @@ def test_survivor_hot_in_thermal_and_segmented(rig_at_2m):
         assert mask.any(), name
         assert (seg.class_id[mask] == ARTIFACT_CLASSES.index(name)).all()
     assert (seg.class_id[seg.instance_id < 0] == 0).all()
+
+
+def test_segmentation_decode_matches_mujoco_and_depth_is_metric(rig_at_2m):
+    m, _, rig = rig_at_2m
+    w, h = StereoConfig().size
+    ours = rig.segmentation("zed_left", w, h)
+    r = rig._renderer(w, h)  # MuJoCo's own decoder on the same (single-sample) context
+    r.enable_segmentation_rendering()
+    r.update_scene(rig.data, camera="zed_left", scene_option=rig.option)
+    seg = r.render()
+    r.disable_segmentation_rendering()
+    theirs = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+    assert (ours == theirs).all()
+    # Without multisampling every id is a real geom (no blended edge colours).
+    assert set(np.unique(ours)) <= {-1, *range(m.ngeom)}
+    depth = rig.depth("zed_left", w, h)
+    assert np.median(depth[ours == m.geom("wall").id]) == pytest.approx(2.0, abs=0.01)

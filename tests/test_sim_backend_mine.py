@@ -126,3 +126,34 @@ def test_render_tiles_keep_the_image(mine_dir):
             assert n > 8
     # Same picture with the far tiles culled (what is culled is beyond the headlight anyway).
     assert np.abs(images[0] - images[1]).mean() < 2.0
+
+
+def test_stereo_matches_the_rock_in_the_mine(mine_dir):
+    """The generated rock textures carry fine grain: SGBM matches most of the lit rock, within the
+    stereo error model, against the rendered ground-truth depth."""
+    from minequad.sensors.camera import camera_intrinsics
+    from minequad.sensors.stereo import add_pixel_noise, stereo_depth
+
+    meta = load_mine(mine_dir).meta
+    drift = meta["edges"][0]
+    p, t = on_drift(meta, drift["id"], 0.5 * drift["length_m"])
+    b = backend_at(mine_dir, [(float(p[0]), float(p[1]), float(np.arctan2(t[1], t[0])))], ["stereo"])
+    robot, model, rig, st = b.world.robot("robot1"), b.world.model, b.rig, b.cfg.stereo
+    zl, zr = robot.camera_name("zed_left"), robot.camera_name("zed_right")
+    w, h = st.size
+    k = camera_intrinsics(model, zl, w, h)
+    rng = np.random.default_rng(0)
+    left = add_pixel_noise(rig.rgb(zl, w, h), st.pixel_noise_std, rng)
+    right = add_pixel_noise(rig.rgb(zr, w, h), st.pixel_noise_std, rng)
+    depth = stereo_depth(left, right, k, 0.063, st)
+    seg, gt = rig.segmentation(zl, w, h), rig.depth(zl, w, h)
+    rock_geom = (model.geom_group == 0) & (model.body_weldid[model.geom_bodyid] == 0)
+    rock = (seg >= 0) & rock_geom[np.maximum(seg, 0)] & (gt > 0.3) & (gt < 15.0)
+    rock[:, :96] = False  # SGBM's unmatched left band (numDisparities)
+    ok = rock & (depth > 0)
+    assert rock.mean() > 0.5 and ok.sum() / rock.sum() > 0.5
+    dz = gt[ok] ** 2 * 0.5 / (k.fx * 0.063)
+    err = np.abs(depth[ok] - gt[ok])
+    assert np.median(err / dz) < 1.0
+    assert (err > 3 * dz).mean() < 0.05
+    b.close()

@@ -163,3 +163,38 @@ def test_view_writes_valid_rrd(mine_dir, tmp_path):
     rerun = Path(sys.executable).with_name("rerun")
     r = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+def test_textures_fine_seamless_and_distinct():
+    from minequad.worlds.mjcf import TEXEL_M, TEXTURE_PX, TEXTURES, texture_image
+
+    means = []
+    for name in TEXTURES:
+        img = texture_image(name).astype(float).mean(axis=2)
+        assert img.shape == (TEXTURE_PX, TEXTURE_PX)
+        step = np.abs(np.diff(img, axis=1)).mean()  # texel-to-texel contrast: grain SGBM can match
+        assert step > 6.0, name
+        # Seamless: across the wrap-around seam the image changes as it does between neighbours.
+        assert np.abs(img[:, 0] - img[:, -1]).mean() < 1.3 * step, name
+        assert np.abs(img[0] - img[-1]).mean() < 1.3 * np.abs(np.diff(img, axis=0)).mean(), name
+        means.append(texture_image(name).reshape(-1, 3).mean(axis=0))
+    means = np.array(means)
+    gaps = np.linalg.norm(means[:, None] - means[None], axis=2) + 1e9 * np.eye(len(means))
+    assert gaps.min() > 8.0  # materials look different
+    assert 0.003 <= TEXEL_M <= 0.008
+
+
+def test_textured_mesh_projects_each_face_once():
+    from minequad.worlds.mjcf import TEXEL_M, TEXTURE_PX, textured_mesh
+
+    # A floor square and a wall square sharing an edge: the shared vertices are split.
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [1, 0, 1], [1, 1, 1]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]])
+    V2, F2, uv, n = textured_mesh(V, F)
+    assert len(V2) == 8 and F2.shape == F.shape
+    assert np.allclose(V2[F2], V[F])
+    period = TEXEL_M * TEXTURE_PX
+    floor, wall = F2[:2].ravel(), F2[2:].ravel()
+    assert np.allclose(uv[floor] * period, V2[floor][:, :2])
+    assert np.allclose(uv[wall] * period, V2[wall][:, 1:])
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)

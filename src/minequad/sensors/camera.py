@@ -4,6 +4,11 @@ One renderer per image size, shared by every camera of that size. Cameras see
 geom groups 0-2 (mine, artifacts, robots) and no sites; the mine has no
 lights and MuJoCo's viewer headlight is switched off, so the robots'
 spotlights are the only light, as underground.
+
+Renderers draw without multisampling: on CPU Mesa 4x MSAA doubles the cost of
+a frame, it only smooths silhouette edges (textures are mip-mapped either way;
+stereo matching measured the same with and without it), and it would blend
+the id colours of a segmentation render at every edge into ids of other geoms.
 """
 
 from __future__ import annotations
@@ -63,7 +68,12 @@ class CameraRig:
             g = self.model.vis.global_
             g.offwidth = max(int(g.offwidth), width)
             g.offheight = max(int(g.offheight), height)
-            self._renderers[key] = mujoco.Renderer(self.model, height=height, width=width)
+            q = self.model.vis.quality
+            samples, q.offsamples = int(q.offsamples), 0  # the context takes it at creation
+            try:
+                self._renderers[key] = mujoco.Renderer(self.model, height=height, width=width)
+            finally:
+                q.offsamples = samples
         return self._renderers[key]
 
     def _sync(self) -> None:
@@ -107,13 +117,42 @@ class CameraRig:
         """(H, W) geom id per pixel, -1 for none."""
         self._sync()
         r = self._renderer(width, height)
-        r.enable_segmentation_rendering()
+        r.disable_segmentation_rendering()
+        self._update(r, camera)
+        scn, flags = r.scene, r.scene.flags
+        saved = flags.copy()
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        try:
+            if r._gl_context is not None:
+                r._gl_context.make_current()
+            mujoco.mjr_render(mujoco.MjrRect(0, 0, width, height), scn, r._mjr_context)
+            rgb = np.empty((height, width, 3), np.uint8)
+            mujoco.mjr_readPixels(rgb, None, mujoco.MjrRect(0, 0, width, height), r._mjr_context)
+        finally:
+            flags[:] = saved
+        # Colour = segid + 1 (0: nothing); scene geom -> model geom id, -1 for non-geoms (sites, ...).
+        n = scn.ngeom
+        lut = np.full(n + 1, -1, np.int32)
+        for i in range(n):
+            g = scn.geoms[i]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.segid >= 0:
+                lut[g.segid + 1] = g.objid
+        seg = rgb[::-1, :, 0].astype(np.int32)  # GL rows run bottom-up
+        if n >= 255:
+            seg |= rgb[::-1, :, 1].astype(np.int32) << 8
+            seg |= rgb[::-1, :, 2].astype(np.int32) << 16
+        return lut[np.minimum(seg, n)]
+
+    def depth(self, camera: str, width: int, height: int) -> np.ndarray:
+        """(H, W) float32 ground-truth z-depth in metres (the far plane where nothing is drawn)."""
+        self._sync()
+        r = self._renderer(width, height)
+        r.enable_depth_rendering()
         try:
             self._update(r, camera)
-            seg = r.render()
+            return r.render()
         finally:
-            r.disable_segmentation_rendering()
-        return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
+            r.disable_depth_rendering()
 
     def close(self) -> None:
         for r in self._renderers.values():

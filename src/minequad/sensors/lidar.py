@@ -88,7 +88,11 @@ def cast_scan(caster: RayCaster, positions: np.ndarray, rotations: np.ndarray, c
     Returns the RayHits, flattened row-major over (rows, cols).
     """
     d_sensor = _sensor_directions(cfg.beams, cfg.columns, cfg.vertical_fov_deg)  # (H, W, 3)
-    d_world = np.einsum("wij,hwj->hwi", rotations, d_sensor)
+    # d_world[h, w] = rotations[w] @ d_sensor[h, w], as three broadcast products (einsum is slower)
+    rot = np.asarray(rotations, np.float64)
+    d_world = d_sensor[..., 0, None] * rot[:, :, 0]
+    d_world += d_sensor[..., 1, None] * rot[:, :, 1]
+    d_world += d_sensor[..., 2, None] * rot[:, :, 2]
     origins = np.broadcast_to(positions[None, :, :], d_world.shape)
     return caster.cast(origins.reshape(-1, 3), d_world.reshape(-1, 3), cfg.max_range_m, exclude_robot)
 

@@ -213,12 +213,11 @@ class RayCaster:
             origins = np.broadcast_to(origins, directions.shape)
         dist, face = self.mesh.cast(origins, directions, max_range)
         hit = face >= 0
-        material = np.full(len(dist), -1, np.int16)
-        instance = np.full(len(dist), -1, np.int32)
-        cos_inc = np.zeros(len(dist))
-        material[hit] = self.face_material[face[hit]]
-        instance[hit] = self.face_instance[face[hit]]
-        cos_inc[hit] = np.abs(np.einsum("ij,ij->i", self.mesh.face_normals[face[hit]], directions[hit]))
+        f = np.maximum(face, 0)  # gathers over every ray, then masked: cheaper than boolean indexing
+        material = np.where(hit, self.face_material[f], np.int16(-1))
+        instance = np.where(hit, self.face_instance[f], np.int32(-1))
+        cos_inc = np.abs(np.einsum("ij,ij->i", self.mesh.face_normals[f], directions))
+        cos_inc[~hit] = 0.0
         robot = np.full(len(dist), -1, np.int16)
         if self.bodies is not None:
             bd, br, bc = self.bodies.cast(origins, directions, max_range, exclude_robot)

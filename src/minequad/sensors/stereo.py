@@ -8,11 +8,13 @@ matching, as a real sensor's images carry it.
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import cv2
 import numpy as np
 import pydantic
+from scipy.special import ndtri
 
 from minequad.config import BaseConfig
 from minequad.messages import CameraIntrinsics, StereoFrame
@@ -27,9 +29,10 @@ class StereoConfig(BaseConfig):
     min_depth_m: float = pydantic.Field(0.1, ge=0)
     min_match_depth_m: float = pydantic.Field(0.3, gt=0)  # nearest depth the disparity search covers
     max_depth_m: float = pydantic.Field(15.0, gt=0)
-    block_size: int = pydantic.Field(5, ge=3, le=11)
+    block_size: int = pydantic.Field(7, ge=3, le=11)  # 7: the texture gate sees enough grain in dim light
     uniqueness_ratio: int = pydantic.Field(10, ge=0, le=50)
-    min_texture: int = pydantic.Field(4, ge=0)  # reject blocks darker/flatter than this (std, grey levels)
+    # Reject blocks whose texture (grey-level std with the pixel noise taken out) is below this.
+    min_texture: float = pydantic.Field(1.5, ge=0)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -37,13 +40,23 @@ class StereoConfig(BaseConfig):
         return int(w), int(h)
 
 
+@functools.lru_cache(maxsize=8)
+def _noise_table(std: float) -> np.ndarray:
+    """Gaussian noise of ``std`` grey levels, rounded to whole levels, at the 65536 quantiles of a
+    16-bit uniform draw: one random uint16 and one lookup per pixel instead of a float pipeline."""
+    q = (np.arange(65536) + 0.5) / 65536
+    t = np.floor(std * ndtri(q) + 0.5).astype(np.int16)
+    t.setflags(write=False)
+    return t
+
+
 def add_pixel_noise(img: np.ndarray, std: float, rng: np.random.Generator | None) -> np.ndarray:
+    """``img`` + N(0, std) per pixel and channel, rounded and clipped to uint8."""
     if rng is None or std <= 0:
         return img
-    noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
-    noisy *= std
+    u = np.frombuffer(rng.bytes(2 * img.size), np.uint16).reshape(img.shape)
+    noisy = _noise_table(float(std))[u]
     noisy += img
-    noisy += 0.5  # round on the truncating cast below
     np.clip(noisy, 0, 255, out=noisy)
     return noisy.astype(np.uint8)
 
@@ -69,8 +82,8 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, k: CameraIntrinsics, basel
     # No texture, no match: SGBM fills flat dark regions by smoothness, a real ZED reports nothing.
     g = gl.astype(np.float32)
     mean = cv2.blur(g, (bs, bs))
-    std = np.sqrt(np.maximum(cv2.blur(g * g, (bs, bs)) - mean * mean, 0))
-    ok = (disp > 0) & (std >= cfg.min_texture)
+    var = cv2.blur(g * g, (bs, bs)) - mean * mean
+    ok = (disp > 0) & (var >= cfg.min_texture**2 + cfg.pixel_noise_std**2)
     depth = np.where(ok, k.fx * baseline_m / np.maximum(disp, 1e-6), 0.0)
     depth[(depth < cfg.min_depth_m) | (depth > cfg.max_depth_m)] = 0.0
     return depth.astype(np.float32)

@@ -8,6 +8,7 @@ behind) and the microbolometer adds temporal noise (NETD).
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 import cv2
@@ -41,9 +42,16 @@ def thermal_image(stamp: float, geom_ids: np.ndarray, geom_temperature: np.ndarr
     if cfg.blur_px > 0:
         t = cv2.GaussianBlur(t, (0, 0), cfg.blur_px)
     h, w = t.shape
-    v, u = np.mgrid[0:h, 0:w]
-    r2 = ((u - k.cx) ** 2 + (v - k.cy) ** 2) / (k.cx**2 + k.cy**2)
-    t = t - cfg.vignetting_c * r2.astype(np.float32)
+    t -= cfg.vignetting_c * _radius2(w, h, k.cx, k.cy)
     if cfg.noise and rng is not None:
-        t = t + rng.normal(scale=cfg.netd_c, size=t.shape).astype(np.float32)
-    return ThermalImage(stamp=float(stamp), frame=frame, temperature_c=t.astype(np.float32), intrinsics=k)
+        t += cfg.netd_c * rng.standard_normal(size=t.shape, dtype=np.float32)
+    return ThermalImage(stamp=float(stamp), frame=frame, temperature_c=t, intrinsics=k)
+
+
+@functools.lru_cache(maxsize=4)
+def _radius2(w: int, h: int, cx: float, cy: float) -> np.ndarray:
+    """Squared distance from the principal point, 1 at the corners (the vignetting profile)."""
+    v, u = np.mgrid[0:h, 0:w]
+    r2 = (((u - cx) ** 2 + (v - cy) ** 2) / (cx**2 + cy**2)).astype(np.float32)
+    r2.setflags(write=False)
+    return r2

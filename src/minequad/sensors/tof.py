@@ -7,6 +7,8 @@ returned amplitude is too weak (dark or grazing surfaces far away) and outside
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pydantic
 
@@ -38,9 +40,16 @@ def intrinsics(cfg: TofConfig) -> CameraIntrinsics:
 
 def pixel_rays(k: CameraIntrinsics) -> np.ndarray:
     """(H, W, 3) unit rays in the sensor-site frame (x forward, y left, z up) for pixel centres."""
-    u, v = np.meshgrid(np.arange(k.width), np.arange(k.height))
-    d = np.stack([np.ones(u.shape), -(u - k.cx) / k.fx, -(v - k.cy) / k.fy], -1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return _pixel_rays(k.width, k.height, k.fx, k.fy, k.cx, k.cy)
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(width), np.arange(height))
+    d = np.stack([np.ones(u.shape), -(u - cx) / fx, -(v - cy) / fy], -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    d.setflags(write=False)
+    return d
 
 
 def tof_depth(caster: RayCaster, position: np.ndarray, rotation: np.ndarray, stamp: float, cfg: TofConfig,
