@@ -101,31 +101,33 @@ def returns(distance: np.ndarray, reflectivity: np.ndarray, cos_incidence: np.nd
             rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
     """Measured ranges (0 = no return) and intensity (0-255) from true hits.
 
-    Without ``rng`` or with ``cfg.noise`` off the ranges are exact.
+    Without ``rng`` or with ``cfg.noise`` off the ranges are exact. Computed in float32, the
+    precision of the output (8 um at 120 m, far below the range noise).
     """
-    r = np.where(np.isfinite(distance), distance, 0.0)
+    r = np.where(np.isfinite(distance), distance, 0.0).astype(np.float32)
     hit = r > 0
-    cos_i = np.clip(cos_incidence, 1e-3, 1.0)
-    signal = np.where(hit, reflectivity * cos_i / np.maximum(r, 1e-3) ** 2, 0.0)
-    ratio = signal / cfg.min_signal
-    intensity = np.where(hit, 255.0 * np.clip(reflectivity * cos_i, 0, 1), 0.0)
+    cos_i = np.clip(cos_incidence, 1e-3, 1.0).astype(np.float32)
+    rc = np.asarray(reflectivity, np.float32) * cos_i
+    ratio = np.where(hit, rc / (np.float32(cfg.min_signal) * np.maximum(r, np.float32(1e-3)) ** 2), 0)
+    intensity = np.where(hit, np.float32(255.0) * np.clip(rc, 0, 1), 0)
     valid = hit & (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
     if cfg.noise and rng is not None:
         # Detection probability rises steeply around the threshold (ratio 1 -> 50 %).
-        p_detect = 1.0 / (1.0 + np.power(np.maximum(ratio, 1e-12), -4.0))
-        valid &= rng.random(r.shape) < p_detect * (1.0 - cfg.dropout_prob)
+        p_detect = 1 / (1 + np.maximum(ratio, np.float32(1e-6)) ** -4)
+        valid &= rng.random(r.shape, dtype=np.float32) < p_detect * np.float32(1.0 - cfg.dropout_prob)
         # Precision degrades from sigma_min (strong) to sigma_max (at threshold), plus footprint spread.
-        weak = 1.0 - np.clip(np.log(np.maximum(ratio, 1.0)) / np.log(cfg.strong_signal_ratio), 0.0, 1.0)
+        weak = 1 - np.clip(np.log(np.maximum(ratio, 1)) / np.float32(np.log(cfg.strong_signal_ratio)), 0, 1)
         sigma = cfg.range_sigma_min_m + (cfg.range_sigma_max_m - cfg.range_sigma_min_m) * weak
-        tan_i = np.sqrt(1.0 - cos_i**2) / cos_i
-        sigma = np.sqrt(sigma**2 + (0.5 * r * cfg.beam_divergence_rad * np.minimum(tan_i, 20.0)) ** 2)
-        r = r + rng.normal(size=r.shape) * sigma
-        intensity = intensity * (1.0 + 0.05 * rng.normal(size=r.shape))
+        tan_i = np.minimum(np.sqrt(1 - cos_i**2) / cos_i, 20)
+        spread = np.float32(0.5 * cfg.beam_divergence_rad) * r * tan_i
+        sigma = np.sqrt(sigma**2 + spread**2)
+        r = r + rng.standard_normal(r.shape, dtype=np.float32) * sigma
+        intensity = intensity * (1 + np.float32(0.05) * rng.standard_normal(r.shape, dtype=np.float32))
         valid &= r > 0
     else:
         valid &= ratio >= 1.0
-    ranges = np.where(valid, r, 0.0).astype(np.float32)
-    intensity = np.where(valid, np.clip(intensity, 0, 255), 0.0).astype(np.float32)
+    ranges = np.where(valid, r, 0).astype(np.float32)
+    intensity = np.where(valid, np.clip(intensity, 0, 255), 0).astype(np.float32)
     return ranges, intensity
 
 
