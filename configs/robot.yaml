@@ -22,6 +22,8 @@ kinematic:
   dt: 0.02            # s, largest internal step
   lag: 0.15           # s first-order lag of the trunk twist
   slip_std: 0.03      # relative velocity noise
+  slip_tau: 0.3       # s, correlation time of the slip noise
+  slip_smooth: 0.1    # s, low-pass on the slip (bounds its rate)
   max_slope_deg: 30.0
 fall:
   tilt_deg: 50.0

@@ -220,6 +220,29 @@ def test_kinematic_flat_tracking(twist):
     assert np.ptp(z) > 0.003
 
 
+def _trunk_speed_along_x(dt: float, seconds: float = 6.0) -> np.ndarray:
+    world = World.terrain("flat", fidelity="kinematic", seed=5)
+    r = world.robot("robot1")
+    r.set_mode(Mode.WALK)
+    r.command(Twist(1.0, 0.0, 0.0))
+    world.step(2.0)
+    x = []
+    for _ in range(int(seconds / dt)):
+        world.step(dt)
+        x.append(world.data.qpos[world.robot("robot1").qadr])
+    return np.diff(x) / dt
+
+
+def test_kinematic_slip_noise_does_not_depend_on_the_step():
+    # White noise drawn per step would give accelerations ~ slip_std * v / step: huge at 5 ms.
+    fine, coarse = _trunk_speed_along_x(0.005), _trunk_speed_along_x(0.02)
+    accel_fine = np.percentile(np.abs(np.diff(fine)) / 0.005, 95)
+    accel_coarse = np.percentile(np.abs(np.diff(coarse)) / 0.02, 95)
+    assert accel_fine < 1.0 and accel_fine < 1.5 * accel_coarse, (accel_fine, accel_coarse)
+    assert abs(fine.std() - coarse.std()) < 0.5 * max(fine.std(), coarse.std()) + 0.005
+    assert 0.005 < coarse.std() < 0.1  # the robot does slip, about slip_std of its speed
+
+
 def test_kinematic_robot_cannot_walk_through_a_wall():
     arena = make_terrain("flat")
     arena.mjcf_root.worldbody.add("geom", name="wall", type="box", size=[0.2, 3.0, 1.5], pos=[3.0, 0.0, 1.5],

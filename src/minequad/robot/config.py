@@ -65,6 +65,8 @@ class KinematicConfig(BaseConfig):
     lag: float = pydantic.Field(0.15, gt=0, description="s, first-order lag of the base twist")
     slip_std: float = pydantic.Field(0.03, ge=0, description="relative velocity noise (foot slip)")
     yaw_slip_std: float = pydantic.Field(0.02, ge=0, description="rad/s yaw-rate noise")
+    slip_tau: float = pydantic.Field(0.3, gt=0, description="s, correlation time of the slip noise")
+    slip_smooth: float = pydantic.Field(0.1, gt=0, description="s, low-pass on the slip (bounds its rate)")
     max_slope_deg: float = pydantic.Field(30.0, gt=0, description="ground steeper than this topples it")
     max_step: float = pydantic.Field(0.25, gt=0, description="m, foot height differences beyond this fall")
 

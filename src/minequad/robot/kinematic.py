@@ -41,6 +41,8 @@ class KinematicRobot(SimRobot):
         self.xy = p[:2].copy()
         self.yaw = float(np.arctan2(R[1, 0], R[0, 0]))
         self.v = np.zeros(3)
+        # relative vx, relative vy, yaw-rate slip: a Gauss-Markov state and its low-passed copy
+        self._slip_gm, self._slip = np.zeros(3), np.zeros(3)
         self.gait_t = 0.0
         self.height = self.cfg.gait.stand_height
         self.roll = self.pitch = 0.0
@@ -93,10 +95,16 @@ class KinematicRobot(SimRobot):
         cmd = self._smooth_command(h)
         self.v += (cmd - self.v) * (1.0 - math.exp(-h / kc.lag))
         vx, vy, wz = self.v
-        if abs(vx) + abs(vy) + 0.3 * abs(wz) > 1e-3:  # toes slip: never exactly the commanded twist
-            n1, n2, n3 = self.rng.standard_normal(3)
-            vx, vy = vx * (1.0 + kc.slip_std * n1), vy * (1.0 + kc.slip_std * n2)
-            wz += kc.yaw_slip_std * n3
+        # Toes slip: a Gauss-Markov process (exactly discretised) passed through a first-order
+        # low-pass, so the slip is smooth and its statistics, and the accelerations an IMU sees,
+        # do not depend on how finely the world is stepped.
+        a = math.exp(-h / kc.slip_tau)
+        sigma = np.array([kc.slip_std, kc.slip_std, kc.yaw_slip_std])
+        self._slip_gm = a * self._slip_gm + sigma * math.sqrt(1.0 - a * a) * self.rng.standard_normal(3)
+        self._slip += (self._slip_gm - self._slip) * (1.0 - math.exp(-h / kc.slip_smooth))
+        if abs(vx) + abs(vy) + 0.3 * abs(wz) > 1e-3:  # never exactly the commanded twist
+            vx, vy = vx * (1.0 + self._slip[0]), vy * (1.0 + self._slip[1])
+            wz += self._slip[2]
         v_act = (vx, vy, wz)
         yaw = self.yaw + wz * h
         ym = 0.5 * (self.yaw + yaw)
@@ -112,7 +120,9 @@ class KinematicRobot(SimRobot):
             self.gait_t += h
 
         ok = False
-        for _ in range(2):
+        for attempt in range(3):
+            if attempt == 2:  # a trunk corner still on the rock: slide without turning into it
+                yaw = self.yaw
             xy = self.xy + delta
             plane, verdict = self._ground(xy, yaw)
             if verdict not in ("ok", "blocked"):
