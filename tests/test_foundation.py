@@ -144,6 +144,13 @@ def test_bus_delivers_in_subscription_order():
     assert got == [("a", 1), ("b", 1)]
 
 
+def test_config_error_from_set_is_not_blamed_on_the_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("name: r2\n")
+    with pytest.raises(UserError, match=r"^--set 'planner.headings=lots': planner.headings"):
+        load_config(_Cfg, f, ["planner.headings=lots"])
+
+
 def test_config_models_forbid_unknown_keys():
     with pytest.raises(pydantic.ValidationError):
         _Cfg.model_validate({"nmae": "x"})

@@ -89,17 +89,24 @@ def parse_override(item: str) -> tuple[list[str], Any]:
 
 
 def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | None = None) -> C:
-    """Defaults, then the YAML file (if any), then ``key=value`` overrides."""
+    """Defaults, then the YAML file (if any), then ``key=value`` overrides.
+
+    An error is blamed on what caused it: the file (with its line) or the ``--set`` item.
+    """
     data: dict[str, Any] = {}
-    text = None
     if path is not None:
         raw, text = read_yaml(Path(path))
         if raw is None:
             raw = {}
         if not isinstance(raw, dict):
             raise UserError(f"{path}: expected a mapping of settings at top level")
+        try:
+            cls.model_validate(raw)
+        except pydantic.ValidationError as e:
+            raise validation_error(path, text, e) from None
         data = raw
-    for item in overrides or []:
+    items = list(overrides or [])
+    for item in items:
         keys, value = parse_override(item)
         d = data
         for k in keys[:-1]:
@@ -110,7 +117,11 @@ def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | N
     try:
         return cls.model_validate(data)
     except pydantic.ValidationError as e:
-        raise validation_error(path or "--set", text, e) from None
+        loc = ".".join(str(p) for p in e.errors()[0]["loc"])
+        culprit = next((it for it in items if loc.startswith(it.split("=", 1)[0].strip())), None)
+        err = validation_error("--set", None, e)
+        raise UserError(f"--set {culprit!r}: {str(err).removeprefix('--set: ')}" if culprit else str(err)) \
+            from None
 
 
 def save_config(cfg: pydantic.BaseModel, out_dir: Path, name: str = "config.yaml") -> Path:
