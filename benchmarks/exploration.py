@@ -15,7 +15,9 @@ base. Scored against the mine's ground-truth topology (minequad.exploration.grou
   same way at the same instants;
 - turn compliance: the turn spec replayed on the true topology against the drift the robot left by;
 - return to base: within 3 m of the start before the time limit plus the walk-back allowance
-  (``--walkback-factor`` x time limit) runs out;
+  (``--walkback-factor`` x time limit) runs out, having gone at least 5 m (a robot that never left the
+  staging area is not a success; such missions are listed, with whether the mine's ray-cast mesh has
+  a floor under the staging area at all);
 - metres explored per minute (drift centreline within 30 m and in line of sight of the trajectory);
 - rtf: simulated over wall-clock seconds of the whole stack (rtf_cpu: over process CPU seconds, for
   a machine shared with other work).
@@ -56,12 +58,19 @@ def mission(job: dict) -> dict:
     import logging
 
     logging.basicConfig(level=logging.ERROR)
+    import numpy as np
+
     from minequad.exploration import mission as mi
 
     m = mi.build(Path(job["mine"]), job["time_limit"], job["turns"], "kinematic", job["seed"])
     mi.run(m, job["duration"])
     rep = mi.report(m)
     rep["name"] = job["name"]
+    # Diagnostic: is there rock under the staging area in the ray-cast mesh (what LiDAR and ToF see)?
+    start = np.asarray(m.mine.meta["start"]["position"], float)
+    o = np.array([start + [dx, 0.0, 1.0] for dx in (1.0, 3.0, 5.0)])
+    down, _ = m.backend.caster.mesh.cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
+    rep["floor_in_ray_mesh_at_start"] = bool(np.isfinite(down).all())
     return rep
 
 
@@ -265,7 +274,10 @@ def main() -> None:
     ok = sum(r["turn_compliance"]["followed"] for r in reports)
     asked = sum(r["turn_compliance"]["junctions"] for r in reports)
     random_reps = [r for r in reports if r["name"] != "niosh-ex"]
-    rtb = [r["returned_to_base"] for r in random_reps]
+    # A robot that never left the staging area has not returned from anywhere: not a success.
+    rtb = [r["returned_to_base"] and r["distance_m"] >= 5.0 for r in random_reps]
+    stuck = [r["name"] for r in reports if r["distance_m"] < 5.0]
+    no_floor = [r["name"] for r in reports if not r["floor_in_ray_mesh_at_start"]]
     sim = sum(r["sim_s"] for r in reports)
     per_mission = []
     for r in reports:
@@ -324,6 +336,8 @@ def main() -> None:
         "rtb_success_rate": ratio(sum(rtb), len(rtb)),
         "rtb_success": f"{sum(rtb)}/{len(rtb)}",
         "niosh_returned_to_base": None if niosh is None else niosh["returned_to_base"],
+        "never_left_start": stuck,
+        "no_floor_in_ray_mesh_at_start": no_floor,
         "explored_m_per_min": round(sum(r["explored_length_m"] for r in reports) / max(explore_min, 1e-9), 1),
         "falls": sum(r["falls"] for r in reports),
         "rtf": round(float(np.median([r["rtf"] for r in reports])), 3),

@@ -316,3 +316,67 @@ def test_breadcrumb_trail_is_a_chain_back_to_the_start():
     g = bc.graph()
     assert nx.is_path(g, list(range(g.number_of_nodes()))) and g.number_of_nodes() >= 5
     assert bfs_path(g, g.number_of_nodes() - 1, 0) == list(range(g.number_of_nodes()))[::-1]
+
+
+def test_ekf_motion_model_keeps_a_side_branch_one_track_while_walking_past():
+    # A branch whose far region is 5 m off to the left, 6 m ahead; the robot walks 12 m at 0.2 m per
+    # sweep, past it. Its bearing sweeps from 40 deg to 140 deg: the prediction carries the track along.
+    target = np.array([6.0, 5.0])
+    p = TrackerParams(process_var_per_s=np.radians(2.0) ** 2)
+    tr = BearingTracker(p)
+    prev = None
+    for k, x in enumerate(np.arange(0.0, 12.0, 0.2)):
+        here = np.array([x, 0.0])
+        d = target - here
+        z = np.arctan2(d[1], d[0])
+        motion = None if prev is None else here - prev
+        tr.update(0.1 * k, np.array([z]), depths=np.array([np.hypot(*d)]), motion=motion)
+        prev = here
+    assert len(tr.tracks) == 1 and tr.tracks[0].hits == 60 and tr.tracks[0].frontier
+    assert abs(tu.wrap(tr.tracks[0].bearing - z)) < np.radians(1.0)
+    # Without the motion model the estimate lags behind the sweeping bearing.
+    tr2 = BearingTracker(p)
+    for k, x in enumerate(np.arange(0.0, 12.0, 0.2)):
+        d = target - np.array([x, 0.0])
+        tr2.update(0.1 * k, np.array([np.arctan2(d[1], d[0])]), depths=np.array([np.hypot(*d)]))
+    lag = abs(tu.wrap(tr2.tracks[0].bearing - z)) if 0 in tr2.tracks else np.pi
+    assert lag > 3 * abs(tu.wrap(tr.tracks[0].bearing - z))
+
+
+def _tee_topology():
+    """Staging 1 -> 2 (a T at (20, 0)) -> 3 (left, +y) and 4 (right, -y)."""
+    g = nx.Graph()
+    for n, p in {1: (0, 0), 2: (20, 0), 3: (20, 30), 4: (20, -30)}.items():
+        g.add_node(n, position=np.array([*p, 0.0], float))
+    for a, b in ((1, 2), (2, 3), (2, 4)):
+        pa, pb = g.nodes[a]["position"], g.nodes[b]["position"]
+        g.add_edge(a, b, polyline=np.linspace(pa, pb, 31))
+    return g
+
+
+def test_ground_truth_junction_pass_action_compliance_and_branch_scores():
+    from minequad.exploration import groundtruth as gt
+
+    g = _tee_topology()
+    path = np.vstack(
+        [
+            np.column_stack([np.arange(0, 20, 0.5), np.zeros(40)]),
+            np.column_stack([np.full(40, 20.0), np.arange(0.5, 20.5, 0.5)]),
+        ]
+    )
+    t = np.arange(len(path)) * 0.5
+    passes = gt.junction_passes(g, t, path)
+    assert len(passes) == 1
+    p = passes[0]
+    assert (p["node"], p["came_from"], p["went_to"], p["action"]) == (2, 1, 3, "L")
+    assert p["branches_deg"] == {3: 90.0, 4: -90.0}
+    assert gt.turn_compliance(passes, ["L"]) == (1, 1)
+    assert gt.turn_compliance(passes, ["R"]) == (0, 1)
+    assert gt.turn_compliance(passes, []) == (0, 0)  # no branch straight ahead: nothing asked
+    k = p["index"]
+    yaw = np.zeros(len(path))
+    fr = [[] for _ in path]
+    fr[k] = [np.radians(90.0), np.radians(-88.0), np.radians(180.0)]  # the way back is a false positive
+    assert gt.branch_matches(g, passes, path, yaw, yaw, fr) == (2, 1, 0)
+    fr[k] = [np.radians(90.0)]
+    assert gt.branch_matches(g, passes, path, yaw, yaw, fr) == (1, 0, 1)

@@ -98,16 +98,31 @@ def classify(rel: float, turn_min: float) -> str:
 
 
 def junction_passes(
-    graph: nx.Graph, t: np.ndarray, xy: np.ndarray, turn_min: float = np.radians(40.0), hold: int = 4
+    graph: nx.Graph,
+    t: np.ndarray,
+    xy: np.ndarray,
+    turn_min: float = np.radians(40.0),
+    hold: int = 4,
+    inside_m: float = 5.0,
 ) -> list[dict]:
     """Junctions (nodes of degree >= 3) the trajectory went through: entry and exit drift, the action
     (L / R / S relative to the way in) and every branch offered, as bearings relative to the way in."""
     edges = nearest_edges(graph, xy)
-    # Sequence of drifts, keeping only those held for ``hold`` samples (no flicker at a junction).
+    # Inside a junction (within ``inside_m`` of its node) the nearest drift is ambiguous: those samples
+    # do not count. Sequence of drifts, keeping only those held for ``hold`` samples.
+    junctions = np.array([graph.nodes[n]["position"][:2] for n in graph.nodes if graph.degree[n] >= 3])
+    if len(junctions):
+        near = np.min(np.linalg.norm(np.asarray(xy, float)[:, None, :2] - junctions[None], axis=2), axis=1)
+    else:
+        near = np.full(len(edges), np.inf)
     seq: list[tuple[tuple[int, int], int]] = []
     run = 0
+    prev = None
     for i, e in enumerate(edges):
-        run = run + 1 if i and edges[i - 1] == e else 1
+        if near[i] < inside_m:
+            continue
+        run = run + 1 if prev == e else 1
+        prev = e
         if run == hold and (not seq or seq[-1][0] != e):
             seq.append((e, i - hold + 1))
     out = []

@@ -275,7 +275,12 @@ class ExplorationNode(Node):
             src = 0
         self.nav = GoToNode(g, src, 0, rc.reach_m, rc.base_radius_m)
         self.nav_frame = "odom"
-        why = "mapper failed" if self.mapper is not None else "no mapper"
+        if self.mapper is None:
+            why = "no mapper"
+        elif self._mapper_ok(now):
+            why = "no keyframe graph yet"
+        else:
+            why = "mapper failed"
         self.event(now, f"return to base: fallback ({why}): retracing {len(self.nav.path)} breadcrumbs")
 
     def _return(self, now: float, xy: np.ndarray, yaw: float) -> None:
