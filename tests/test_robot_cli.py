@@ -43,8 +43,24 @@ def test_walk_prints_commanded_and_achieved_and_writes_a_recording(tmp_path):
     (("--mine", "/nonexistent", "--fidelity", "kinematic"), "mine.json"),
     (("--set", "gait.period=5"), "gait.period"),
     (("--viewer",), "display"),
+    (("--planner", "--twist", "1,0,0"), "--planner"),
+    (("--direction", "1,0"), "--planner"),
+    (("--planner", "--direction", "0,0"), "--direction"),
 ])
 def test_walk_bad_input_is_one_clear_line(args, message):
     out = walk(*args, "--duration", "1")
     assert out.returncode == 2
     assert message in out.stderr and "Traceback" not in out.stderr
+
+
+def test_walk_under_the_planner_moves_and_plans():
+    out = walk("--terrain", "flat", "--planner", "--direction", "1,1", "--duration", "6",
+               "--fidelity", "kinematic")
+    assert out.returncode == 0, out.stderr
+    assert "planner toward (0.71, 0.71)" in out.stdout
+    row = next(line for line in out.stdout.splitlines() if "robot1" in line)
+    cells = [c.strip() for c in row.strip("│┃ ").split("│")]
+    assert cells[1] == "planner" and float(cells[3]) > 1.5 and cells[4] == "0"
+    cycles = dict(part.rsplit(" ", 1) for part in out.stdout.split("planner cycles: ")[1].splitlines()[0]
+                  .split(", "))
+    assert int(cycles["OK"]) > 40

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -36,7 +37,8 @@ def command(
     mine: Annotated[Path | None, typer.Option("--mine", help=_MINE_HELP)] = None,
     terrain: Annotated[str | None, typer.Option("--terrain", help="flat, slope, gravel, rails, ruts or mud "
                                                 "(default flat).")] = None,
-    twist: Annotated[str, typer.Option("--twist", help="Body twist vx,vy,wz (m/s, m/s, rad/s).")] = "0.5,0,0",
+    twist: Annotated[str | None, typer.Option("--twist", help="Body twist vx,vy,wz (m/s, m/s, rad/s); "
+                                              "default 0.5,0,0.")] = None,
     duration: Annotated[float, typer.Option("--duration", help="Seconds of simulated time.")] = 10.0,
     fidelity: Annotated[str, typer.Option("--fidelity", help="dynamic (physics) or kinematic.")] = "dynamic",
     robots: Annotated[int, typer.Option("--robots", help="How many robots, all given the same twist.")] = 1,
@@ -46,15 +48,26 @@ def command(
     config: Annotated[Path | None, typer.Option("--config", help="Robot config YAML "
                                                 "(default configs/robot.yaml).")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help=_SET_HELP)] = None,
+    planner: Annotated[bool, typer.Option("--planner", help="Walk under the terrain planner (paper Sec. V) "
+                                          "instead of a constant twist.")] = False,
+    direction: Annotated[str | None, typer.Option(
+        "--direction", help="With --planner: desired direction dx,dy in the robot's starting frame "
+        "(1,0 = ahead).")] = None,
 ) -> None:
-    """Walk one or more Vision 60s with a constant body twist; print commanded vs achieved."""
+    """Walk one or more Vision 60s with a constant body twist (or under the terrain planner);
+    print commanded vs achieved."""
     if mine is not None and terrain is not None:
         raise UserError("give either --mine or --terrain, not both")
     if not duration > 0:
         raise UserError(f"--duration {duration}: must be positive")
     if robots < 1:
         raise UserError(f"--robots {robots}: need at least one")
-    vx, vy, wz = parse_twist(twist)
+    if planner and twist is not None:
+        raise UserError("--planner chooses the twist itself: drop --twist")
+    if direction is not None and not planner:
+        raise UserError("--direction steers the planner: add --planner")
+    d_des = parse_direction(direction or "1,0") if planner else None
+    vx, vy, wz = parse_twist(twist or "0.5,0,0")
     if viewer:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise UserError("--viewer needs a display (DISPLAY is not set); record headless with --rrd FILE")
@@ -88,13 +101,19 @@ def command(
     for name, r in world.robots.items():
         r.set_mode(Mode.WALK)
         accepted[name] = r.command(cmd)
+    if d_des is not None:
+        executor, statuses = _planner_stack(world, d_des, seed)
+        accepted = {name: None for name in world.robots}
     stats = {name: _Stats(r.body_pose()) for name, r in world.robots.items()}
     dt = 0.05
     handle = _open_viewer(world) if viewer else None
     t_wall = time.perf_counter()
     steps = int(round(duration / dt))
     for i in range(steps):
-        world.step(dt)
+        if d_des is not None:
+            executor.run_until(world.time + dt)
+        else:
+            world.step(dt)
         for name, r in world.robots.items():
             stats[name].update(r, dt, steady=i >= steps // 2)
         if rec is not None:
@@ -106,18 +125,54 @@ def command(
             time.sleep(max(0.0, t_wall + world.time - time.perf_counter()))
     wall = time.perf_counter() - t_wall
 
-    table = Table(title=f"{fidelity} walk, {duration:g} s, twist ({vx:g}, {vy:g}, {wz:g})")
+    what = (f"planner toward ({d_des[0]:.2f}, {d_des[1]:.2f})" if d_des is not None
+            else f"twist ({vx:g}, {vy:g}, {wz:g})")
+    table = Table(title=f"{fidelity} walk, {duration:g} s, {what}")
     for col in ("robot", "commanded vx vy wz", "achieved vx vy wz", "distance m", "falls"):
         table.add_column(col)
     for name, s in stats.items():
         a = accepted[name]
         ach = s.achieved()
         falls = str(s.falls) + (f" (first at {s.first_fall:.1f} s)" if s.falls else "")
-        table.add_row(name, f"{a.vx:.2f} {a.vy:.2f} {a.wz:.2f}", f"{ach[0]:.2f} {ach[1]:.2f} {ach[2]:.2f}",
-                      f"{s.distance:.2f}", falls)
+        commanded = "planner" if a is None else f"{a.vx:.2f} {a.vy:.2f} {a.wz:.2f}"
+        table.add_row(name, commanded, f"{ach[0]:.2f} {ach[1]:.2f} {ach[2]:.2f}", f"{s.distance:.2f}", falls)
     console.print(table)
+    if d_des is not None:
+        counts = {}
+        for st in statuses:
+            counts[st.status.name] = counts.get(st.status.name, 0) + 1
+        console.print("planner cycles: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())),
+                      highlight=False)
     console.print(f"real-time factor {world.time / wall:.1f} ({wall:.1f} s wall)"
                   + (f"; recording {rrd}" if rrd is not None else ""), highlight=False)
+
+
+def parse_direction(text: str) -> np.ndarray:
+    parts = text.split(",")
+    try:
+        d = np.array([float(p) for p in parts])
+    except ValueError:
+        d = np.zeros(0)
+    if d.shape != (2,) or not np.all(np.isfinite(d)) or np.hypot(*d) < 1e-9:
+        raise UserError(f"--direction {text!r}: expected dx,dy (two numbers, not both zero)")
+    return d / np.hypot(*d)
+
+
+def _planner_stack(world, d_des, seed: int):
+    """Every robot under its own PlannerNode + ControllerNode on a SimBackend (LiDAR, ToF, T265)."""
+    from minequad.backends.sim import SimBackend, SimBackendConfig
+    from minequad.planning.config import PlannerConfig
+    from minequad.planning.node import ControllerNode, PlannerNode, extrinsics_from_robot
+    from minequad.runtime import Bus, Executor
+
+    backend = SimBackend(world, SimBackendConfig(seed=seed).only(["lidar", "tof_left", "tof_right", "odom"]))
+    executor, bus, statuses = Executor(backend), Bus(), []
+    for name, robot in world.robots.items():
+        bus.subscribe(f"{name}/planner/status", statuses.append)
+        node = PlannerNode(backend, name, extrinsics_from_robot(robot), PlannerConfig(), bus, d_des=d_des)
+        executor.add(node, start=world.time + 0.05)  # after the first scan and ToF frames
+        executor.add(ControllerNode(node), start=world.time + 0.06)
+    return executor, statuses
 
 
 class _Stats:
