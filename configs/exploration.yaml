@@ -6,7 +6,7 @@ exploration:
     threshold_m: 10.0          # depth panorama threshold: farther is tunnel (beyond the staging chamber)
     min_area_px: 150           # smallest connected component of far returns (64x1024 image)
     min_width_deg: 4.0
-    elevation_deg: [-17.0, 17.0]
+    elevation_deg: [-10.0, 17.0] # beams used (elevation, deg): lower ones see the floor within ~3.5 m
   tracking:
     init_sigma_deg: 20.0
     meas_sigma_deg: 6.0

@@ -380,3 +380,13 @@ def test_ground_truth_junction_pass_action_compliance_and_branch_scores():
     assert gt.branch_matches(g, passes, path, yaw, yaw, fr) == (2, 1, 0)
     fr[k] = [np.radians(90.0)]
     assert gt.branch_matches(g, passes, path, yaw, yaw, fr) == (1, 0, 1)
+
+
+def test_configs_exploration_yaml_is_the_defaults():
+    from pathlib import Path
+
+    from minequad.config import load_config
+    from minequad.exploration.mission import MissionConfig
+
+    yaml = Path(__file__).resolve().parents[1] / "configs" / "exploration.yaml"
+    assert load_config(MissionConfig, yaml).model_dump() == MissionConfig().model_dump()

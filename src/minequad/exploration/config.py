@@ -62,15 +62,19 @@ class BehaviourConfig(BaseConfig):
     untraversable_gate_deg: float = pydantic.Field(30.0, gt=0)
     untraversable_radius_m: float = pydantic.Field(6.0, gt=0)
     junction_merge_m: float = pydantic.Field(8.0, gt=0)
+    start_radius_m: float = pydantic.Field(
+        6.0, ge=0, description="no junction decisions this near the start: the staging area is open"
+    )
 
     def params(self) -> BehaviourParams:
         return BehaviourParams(
-            _r(self.turn_min_deg),
-            _r(self.turn_max_deg),
-            self.blocked_cycles,
-            _r(self.untraversable_gate_deg),
-            self.untraversable_radius_m,
-            self.junction_merge_m,
+            turn_min=_r(self.turn_min_deg),
+            turn_max=_r(self.turn_max_deg),
+            blocked_cycles=self.blocked_cycles,
+            untraversable_gate=_r(self.untraversable_gate_deg),
+            untraversable_radius_m=self.untraversable_radius_m,
+            junction_merge_m=self.junction_merge_m,
+            start_radius_m=self.start_radius_m,
         )
 
 
