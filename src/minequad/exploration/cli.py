@@ -34,6 +34,9 @@ def command(
     config: Annotated[Path | None, typer.Option("--config", help="Mission config YAML.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value.")] = None,
     no_record: Annotated[bool, typer.Option("--no-record", help="Skip the Rerun recording.")] = False,
+    kill_mapper_at: Annotated[
+        float | None, typer.Option("--kill-mapper-at", help="Stop the mapper at this time (robustness demo).")
+    ] = None,
 ) -> None:
     """Explore a mine (tunnel detection, turn spec, terrain planning, mapping) and come back."""
     from minequad.exploration.behaviour import parse_turns
@@ -79,7 +82,7 @@ def command(
                 f"turns {''.join(m.node.explorer.taken) or '-'}  rtf {t / max(wall, 1e-9):.2f}",
             )
 
-        mi.run(m, duration, progress, rec)
+        mi.run(m, duration, progress, rec, kill_mapper_at=kill_mapper_at)
         bar.update(task, completed=duration)
     rep = mi.report(m)
     path = mi.write_report(rep, out)
