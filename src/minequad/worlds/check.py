@@ -142,7 +142,7 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
     # 5. the start is in the staging area's free space
     st = np.array(meta["start"]["position"], float) + [0, 0, 0.5]
     if rays.inside_free(st[None], dirs)[0] < 0.75:
-        problems.append(f"start position {tuple(np.round(st, 1))} is not in free space")
+        problems.append(f"start position ({st[0]:.1f}, {st[1]:.1f}, {st[2]:.1f}) is not in free space")
     # 6. the MuJoCo world compiles, with one body per artifact
     import mujoco
 

@@ -348,19 +348,27 @@ def rock_surface(model: FloorModel, voxel: float, block: int = 16,
                 for bz in range(lo[2], hi[2] + 1):
                     blocks.add((bx, by, bz))
     blocks = sorted(blocks)
-    g = np.arange(block + 1) * voxel
+    g = np.arange(block + 1)
     local = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    # Samples exactly on (or within a hair of) the surface would leave it lying on grid nodes: a flat
+    # floor on a grid plane that is also a block face then has rock on one side in one block and free
+    # space in the other, both blocks look uncrossed and the floor is lost. Count such samples as rock,
+    # so every crossing is strictly inside a cube edge.
+    eps = 1e-3 * voxel
     verts, faces = [], []
     nv = 0
     for bi, b in enumerate(blocks):
         corner = origin + np.array(b) * bsize
-        p = local + corner
+        # from integer grid indices, so neighbouring blocks sample their shared face at identical points
+        p = origin + (local + np.array(b) * block) * voxel
         f = model.sdf(p).reshape(block + 1, block + 1, block + 1)
+        f = np.where(np.abs(f) < eps, eps, f)
         if progress is not None:
             progress(bi + 1, len(blocks))
-        if f.min() >= 0 or f.max() <= 0:
+        if f.min() > 0 or f.max() < 0:
             continue
-        v, fc, _, _ = marching_cubes(f, level=0.0, spacing=(voxel, voxel, voxel), allow_degenerate=False)
+        # degenerate triangles are kept here and collapse with the weld below, so no face is dropped alone
+        v, fc, _, _ = marching_cubes(f, level=0.0, spacing=(voxel, voxel, voxel), allow_degenerate=True)
         verts.append(v + corner)
         faces.append(fc + nv)
         nv += len(v)

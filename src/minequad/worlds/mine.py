@@ -498,6 +498,20 @@ def _collision(model: FloorModel, cfg: MineConfig):
     if cw:
         f = model.sdf(np.concatenate([c[0] for c in cw]), chambers=False).reshape(len(cw), -1)
         boxes.extend(c[1] for c, fv in zip(cw, f, strict=True) if not (fv < -0.05).any())
+    for chm in model.chambers:
+        # roof over the chamber, like the drifts' roof boxes: two squares at 0 and 45 deg cover its disc;
+        # a corner that would reach into another tunnel's free space shrinks to the inscribed square
+        z = chm.centre[2] + chm.height + cfg.rough_m
+        for yaw in (0.0, np.pi / 4):
+            half = chm.radius + 0.3
+            c, s = np.cos(yaw), np.sin(yaw)
+            corners = chm.centre[:2] + half * np.array([[c - s, s + c], [c + s, s - c], [-c + s, -s - c],
+                                                        [-c - s, -s + c]])
+            probe = np.column_stack([corners, np.full(4, z)])
+            if (model.sdf(probe, chambers=False) < -0.05).any():
+                half = chm.radius / np.sqrt(2) + 0.3
+            boxes.append(Box(np.array([chm.centre[0], chm.centre[1], z + 0.25]), yaw,
+                             np.array([half, half, 0.25]), "roof"))
     return hfields, boxes, discs
 
 
