@@ -358,7 +358,6 @@ def rock_surface(model: FloorModel, voxel: float, block: int = 16,
     verts, faces = [], []
     nv = 0
     for bi, b in enumerate(blocks):
-        corner = origin + np.array(b) * bsize
         # from integer grid indices, so neighbouring blocks sample their shared face at identical points
         p = origin + (local + np.array(b) * block) * voxel
         f = model.sdf(p).reshape(block + 1, block + 1, block + 1)
@@ -367,18 +366,18 @@ def rock_surface(model: FloorModel, voxel: float, block: int = 16,
             progress(bi + 1, len(blocks))
         if f.min() > 0 or f.max() < 0:
             continue
-        # degenerate triangles are kept here and collapse with the weld below, so no face is dropped alone
-        v, fc, _, _ = marching_cubes(f, level=0.0, spacing=(voxel, voxel, voxel), allow_degenerate=True)
-        verts.append(v + corner)
+        # vertices in grid-index units, so one on a shared block face comes out bit-identical from both
+        # blocks; degenerate triangles are kept here and dropped only after the weld has merged their corners
+        v, fc, _, _ = marching_cubes(f, level=0.0, allow_degenerate=True)
+        verts.append(v.astype(np.float64) + np.array(b) * block)
         faces.append(fc + nv)
         nv += len(v)
     V = np.concatenate(verts)
     F = np.concatenate(faces)
-    # weld the copies of each vertex that neighbouring blocks made on their shared face
-    q = np.round((V - origin) / (voxel / 256.0)).astype(np.int64)
-    key = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
-    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    V = V[first]
+    # weld the copies of each vertex that neighbouring blocks made on their shared face (exactly equal)
+    V, inv = np.unique(V, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    V = origin + V * voxel
     F = inv[F]
     F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
     return V, F[:, ::-1].copy()
