@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -212,6 +213,7 @@ def test_bad_recordings_and_arguments_get_one_line_errors(tmp_path):
         (["--scans", str(tmp_path / "none.npz")], "no such file"),
         (["--mine", str(tmp_path)], "no mine.json"),
         (["--scans", str(bad), "--set", "icp.col_step=0"], "icp.col_step"),
+        (["--mine", str(tmp_path), "--planner", "--route"], "choose one way to walk"),
     ):
         p = subprocess.run(
             [sys.executable, "-m", "minequad.cli", "map", *args], capture_output=True, text=True, timeout=60
@@ -220,6 +222,19 @@ def test_bad_recordings_and_arguments_get_one_line_errors(tmp_path):
         msg = " ".join(p.stderr.split())  # rich wraps long lines at the terminal width
         assert needle in msg and "Traceback" not in msg
         assert msg.startswith("error:") and msg.count("error:") == 1
+
+
+def test_map_cli_walked_by_the_terrain_planner(tmp_path):
+    mine = tmp_path / "mine"
+    gen = subprocess.run([sys.executable, "-m", "minequad.cli", "mine", "generate", "--length-m", "80",
+                          "--seed", "3", "--out", str(mine)], capture_output=True, text=True, timeout=120)
+    assert gen.returncode == 0, gen.stderr
+    p = subprocess.run([sys.executable, "-m", "minequad.cli", "map", "--mine", str(mine), "--planner",
+                        "--duration", "6"], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "COLUMNS": "120"})
+    assert p.returncode == 0, p.stderr
+    row = next(line for line in p.stdout.splitlines() if "distance (m)" in line)
+    assert float(row.split("│")[2]) > 1.5  # the planner walked it down the drift
 
 
 def test_mapping_node_on_the_sim_backend():

@@ -3,6 +3,8 @@
 - ``--mine DIR --duration S --twist vx,vy,wz``: the robot walks the mine in
   the simulator (SimBackend, kinematic fidelity, LiDAR + IMU + T265 only)
   with a constant body twist.
+- ``--mine DIR --duration S --planner``: the same, walked by the terrain planner
+  (paper Sec. V) toward the robot's starting heading, with the ToF cameras on too.
 - ``--mine DIR --duration S --route``: a scripted walk along the mine's
   drifts round one loop (the benchmark's traverse; no MuJoCo, fast).
 - ``--scans FILE``: recorded sweeps (see :mod:`minequad.mapping.scans`).
@@ -52,15 +54,21 @@ def _interp_truth(stamps: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.nd
     return np.array(out)
 
 
-def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float], cfg, recorder, seed: int):
-    """Walk the robot in the simulator with the mapping node on the bus; returns the mapper too."""
+def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | None, cfg, recorder,
+             seed: int):
+    """Walk the robot in the simulator with the mapping node on the bus; returns the mapper too.
+
+    With ``twist`` None the terrain planner (paper Sec. V) walks it, toward its starting heading.
+    """
     from minequad.backends.sim import SimBackend, SimBackendConfig
     from minequad.mapping.geometry import pose_to_matrix
     from minequad.mapping.node import MappingNode
     from minequad.messages import Mode, Twist
-    from minequad.runtime import Bus
+    from minequad.planning.node import PLANNER_STREAMS, add_planner
+    from minequad.runtime import Bus, Executor
 
-    sensors = SimBackendConfig(seed=seed).only(["lidar", "imu", "odom"])
+    streams = {"lidar", "imu", "odom"} | (set(PLANNER_STREAMS) if twist is None else set())
+    sensors = SimBackendConfig(seed=seed).only(sorted(streams))
     backend = SimBackend.from_mine(mine, n_robots=1, fidelity="kinematic", config=sensors)
     robot = backend.robots()[0]
     site = backend.world.robot(robot)
@@ -81,12 +89,16 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float], cfg
     sent: list = []  # what the node would transmit: finished keyframes as 16-bit PNGs
     bus.subscribe(f"{robot}/map/keyframe", sent.append)
     backend.set_mode(robot, Mode.WALK)
-    backend.send_twist(robot, Twist(*twist))
+    executor = Executor(backend)
+    if twist is None:
+        add_planner(executor, backend, robot, site, bus, np.array([1.0, 0.0]))
+    else:
+        backend.send_twist(robot, Twist(*twist))
     t0 = backend.clock.now()
     t = t0
     while t < t0 + duration - 1e-9:
         t = min(t + 0.1, t0 + duration)
-        backend.advance(t)
+        executor.run_until(t)
     backend.close()
     mapper = node.mapper
     # Ground truth at each sweep start, from the LiDAR site at the sweep ends.
@@ -222,11 +234,16 @@ def command(
         Path | None, typer.Option("--scans", help="Recorded scans (.npz, minequad-scans-1).")
     ] = None,
     duration: Annotated[float, typer.Option("--duration", help="Seconds of simulated time.")] = 30.0,
-    twist: Annotated[str, typer.Option("--twist", help="Constant body twist vx,vy,wz.")] = "0.6,0,0",
+    twist: Annotated[
+        str | None, typer.Option("--twist", help="Constant body twist vx,vy,wz (default 0.6,0,0).")
+    ] = None,
     route: Annotated[
         bool, typer.Option("--route", help="Scripted walk round a loop of the mine instead of the simulator.")
     ] = False,
     speed: Annotated[float, typer.Option("--speed", help="Walking speed for --route, m/s.")] = 1.2,
+    planner: Annotated[
+        bool, typer.Option("--planner", help="The terrain planner walks the robot (start heading).")
+    ] = False,
     save_scans: Annotated[
         Path | None, typer.Option("--save-scans", help="Record the traverse here (.npz).")
     ] = None,
@@ -253,6 +270,8 @@ def command(
         raise UserError("give exactly one of --mine DIR or --scans FILE")
     if not duration > 0:
         raise UserError(f"--duration {duration}: must be positive")
+    if sum((twist is not None, route, planner)) > 1:
+        raise UserError("choose one way to walk: --twist, --route or --planner")
     if not speed > 0:
         raise UserError(f"--speed {speed}: must be positive")
     if mine is not None and not (mine / "mine.json").is_file():
@@ -271,7 +290,8 @@ def command(
     elif route:
         truth, errors = _run_route(mine, duration, mapper, recorder, seed, speed)
     else:
-        mapper, truth, errors = _run_sim(mine, duration, _parse_twist(twist), cfg, recorder, seed)
+        walk = None if planner else _parse_twist(twist or "0.6,0,0")
+        mapper, truth, errors = _run_sim(mine, duration, walk, cfg, recorder, seed)
     wall = time.perf_counter() - t0
     if not mapper.track.stamps:
         raise UserError("no usable LiDAR sweeps: " + (errors[0] if errors else "none arrived"))

@@ -27,7 +27,7 @@ from minequad.planning.control import track
 from minequad.planning.costmap import se2
 from minequad.planning.pipeline import Cycle, Pipeline
 from minequad.planning.planner import PlanStatus
-from minequad.runtime import Bus, Node
+from minequad.runtime import Bus, Executor, Node
 
 log = logging.getLogger(__name__)
 
@@ -171,3 +171,21 @@ class ControllerNode(Node):
             tw = track(cyc.trajectory, now - p.plan_time, x, p.cfg)
         self.last = tw
         p.backend.send_twist(p.robot, tw)
+
+
+PLANNER_STREAMS = (*SENSORS, "odom")
+"""Sensor streams the planner needs from a backend."""
+
+
+def add_planner(executor: Executor, backend: Backend, robot: str, robot_model: Any, bus: Bus | None,
+                d_des: np.ndarray | None, cfg: PlannerConfig | None = None) -> PlannerNode:
+    """Run the Sec. V stack for one simulated robot: a PlannerNode and its ControllerNode.
+
+    ``robot_model`` gives the site extrinsics (anything with ``body_pose``/``site_pose``). The
+    planner starts just after the first LiDAR and ToF frames, the controller right after it.
+    """
+    node = PlannerNode(backend, robot, extrinsics_from_robot(robot_model), cfg, bus, d_des=d_des)
+    t0 = backend.clock.now()
+    executor.add(node, start=t0 + 0.05)
+    executor.add(ControllerNode(node), start=t0 + 0.06)
+    return node

@@ -161,17 +161,14 @@ def parse_direction(text: str) -> np.ndarray:
 def _planner_stack(world, d_des, seed: int):
     """Every robot under its own PlannerNode + ControllerNode on a SimBackend (LiDAR, ToF, T265)."""
     from minequad.backends.sim import SimBackend, SimBackendConfig
-    from minequad.planning.config import PlannerConfig
-    from minequad.planning.node import ControllerNode, PlannerNode, extrinsics_from_robot
+    from minequad.planning.node import PLANNER_STREAMS, add_planner
     from minequad.runtime import Bus, Executor
 
-    backend = SimBackend(world, SimBackendConfig(seed=seed).only(["lidar", "tof_left", "tof_right", "odom"]))
+    backend = SimBackend(world, SimBackendConfig(seed=seed).only(list(PLANNER_STREAMS)))
     executor, bus, statuses = Executor(backend), Bus(), []
     for name, robot in world.robots.items():
         bus.subscribe(f"{name}/planner/status", statuses.append)
-        node = PlannerNode(backend, name, extrinsics_from_robot(robot), PlannerConfig(), bus, d_des=d_des)
-        executor.add(node, start=world.time + 0.05)  # after the first scan and ToF frames
-        executor.add(ControllerNode(node), start=world.time + 0.06)
+        add_planner(executor, backend, name, robot, bus, d_des)
     return executor, statuses
 
 
