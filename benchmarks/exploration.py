@@ -13,7 +13,14 @@ base. Scored against the mine's ground-truth topology (minequad.exploration.grou
   junction centre, and (b) the closed-loop missions' junctions, at the moment of closest approach.
   The baseline is the untracked per-sweep centroids (no EKF, no backtrack suppression) scored the
   same way at the same instants;
-- turn compliance: the turn spec replayed on the true topology against the drift the robot left by;
+- turn compliance, over the open-loop approaches: each approach queues one turn (L and R alternating)
+  and runs the exploration behaviour (minequad.exploration.behaviour.Explorer) on the tracked
+  frontiers as the LiDAR walks in; at the junction centre the turn must have been popped and the
+  tunnel followed must be a real branch on that side (relative to the way in, from the ground-truth
+  topology). Approaches with no branch on the queued side do not count, but a turn popped there is a
+  false pop. The baseline is the same behaviour without junction evidence (no persistence, no
+  separation: the pop rule before it). ``turn_compliance_closed_loop``: the missions' turn spec
+  replayed on the true topology against the drift the robot left by;
 - return to base: within 3 m of the start before the time limit plus the walk-back allowance
   (``--walkback-factor`` x time limit) runs out, having gone at least 5 m (a robot that never left the
   staging area is not a success; such missions are listed, with whether the mine's ray-cast mesh has
@@ -80,11 +87,14 @@ def approach_scores(
     """Open loop: walk the LiDAR along a drift centreline into each junction (every junction of the
     mine, ``approaches`` incoming drifts each), detect + track + suppress the way back, and score the
     frontiers at the junction against the real branches; the untracked per-sweep centroids likewise."""
+    import dataclasses
+
     import networkx as nx
     import numpy as np
 
     from minequad.exploration import groundtruth as gt
     from minequad.exploration import tunnels as tu
+    from minequad.exploration.behaviour import Explorer
     from minequad.exploration.ekf import BearingTracker
     from minequad.mapping.synthetic import caster_for, follow_floor
     from minequad.sensors.lidar import LidarConfig, lidar_scan
@@ -98,6 +108,14 @@ def approach_scores(
     lo, hi = np.radians(d.elevation_deg)
     gate = np.radians(bt.gate_deg)
     totals = {"tp": 0, "fp": 0, "fn": 0, "rtp": 0, "rfp": 0, "rfn": 0, "approaches": 0, "scans": 0}
+    totals.update({"turn_ok": 0, "turn_asked": 0, "turn_false_pop": 0})
+    totals.update({"bturn_ok": 0, "bturn_false_pop": 0})
+    # Decisions are not held back near the approach's start (that rule is for the open staging area).
+    bp = dataclasses.replace(cfg.behaviour.params(), start_radius_m=0.0)
+    base_bp = dataclasses.replace(bp, junction_persist_s=0.0, junction_sep=0.0)
+    turn_min = bp.turn_min
+    n_turn = 0
+    misses = []
     for n in sorted(v for v in g.nodes if g.degree[v] >= 3):
         others = list(g.neighbors(n))
         for came in rng.permutation(others)[:approaches]:
@@ -111,6 +129,9 @@ def approach_scores(
             k0 = int(np.argmin(np.hypot(*(poly[:, :2] - start).T)))
             route = follow_floor(caster, poly[k0:], step_m) + np.array([0.0, 0.0, 0.6])
             tr = BearingTracker(cfg.tracking.params())
+            turn = "LR"[n_turn % 2]
+            n_turn += 1
+            ex, base = Explorer([turn], bp), Explorer([turn], base_bp)
             hist = []
             frontiers, raw = [], []
             for i, p in enumerate(route):
@@ -137,12 +158,24 @@ def approach_scores(
                 keep = tu.suppress_backtrack(b, back, gate)
                 depth = np.array([q.depth for q in cands])
                 motion = None if i == 0 else p[:2] - route[i - 1, :2]
-                tr.update(i * dt_s, b[keep], depths=depth[keep], motion=motion)
-                frontiers = [
-                    t.bearing
-                    for t in tr.frontiers()
-                    if tu.suppress_backtrack(np.array([t.bearing]), back, gate)[0]
+                up = tr.update(i * dt_s, b[keep], depths=depth[keep], motion=motion)
+                live = [
+                    t for t in tr.frontiers() if tu.suppress_backtrack(np.array([t.bearing]), back, gate)[0]
                 ]
+                frontiers = [t.bearing for t in live]
+                ids = {t.id for t in live}
+                new = [t for t in up.new_frontiers if t.id in ids]
+                came_by = next(
+                    (
+                        float(np.arctan2(p[1] - q[1], p[0] - q[0]))
+                        for q in reversed(hist)
+                        if np.hypot(*(p[:2] - q)) >= 4.0
+                    ),
+                    None,
+                )
+                if came_by is not None:  # as on a robot that walked here: its way in is known
+                    for e in (ex, base):
+                        e.step(i * dt_s, live, new, yaw, p[:2], came_by)
                 raw = [float(v) for v in b]
                 hist.append(p[:2].copy())
                 totals["scans"] += 1
@@ -158,6 +191,47 @@ def approach_scores(
             for key, v in zip(("tp", "fp", "fn", "rtp", "rfp", "rfn"), (*a, *r), strict=True):
                 totals[key] += v
             totals["approaches"] += 1
+            # Turn selection: the branch followed at the junction centre against the real ones.
+            into = float(tu.wrap(gt.leaving_bearing(g, n, came) + np.pi))
+            side = [
+                int(o)
+                for o in g.neighbors(n)
+                if o != came
+                and gt.classify(float(tu.wrap(gt.leaving_bearing(g, n, o) - into)), turn_min) == turn
+            ]
+            if side:
+                totals["turn_asked"] += 1
+            here = xy[k]
+            want = {
+                int(o): float(np.arctan2(*(gt.point_along(g, n, o, 10.0) - here)[::-1]))
+                for o in g.neighbors(n)
+                if o != came
+            }
+            for e, pre in ((ex, "turn_"), (base, "bturn_")):
+                popped = e.taken == [turn]
+                if not side:
+                    verdict = "false pop" if popped else "ok"
+                    totals[pre + "false_pop"] += int(popped)
+                elif not popped or e.bearing is None:
+                    verdict = "not popped"
+                else:
+                    o, err = min(
+                        ((o, abs(float(tu.wrap(w - e.bearing)))) for o, w in want.items()), key=lambda v: v[1]
+                    )
+                    good = err <= np.radians(25.0) and o in side
+                    verdict = "ok" if good else f"took {o} ({np.degrees(err):.0f} deg off), not {side}"
+                    totals[pre + "ok"] += int(good)
+                if pre == "turn_" and verdict != "ok":
+                    misses.append(
+                        {
+                            "node": int(n),
+                            "came_from": came,
+                            "turn": turn,
+                            "verdict": verdict,
+                            "events": e.events,
+                        }
+                    )
+    totals["turn_misses"] = misses
     return totals
 
 
@@ -259,6 +333,9 @@ def main() -> None:
         scores = list(pool.map(approach_job, ajobs))
         t_open = time.perf_counter() - t1
         print(f"open-loop junction approaches done in {t_open:.0f} s", file=sys.stderr)
+        for sc in scores:
+            for miss in sc["turn_misses"]:
+                print(json.dumps({"turn_miss": sc["name"], **miss}, default=float), file=sys.stderr)
         reports = list(pool.map(mission, jobs))
     wall = time.perf_counter() - t0
     a = {
@@ -271,6 +348,8 @@ def main() -> None:
     rtp = sum(r["branch_detection_raw"]["tp"] for r in reports)
     rfp = sum(r["branch_detection_raw"]["fp"] for r in reports)
     rfn = sum(r["branch_detection_raw"]["fn"] for r in reports)
+    for key in ("turn_ok", "turn_asked", "turn_false_pop", "bturn_ok", "bturn_false_pop"):
+        a[key] = sum(sc[key] for sc in scores)
     ok = sum(r["turn_compliance"]["followed"] for r in reports)
     asked = sum(r["turn_compliance"]["junctions"] for r in reports)
     random_reps = [r for r in reports if r["name"] != "niosh-ex"]
@@ -331,8 +410,16 @@ def main() -> None:
             "raw_precision": ratio(rtp, rtp + rfp),
             "raw_recall": ratio(rtp, rtp + rfn),
         },
-        "turn_compliance": ratio(ok, asked),
-        "turn_junctions": asked,
+        # Turn selection at every open-loop approach with a branch on the queued side; the closed-loop
+        # missions' figure after it.
+        "turn_compliance": ratio(a["turn_ok"], a["turn_asked"]),
+        "turn_junctions": a["turn_asked"],
+        "turn_false_pops": a["turn_false_pop"],
+        "turn_not_asked": a["approaches"] - a["turn_asked"],
+        "baseline_turn_compliance": ratio(a["bturn_ok"], a["turn_asked"]),
+        "baseline_turn_false_pops": a["bturn_false_pop"],
+        "turn_compliance_closed_loop": ratio(ok, asked),
+        "turn_junctions_closed_loop": asked,
         "rtb_success_rate": ratio(sum(rtb), len(rtb)),
         "rtb_success": f"{sum(rtb)}/{len(rtb)}",
         "niosh_returned_to_base": None if niosh is None else niosh["returned_to_base"],

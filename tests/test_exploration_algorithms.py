@@ -152,17 +152,21 @@ def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
     ex.step(0.1, [ahead, right], [right], 0.0, xy)  # a right branch while the next turn is L: ignored
     assert ex.current == 0 and list(ex.queue) == ["L", "R"]
     left = _track(2, 85.0)
-    d = ex.step(0.2, [ahead, right, left], [left], 0.0, xy)
+    ex.step(0.2, [ahead, right, left], [left], 0.0, xy)
+    assert ex.current == 0 and ex.taken == []  # a junction needs both tunnels to persist first
+    d = ex.step(0.8, [ahead, right, left], [], 0.0, xy)
     assert ex.current == 2 and ex.taken == ["L"] and list(ex.queue) == ["R"]
     assert abs(d.bearing - np.radians(85.0)) < 1e-9
     # Next turn R is judged against the new tunnel's direction (85 deg): -5 deg is to its right.
     far = np.array([30.0, 30.0])
     new_right = _track(3, -5.0)
-    d = ex.step(0.3, [left, new_right], [new_right], np.radians(85.0), far)
+    ex.step(0.9, [left, new_right], [new_right], np.radians(85.0), far)
+    d = ex.step(1.5, [left, new_right], [], np.radians(85.0), far)
     assert ex.current == 3 and ex.taken == ["L", "R"] and not ex.queue
     # Queue empty: a new branch does not pull it away from its tunnel.
     other = _track(4, 80.0)
-    ex.step(0.4, [new_right, other], [other], np.radians(-5.0), far + 20)
+    ex.step(2.0, [new_right, other], [other], np.radians(-5.0), far + 20)
+    ex.step(3.0, [new_right, other], [], np.radians(-5.0), far + 20)
     assert ex.current == 3
 
 
@@ -188,10 +192,86 @@ def test_junctions_are_recorded_with_the_branch_chosen():
     a, r, s = _track(0, 0.0), _track(1, -90.0), _track(2, 0.0)
     ex.step(0.0, [a], [a], 0.0, np.zeros(2))
     ex.step(0.1, [a, r], [r], 0.0, np.array([1.0, 0.0]))
+    ex.step(0.7, [a, r], [], 0.0, np.array([1.5, 0.0]))
     assert len(ex.junctions) == 1 and ex.junctions[0].action == "R"
     assert abs(ex.junctions[0].chosen + np.pi / 2) < 1e-9
     assert len(ex.junctions[0].branches) == 2
     del s
+
+
+def test_bend_with_a_spurious_side_region_does_not_pop_the_turn():
+    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    x = np.array([10.0, 0.0])
+    cur = _track(0, 0.0)
+    ex.step(0.0, [cur], [cur], 0.0, x, approach=0.0)
+    # The drift bends right; a small side region on the left flickers in and out (a new track each time).
+    for k in range(12):
+        t = 0.1 * (k + 1)
+        cur = _track(0, -10.0 * (k + 1) / 2)  # the tunnel ahead sweeps round to -60 deg
+        fr = [cur] + ([_track(10 + k, 70.0)] if k % 3 == 0 else [])
+        ex.step(t, fr, fr[1:], 0.0, x + [0.1 * k, 0.0], approach=0.0)
+    assert ex.taken == [] and list(ex.queue) == ["R"] and ex.current == 0
+
+
+def test_real_t_junction_pops_the_turn_once_both_branches_persist():
+    ex = Explorer(["L"], BehaviourParams(start_radius_m=0.0))
+    x = np.array([10.0, 0.0])
+    ahead = _track(0, 0.0)
+    ex.step(0.0, [ahead], [ahead], 0.0, x, approach=0.0)
+    left, right = _track(1, 90.0), _track(2, -90.0)
+    ex.step(0.1, [ahead, left, right], [left, right], 0.0, x, approach=0.0)
+    assert ex.taken == []
+    for t in (0.3, 0.5):
+        ex.step(t, [left, right], [], 0.0, x, approach=0.0)
+    assert ex.taken == []  # 0.4 s of both: not yet
+    ex.step(0.7, [left, right], [], 0.0, x, approach=0.0)
+    assert ex.taken == ["L"] and ex.current == 1 and not ex.queue
+    # The branch's track is lost, then re-tracked nearer under a new id: the turn keeps to that side.
+    ex.step(0.9, [right], [], 0.0, x + [0.5, 0.0], approach=0.0)
+    assert ex.current == 2
+    left2 = _track(3, 80.0)
+    ex.step(1.1, [right, left2], [left2], 0.0, x + [1.0, 0.0], approach=0.0)
+    assert ex.current == 3 and ex.taken == ["L"]
+
+
+def test_fork_takes_the_outer_branch_on_the_queued_side():
+    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    x = np.array([10.0, 0.0])
+    left, right = _track(0, 35.0), _track(1, -35.0)  # a Y: neither branch past turn_min (40 deg)
+    ex.step(0.0, [left, right], [left, right], 0.0, x, approach=0.0)
+    ex.step(0.6, [left, right], [], 0.0, x, approach=0.0)
+    assert ex.taken == ["R"] and ex.current == 1
+    # A lone bend 35 deg to the right is no fork.
+    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    ex.step(0.0, [right], [right], 0.0, x, approach=0.0)
+    ex.step(0.6, [right], [], 0.0, x, approach=0.0)
+    assert ex.taken == [] and ex.current == 1
+
+
+def test_blocked_branch_gives_the_turn_back():
+    ex = Explorer(["L", "R"], BehaviourParams(start_radius_m=0.0, blocked_cycles=3))
+    x = np.array([10.0, 0.0])
+    ahead, left = _track(0, 0.0), _track(1, 90.0)
+    ex.step(0.0, [ahead], [ahead], 0.0, x, approach=0.0)
+    ex.step(0.1, [ahead, left], [left], 0.0, x, approach=0.0)
+    ex.step(0.7, [ahead, left], [], 0.0, x, approach=0.0)
+    assert ex.taken == ["L"] and ex.current == 1
+    for _ in range(3):
+        ex.planner_status(False)
+    d = ex.step(0.8, [ahead, left], [], 0.0, x + [0.5, 0.5], approach=0.0)
+    assert 1 in ex.blocked_ids and ex.current == 0 and abs(d.bearing) < 1e-9
+    assert ex.taken == [] and list(ex.queue) == ["L", "R"] and "back on the queue" in d.reason
+    # The next real junction takes it.
+    y = x + [30.0, 0.0]
+    left2 = _track(3, 95.0)
+    ex.step(5.0, [ahead, left2], [left2], 0.0, y, approach=0.0)
+    ex.step(5.6, [ahead, left2], [], 0.0, y, approach=0.0)
+    assert ex.taken == ["L"] and ex.current == 3 and list(ex.queue) == ["R"]
+    # Blocked well past the junction: the turn stands.
+    for _ in range(3):
+        ex.planner_status(False)
+    ex.step(8.0, [ahead, left2], [], 0.0, y + [0.0, 12.0], approach=0.0)
+    assert ex.taken == ["L"] and list(ex.queue) == ["R"]
 
 
 def test_cost_too_high_marks_untraversable_takes_next_then_returns():

@@ -5,6 +5,13 @@ terrain planner reports the cost of going on too high, that frontier is marked u
 next closest is taken; with none left, return to base. A mission specification is a queue of turns
 ("L,R,R"): when a new frontier appears on the side of the next turn it becomes the current tunnel and
 the turn is popped; with the queue empty the robot keeps to its current tunnel.
+
+A turn is popped only at a real junction: the tunnel on the queued side (relative to the way in) and
+another one more than ``junction_sep`` away from it must both be frontiers that have persisted for
+``junction_persist_s`` (a bend with a short-lived spurious side region is not a junction); at a fork
+(no branch past ``turn_min``) the outer branch, at least ``fork_min`` to that side, counts. When the
+planner then reports the branch taken untraversable near where the turn was taken, the turn goes
+back to the front of the queue for the next junction instead of being lost.
 """
 
 from __future__ import annotations
@@ -44,6 +51,9 @@ class BehaviourParams:
     untraversable_radius_m: float = 6.0  # ... marked this close is the same blocked tunnel
     junction_merge_m: float = 8.0  # branch events this close are the same junction
     start_radius_m: float = 6.0  # no junction decisions this near the start: the staging area is open
+    junction_persist_s: float = 0.5  # both tunnels of a junction tracked this long before a turn
+    junction_sep: float = np.radians(45.0)  # ... and at least this far apart
+    fork_min: float = np.radians(30.0)  # at a fork, the outer branch this far to the side is on that side
 
 
 @dataclass
@@ -82,9 +92,22 @@ class Explorer:
         self.junctions: list[Junction] = []
         self._bad = 0
         self.origin: np.ndarray | None = None
-        self._open: np.ndarray | None = None  # where the junction being passed was met
         self._turned: np.ndarray | None = None  # where the last queued turn was taken
         self.events: list[tuple[float, str]] = []
+        self._since: dict[int, float] = {}  # track id -> since when it has been a candidate, unbroken
+        self._pick: tuple[int, float, str, np.ndarray] | None = None  # turn taken: id, bearing, turn, where
+
+    def _persists(self, tr: Track, now: float) -> bool:
+        return tr.frontier and now - self._since.get(tr.id, now) >= self.params.junction_persist_s
+
+    def _at_junction(self, tr: Track, cands: list[Track], now: float) -> bool:
+        """``tr`` (on the queued side) is one branch of a junction: another persisting tunnel, well apart."""
+        return self._persists(tr, now) and any(
+            o.id != tr.id
+            and self._persists(o, now)
+            and abs(float(wrap(o.bearing - tr.bearing))) > self.params.junction_sep
+            for o in cands
+        )
 
     def is_blocked(self, tr: Track, xy: np.ndarray) -> bool:
         if tr.id in self.blocked_ids:
@@ -103,6 +126,18 @@ class Explorer:
     def _side(self, rel: float, turn: str) -> bool:
         p = self.params
         return p.turn_min <= TURNS[turn] * rel <= p.turn_max
+
+    def _queued_side(self, tr: Track, ref: float, turn: str, cands: list[Track], now: float) -> bool:
+        """``tr`` is the branch to take for ``turn``: on that side, or (a fork) the outer of two branches."""
+        s, rel = TURNS[turn], float(wrap(tr.bearing - ref))
+        if self._side(rel, turn):
+            return True
+        return self.params.fork_min <= s * rel <= self.params.turn_max and any(
+            o.id != tr.id
+            and self._persists(o, now)
+            and s * float(wrap(tr.bearing - o.bearing)) > self.params.junction_sep
+            for o in cands
+        )
 
     def step(
         self,
@@ -125,11 +160,26 @@ class Explorer:
                 self.blocked_ids.add(self.current)
             self.blocked.append((self.bearing, xy.copy()))
             reason = f"cost too high toward {np.degrees(self.bearing):.0f} deg: untraversable"
+            pk = self._pick
+            if (
+                pk is not None
+                and (self.current == pk[0] or abs(float(wrap(self.bearing - pk[1]))) < p.untraversable_gate)
+                and np.hypot(*(xy - pk[3])) < p.junction_merge_m
+            ):
+                # The branch the queued turn chose cannot be walked: the turn waits for the next junction.
+                self.queue.appendleft(pk[2])
+                self.taken.pop()
+                self._turned = None
+                reason += f"; turn {pk[2]} back on the queue"
+                if self.junctions and np.hypot(*(self.junctions[-1].xy - pk[3])) < p.junction_merge_m:
+                    self.junctions[-1].chosen, self.junctions[-1].action = None, "S"
+            self._pick = None
             self.events.append((now, reason))
             self.current, self._bad = None, 0
             self.bearing = None
         cands = [t for t in frontiers if not self.is_blocked(t, xy)]
         ids = {t.id: t for t in cands}
+        self._since = {i: self._since.get(i, now) for i in ids}
         ref = approach if approach is not None else (self.bearing if self.bearing is not None else heading)
         new_ids = {t.id for t in new}
         if self.origin is None:
@@ -140,25 +190,39 @@ class Explorer:
             self._junction(now, xy, ref, cands)
         if self._turned is not None and np.hypot(*(xy - self._turned)) > p.junction_merge_m:
             self._turned = None  # one queued turn per junction
-        if branch and self._open is None and self._turned is None:
-            self._open = xy.copy()
-        if self._open is not None and np.hypot(*(xy - self._open)) > p.junction_merge_m:
-            self._open = None
-        # A queued turn: while passing a junction (a new tunnel appeared nearby), the tunnel on that side
-        # becomes the current one (the new one, or the current one when it is the branch bending off).
-        if self.queue and self._open is not None and len(cands) >= 2:
-            side = [t for t in cands if self._side(float(wrap(t.bearing - ref)), self.queue[0])]
+        # A queued turn: at a junction, the tunnel on that side becomes the current one (a new one, or
+        # the current one when it is the branch bending off). The junction evidence is the persisting,
+        # well-separated tracks themselves, not the moment a new frontier appeared: a side branch is
+        # often confirmed far off, at a small bearing, and only comes onto the queued side as the robot
+        # walks up to it.
+        if self.queue and away and self._turned is None and len(cands) >= 2:
+            side = [
+                t
+                for t in cands
+                if self._queued_side(t, ref, self.queue[0], cands, now) and self._at_junction(t, cands, now)
+            ]
             if side:
-                self._open, self._turned = None, xy.copy()
+                self._turned = xy.copy()
                 pick = min(side, key=lambda t: abs(abs(float(wrap(t.bearing - ref))) - np.pi / 2))
                 turn = self.queue.popleft()
                 self.taken.append(turn)
                 self.current = pick.id
+                self._pick = (pick.id, pick.bearing, turn, xy.copy())
                 reason = f"turn {turn}: tunnel at {np.degrees(wrap(pick.bearing - ref)):+.0f} deg"
                 self.events.append((now, reason))
                 if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < p.junction_merge_m:
                     j = self.junctions[-1]
                     j.chosen, j.action = float(wrap(pick.bearing - j.heading)), turn
+        pk = self._pick
+        if pk is not None and pk[0] not in ids:
+            # The branch the turn chose lost its track while still at the junction (seen early through
+            # the opening, re-tracked nearer): its successor is the tunnel on the turn's side nearest it.
+            sgn = TURNS[pk[2]]
+            side = [t for t in cands if p.fork_min <= sgn * float(wrap(t.bearing - ref)) <= p.turn_max]
+            if side:
+                nxt = min(side, key=lambda t: abs(float(wrap(t.bearing - pk[1]))))
+                self.current = nxt.id
+                self._pick = (nxt.id, nxt.bearing, pk[2], pk[3])
         if self.current not in ids:
             if cands:
                 pick = min(cands, key=lambda t: abs(float(wrap(t.bearing - ref))))
@@ -172,6 +236,10 @@ class Explorer:
                     return Decision(None, True, "no traversable frontier left")
         if self.current is not None:
             self.bearing = ids[self.current].bearing
+            if self._pick is not None and self._pick[0] == self.current:
+                self._pick = (self.current, self.bearing, self._pick[2], self._pick[3])
+        if self._pick is not None and np.hypot(*(xy - self._pick[3])) > p.junction_merge_m:
+            self._pick = None  # well past the junction: the turn stands
         return Decision(self.bearing, False, reason)
 
     def _junction(self, now: float, xy: np.ndarray, ref: float, cands: list[Track]) -> None:
