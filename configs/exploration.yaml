@@ -28,6 +28,9 @@ exploration:
     untraversable_radius_m: 6.0
     junction_merge_m: 8.0
     start_radius_m: 6.0        # no junction decisions this near the start (the staging area is open)
+    junction_persist_s: 0.5    # both tunnels of a junction tracked this long before a turn pops
+    junction_sep_deg: 45.0     # ... and at least this far apart
+    fork_min_deg: 30.0         # at a fork, the outer branch this far to a side counts as that side
   return_to_base:
     reach_m: 2.5
     base_radius_m: 2.0

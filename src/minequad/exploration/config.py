@@ -65,6 +65,13 @@ class BehaviourConfig(BaseConfig):
     start_radius_m: float = pydantic.Field(
         6.0, ge=0, description="no junction decisions this near the start: the staging area is open"
     )
+    junction_persist_s: float = pydantic.Field(
+        0.5, ge=0, description="both tunnels of a junction tracked this long before a turn pops"
+    )
+    junction_sep_deg: float = pydantic.Field(45.0, ge=0, le=180, description="... and this far apart")
+    fork_min_deg: float = pydantic.Field(
+        30.0, ge=0, le=180, description="at a fork, the outer branch this far to a side counts as that side"
+    )
 
     def params(self) -> BehaviourParams:
         return BehaviourParams(
@@ -75,6 +82,9 @@ class BehaviourConfig(BaseConfig):
             untraversable_radius_m=self.untraversable_radius_m,
             junction_merge_m=self.junction_merge_m,
             start_radius_m=self.start_radius_m,
+            junction_persist_s=self.junction_persist_s,
+            junction_sep=_r(self.junction_sep_deg),
+            fork_min=_r(self.fork_min_deg),
         )
 
 
