@@ -22,6 +22,23 @@ def test_pose_matrix_and_yaw():
     assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
 
 
+def test_quaternion_matrix_round_trip_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from minequad.messages import matrix_to_quat, quat_to_matrix
+
+    rots = Rotation.random(200, random_state=np.random.default_rng(0))
+    rots = Rotation.concatenate([rots, Rotation.from_rotvec([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi]])])
+    for r in rots:
+        x, y, z, w = r.as_quat()
+        q = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
+        assert np.allclose(quat_to_matrix(q), r.as_matrix(), atol=1e-12)
+        got = matrix_to_quat(r.as_matrix())
+        assert got[0] >= 0 and (np.allclose(got, q, atol=1e-9) or np.allclose(got, -q, atol=1e-9))
+    m = Pose.from_xy_yaw(1.0, -2.0, 2.5, z=0.3).matrix()
+    assert np.allclose(Pose.from_matrix(m).matrix(), m)
+
+
 def test_pose_rejects_bad_quaternion():
     with pytest.raises(ValueError, match="unit length"):
         Pose(np.zeros(3), np.array([2.0, 0, 0, 0]))

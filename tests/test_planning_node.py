@@ -20,7 +20,7 @@ def test_compose_and_inverse_match_the_matrices():
     a, b = rpy_pose(1, 2, 0.5, 0.1, -0.2, 0.7), rpy_pose(-0.3, 0.2, 0.1, 0.0, 0.4, -1.0)
     assert np.allclose(cloud.compose(a, b).matrix(), a.matrix() @ b.matrix())
     assert np.allclose(cloud.inverse(a).matrix(), np.linalg.inv(a.matrix()))
-    assert np.allclose(cloud.pose_from_matrix(a.matrix()).matrix(), a.matrix())
+    assert np.allclose(Pose.from_matrix(a.matrix()).matrix(), a.matrix())
 
 
 def test_levelled_frame_removes_roll_and_pitch_but_keeps_yaw():

@@ -32,6 +32,36 @@ def _check_array(name: str, value: np.ndarray, ndim: int, dtype_kind: str | None
     return value
 
 
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(r, dtype=float)
+    trace = r00 + r11 + r22
+    if trace > 0:  # pick the largest of w, x, y, z to divide by: numerically safe everywhere
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = np.array([0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s])
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
+        q = np.array([(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s])
+    elif r11 > r22:
+        s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
+        q = np.array([(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
+        q = np.array([(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
 @dataclass(frozen=True)
 class Pose:
     """A rigid transform: position (3,) and unit quaternion (w, x, y, z)."""
@@ -54,12 +84,7 @@ class Pose:
         return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
     def rotation_matrix(self) -> np.ndarray:
-        w, x, y, z = self.quaternion
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])
+        return quat_to_matrix(self.quaternion)
 
     def matrix(self) -> np.ndarray:
         """4x4 homogeneous transform."""
@@ -67,6 +92,12 @@ class Pose:
         t[:3, :3] = self.rotation_matrix()
         t[:3, 3] = self.position
         return t
+
+    @staticmethod
+    def from_matrix(m: np.ndarray) -> Pose:
+        """A Pose from a 4x4 rigid transform."""
+        m = np.asarray(m, dtype=float)
+        return Pose(m[:3, 3].copy(), matrix_to_quat(m[:3, :3]))
 
     @staticmethod
     def from_xy_yaw(x: float, y: float, yaw: float, z: float = 0.0) -> Pose:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from minequad.messages import matrix_to_quat, quat_to_matrix
+
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
     """4x4 transform of the twist ``xi = (w, t)`` (rotation vector, then translation)."""
@@ -56,17 +58,14 @@ def rotation_angle(t: np.ndarray) -> float:
 
 def pose_to_matrix(position: np.ndarray, quaternion_wxyz: np.ndarray) -> np.ndarray:
     t = np.eye(4)
-    w, x, y, z = quaternion_wxyz
-    t[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    t[:3, :3] = quat_to_matrix(np.asarray(quaternion_wxyz, dtype=float))
     t[:3, 3] = position
     return t
 
 
 def matrix_to_pose(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(position, quaternion wxyz) of a 4x4 transform."""
-    x, y, z, w = Rotation.from_matrix(t[:3, :3]).as_quat()
-    q = np.array([w, x, y, z])
-    return t[:3, 3].copy(), q / np.linalg.norm(q)
+    return t[:3, 3].copy(), matrix_to_quat(t[:3, :3])
 
 
 @dataclass(frozen=True)

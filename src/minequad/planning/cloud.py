@@ -12,15 +12,6 @@ import numpy as np
 from minequad.messages import LidarScan, Pose, TofDepth
 
 
-def pose_from_matrix(m: np.ndarray) -> Pose:
-    """A Pose from a 4x4 rigid transform."""
-    import scipy.spatial.transform as st
-
-    x, y, z, w = st.Rotation.from_matrix(m[:3, :3]).as_quat()
-    q = np.array([w, x, y, z])
-    return Pose(np.array(m[:3, 3], dtype=float), q / np.linalg.norm(q))
-
-
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of (w, x, y, z) quaternions."""
     aw, ax, ay, az = a

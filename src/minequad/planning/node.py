@@ -21,7 +21,6 @@ import numpy as np
 from minequad.backend import Backend
 from minequad.messages import LidarScan, OdomPose, Pose, TofDepth, Twist
 from minequad.planning import cloud
-from minequad.planning.cloud import pose_from_matrix
 from minequad.planning.config import PlannerConfig
 from minequad.planning.control import track
 from minequad.planning.costmap import se2
@@ -50,7 +49,7 @@ class PlannerStatus:
 def extrinsics_from_robot(robot: Any, sites: tuple[str, ...] = (*SENSORS, "t265")) -> dict[str, Pose]:
     """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``)."""
     inv_body = np.linalg.inv(robot.body_pose().matrix())
-    return {s: pose_from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
+    return {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
 
 
 class PoseHistory:

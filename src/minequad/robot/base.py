@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from minequad.messages import Mode, Pose, RobotState, Twist
+from minequad.messages import Mode, Pose, RobotState, Twist, matrix_to_quat, quat_to_matrix
 from minequad.robot import kinematics as K
 from minequad.robot.config import RobotConfig
 
@@ -25,18 +25,6 @@ log = logging.getLogger(__name__)
 SITES = ("lidar", "imu", "tof_left", "tof_right", "t265", "zed_left", "zed_right", "boson")
 CAMERAS = ("zed_left", "zed_right", "boson")
 FEET = tuple(f"{leg}_foot" for leg in K.LEGS)
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    m = np.empty(9)
-    mujoco.mju_quat2Mat(m, q)
-    return m.reshape(3, 3)
-
-
-def mat_to_quat(R: np.ndarray) -> np.ndarray:
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
-    return q
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -144,14 +132,14 @@ class SimRobot:
         """World pose of a sensor site (``lidar``, ``imu``, ... or ``FL_foot``)."""
         sid = self._site(site)
         d = self.world.data
-        return Pose(d.site_xpos[sid].copy(), mat_to_quat(d.site_xmat[sid].reshape(3, 3)))
+        return Pose(d.site_xpos[sid].copy(), matrix_to_quat(d.site_xmat[sid].reshape(3, 3)))
 
     def site_velocity(self, site: str) -> tuple[np.ndarray, np.ndarray]:
         """(linear, angular) velocity of a trunk-mounted site, world frame, from the trunk twist."""
         sid = self._site(site)
         d = self.world.data
         v = d.qvel[self.vadr:self.vadr + 3]
-        R = quat_to_mat(d.qpos[self.qadr + 3:self.qadr + 7])
+        R = quat_to_matrix(d.qpos[self.qadr + 3:self.qadr + 7])
         w = R @ d.qvel[self.vadr + 3:self.vadr + 6]  # free-joint angular velocity is in the body frame
         r = d.site_xpos[sid] - d.qpos[self.qadr:self.qadr + 3]
         return v + np.cross(w, r), w

@@ -16,11 +16,11 @@ import logging
 
 import numpy as np
 
-from minequad.messages import Mode
+from minequad.messages import Mode, quat_to_matrix
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
 from minequad.robot.balance import GRAVITY, BalanceQP
-from minequad.robot.base import SimRobot, quat_to_mat, rpy_matrix
+from minequad.robot.base import SimRobot, rpy_matrix
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ class DynamicRobot(SimRobot):
 
     def _pose(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.world.data
-        return d.qpos[self.qadr:self.qadr + 3].copy(), quat_to_mat(d.qpos[self.qadr + 3:self.qadr + 7])
+        return d.qpos[self.qadr:self.qadr + 3].copy(), quat_to_matrix(d.qpos[self.qadr + 3:self.qadr + 7])
 
     def _feet_world(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         q = self.world.data.qpos[self.jq].reshape(4, 3)

@@ -17,10 +17,10 @@ import math
 import mujoco
 import numpy as np
 
-from minequad.messages import Mode
+from minequad.messages import Mode, quat_to_matrix
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
-from minequad.robot.base import SimRobot, quat_to_mat, rpy_matrix
+from minequad.robot.base import SimRobot, rpy_matrix
 from minequad.robot.dynamic import Q_SIT
 
 log = logging.getLogger(__name__)
@@ -37,7 +37,7 @@ class KinematicRobot(SimRobot):
 
     def reset(self) -> None:
         m, d = self.world.model, self.world.data
-        p, R = d.qpos[self.qadr:self.qadr + 3].copy(), quat_to_mat(d.qpos[self.qadr + 3:self.qadr + 7])
+        p, R = d.qpos[self.qadr:self.qadr + 3].copy(), quat_to_matrix(d.qpos[self.qadr + 3:self.qadr + 7])
         self.xy = p[:2].copy()
         self.yaw = float(np.arctan2(R[1, 0], R[0, 0]))
         self.v = np.zeros(3)

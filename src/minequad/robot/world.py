@@ -17,9 +17,10 @@ import numpy as np
 from dm_control import mjcf
 
 from minequad.errors import UserError
+from minequad.messages import matrix_to_quat
 from minequad.robot import kinematics as K
 from minequad.robot.arena import Arena, load_mine_arena, make_terrain
-from minequad.robot.base import SimRobot, mat_to_quat, rpy_matrix
+from minequad.robot.base import SimRobot, rpy_matrix
 from minequad.robot.config import MODEL_XML, RobotConfig
 
 FIDELITIES = ("dynamic", "kinematic")
@@ -92,7 +93,7 @@ class World:
             frame.add("freejoint")
             h = self.config.gait.stand_height
             frame.pos = [x, y, gz + h]
-            frame.quat = mat_to_quat(rpy_matrix(0.0, 0.0, yaw))
+            frame.quat = matrix_to_quat(rpy_matrix(0.0, 0.0, yaw))
         self.mjcf_root = root
         self.robots_specs = [spec.name for spec in robots]
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())

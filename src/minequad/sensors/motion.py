@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from collections import deque
 
-import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
+from minequad.messages import quat_to_matrix
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -76,21 +77,6 @@ class PoseHistory:
         return pos, Slerp(t, rots)(tc).as_matrix()
 
 
-def quat_matrix(q_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q_wxyz
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def matrix_quat(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).ravel())
-    return q if q[0] >= 0 else -q
-
-
 def log_so3(r: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of a rotation matrix (angle below pi)."""
     c = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
@@ -102,7 +88,7 @@ def log_so3(r: np.ndarray) -> np.ndarray:
 
 def body_rates(q_prev_wxyz: np.ndarray, q_wxyz: np.ndarray, dt: float) -> np.ndarray:
     """Angular velocity (3,) in the body frame that turns ``q_prev`` into ``q`` over ``dt``."""
-    return log_so3(quat_matrix(q_prev_wxyz).T @ quat_matrix(q_wxyz)) / dt
+    return log_so3(quat_to_matrix(q_prev_wxyz).T @ quat_to_matrix(q_wxyz)) / dt
 
 
 def specific_force(times: np.ndarray, positions: np.ndarray, q_wxyz: np.ndarray) -> np.ndarray:
@@ -111,4 +97,4 @@ def specific_force(times: np.ndarray, positions: np.ndarray, q_wxyz: np.ndarray)
     t0, t1, t2 = np.asarray(times, float)
     p0, p1, p2 = np.asarray(positions, float)
     acc = 2.0 * ((p2 - p1) / (t2 - t1) - (p1 - p0) / (t1 - t0)) / (t2 - t0)
-    return quat_matrix(q_wxyz).T @ (acc - GRAVITY)
+    return quat_to_matrix(q_wxyz).T @ (acc - GRAVITY)

@@ -13,8 +13,8 @@ import numpy as np
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.messages import OdomPose, Pose
-from minequad.sensors.motion import log_so3, matrix_quat, quat_matrix
+from minequad.messages import OdomPose, Pose, matrix_to_quat, quat_to_matrix
+from minequad.sensors.motion import log_so3
 
 
 class T265Config(BaseConfig):
@@ -44,7 +44,7 @@ class T265Model:
     def update(self, stamp: float, true_pose: Pose, frame: str = "t265_odom") -> OdomPose:
         cfg = self.cfg
         p = np.asarray(true_pose.position, float)
-        r = quat_matrix(true_pose.quaternion)
+        r = quat_to_matrix(true_pose.quaternion)
         lin_vel = np.zeros(3)
         ang_vel = np.zeros(3)
         confidence = 3
@@ -70,9 +70,10 @@ class T265Model:
             self._rot = self._rot @ d_rot
             self._steps += 1
             if self._steps % 100 == 0:  # keep the integrated rotation orthonormal
-                self._rot = quat_matrix(matrix_quat(self._rot))
+                self._rot = quat_to_matrix(matrix_to_quat(self._rot))
             lin_vel = step / dt
             ang_vel = log_so3(d_rot) / dt
         self._prev = (float(stamp), p, r)
-        return OdomPose(stamp=float(stamp), frame=frame, pose=Pose(self._pos.copy(), matrix_quat(self._rot)),
+        pose = Pose(self._pos.copy(), matrix_to_quat(self._rot))
+        return OdomPose(stamp=float(stamp), frame=frame, pose=pose,
                         linear_velocity=lin_vel, angular_velocity=ang_vel, confidence=confidence)
