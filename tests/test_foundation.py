@@ -8,7 +8,7 @@ import pytest
 
 from minequad.backend import Backend
 from minequad.clock import SimClock
-from minequad.config import BaseConfig, load_config, save_config
+from minequad.config import BaseConfig, load_config, parse_floats, save_config
 from minequad.errors import UserError
 from minequad.messages import LidarScan, Mode, Pose, RobotState, Twist
 from minequad.runtime import Bus, Executor, Node
@@ -166,6 +166,14 @@ def test_config_error_from_set_is_not_blamed_on_the_file(tmp_path):
     f.write_text("name: r2\n")
     with pytest.raises(UserError, match=r"^--set 'planner.headings=lots': planner.headings"):
         load_config(_Cfg, f, ["planner.headings=lots"])
+
+
+def test_parse_floats_for_cli_vectors():
+    assert parse_floats("0.5, 0,-1", 3, "--twist") == (0.5, 0.0, -1.0)
+    for bad in ("1,2", "1,x,2", "1,nan,2", "1,2,3,4"):
+        want = r"^--twist '.*': expected 3 comma-separated numbers \(vx,vy,wz\)$"
+        with pytest.raises(UserError, match=want):
+            parse_floats(bad, 3, "--twist", "vx,vy,wz")
 
 
 def test_config_models_forbid_unknown_keys():

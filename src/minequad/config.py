@@ -9,6 +9,7 @@ line and the field.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -86,6 +87,18 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     except yaml.YAMLError:
         value = raw
     return key.strip().split("."), value
+
+
+def parse_floats(text: str, n: int, flag: str, names: str = "") -> tuple[float, ...]:
+    """A CLI vector such as ``--twist 0.5,0,0``: ``n`` finite comma-separated numbers, or a UserError."""
+    try:
+        vals = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        hint = f" ({names})" if names else ""
+        raise UserError(f"{flag} {text!r}: expected {n} comma-separated numbers{hint}")
+    return vals
 
 
 def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | None = None) -> C:

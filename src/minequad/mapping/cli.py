@@ -17,7 +17,6 @@ graph and the trajectory.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Annotated
@@ -27,21 +26,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from minequad.config import parse_floats
 from minequad.errors import UserError
 
 console = Console()
 _DEFAULT_CONFIG = Path("configs/mapper.yaml")
-
-
-def _parse_twist(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise UserError(f"--twist {text!r}: expected vx,vy,wz (three comma-separated finite numbers)")
-    return vals  # type: ignore[return-value]
 
 
 def _interp_truth(stamps: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -290,7 +279,7 @@ def command(
     elif route:
         truth, errors = _run_route(mine, duration, mapper, recorder, seed, speed)
     else:
-        walk = None if planner else _parse_twist(twist or "0.6,0,0")
+        walk = None if planner else parse_floats(twist or "0.6,0,0", 3, "--twist", "vx,vy,wz")
         mapper, truth, errors = _run_sim(mine, duration, walk, cfg, recorder, seed)
     wall = time.perf_counter() - t0
     if not mapper.track.stamps:

@@ -10,22 +10,11 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from minequad.config import load_config
+from minequad.config import load_config, parse_floats
 from minequad.errors import UserError
 
 console = Console(stderr=True)
 DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "planner.yaml"
-
-
-def parse_floats(text: str, n: int, flag: str) -> tuple[float, ...]:
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != n or not all(np.isfinite(vals)):
-        raise UserError(f"{flag} {text!r}: expected {n} comma-separated numbers")
-    return vals
 
 
 def command(
@@ -53,7 +42,7 @@ def command(
     d = np.array(parse_floats(direction, 2, "--direction"))
     if not np.hypot(*d) > 0:
         raise UserError(f"--direction {direction!r}: must not be zero")
-    xyyaw = parse_floats(pose, 3, "--pose") if pose is not None else None
+    xyyaw = parse_floats(pose, 3, "--pose", "x,y,yaw") if pose is not None else None
     if not mine.is_dir():
         raise UserError(f"--mine {mine}: no such directory")
     m = load_mine(mine)

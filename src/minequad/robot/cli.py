@@ -13,24 +13,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from minequad.config import parse_floats
 from minequad.errors import UserError
 
 console = Console()
 _MINE_HELP = "Mine directory from `minequad mine generate`."
 _SET_HELP = "Config override key=value (repeatable)."
-
-
-def parse_twist(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise UserError(f"--twist {text!r}: expected vx,vy,wz (three comma-separated numbers)")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise UserError(f"--twist {text!r}: expected vx,vy,wz (three comma-separated numbers)") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise UserError(f"--twist {text!r}: values must be finite")
-    return vals  # type: ignore[return-value]
 
 
 def command(
@@ -67,7 +55,7 @@ def command(
     if direction is not None and not planner:
         raise UserError("--direction steers the planner: add --planner")
     d_des = parse_direction(direction or "1,0") if planner else None
-    vx, vy, wz = parse_twist(twist or "0.5,0,0")
+    vx, vy, wz = parse_floats(twist or "0.5,0,0", 3, "--twist", "vx,vy,wz")
     if viewer:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise UserError("--viewer needs a display (DISPLAY is not set); record headless with --rrd FILE")
@@ -148,13 +136,9 @@ def command(
 
 
 def parse_direction(text: str) -> np.ndarray:
-    parts = text.split(",")
-    try:
-        d = np.array([float(p) for p in parts])
-    except ValueError:
-        d = np.zeros(0)
-    if d.shape != (2,) or not np.all(np.isfinite(d)) or np.hypot(*d) < 1e-9:
-        raise UserError(f"--direction {text!r}: expected dx,dy (two numbers, not both zero)")
+    d = np.array(parse_floats(text, 2, "--direction", "dx,dy"))
+    if np.hypot(*d) < 1e-9:
+        raise UserError(f"--direction {text!r}: must not be zero")
     return d / np.hypot(*d)
 
 

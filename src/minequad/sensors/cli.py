@@ -17,22 +17,11 @@ import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
-from minequad.config import load_config, save_config  # noqa: E402
+from minequad.config import load_config, parse_floats, save_config  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
 from minequad.messages import ARTIFACT_CLASSES, Mode, Twist  # noqa: E402
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "sensors.yaml"
-
-
-def parse_twist(text: str) -> Twist:
-    parts = text.split(",")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != 3 or not all(np.isfinite(values)):
-        raise UserError(f"--twist {text!r}: expected three numbers vx,vy,wz (m/s, m/s, rad/s)")
-    return Twist(*values)
 
 
 class Recorder:
@@ -110,7 +99,7 @@ def command(
         raise UserError(f"--robots {robots}: need at least one robot")
     if fidelity not in ("kinematic", "dynamic"):
         raise UserError(f"--fidelity {fidelity!r}: choose kinematic or dynamic")
-    tw = parse_twist(twist)
+    tw = Twist(*parse_floats(twist, 3, "--twist", "vx,vy,wz"))
     cfg = load_config(SimBackendConfig, config, overrides)
     if mine is not None:
         if not (Path(mine) / "mine.json").is_file():
