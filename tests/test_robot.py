@@ -301,6 +301,21 @@ def test_kinematic_robot_topples_on_ground_too_steep():
 # ---------------------------------------------------------------------------------------------- world
 
 
+def test_kinematic_robots_cannot_walk_through_each_other():
+    specs = [RobotSpec("alpha", "kinematic", pose=(0.0, 0.0, 0.0)),
+             RobotSpec("bravo", "kinematic", pose=(3.0, 0.0, 0.0))]
+    world = World(make_terrain("flat"), specs)
+    a, b = world.robot("alpha"), world.robot("bravo")
+    a.set_mode(Mode.WALK)
+    a.command(Twist(1.0, 0.0, 0.0))
+    for _ in range(120):  # 6 s at 1 m/s would carry alpha 5 m, through bravo
+        world.step(0.05)
+        gap = b.state().pose.position[0] - a.state().pose.position[0]
+        assert gap > 0.8, gap  # trunks ~0.9 m long: nose to tail at most
+    assert a.state().twist.vx < 0.05 and not a.state().fallen
+    assert abs(b.state().pose.position[0] - 3.0) < 0.01  # the one standing is not pushed
+
+
 def test_three_robots_share_a_world_without_name_clashes():
     specs = [RobotSpec("alpha", "dynamic"), RobotSpec("bravo", "kinematic"),
              RobotSpec("charlie", "kinematic")]

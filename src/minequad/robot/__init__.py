@@ -45,7 +45,8 @@ Fidelities:
   it); a foot over a hole, a drop of more than 0.25 m or ground steeper than 30 deg
   topples it (reported in ``fallen``). Internal step <= 0.02 s.
 
-Worlds may mix both. Robots collide with the scene, not with each other.
+Worlds may mix both. Robots collide with the scene; kinematic robots also block each other (trunk and
+payload), dynamic robots collide with kinematic ones but not with other dynamic ones.
 Settings: :class:`RobotConfig` (``configs/robot.yaml``). Command line:
 ``minequad walk`` (:mod:`.cli`); benchmark: ``benchmarks/locomotion.py``.
 """

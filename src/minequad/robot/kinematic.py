@@ -54,6 +54,10 @@ class KinematicRobot(SimRobot):
         m.geom_contype[legs] = 0
         m.geom_conaffinity[legs] = 0
         self.check_geoms = self.geom_ids[(body_of == self.trunk_body) & (m.geom_contype[self.geom_ids] != 0)]
+        # trunks and payloads also accept contype 2, which every robot's collision geoms carry, so two
+        # robots cannot walk through each other (a robot's own legs have no collision here)
+        m.geom_conaffinity[self.check_geoms] |= 2
+        m.body_conaffinity[self.trunk_body] |= 2  # the broad phase filters on the compiled body masks
         self._check_mask = np.zeros(m.ngeom, dtype=bool)
         self._check_mask[self.check_geoms] = True
         self._robot_mask = np.zeros(m.ngeom, dtype=bool)
