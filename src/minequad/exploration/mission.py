@@ -102,17 +102,19 @@ def build(
 
 
 def assemble(
-    be, time_limit_s: float, turns: list[str], cfg: MissionConfig | None = None, mine=None
+    be, time_limit_s: float, turns: list[str], cfg: MissionConfig | None = None, mine=None,
+    robot_name: str | None = None, bus=None, executor=None,
 ) -> Mission:
-    """Planner, controller, mapper and exploration nodes on a SimBackend's first robot."""
+    """Planner, controller, mapper and exploration nodes on one robot of a SimBackend (the first unless
+    ``robot_name``), on a new Bus and Executor unless given shared ones (a team in one process)."""
     from minequad.planning.node import ControllerNode, PlannerNode, extrinsics_from_robot
     from minequad.runtime import Bus, Executor
 
     cfg = cfg or MissionConfig()
-    name = be.robots()[0]
+    name = robot_name or be.robots()[0]
     robot = be.world.robot(name)
     ext = extrinsics_from_robot(robot, ("lidar", "tof_left", "tof_right", "t265"))
-    bus = Bus()
+    bus = Bus() if bus is None else bus
     planner = PlannerNode(be, name, ext, cfg.planner, bus)
     controller = ControllerNode(planner)
     mapper = link = gate = None
@@ -124,7 +126,7 @@ def assemble(
         link = MapperLink(bus, name, be.clock)
     sm = StateMachine(time_limit_s, turns, be.clock.now())
     node = ExplorationNode(be, name, ext, sm, cfg.exploration, bus, link)
-    ex = Executor(be)
+    ex = Executor(be) if executor is None else executor
     t0 = be.clock.now()
     ex.add(planner, start=t0 + 0.105)
     ex.add(controller, start=t0 + 0.11)

@@ -1,0 +1,194 @@
+"""Rerun output of the operator view (paper Fig. 4): the reconstructed cloud per robot, the topological
+graphs with the detections, trajectories, and a status monitor per robot.
+
+Two spaces show the same map: ``world`` (3-D) and ``topdown`` (x right, y up: the operator's plan
+view), plus ``status/<robot>`` documents and a ``detections`` log. The mine's drifts and ground-truth
+artifacts are drawn in grey when the mine is known (simulation).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from minequad.basestation.view import Basestation, Snapshot
+
+COLOURS = [(240, 120, 30), (40, 150, 240), (90, 200, 70), (210, 80, 210), (240, 210, 40), (40, 210, 200)]
+
+
+def colour(i: int) -> tuple[int, int, int]:
+    return COLOURS[i % len(COLOURS)]
+
+
+def _td(p: np.ndarray) -> np.ndarray:
+    """World xy -> top-down image coordinates (Rerun's 2-D y points down: flip it)."""
+    p = np.asarray(p, float).reshape(-1, 3)
+    return np.column_stack([p[:, 0], -p[:, 1]])
+
+
+def status_text(name: str, v) -> str:
+    lines = [f"## {name}"]
+    if v.mission is not None:
+        m = v.mission
+        lines += [
+            f"- state: **{m.label}**",
+            f"- elapsed: {m.elapsed_s:.0f} s of {m.time_limit_s:.0f} s",
+            f"- turns taken: {''.join(m.turns_taken) or '-'}; queued: {''.join(m.turns_left) or '-'}",
+            f"- keyframes (robot): {m.keyframes}",
+        ]
+    if v.status is not None:
+        s = v.status
+        x, y, z = s.pose.position
+        lines += [
+            f"- pose: ({x:.1f}, {y:.1f}, {z:.1f}) at t={s.stamp:.0f} s",
+            f"- mode: {s.mode.value}",
+            f"- fallen: {'YES' if s.fallen else 'no'}",
+        ]
+    lines += [
+        f"- at basestation: {len(v.keyframes)} keyframes, {len(v.artifacts)} artifacts, "
+        f"{len(v.bluetooth)} phones, {v.rows} rows / {v.bytes / 1e3:.0f} kB"
+    ]
+    return "\n".join(lines)
+
+
+class Recorder:
+    def __init__(self, rrd: Path, app_id: str = "minequad_basestation") -> None:
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        from minequad.viz import open_recording
+
+        self.rr = rr
+        self.rec = open_recording(app_id, rrd)
+        self.rec.send_blueprint(
+            rrb.Blueprint(
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin="topdown", name="map (top-down)"),
+                    rrb.Spatial3DView(origin="world", name="map (3-D)"),
+                    rrb.Vertical(
+                        rrb.TextDocumentView(origin="status", name="robots"),
+                        rrb.TextLogView(origin="detections", name="detections"),
+                    ),
+                    column_shares=[3, 3, 2],
+                )
+            )
+        )
+        self.order: dict[str, int] = {}
+        self._logged: set[tuple[bytes, bool]] = set()
+
+    def mine(self, meta: dict, graph) -> None:
+        rr, rec = self.rr, self.rec
+        grey = (110, 110, 110)
+        for u, v, e in graph.edges(data=True):
+            poly = np.asarray(e["polyline"], float)
+            rec.log(
+                f"world/mine/drifts/{u}_{v}", rr.LineStrips3D([poly], colors=[grey], radii=0.05), static=True
+            )
+            rec.log(
+                f"topdown/mine/drifts/{u}_{v}",
+                rr.LineStrips2D([_td(poly)], colors=[grey], radii=0.15),
+                static=True,
+            )
+        arts = meta.get("artifacts", [])
+        if arts:
+            pos = np.array([a["position"] for a in arts], float)
+            labels = [a["type"] for a in arts]
+            rec.log(
+                "world/mine/artifacts",
+                rr.Points3D(pos, radii=0.3, colors=[(160, 160, 160)], labels=labels),
+                static=True,
+            )
+            rec.log(
+                "topdown/mine/artifacts",
+                rr.Points2D(_td(pos), radii=0.8, colors=[(160, 160, 160)], labels=labels),
+                static=True,
+            )
+
+    def snapshot(self, snap: Snapshot, base: Basestation, clouds: bool = True) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("sim_time", duration=float(snap.stamp))
+        for name, v in snap.robots.items():
+            c = colour(self.order.setdefault(name, len(self.order)))
+            if clouds and v.keyframes:
+                pts = base.cloud(v)
+                rec.log(f"world/robots/{name}/cloud", rr.Points3D(pts, radii=0.04, colors=[c]))
+                rec.log(f"topdown/robots/{name}/cloud", rr.Points2D(_td(pts), radii=0.06, colors=[c]))
+            g = v.topology
+            if g.number_of_nodes():
+                p = np.array([g.nodes[i]["position"] for i in g.nodes])
+                segs = [np.array([g.nodes[a]["position"], g.nodes[b]["position"]]) for a, b in g.edges]
+                rec.log(f"world/robots/{name}/graph/vertices", rr.Points3D(p, radii=0.25, colors=[c]))
+                rec.log(f"topdown/robots/{name}/graph/vertices", rr.Points2D(_td(p), radii=0.4, colors=[c]))
+                if segs:
+                    rec.log(f"world/robots/{name}/graph/edges", rr.LineStrips3D(segs, colors=[c], radii=0.06))
+                    rec.log(
+                        f"topdown/robots/{name}/graph/edges",
+                        rr.LineStrips2D([_td(s) for s in segs], colors=[c], radii=0.12),
+                    )
+            if len(v.trajectory) > 1:
+                rec.log(
+                    f"world/robots/{name}/trajectory", rr.LineStrips3D([v.trajectory], colors=[c], radii=0.05)
+                )
+                rec.log(
+                    f"topdown/robots/{name}/trajectory",
+                    rr.LineStrips2D([_td(v.trajectory)], colors=[c], radii=0.1),
+                )
+            if v.status is not None:
+                p = np.asarray(v.status.pose.position, float)[None]
+                label = [f"{name}: {v.mission.label if v.mission else v.status.mode.value}"]
+                rec.log(f"world/robots/{name}/now", rr.Points3D(p, radii=0.5, colors=[c], labels=label))
+                rec.log(
+                    f"topdown/robots/{name}/now", rr.Points2D(_td(p), radii=1.2, colors=[c], labels=label)
+                )
+            placed = [a for a in v.artifacts if a.position is not None]
+            if placed:
+                pos = np.array([a.position for a in placed])
+                labels = [
+                    f"{a.report.type} {a.report.confidence:.2f}"
+                    + (" +1" if a.match and a.match.artifact is not None else "")
+                    for a in placed
+                ]
+                rec.log(
+                    f"world/robots/{name}/detections", rr.Points3D(pos, radii=0.4, colors=[c], labels=labels)
+                )
+                rec.log(
+                    f"topdown/robots/{name}/detections",
+                    rr.Points2D(_td(pos), radii=1.0, colors=[c], labels=labels),
+                )
+            for a in placed:
+                if (a.hash, a.acked) not in self._logged:
+                    self._logged.add((a.hash, a.acked))
+                    x, y, z = a.position
+                    rec.log(
+                        "detections",
+                        rr.TextLog(
+                            f"{name} {a.report.id}: {a.report.type} at ({x:.1f}, {y:.1f}, {z:.1f}) conf "
+                            f"{a.report.confidence:.2f}{' [acked]' if a.acked else ''}"
+                            + (
+                                ""
+                                if a.match is None
+                                else (
+                                    " SCORED"
+                                    if a.match.artifact is not None
+                                    else f" (nearest {a.match.distance_m:.1f} m)"
+                                )
+                            )
+                        ),
+                    )
+            if v.bluetooth:
+                pos = np.array([b.pose.position for b, _ in v.bluetooth], float)
+                labels = [f"phone {b.mac} {b.rssi_dbm:.0f} dBm" for b, _ in v.bluetooth]
+                rec.log(
+                    f"topdown/robots/{name}/bluetooth",
+                    rr.Points2D(_td(pos), radii=0.8, colors=[c], labels=labels),
+                )
+            rec.log(f"status/{name}", rr.TextDocument(status_text(name, v), media_type=rr.MediaType.MARKDOWN))
+        s = snap.summary()
+        rec.log(
+            "status/score",
+            rr.TextDocument(
+                f"score {s['score']} of {s['artifacts_in_mine']}; {s['reports']} reports, {s['acked']} acked",
+                media_type=rr.MediaType.MARKDOWN,
+            ),
+        )

@@ -1,0 +1,329 @@
+"""A team mission: N robots and a basestation in one process, on simulated time (paper Sec. III).
+
+One SimBackend holds every robot in the mine and one Executor runs every node of every robot at its
+own rate. Each robot runs the single-robot stack of :mod:`minequad.exploration.mission` (planner,
+controller, mapper, exploration) on the shared Bus, plus its database node and the writers that put
+its keyframes, pose graph, status and reports into its own table. The basestation runs a database node
+and :class:`minequad.basestation.node.BasestationNode` (operator view, acks, scoring). Data moves only
+through the databases, over CurveZMQ on loopback, and only while the simulated radio link is up.
+
+Robots leave the staging area one by one (``start_delay_s``), with decreasing time limits and their own
+turn specifications. Robots do not collide with each other in the kinematic simulation (their bodies
+only stop on rock; each one's LiDAR does see the others), so the start delays are what keeps them
+apart at the entrance, as in the paper.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from minequad.db.node import DatabaseNode
+from minequad.db.translators import Translators
+from minequad.errors import UserError
+from minequad.exploration import groundtruth as gt
+from minequad.exploration import mission as mi
+from minequad.exploration.state_machine import State
+from minequad.team.config import RobotDeployment, TeamConfig
+from minequad.team.network import BASESTATION, close_network, make_network, route_links
+from minequad.team.writers import MapWriter, ReportWriter, StatusWriter
+
+log = logging.getLogger(__name__)
+
+ARTIFACT_STREAMS = ["stereo", "thermal", "bluetooth"]
+
+
+def deployments(cfg: TeamConfig, n: int) -> list[RobotDeployment]:
+    """The first ``n`` deployments; past the configured ones, continue the pattern (same gap between
+    starts, same decrease of the time limit, at least 30 s) with no turns."""
+    out = list(cfg.robots[:n])
+    while len(out) < n:
+        last = out[-1]
+        prev = out[-2] if len(out) > 1 else None
+        gap = last.start_delay_s - prev.start_delay_s if prev else 30.0
+        dec = prev.time_limit_s - last.time_limit_s if prev else 40.0
+        out.append(
+            RobotDeployment(
+                start_delay_s=last.start_delay_s + max(gap, 10.0),
+                time_limit_s=max(last.time_limit_s - dec, 30.0),
+                turns=[],
+            )
+        )
+    return out
+
+
+@dataclass
+class RobotStack:
+    name: str
+    deployment: RobotDeployment
+    mission: mi.Mission
+    db: DatabaseNode
+    map_writer: MapWriter
+    status_writer: StatusWriter
+    report_writer: ReportWriter
+    go_at: float
+    extras: dict[str, Any] = field(default_factory=dict)  # artifact / operator nodes when attached
+    fallen: bool = False
+
+
+@dataclass
+class Team:
+    backend: Any
+    executor: Any
+    bus: Any
+    robots: list[RobotStack]
+    nodes: dict[str, DatabaseNode]
+    base: Any  # minequad.basestation.node.BasestationNode
+    mine: Any
+    cfg: TeamConfig
+    out: Path
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    closed: bool = False
+
+    def robot(self, name: str) -> RobotStack:
+        return next(r for r in self.robots if r.name == name)
+
+    def close(self) -> None:
+        if not self.closed:
+            close_network(self.nodes)
+            self.backend.close()
+            self.closed = True
+
+
+def _optional(module: str) -> Any | None:
+    try:
+        if importlib.util.find_spec(module) is None:
+            return None
+    except ModuleNotFoundError:
+        return None
+    return importlib.import_module(module)
+
+
+def build(
+    mine_dir: Path, cfg: TeamConfig, out: Path, n_robots: int | None = None, recorder: Any = None
+) -> Team:
+    """The whole team in ``mine_dir``; databases, keys (and the recording) under ``out``."""
+    from minequad.backends.sim import SimBackend, SimBackendConfig
+    from minequad.basestation.node import BasestationNode
+    from minequad.runtime import Bus, Executor
+    from minequad.worlds import load_mine
+
+    n = n_robots or len(cfg.robots)
+    if n < 1:
+        raise UserError(f"--robots: need at least one robot, got {n}")
+    deps = deployments(cfg, n)
+    art = _optional("minequad.artifacts") if cfg.artifacts else None
+    if cfg.artifacts and (art is None or not hasattr(art, "ArtifactNode")):
+        raise UserError("artifacts: true, but minequad.artifacts.ArtifactNode is not available")
+    streams = [*mi.STREAMS, "link", *(getattr(art, "STREAMS", ARTIFACT_STREAMS) if art else [])]
+    mine = load_mine(Path(mine_dir))
+    be = SimBackend.from_mine(
+        Path(mine_dir),
+        n_robots=n,
+        fidelity=cfg.fidelity,
+        config=SimBackendConfig(seed=cfg.seed).only(sorted(set(streams))),
+    )
+    bus, ex = Bus(), Executor(be)
+    nodes = make_network(be.robots(), Path(out), cfg.network)
+    try:
+        route_links(be, nodes)
+        t0 = be.clock.now()
+        robots = []
+        op = _optional("minequad.operator") if cfg.operator else None
+        for i, (name, dep) in enumerate(zip(be.robots(), deps, strict=True)):
+            m = mi.assemble(
+                be,
+                dep.time_limit_s,
+                list(dep.turns),
+                cfg.mission,
+                mine,
+                robot_name=name,
+                bus=bus,
+                executor=ex,
+            )
+            db = nodes[name]
+            tr = Translators(db.cfg.features)
+            mw = MapWriter(bus, name, db.db, tr, cfg.writers.pose_graph_period_s)
+            sw = StatusWriter(m, name, db.db, tr, cfg.writers.status_rate_hz)
+            rw = ReportWriter(bus, name, db.db, tr)
+            stack = RobotStack(name, dep, m, db, mw, sw, rw, cfg.mission.go_at_s + dep.start_delay_s)
+            if art is not None:
+                stack.extras["artifacts"] = art.ArtifactNode(be, name, bus, art.ArtifactConfig())
+                if hasattr(stack.extras["artifacts"], "tick"):
+                    ex.add(stack.extras["artifacts"], start=t0 + 0.13)
+            if op is not None and hasattr(op, "OperatorNode"):
+                stack.extras["operator"] = op.OperatorNode(name, m.sm, bus, op.OperatorConfig())
+            # staggered a little so that the robots' writers and syncs do not all fall on one instant
+            ex.add(sw, start=t0 + 0.5 + 0.01 * i)
+            ex.add(mw, start=t0 + 0.51 + 0.01 * i)
+            ex.add(db, start=t0 + 0.52 + 0.01 * i)
+            robots.append(stack)
+        base = BasestationNode(nodes[BASESTATION].db, mine, cfg.basestation, recorder)
+        ex.add(nodes[BASESTATION], start=t0 + 0.6)
+        ex.add(base, start=t0 + cfg.basestation.refresh_s)
+    except BaseException:
+        close_network(nodes)
+        be.close()
+        raise
+    return Team(be, ex, bus, robots, nodes, base, mine, cfg, Path(out))
+
+
+def _sample(t: float, r: RobotStack, be: Any) -> None:
+    """One row of the robot's mission trace (what :func:`minequad.exploration.mission.report` reads)."""
+    m = r.mission
+    st = be.state(r.name)
+    if st.fallen and not r.fallen:
+        m.falls += 1
+    r.fallen = st.fallen
+    body = m.node.body
+    tr = m.trace
+    tr.t.append(t)
+    tr.true.append((*map(float, st.pose.position), st.pose.yaw))
+    tr.odom.append(
+        (float(body.position[0]), float(body.position[1]), body.yaw)
+        if body is not None
+        else (np.nan, np.nan, np.nan)
+    )
+    tr.state.append(m.sm.state.value)
+    tr.frontiers.append(list(m.node.frontiers_now))
+    tr.raw.append(list(m.node.raw_now))
+
+
+def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None) -> None:
+    """Simulate until ``duration_s`` or until every robot has been back at base for ``linger_s``."""
+    be, cfg = team.backend, team.cfg.mission
+    t = be.clock.now()
+    end = t + duration_s
+    arrived: dict[str, float] = {}
+    w0, c0 = time.perf_counter(), time.process_time()
+    while t < end - 1e-9:
+        t_next = min(end, t + cfg.sample_s)
+        for r in sorted(team.robots, key=lambda r: r.go_at):
+            if r.mission.sm.state is State.START and t - 1e-9 < r.go_at <= t_next:
+                team.executor.run_until(r.go_at)
+                r.mission.sm.go(r.go_at)
+                r.mission.node.event(r.go_at, "operator: go")
+        team.executor.run_until(t_next)
+        t = t_next
+        for r in team.robots:
+            _sample(t, r, be)
+            if r.mission.sm.state is State.ATBASE:
+                arrived.setdefault(r.name, t)
+        if progress is not None:
+            progress(t, team)
+        if len(arrived) == len(team.robots) and all(t - a >= cfg.linger_s for a in arrived.values()):
+            break
+    # what the robots hold at the end goes out on the next syncs: flush the writers, refresh the view
+    for r in team.robots:
+        r.map_writer.flush(t)
+    team.base.refresh(t)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    team.wall_s += wall
+    team.sim_s = t
+    for r in team.robots:
+        r.mission.wall_s += wall
+        r.mission.cpu_s += cpu
+        r.mission.sim_s = t
+
+
+def union_explored(team: Team) -> float:
+    """Metres of drift centreline seen by some robot (each robot's path, out and back along itself to
+    the staging area, then the next robot's: no leap through rock between two robots' paths)."""
+    parts = []
+    for r in team.robots:
+        p = np.array(r.mission.trace.true, float).reshape(-1, 4)[:, :3]
+        if len(p):
+            parts += [p, p[::-1]]
+    if not parts:
+        return 0.0
+    return gt.explored_length(
+        team.mine.graph(), team.backend.caster.mesh, np.concatenate(parts), team.cfg.mission.explored_range_m
+    )
+
+
+def _sync_bytes(node: DatabaseNode) -> dict[str, int]:
+    tot = {"sent": 0, "received": 0, "payload": 0, "rows": 0}
+    for ch in node.channels.values():
+        tot["sent"] += ch.totals.bytes_sent
+        tot["received"] += ch.totals.bytes_recv
+        tot["payload"] += ch.totals.payload_bytes
+        tot["rows"] += ch.totals.rows_new
+    return tot
+
+
+def report(team: Team) -> dict:
+    """Per robot: distance, explored length, falls, states, what it wrote; at the basestation: what
+    arrived of every robot's table, and the scored artifacts."""
+    base_db = team.nodes[BASESTATION].db
+    snap = team.base.snapshot
+    robots = {}
+    explored_sum = 0.0
+    for r in team.robots:
+        rep = mi.report(r.mission)
+        explored_sum += rep["explored_length_m"]
+        written = {
+            "keyframe": r.map_writer.keyframes,
+            "pose_graph": r.map_writer.pose_graphs,
+            "status": r.status_writer.rows,
+            "artifact": r.report_writer.artifacts,
+            "bluetooth": r.report_writer.bluetooth,
+            "bytes": r.map_writer.bytes + r.status_writer.bytes + r.report_writer.bytes,
+        }
+        at_base = {}
+        for feature in ("keyframe", "pose_graph", "status", "mission", "artifact", "bluetooth"):
+            rows = base_db.list(table=r.name, feature=feature)
+            at_base[feature] = {"rows": len(rows), "bytes": sum(len(x.data) for x in rows)}
+        kf = r.map_writer.keyframes
+        robots[r.name] = {
+            "start_delay_s": r.deployment.start_delay_s,
+            "go_at_s": r.go_at,
+            **{
+                k: rep[k]
+                for k in (
+                    "time_limit_s",
+                    "distance_m",
+                    "explored_length_m",
+                    "falls",
+                    "turns_requested",
+                    "turns_taken",
+                    "returned_to_base",
+                    "final_distance_to_start_m",
+                    "states",
+                )
+            },
+            "mapper": rep["mapper"],
+            "written": written,
+            "at_basestation": at_base,
+            "keyframes_delivered": round(at_base["keyframe"]["rows"] / kf, 3) if kf else None,
+            "sync": _sync_bytes(r.db),
+        }
+    union = union_explored(team)
+    kf_total = sum(r.map_writer.keyframes for r in team.robots)
+    kf_base = sum(robots[r.name]["at_basestation"]["keyframe"]["rows"] for r in team.robots)
+    sync = [_sync_bytes(n) for n in team.nodes.values()]
+    return {
+        "mine": str(team.mine.path),
+        "robots_n": len(team.robots),
+        "fidelity": team.cfg.fidelity,
+        "sim_s": round(team.sim_s, 2),
+        "wall_s": round(team.wall_s, 2),
+        "rtf": round(team.sim_s / team.wall_s, 3) if team.wall_s > 0 else None,
+        "robots": robots,
+        "explored_union_m": round(union, 1),
+        "explored_sum_m": round(explored_sum, 1),
+        "redundancy": round(explored_sum / union, 3) if union > 0 else None,
+        "keyframes_delivered": round(kf_base / kf_total, 3) if kf_total else None,
+        "sync_bytes": {k: sum(s[k] for s in sync) for k in ("sent", "received", "payload")},
+        "sync_rows": sum(s["rows"] for s in sync),
+        "basestation": snap.summary() if snap is not None else None,
+        "notes": "robots do not collide with each other in the kinematic simulation; start delays keep "
+        "them apart at the entrance",
+    }

@@ -1,0 +1,189 @@
+"""Writers: thin nodes putting one robot's Bus messages into its own database table (paper Fig. 9).
+
+- finished keyframes (``{robot}/map/keyframe``, a :class:`KeyframeMessage`) -> ``keyframe`` rows with
+  the 16-bit depth PNG, one identity per keyframe index;
+- the mapper's optimised pose graph (``{robot}/map/pose_graph`` bytes) -> a ``pose_graph`` row when it
+  changed, at most every ``pose_graph_period_s`` (it is re-optimised on every keyframe);
+- the robot's status at ``status_rate_hz``: a ``status`` row (:class:`RobotState` with the robot's own
+  map-frame pose estimate) and a ``mission`` row (state machine state, elapsed, time limit, turns);
+- artifact and Bluetooth reports (``{robot}/artifacts/report`` / ``{robot}/artifacts/bluetooth``)
+  -> ``artifact`` / ``bluetooth`` rows, written the moment they arrive (they matter most).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from minequad.db.row import DataType
+from minequad.db.store import Database
+from minequad.db.translators import ArtifactReport, BluetoothReport, Keyframe, PoseGraph, Translators
+from minequad.messages import Pose, RobotState
+from minequad.runtime import Bus, Node
+
+MISSION_FEATURE = "mission"
+MISSION_PRIORITY = 150
+
+
+# ---------------------------------------------------------------- conversions (plain functions)
+def keyframe_row(msg: Any) -> Keyframe:
+    """A mapper KeyframeMessage as the database's Keyframe (its PNG is the depth image itself)."""
+    return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png))
+
+
+def pose_graph_row(data: bytes, stamp: float) -> PoseGraph:
+    """The mapper's compact pose graph bytes as the database's PoseGraph (poses xyz + wxyz)."""
+    from minequad.mapping.export import pose_graph_from_bytes
+    from minequad.mapping.geometry import matrix_to_pose
+
+    nodes, edges = pose_graph_from_bytes(data)
+    ids = np.array(sorted(nodes), np.int64)
+    poses = np.zeros((len(ids), 7))
+    for k, i in enumerate(ids):
+        p, q = matrix_to_pose(nodes[int(i)][1])
+        poses[k, :3], poses[k, 3:] = p, q
+    e = np.array([(i, j) for i, j, _ in edges], np.int64).reshape(-1, 2)
+    return PoseGraph(float(stamp), ids, poses, e)
+
+
+@dataclass(frozen=True)
+class MissionStatus:
+    """What the operator's status monitor shows besides the RobotState (Fig. 4)."""
+
+    stamp: float
+    state: str
+    label: str  # the state with its qualifiers, e.g. "MOVEBASE (fallback: breadcrumbs)"
+    elapsed_s: float
+    time_limit_s: float
+    turns_left: list[str] = field(default_factory=list)
+    turns_taken: list[str] = field(default_factory=list)
+    keyframes: int = 0
+
+
+def encode_mission(m: MissionStatus) -> bytes:
+    return json.dumps(m.__dict__, separators=(",", ":")).encode()
+
+
+def decode_mission(data: bytes) -> MissionStatus:
+    d = json.loads(data)
+    return MissionStatus(
+        float(d["stamp"]),
+        str(d["state"]),
+        str(d["label"]),
+        float(d["elapsed_s"]),
+        float(d["time_limit_s"]),
+        [str(t) for t in d["turns_left"]],
+        [str(t) for t in d["turns_taken"]],
+        int(d["keyframes"]),
+    )
+
+
+# ---------------------------------------------------------------- thin nodes
+class MapWriter(Node):
+    """Keyframes as they finish; the pose graph when it changed, at most every ``period_s``."""
+
+    name = "map_writer"
+
+    def __init__(self, bus: Bus, robot: str, db: Database, tr: Translators, period_s: float = 5.0) -> None:
+        self.db, self.tr, self.robot = db, tr, robot
+        self.rate_hz = 1.0 / period_s
+        self._graph: bytes | None = None
+        self._graph_at = 0.0
+        self._written: bytes | None = None
+        self.keyframes = 0
+        self.pose_graphs = 0
+        self.bytes = 0
+        self.clock_now = 0.0
+        bus.subscribe(f"{robot}/map/keyframe", self._on_keyframe)
+        bus.subscribe(f"{robot}/map/pose_graph", self._on_graph)
+
+    def _on_keyframe(self, msg: Any) -> None:
+        row = self.tr.write(self.db, keyframe_row(msg), "keyframe")
+        self.keyframes += 1
+        self.bytes += len(row.data)
+
+    def _on_graph(self, data: bytes) -> None:
+        self._graph = bytes(data)
+
+    def tick(self, now: float) -> None:
+        self.flush(now)
+
+    def flush(self, now: float) -> None:
+        if self._graph is None or self._graph == self._written:
+            return
+        row = self.tr.write(self.db, pose_graph_row(self._graph, now), "pose_graph")
+        self._written = self._graph
+        self.pose_graphs += 1
+        self.bytes += len(row.data)
+
+
+class StatusWriter(Node):
+    """The robot's status rows at ``rate_hz``: its RobotState (pose: the mapper's estimate, or the
+    odometry's while the mapper has none) and the mission state."""
+
+    name = "status_writer"
+
+    def __init__(self, mission: Any, robot: str, db: Database, tr: Translators, rate_hz: float = 1.0) -> None:
+        self.m, self.robot, self.db, self.tr = mission, robot, db, tr
+        self.rate_hz = rate_hz
+        self.rows = 0
+        self.bytes = 0
+
+    def status(self, now: float) -> tuple[RobotState, MissionStatus]:
+        m = self.m
+        st = m.backend.state(self.robot)
+        link = m.mapper_link
+        if link is not None and link.pose is not None:
+            pose = link.pose
+        elif m.node.body is not None:
+            pose = m.node.body
+        else:
+            pose = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        rs = RobotState(float(now), pose, st.mode, bool(st.fallen), st.twist)
+        sm = m.sm
+        kf = link.graph.number_of_nodes() if link is not None else 0
+        ms = MissionStatus(
+            float(now),
+            sm.state.value,
+            m.node.state_label,
+            float(sm.elapsed(now)),
+            float(sm.time_limit),
+            list(m.node.explorer.queue),
+            list(m.node.explorer.taken),
+            kf,
+        )
+        return rs, ms
+
+    def tick(self, now: float) -> None:
+        rs, ms = self.status(now)
+        a = self.tr.write(self.db, rs, "status", stamp=now)
+        b = self.db.put(
+            MISSION_FEATURE, encode_mission(ms), dtype=DataType.JSON, priority=MISSION_PRIORITY, stamp=now
+        )
+        self.rows += 2
+        self.bytes += len(a.data) + len(b.data)
+
+
+class ReportWriter:
+    """Artifact and Bluetooth reports, written as they arrive on the Bus (a new version per update)."""
+
+    def __init__(self, bus: Bus, robot: str, db: Database, tr: Translators) -> None:
+        self.db, self.tr = db, tr
+        self.artifacts = 0
+        self.bluetooth = 0
+        self.bytes = 0
+        bus.subscribe(f"{robot}/artifacts/report", self._on_artifact)
+        bus.subscribe(f"{robot}/artifacts/bluetooth", self._on_bluetooth)
+
+    def _on_artifact(self, msg: ArtifactReport) -> None:
+        row = self.tr.write(self.db, msg, "artifact")
+        self.artifacts += 1
+        self.bytes += len(row.data)
+
+    def _on_bluetooth(self, msg: BluetoothReport) -> None:
+        row = self.tr.write(self.db, msg, "bluetooth")
+        self.bluetooth += 1
+        self.bytes += len(row.data)
