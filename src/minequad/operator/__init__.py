@@ -12,5 +12,13 @@ from minequad.operator.client import LinkError, OperatorClient, OperatorError
 from minequad.operator.config import ConsoleConfig, OperatorConfig, OperatorFile
 from minequad.operator.node import LinkGate, OperatorNode
 
-__all__ = ["ConsoleConfig", "LinkError", "LinkGate", "OperatorClient", "OperatorConfig", "OperatorError",
-           "OperatorFile", "OperatorNode"]
+__all__ = [
+    "ConsoleConfig",
+    "LinkError",
+    "LinkGate",
+    "OperatorClient",
+    "OperatorConfig",
+    "OperatorError",
+    "OperatorFile",
+    "OperatorNode",
+]

@@ -31,8 +31,13 @@ class OperatorError(Exception):
 
 
 class OperatorClient:
-    def __init__(self, endpoint: str, token: str | bytes | None = None, timeout_s: float = 5.0,
-                 max_frame_bytes: int = 1 << 22) -> None:
+    def __init__(
+        self,
+        endpoint: str,
+        token: str | bytes | None = None,
+        timeout_s: float = 5.0,
+        max_frame_bytes: int = 1 << 22,
+    ) -> None:
         self.endpoint, self.timeout_s, self.max_frame_bytes = endpoint, timeout_s, max_frame_bytes
         self.token = token.encode() if isinstance(token, str) else token
         try:
@@ -69,8 +74,9 @@ class OperatorClient:
         self.auth = hello.get("auth")
         self._challenge = str(hello.get("challenge", ""))
         self.sock.settimeout(None)
-        self._reader = threading.Thread(target=self._read_loop, name=f"operator-client-{self.robot}",
-                                        daemon=True)
+        self._reader = threading.Thread(
+            target=self._read_loop, name=f"operator-client-{self.robot}", daemon=True
+        )
         self._reader.start()
         if self.auth == pr.AUTH_HMAC:
             self._authenticate(self._challenge)
@@ -227,6 +233,20 @@ class OperatorClient:
         except queue.Empty:
             why = self._closed or f"no telemetry within {self.timeout_s if timeout is None else timeout:g} s"
             raise LinkError(f"{self.endpoint}: {why}") from None
+
+    def poll_telemetry(self) -> list[dict]:
+        """Every telemetry frame received and not yet read, oldest first, without waiting."""
+        got = []
+        while True:
+            try:
+                got.append(self._telemetry.get_nowait())
+            except queue.Empty:
+                return got
+
+    @property
+    def closed(self) -> str | None:
+        """Why the link is closed, or None while it is up."""
+        return self._closed
 
     def telemetry(self, timeout: float | None = None) -> Iterator[dict]:
         """Pushed telemetry, as it comes (subscribe first); ends with LinkError when the link fails."""

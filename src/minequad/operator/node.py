@@ -77,9 +77,18 @@ class OperatorNode(Node):
 
     name = "operator"
 
-    def __init__(self, robot: str, state_machine: Any = None, bus: Bus | None = None,
-                 config: OperatorConfig | None = None, *, backend: Any = None, launch: Any = None,
-                 gate: LinkGate | None = None, exploration: Any = None) -> None:
+    def __init__(
+        self,
+        robot: str,
+        state_machine: Any = None,
+        bus: Bus | None = None,
+        config: OperatorConfig | None = None,
+        *,
+        backend: Any = None,
+        launch: Any = None,
+        gate: LinkGate | None = None,
+        exploration: Any = None,
+    ) -> None:
         self.cfg = cfg = config or OperatorConfig()
         self.rate_hz = cfg.rate_hz
         self.robot, self.sm, self.bus, self.backend = robot, state_machine, bus, backend
@@ -99,8 +108,10 @@ class OperatorNode(Node):
         if token is None and host not in ("127.0.0.1", "localhost", "::1"):
             from minequad.errors import UserError
 
-            raise UserError(f"operator: bind {cfg.bind}: serving beyond loopback needs a token "
-                            "(token_file; `minequad operator token --out FILE` makes one)")
+            raise UserError(
+                f"operator: bind {cfg.bind}: serving beyond loopback needs a token "
+                "(token_file; `minequad operator token --out FILE` makes one)"
+            )
         self.server = LinkServer(cfg, robot, token, self._dispatch)
 
     @property
@@ -115,8 +126,9 @@ class OperatorNode(Node):
     def _dispatch(self, req: Request) -> None:
         if req.cmd in pr.LAUNCH_COMMANDS:
             if self.launch is None:
-                self.server.send_reply(req, error=pr.ProtocolError(
-                    "unavailable", "no launch manager on this endpoint", "cmd"))
+                self.server.send_reply(
+                    req, error=pr.ProtocolError("unavailable", "no launch manager on this endpoint", "cmd")
+                )
             elif self.gate is not None and not self.gate.connected:
                 self.counters["dropped_no_link"] += 1
             else:
@@ -153,8 +165,12 @@ class OperatorNode(Node):
     def _apply(self, req: Request, now: float) -> None:
         sm = self.sm
         if sm is None:
-            self.server.send_reply(req, error=pr.ProtocolError(
-                "unavailable", "no state machine on this endpoint (a launch-manager link)", "cmd"))
+            self.server.send_reply(
+                req,
+                error=pr.ProtocolError(
+                    "unavailable", "no state machine on this endpoint (a launch-manager link)", "cmd"
+                ),
+            )
             return
         cmd, a = req.cmd, req.args
         if cmd == "status":
@@ -188,14 +204,24 @@ class OperatorNode(Node):
             self.counters["applied"] += 1
             if self.bus is not None:
                 self.bus.publish(f"{self.robot}/operator/command", {"t": now, "cmd": cmd, "args": a})
-            log.info("%s t=%.2f operator %s %s: %s -> %s", self.robot, now, cmd, a or "", before.value,
-                     sm.state.value)
-            self.server.send_reply(req, {"applied": True, "state": sm.state.value, "t": now,
-                                         "telemetry": self.telemetry(now)})
+            log.info(
+                "%s t=%.2f operator %s %s: %s -> %s",
+                self.robot,
+                now,
+                cmd,
+                a or "",
+                before.value,
+                sm.state.value,
+            )
+            self.server.send_reply(
+                req, {"applied": True, "state": sm.state.value, "t": now, "telemetry": self.telemetry(now)}
+            )
         else:
             self.counters["refused"] += 1
-            self.server.send_reply(req, error=pr.ProtocolError(
-                "refused", f"{cmd}: {REFUSED[cmd]} (state {sm.state.value})", "cmd"))
+            self.server.send_reply(
+                req,
+                error=pr.ProtocolError("refused", f"{cmd}: {REFUSED[cmd]} (state {sm.state.value})", "cmd"),
+            )
 
     def _set_turns(self, turns: list[str]) -> bool:
         if not self.sm.set_turns(turns):
@@ -214,8 +240,11 @@ class OperatorNode(Node):
                 self.server.send_reply(req, {"subsystems": lm.status()})
                 return
             if name not in lm.names():
-                raise pr.ProtocolError("unknown_subsystem", f"unknown subsystem {name!r} (known: "
-                                       f"{', '.join(lm.names()) or 'none'})", "args.name")
+                raise pr.ProtocolError(
+                    "unknown_subsystem",
+                    f"unknown subsystem {name!r} (known: {', '.join(lm.names()) or 'none'})",
+                    "args.name",
+                )
             action = {"subsystem_start": lm.start, "subsystem_stop": lm.stop, "subsystem_restart": lm.restart}
             action[cmd](name)
             self.server.send_reply(req, {"subsystem": lm.status(name)})
@@ -246,16 +275,21 @@ class OperatorNode(Node):
             )
         if self.pose is not None:
             p = self.pose
-            out["pose"] = {"position": [round(float(v), 3) for v in p.position],
-                           "yaw": round(float(p.yaw), 4),
-                           "age_s": None if self.pose_at is None else round(now - self.pose_at, 3)}
+            out["pose"] = {
+                "position": [round(float(v), 3) for v in p.position],
+                "yaw": round(float(p.yaw), 4),
+                "age_s": None if self.pose_at is None else round(now - self.pose_at, 3),
+            }
         if self.backend is not None:
             st = self.backend.state(self.robot)
             out.update(mode=st.mode.value, fallen=bool(st.fallen))
         if self.gate is not None and self.gate.last is not None:
             q = self.gate.last
-            out["link"] = {"connected": q.connected, "rssi_dbm": round(float(q.rssi_dbm), 1),
-                           "bandwidth_bps": float(q.bandwidth_bps)}
+            out["link"] = {
+                "connected": q.connected,
+                "rssi_dbm": round(float(q.rssi_dbm), 1),
+                "bandwidth_bps": float(q.bandwidth_bps),
+            }
         if self.launch is not None:
             out["subsystems"] = {s["name"]: s["state"] for s in self.launch.status()}
         return out

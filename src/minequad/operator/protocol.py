@@ -35,7 +35,14 @@ AUTH_NONE = "none"
 
 # Commands applied to the state machine at the node's tick (paper Sec. III-A).
 MISSION_COMMANDS = (
-    "status", "go", "stop", "estop", "resume", "set_time_limit", "set_turns", "return_to_base",
+    "status",
+    "go",
+    "stop",
+    "estop",
+    "resume",
+    "set_time_limit",
+    "set_turns",
+    "return_to_base",
 )
 # Commands forwarded to the launch manager (paper Sec. II-B).
 LAUNCH_COMMANDS = ("subsystems", "subsystem_start", "subsystem_stop", "subsystem_restart")
@@ -114,8 +121,9 @@ class Sealer:
         mac = obj.pop("mac", None)
         want = self._mac(self.in_dir, self.received, obj)
         if not isinstance(mac, str) or not hmac.compare_digest(mac, want):
-            raise ProtocolError("bad_mac", "frame MAC missing or wrong (forged, altered or replayed frame)",
-                                "mac")
+            raise ProtocolError(
+                "bad_mac", "frame MAC missing or wrong (forged, altered or replayed frame)", "mac"
+            )
         self.received += 1
         return obj
 
@@ -130,8 +138,10 @@ def load_token(token: str | None = None, token_file: str | os.PathLike | None = 
         try:
             token = open(token_file, encoding="utf-8").read().strip()
         except OSError as e:
-            raise UserError(f"{token_file}: cannot read the operator token: {e.strerror} "
-                            "(create one with `minequad operator token --out FILE`)") from None
+            raise UserError(
+                f"{token_file}: cannot read the operator token: {e.strerror} "
+                "(create one with `minequad operator token --out FILE`)"
+            ) from None
         where = str(token_file)
     else:
         where = "operator token"
@@ -146,17 +156,20 @@ def load_token(token: str | None = None, token_file: str | os.PathLike | None = 
 def check_envelope(obj: dict) -> tuple[int | str, str, dict]:
     """(id, cmd, args) of a request frame, or ProtocolError naming the field."""
     if obj.get("v") != VERSION:
-        raise ProtocolError("bad_version",
-                            f"unsupported protocol version {obj.get('v')!r} (this is {VERSION})", "v")
+        raise ProtocolError(
+            "bad_version", f"unsupported protocol version {obj.get('v')!r} (this is {VERSION})", "v"
+        )
     rid = obj.get("id")
     too_long = isinstance(rid, str) and len(rid) > MAX_ID_CHARS
     if isinstance(rid, bool) or not isinstance(rid, int | str) or too_long:
-        raise ProtocolError("bad_request", f"id must be an integer or a string of at most {MAX_ID_CHARS} "
-                            "characters", "id")
+        raise ProtocolError(
+            "bad_request", f"id must be an integer or a string of at most {MAX_ID_CHARS} characters", "id"
+        )
     cmd = obj.get("cmd")
     if cmd not in COMMANDS:
-        raise ProtocolError("unknown_command", f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})",
-                            "cmd")
+        raise ProtocolError(
+            "unknown_command", f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})", "cmd"
+        )
     args = obj.get("args", {})
     if not isinstance(args, dict):
         raise ProtocolError("bad_request", "args must be an object", "args")
@@ -173,15 +186,16 @@ def _seconds(args: dict, key: str, required: bool) -> float | None:
             raise ProtocolError("bad_request", f"{key} is required", f"args.{key}")
         return None
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-        raise ProtocolError("bad_request", f"{key} must be a positive number of seconds, got {v!r}",
-                            f"args.{key}")
+        raise ProtocolError(
+            "bad_request", f"{key} must be a positive number of seconds, got {v!r}", f"args.{key}"
+        )
     return float(v)
 
 
 def parse_turns(v: Any, field: str = "args.turns") -> list[str]:
     """A turn specification: a list of "L"/"R"/"left"/"right" (any case) -> ["L", "R", ...]."""
     if not isinstance(v, list):
-        raise ProtocolError("bad_request", f"turns must be a list such as [\"L\", \"R\"], got {v!r}", field)
+        raise ProtocolError("bad_request", f'turns must be a list such as ["L", "R"], got {v!r}', field)
     if len(v) > MAX_TURNS:
         raise ProtocolError("bad_request", f"at most {MAX_TURNS} turns, got {len(v)}", field)
     out = []
@@ -225,8 +239,9 @@ def check_args(cmd: str, args: dict) -> dict:
         _only(args, ("rate_hz",))
         r = args.get("rate_hz", 1.0)
         if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) or r < 0:
-            raise ProtocolError("bad_request", f"rate_hz must be a number >= 0 (0 unsubscribes), got {r!r}",
-                                "args.rate_hz")
+            raise ProtocolError(
+                "bad_request", f"rate_hz must be a number >= 0 (0 unsubscribes), got {r!r}", "args.rate_hz"
+            )
         return {"rate_hz": float(r)}
     if cmd == "auth":
         _only(args, ("nonce", "mac"))

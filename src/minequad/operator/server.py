@@ -53,7 +53,7 @@ class _Client:
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
-    """"host:port" -> (host, port); a bad one is a ValueError naming it."""
+    """ "host:port" -> (host, port); a bad one is a ValueError naming it."""
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"endpoint {text!r}: expected host:port, e.g. 127.0.0.1:7300")
@@ -61,8 +61,9 @@ def parse_endpoint(text: str) -> tuple[str, int]:
 
 
 class LinkServer:
-    def __init__(self, cfg: OperatorConfig, robot: str, token: bytes | None,
-                 dispatch: Callable[[Request], None]) -> None:
+    def __init__(
+        self, cfg: OperatorConfig, robot: str, token: bytes | None, dispatch: Callable[[Request], None]
+    ) -> None:
         self.cfg, self.robot, self.token, self.dispatch = cfg, robot, token, dispatch
         host, port = parse_endpoint(cfg.bind)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -82,8 +83,15 @@ class LinkServer:
         self._lock = threading.Lock()
         self._next_cid = 1
         self._stop = threading.Event()
-        self.counters = {"accepted": 0, "requests": 0, "errors": 0, "auth_failures": 0, "telemetry": 0,
-                         "telemetry_skipped": 0, "dropped_clients": 0}
+        self.counters = {
+            "accepted": 0,
+            "requests": 0,
+            "errors": 0,
+            "auth_failures": 0,
+            "telemetry": 0,
+            "telemetry_skipped": 0,
+            "dropped_clients": 0,
+        }
         self._thread = threading.Thread(target=self._serve, name=f"operator-{robot}", daemon=True)
         self._thread.start()
 
@@ -93,8 +101,9 @@ class LinkServer:
         return f"{host}:{port}"
 
     # ------------------------------------------------------------------ called from other threads
-    def send_reply(self, req: Request, result: dict | None = None,
-                   error: pr.ProtocolError | None = None) -> None:
+    def send_reply(
+        self, req: Request, result: dict | None = None, error: pr.ProtocolError | None = None
+    ) -> None:
         if error is not None:
             self.counters["errors"] += 1
         self._enqueue(req.client, pr.reply(req.id, result, error), reply=True)
@@ -111,8 +120,11 @@ class LinkServer:
                 if c.next_due is None or now >= c.next_due - 1e-9:
                     # Next slot on the rate's grid; after a gap (link down) start again from now.
                     period = 1.0 / c.rate_hz
-                    c.next_due = now + period if c.next_due is None or now - c.next_due > period \
+                    c.next_due = (
+                        now + period
+                        if c.next_due is None or now - c.next_due > period
                         else c.next_due + period
+                    )
                     due.append(c.cid)
         for cid in due:
             sent += self._enqueue(cid, frame, reply=False)
@@ -196,14 +208,27 @@ class LinkServer:
                 pass
             sock.close()
             return
-        c = _Client(self._next_cid, sock, peer, pr.new_nonce(), authed=self.token is None,
-                    connected_at=time.monotonic())
+        c = _Client(
+            self._next_cid,
+            sock,
+            peer,
+            pr.new_nonce(),
+            authed=self.token is None,
+            connected_at=time.monotonic(),
+        )
         self._next_cid += 1
         with self._lock:
             self._clients[c.cid] = c
-            c.out += pr.encode({"type": "hello", "v": pr.VERSION, "robot": self.robot,
-                                "auth": pr.AUTH_NONE if self.token is None else pr.AUTH_HMAC,
-                                "challenge": c.challenge, "commands": list(pr.COMMANDS)})
+            c.out += pr.encode(
+                {
+                    "type": "hello",
+                    "v": pr.VERSION,
+                    "robot": self.robot,
+                    "auth": pr.AUTH_NONE if self.token is None else pr.AUTH_HMAC,
+                    "challenge": c.challenge,
+                    "commands": list(pr.COMMANDS),
+                }
+            )
         self._sel.register(sock, selectors.EVENT_READ | selectors.EVENT_WRITE, c)
         self.counters["accepted"] += 1
 
