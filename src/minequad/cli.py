@@ -36,6 +36,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "explore": ("minequad.exploration.cli", "Run one robot end to end: explore a mine and return to base."),
     "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
     "plan": ("minequad.planning.cli", "One planning cycle at a pose in a mine, shown in Rerun."),
+    "operator": ("minequad.operator.cli", "Operator link: command robots and watch their telemetry (TCP)."),
+    "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
 }
 
 def _load(name: str):
