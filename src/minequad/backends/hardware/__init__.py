@@ -1,0 +1,8 @@
+"""The real robot behind the Backend interface: one module per device, a thin thread per driver.
+
+``HardwareBackend`` (:mod:`.backend`) runs the device drivers on a wall clock: Ouster OS-1 lidar and
+IMU over UDP (:mod:`.ouster`), the HC-05 Bluetooth inquiry over a serial port (:mod:`.hc05`) and the
+ZED Mini as a UVC camera with its factory calibration (:mod:`.zed`). :mod:`.replay` is the sensor
+side of the Ouster protocol, for replaying recordings to the backend. Streams without a driver
+(pico flexx, T265, Boson, Rajant link, mainboard actuation) are refused by name.
+"""
