@@ -68,6 +68,9 @@ class ExtrinsicsConfig(BaseConfig):
 
 
 class MapperConfig(BaseConfig):
+    # Where the hot path runs (minequad.mapping.ops): auto = cuda when torch sees a GPU, else the
+    # compiled CPU kernels (numba); numpy = the vectorised reference; cpu/cuda = torch there.
+    device: Literal["auto", "numba", "numpy", "cpu", "cuda"] = "auto"
     icp: IcpConfig = IcpConfig()
     keyframe: KeyframeConfig = KeyframeConfig()
     graph: GraphConfig = GraphConfig()

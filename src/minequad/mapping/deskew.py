@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minequad.mapping import kernels
 from minequad.mapping.geometry import Projection
 from minequad.messages import LidarScan
 
@@ -110,19 +111,10 @@ def deskew(
         g = g @ np.asarray(sensor_from_imu, float).T
     stamps = scan.column_stamps[::col_step]
     mats = gyro_rotations(stamps, t0, np.asarray(imu_stamps, float).ravel(), g)  # column -> start
-    ranges = scan.ranges[:, ::col_step]
-    raw = projection.directions32[:, ::col_step] * ranges[..., None].astype(np.float32)
-    m = mats.astype(np.float32)
-    x, y, z = raw[..., 0], raw[..., 1], raw[..., 2]
-    pts = np.stack(
-        [
-            m[:, 0, 0] * x + m[:, 0, 1] * y + m[:, 0, 2] * z,
-            m[:, 1, 0] * x + m[:, 1, 1] * y + m[:, 1, 2] * z,
-            m[:, 2, 0] * x + m[:, 2, 1] * y + m[:, 2, 2] * z,
-        ],
-        axis=-1,
-    )
-    if velocity is not None:
-        dt = (stamps - t0).astype(np.float32)[None, :, None]
-        pts = pts + np.asarray(velocity, np.float32)[None, None, :] * dt
+    ranges = np.ascontiguousarray(scan.ranges[:, ::col_step])
+    dirs = np.ascontiguousarray(projection.directions[:, ::col_step])
+    v = np.zeros(3) if velocity is None else np.asarray(velocity, np.float64)
+    pts = np.empty(ranges.shape + (3,), np.float32)
+    dt = np.asarray(stamps - t0, np.float64)
+    kernels.rotate_columns(dirs, ranges, np.ascontiguousarray(mats), v, dt, pts)
     return DeskewedScan(t0, pts, ranges > 0, mats[-1])

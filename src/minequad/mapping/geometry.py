@@ -93,9 +93,8 @@ class Projection:
         ce, se = np.cos(el)[:, None], np.sin(el)[:, None]
         dirs = np.stack([ce * ca, ce * sa, se * np.ones_like(ca)], -1)
         object.__setattr__(self, "directions", dirs)  # (H, W, 3) unit rays
-        object.__setattr__(self, "directions32", dirs.astype(np.float32))
         for name, val in (("cos_el", np.cos(el)), ("sin_el", np.sin(el)), ("cos_az", ca), ("sin_az", sa)):
-            object.__setattr__(self, name, val.astype(np.float32))
+            object.__setattr__(self, name, np.ascontiguousarray(val, np.float64))
         d_el = np.diff(el)
         object.__setattr__(self, "_uniform_el", bool(np.allclose(d_el, d_el[0], rtol=1e-6, atol=1e-9)))
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from minequad.mapping import degeneracy
-from minequad.mapping.geometry import exp_se3, transform
+from minequad.mapping.geometry import exp_se3
 from minequad.mapping.keyframe import Keyframe
 
 
@@ -57,17 +57,6 @@ class IcpResult:
         return cov + np.diag(np.asarray(floor, float) ** 2)
 
 
-def associate(
-    keyframe: Keyframe, q: np.ndarray, max_distance: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairs for points ``q`` (N, 3) in the keyframe frame: mask, model vertex, model normal."""
-    rows, cols, _, ok = keyframe.projection.pixels(q)
-    v, n = keyframe.surface_at(rows, cols)
-    diff = q - v
-    ok &= (np.abs(n).sum(axis=1) > 0) & (np.einsum("ij,ij->i", diff, diff) < max_distance**2)
-    return ok, v, n
-
-
 def register(
     keyframe: Keyframe,
     source: np.ndarray,
@@ -77,7 +66,7 @@ def register(
 ) -> IcpResult:
     """Align ``source`` points (N, 3, own frame) to ``keyframe``; ``initial`` = keyframe from source."""
     src = np.asarray(source)
-    if src.dtype != np.float32:
+    if src.dtype not in (np.float32, np.float64):
         src = src.astype(np.float64)
     if src.ndim != 2 or src.shape[1] != 3:
         raise ValueError(f"source: expected (N, 3) points, got shape {src.shape}")
@@ -90,23 +79,16 @@ def register(
     gates = np.geomspace(params.max_distance_m[0], params.max_distance_m[1], n_it)
     h = np.zeros((6, 6))
     wsum, n_in, rms, converged, degen = 0.0, 0, np.inf, False, None
+    ops = keyframe.ops
+    ctx = ops.prepare_icp(keyframe, src)
     it = 0
     for it in range(1, n_it + 1):
-        q = transform(t, src)
-        ok, v, n = associate(keyframe, q, gates[it - 1])
-        q, v, n = q[ok], v[ok], n[ok]
-        n_in = len(q)
+        h_it, g, n_it_in, w_it, e2 = ops.normal_equations(ctx, t, float(gates[it - 1]), params.huber_m)
+        n_in = n_it_in
         if n_in < params.min_inliers:
             break
-        e = np.einsum("ij,ij->i", n, q - v)
-        a = np.abs(e)
-        w = np.where(a <= params.huber_m, 1.0, params.huber_m / np.maximum(a, 1e-12))
-        jac = np.concatenate([np.cross(q, n), n], axis=1)  # d e / d (rotation, translation), left
-        jw = jac * w[:, None].astype(jac.dtype)
-        h = (jw.T @ jac).astype(np.float64)
-        g = (jw.T @ e).astype(np.float64)
-        wsum = float(w.sum())
-        rms = float(np.sqrt(np.mean(e**2)))
+        h, wsum = h_it, w_it
+        rms = float(np.sqrt(e2 / n_in))
         degen = degeneracy.analyse(h, wsum, length_m, params.degeneracy_threshold)
         lam = params.prior_weight * wsum
         delta = -np.linalg.solve(h + (lam + 1e-9 * wsum) * np.eye(6), g)

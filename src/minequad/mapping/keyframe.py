@@ -11,9 +11,15 @@ replaced by the new observation.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from minequad.mapping.geometry import Projection, transform
+from minequad.mapping.geometry import Projection, inv
+from minequad.mapping.ops import make_ops, surface_at
+
+if TYPE_CHECKING:
+    from minequad.mapping.ops import Ops
 
 
 class FusionParams:
@@ -38,7 +44,11 @@ class FusionParams:
 
 
 class Keyframe:
-    """One local map. ``pose`` (4x4, world from keyframe) is owned by the pose graph."""
+    """One local map. ``pose`` (4x4, world from keyframe) is owned by the pose graph.
+
+    The arithmetic runs on ``ops`` (:mod:`minequad.mapping.ops`: the numpy reference, the numba
+    kernels or torch); ``depth`` and ``confidence`` always live here as numpy float32 images.
+    """
 
     def __init__(
         self,
@@ -47,12 +57,14 @@ class Keyframe:
         projection: Projection,
         pose: np.ndarray,
         params: FusionParams | None = None,
+        ops: Ops | None = None,
     ) -> None:
         self.index = index
         self.stamp = stamp
         self.projection = projection
         self.pose = np.array(pose, float)
         self.params = params or FusionParams()
+        self.ops = ops or make_ops("auto")
         h, w = projection.shape
         self.depth = np.zeros((h, w), np.float32)
         self.confidence = np.zeros((h, w), np.float32)
@@ -63,71 +75,28 @@ class Keyframe:
         return self.depth > 0
 
     # ------------------------------------------------------------------ update
-    def integrate(self, points: np.ndarray) -> dict[str, int]:
-        """Fuse points (N, 3) already expressed in the keyframe frame; returns counts per rule."""
-        pr = self.params
-        rows, cols, rng, ok = self.projection.pixels(points)
-        rows, cols, rng = rows[ok], cols[ok], rng[ok]
-        lin = rows * self.depth.shape[1] + cols
-        # One observation per pixel, the first in sweep order: taking the nearest would bias noisy
-        # ranges short (the minimum of two noisy samples); occluders win through the confidence rule.
-        slot = np.full(self.depth.size, -1, np.int64)
-        slot[lin] = np.arange(len(lin))  # one (unbiased, deterministic) winner per pixel, no sort
-        first = slot[lin]
-        first = first[first == np.arange(len(lin))]
-        px = lin[first]
-        r = self._along_pixel_ray(px, points[ok][first].astype(np.float32), rng[first].astype(np.float32))
-        d = self.depth.ravel()[px]
-        c = self.confidence.ravel()[px]
-        empty = c <= 0
-        agree = ~empty & (np.abs(r - d) <= pr.tolerance(d))
-        disagree = ~empty & ~agree
-        d_out, c_out = d.copy(), c.copy()
-        d_out[empty], c_out[empty] = r[empty], 1.0
-        d_out[agree] = (c[agree] * d[agree] + r[agree]) / (c[agree] + 1.0)
-        c_out[agree] = np.minimum(c[agree] + 1.0, pr.max_confidence)
-        c_out[disagree] = c[disagree] - 1.0
-        gone = disagree & (c_out <= 0)  # contradicted until no confidence is left: take the new range
-        d_out[gone], c_out[gone] = r[gone], 1.0
-        self.depth.ravel()[px] = d_out
-        self.confidence.ravel()[px] = c_out
-        self.n_updates += 1
-        return {
-            "new": int(empty.sum()),
-            "agree": int(agree.sum()),
-            "disagree": int(disagree.sum()),
-            "replaced": int(gone.sum()),
-        }
+    def integrate(self, points: np.ndarray, transform: np.ndarray | None = None) -> dict[str, int]:
+        """Fuse points (N, 3), expressed in the keyframe frame or moved into it by ``transform``
+        (4x4 keyframe from points); returns counts per rule (new, agree, disagree, replaced).
 
-    def _along_pixel_ray(self, px: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Range along each pixel's own ray of the surface seen at ``q``.
-
-        A point only falls near its pixel's centre ray; on a floor seen at grazing incidence half a
-        pixel of elevation is ~10 cm of range, so averaging raw ranges would bend the surface.
-        Sliding the observation along the stored surface's plane (normal known) to the pixel ray
-        removes that; without a normal the raw range is used.
+        One observation per pixel (the last in sweep order: taking the nearest would bias noisy
+        ranges short; occluders win through the confidence rule), moved along the stored surface
+        to the pixel's own ray. An empty pixel takes it; a range that agrees within
+        max(agree_abs_m, agree_rel * range) is averaged in; one that disagrees lowers the
+        confidence, and when none is left the new range replaces the old.
         """
-        w = self.depth.shape[1]
-        rows, cols = px // w, px % w
-        _, n = self.surface_at(rows, cols)
-        pj = self.projection
-        ce = pj.cos_el.take(rows)
-        u = np.stack([ce * pj.cos_az.take(cols), ce * pj.sin_az.take(cols), pj.sin_el.take(rows)], axis=1)
-        nu = np.einsum("ij,ij->i", n, u)
-        nq = np.einsum("ij,ij->i", n, q)
-        good = np.abs(nu) > 0.05
-        rc = np.where(good, nq / np.where(good, nu, 1.0), r)
-        bad = ~np.isfinite(rc) | (rc <= 0) | (np.abs(rc - r) > 0.5)
-        return np.where(bad, r, rc).astype(np.float32)
+        t = np.eye(4) if transform is None else np.asarray(transform, float)
+        out = self.ops.integrate(self, np.asarray(points), t)
+        self.n_updates += 1
+        return out
 
-    def coverage(self, points: np.ndarray) -> float:
-        """Fraction of points (keyframe frame) the keyframe represents: a known range there that agrees."""
+    def coverage(self, points: np.ndarray, transform: np.ndarray | None = None) -> float:
+        """Fraction of points (keyframe frame, or moved by ``transform``) the keyframe represents:
+        a known range there that agrees (within three times the averaging tolerance)."""
         if len(points) == 0:
             return 0.0
-        rows, cols, rng, ok = self.projection.pixels(points)
-        d = self.depth[rows, cols]
-        good = ok & (d > 0) & (np.abs(rng - d) <= 3.0 * self.params.tolerance(d))
-        return float(good.mean())
+        t = np.eye(4) if transform is None else np.asarray(transform, float)
+        return self.ops.coverage(self, np.asarray(points), t)
 
     # ------------------------------------------------------------------ derived maps
     @property
@@ -141,49 +110,9 @@ class Keyframe:
         return surface_normals(self.vertices, self.depth, self.params.edge_rel)
 
     def surface_at(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Vertices and normals (N, 3) at pixels only: ICP needs a few thousand, not the panorama."""
-        h, w = self.depth.shape
-        pj = self.projection
-        d = self.depth.ravel()
-        k = self.params.normal_cols
-        cl, cr = (cols - k) % w, (cols + k) % w  # columns are dense: a wider baseline tames range noise
-        ru, rd = np.maximum(rows - 1, 0), np.minimum(rows + 1, h - 1)
-        d0, dl, dr = d.take(rows * w + cols), d.take(rows * w + cl), d.take(rows * w + cr)
-        du, dd = d.take(ru * w + cols), d.take(rd * w + cols)
-        ce, se = pj.cos_el.take(rows), pj.sin_el.take(rows)
-        ca, sa = pj.cos_az.take(cols), pj.sin_az.take(cols)
-        v = np.stack([d0 * ce * ca, d0 * ce * sa, d0 * se], axis=1)
-        # Horizontal tangent: right minus left neighbour; vertical: down minus up.
-        a = np.stack(
-            [
-                ce * (dr * pj.cos_az.take(cr) - dl * pj.cos_az.take(cl)),
-                ce * (dr * pj.sin_az.take(cr) - dl * pj.sin_az.take(cl)),
-                se * (dr - dl),
-            ],
-            axis=1,
-        )
-        ceu, seu, ced, sed = pj.cos_el.take(ru), pj.sin_el.take(ru), pj.cos_el.take(rd), pj.sin_el.take(rd)
-        b = np.stack([(dd * ced - du * ceu) * ca, (dd * ced - du * ceu) * sa, dd * sed - du * seu], axis=1)
-        n = np.cross(a, b)
-        norm = np.sqrt(np.einsum("ij,ij->i", n, n))
-        lim = self.params.edge_rel * d0 + 0.05
-        ok = (
-            (d0 > 0)
-            & (dl > 0)
-            & (dr > 0)
-            & (du > 0)
-            & (dd > 0)
-            & (ru != rows)
-            & (rd != rows)
-            & (np.abs(dl - d0) < lim)
-            & (np.abs(dr - d0) < lim)
-            & (np.abs(du - d0) < lim)
-            & (np.abs(dd - d0) < lim)
-            & (norm > 1e-12)
-        )
-        scale = np.where(ok, 1.0, 0.0).astype(n.dtype) / np.maximum(norm, 1e-12)
-        scale[np.einsum("ij,ij->i", n, v) > 0] *= -1
-        return v, n * scale[:, None]
+        """Vertices and normals (N, 3, float64) at pixels only: ICP needs a few thousand, not the
+        panorama. A zero normal where none can be made (unknown neighbour, depth edge)."""
+        return surface_at(self.depth, self.projection, rows, cols, self.params)
 
     def cloud(self, min_confidence: float = 1.0, step: int = 1) -> np.ndarray:
         """Points (N, 3) in the keyframe frame with at least ``min_confidence``."""
@@ -193,39 +122,10 @@ class Keyframe:
 
     def seeded_from(self, other: Keyframe, other_from_self: np.ndarray) -> None:
         """Start this keyframe from ``other`` re-rendered at this origin (paper: a new local map is
-        initialised from the previous one). ``other_from_self`` maps this frame into ``other``'s."""
-        from minequad.mapping.geometry import inv
-
-        rows_o, cols_o = np.nonzero(other.depth > 0)
-        v, n = other.surface_at(rows_o, cols_o)
-        conf = other.confidence[rows_o, cols_o]
-        t = inv(other_from_self)
-        pts = transform(t, v)
-        nrm = n @ t[:3, :3].T.astype(n.dtype)
-        rows, cols, rng, ok = self.projection.pixels(pts)
-        w = self.depth.shape[1]
-        lin = (rows * w + cols)[ok]
-        rng, conf, pts, nrm = rng[ok].astype(np.float32), conf[ok], pts[ok], nrm[ok]
-        d = np.full(self.depth.size, np.inf, np.float32)
-        np.minimum.at(d, lin, rng)
-        won = d[lin] == rng  # the nearest inherited surface of each pixel
-        lin, first = np.unique(lin[won], return_index=True)
-        rng, conf, pts, nrm = rng[won][first], conf[won][first], pts[won][first], nrm[won][first]
-        # Range along the new pixel's ray through the old surface's plane (see _along_pixel_ray).
-        r_, c_ = lin // w, lin % w
-        pj = self.projection
-        ce = pj.cos_el.take(r_)
-        u = np.stack([ce * pj.cos_az.take(c_), ce * pj.sin_az.take(c_), pj.sin_el.take(r_)], axis=1)
-        nu = np.einsum("ij,ij->i", nrm, u)
-        good = np.abs(nu) > 0.05
-        rc = np.where(good, np.einsum("ij,ij->i", nrm, pts) / np.where(good, nu, 1.0), rng)
-        rc = np.where(~np.isfinite(rc) | (rc <= 0) | (np.abs(rc - rng) > 0.5), rng, rc)
-        depth = np.zeros(self.depth.size, np.float32)
-        c = np.zeros(self.depth.size, np.float32)
-        depth[lin] = rc
-        c[lin] = np.maximum(np.floor(conf / 2.0), 1.0)  # inherited ranges count for less
-        self.depth = depth.reshape(self.depth.shape)
-        self.confidence = c.reshape(self.confidence.shape)
+        initialised from the previous one): per pixel the nearest inherited surface, its range
+        taken along the new pixel's ray through its plane, at half its confidence.
+        ``other_from_self`` maps this frame into ``other``'s."""
+        self.ops.reproject(self, other, inv(other_from_self))
 
 
 def surface_normals(vertices: np.ndarray, depth: np.ndarray, edge_rel: float = 0.05) -> np.ndarray:

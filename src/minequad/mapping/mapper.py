@@ -12,6 +12,7 @@ odometry edges, loop closures are sought for it, and the graph is optimised.
 
 from __future__ import annotations
 
+import bisect
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -22,9 +23,10 @@ from scipy.spatial.transform import Rotation
 from minequad.mapping import loopclosure
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.deskew import check_scan, deskew
-from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle, transform
+from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle
 from minequad.mapping.icp import IcpParams, IcpResult, register
 from minequad.mapping.keyframe import FusionParams, Keyframe
+from minequad.mapping.ops import make_ops
 from minequad.mapping.posegraph import PoseGraph, left_to_right
 from minequad.messages import Imu, LidarScan, OdomPose
 
@@ -66,6 +68,7 @@ class Mapper:
         self.initial_pose = np.eye(4) if initial_pose is None else np.array(initial_pose, float)
         g = cfg.graph
         self.graph = PoseGraph(robust=g.robust, robust_k=g.robust_k)
+        self.ops = make_ops(cfg.device)
         self.keyframes: dict[int, Keyframe] = {}
         self.active: Keyframe | None = None
         self.projection: Projection | None = None
@@ -74,6 +77,7 @@ class Mapper:
         self.path_m: dict[int, float] = {}
         self._imu: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
         self._odom: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
+        self._odom_t: deque[float] = deque(maxlen=400)
         self._kf_odom: dict[int, np.ndarray | None] = {}
         self._last_odom: np.ndarray | None = None  # odom LiDAR pose at the previous sweep start
         self._last_delta = np.eye(4)  # constant-velocity guess when there is no odometry
@@ -121,16 +125,16 @@ class Mapper:
         if msg.confidence <= 0:
             return  # the T265 lost tracking: no motion guess from it
         self._odom.append((float(msg.stamp), t @ self._lidar_in_t265))
+        self._odom_t.append(float(msg.stamp))
 
     def odom_at(self, t: float) -> np.ndarray | None:
         """Odometry pose of the LiDAR at ``t`` (interpolated; None outside what is buffered)."""
         if not self._odom or t > self._odom[-1][0] + 0.05 or t < self._odom[0][0] - 0.05:
             return None
-        stamps = np.fromiter((s for s, _ in self._odom), float, len(self._odom))
-        j = int(np.searchsorted(stamps, t))
+        j = bisect.bisect_left(self._odom_t, t)
         if j <= 0:
             return self._odom[0][1].copy()
-        if j >= len(stamps):
+        if j >= len(self._odom_t):
             return self._odom[-1][1].copy()
         (ta, a), (tb, b) = self._odom[j - 1], self._odom[j]
         return _interp_pose(ta, a, tb, b, t)
@@ -185,7 +189,7 @@ class Mapper:
         res = register(kf, sub, guess, self._icp)
         local = res.transform if res.ok else guess
         self._last_result = res
-        cov = kf.coverage(transform(local, sub))
+        cov = kf.coverage(sub, local)
         self._last_delta = inv(prev_local) @ local
         self._last_odom = o0
         world = kf.pose @ local
@@ -204,7 +208,7 @@ class Mapper:
             kf = self._new_keyframe(t0, world, kf, local, full(), o0, res)
             n_loops = len(self.loops) - before
             return self._finish(t0, np.eye(4), kf, True, res, cov, n_loops, t_start)
-        kf.integrate(transform(local, sweep.points[sweep.valid]))
+        kf.integrate(sweep.points[sweep.valid], local)
         return self._finish(t0, local, kf, False, res, cov, 0, t_start)
 
     def _cv_velocity(self) -> np.ndarray | None:
@@ -253,7 +257,7 @@ class Mapper:
         res: IcpResult | None = None,
     ) -> Keyframe:
         i = len(self.keyframes)
-        kf = Keyframe(i, stamp, self.projection, pose, self._fusion)
+        kf = Keyframe(i, stamp, self.projection, pose, self._fusion, self.ops)
         if prev is not None:
             kf.seeded_from(prev, prev_from_new)
         kf.integrate(points)
