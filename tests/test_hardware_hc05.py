@@ -157,8 +157,8 @@ def test_silent_module_is_a_clear_error(device):
     drv = hc05.Hc05Driver(device.path, time.monotonic, lambda s, m: None, timeout_s=0.3)
     drv.start()
     try:
-        with pytest.raises(UserError, match=rf"hc05 on {device.path}: no reply to AT within 0.1 s; is the module "
-                                            r"in command mode"):
+        with pytest.raises(UserError, match=rf"hc05 on {device.path}: no reply to AT within 0.1 s; "
+                                            r"is the module in command mode"):
             drv.wait_ready(2.0)
     finally:
         drv.close()

@@ -150,7 +150,8 @@ class Hc05:
         self.command("AT+CLASS=0", timeout_s)
         self.command(f"AT+INQM=1,{max_devices},{inquiry_units}", timeout_s)
 
-    def inquire(self, inquiry_units: int, now: Callable[[], float], frame: str = "bluetooth") -> BluetoothScan:
+    def inquire(self, inquiry_units: int, now: Callable[[], float],
+                frame: str = "bluetooth") -> BluetoothScan:
         """One ``AT+INQ``; the scan is stamped when the inquiry ends."""
         lines = self.command("AT+INQ", inquiry_units * INQ_UNIT_S + 3.0, reply="+INQ:")
         readings = []
