@@ -112,7 +112,16 @@ class OperatorNode(Node):
                 f"operator: bind {cfg.bind}: serving beyond loopback needs a token "
                 "(token_file; `minequad operator token --out FILE` makes one)"
             )
-        self.server = LinkServer(cfg, robot, token, self._dispatch)
+        try:
+            self.server = LinkServer(cfg, robot, token, self._dispatch, self._link_up)
+        except (ValueError, OSError) as e:
+            from minequad.errors import UserError
+
+            raise UserError(f"operator: bind {cfg.bind}: cannot listen: {getattr(e, 'strerror', None) or e}") \
+                from None
+
+    def _link_up(self) -> bool:
+        return self.gate is None or self.gate.connected
 
     @property
     def endpoint(self) -> str:

@@ -62,9 +62,15 @@ def parse_endpoint(text: str) -> tuple[str, int]:
 
 class LinkServer:
     def __init__(
-        self, cfg: OperatorConfig, robot: str, token: bytes | None, dispatch: Callable[[Request], None]
+        self,
+        cfg: OperatorConfig,
+        robot: str,
+        token: bytes | None,
+        dispatch: Callable[[Request], None],
+        admit: Callable[[], bool] = lambda: True,
     ) -> None:
         self.cfg, self.robot, self.token, self.dispatch = cfg, robot, token, dispatch
+        self.admit = admit  # False while the (simulated) radio is down: requests are lost
         host, port = parse_endpoint(cfg.bind)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_STREAM)
@@ -91,6 +97,7 @@ class LinkServer:
             "telemetry": 0,
             "telemetry_skipped": 0,
             "dropped_clients": 0,
+            "dropped_no_link": 0,
         }
         self._thread = threading.Thread(target=self._serve, name=f"operator-{robot}", daemon=True)
         self._thread.start()
@@ -280,6 +287,9 @@ class LinkServer:
                     self._error(c, obj.get("id"), e)
                     c.closing = True
                     return
+            if not self.admit():
+                self.counters["dropped_no_link"] += 1
+                return
             rid = obj.get("id")
             rid, cmd, args = pr.check_envelope(obj)
             args = pr.check_args(cmd, args)
