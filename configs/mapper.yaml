@@ -1,5 +1,6 @@
 # Atlas mapper (minequad.mapping.config.MapperConfig). Every key is optional:
 # the values below are the defaults the code uses when this file is absent.
+device: auto               # hot path: auto (cuda if torch sees a GPU, else numba), numba, numpy (reference), cpu/cuda (torch)
 icp:
   row_step: 2              # sweep subsampling for registration (rows, columns)
   col_step: 8

@@ -271,7 +271,10 @@ def command(
         raise UserError("--save-scans records a simulated traverse; it cannot be used with --scans")
     cfg_path = config if config is not None else (_DEFAULT_CONFIG if _DEFAULT_CONFIG.is_file() else None)
     cfg = load_config(MapperConfig, cfg_path, set_ or [])
-    mapper = Mapper(cfg)
+    try:
+        mapper = Mapper(cfg)
+    except ValueError as e:  # e.g. device: cuda on a machine without a GPU
+        raise UserError(f"{cfg_path or 'mapper config'}: {e}") from None
     recorder = ScanRecorder() if save_scans is not None else None
     t0 = time.perf_counter()
     if scans is not None:

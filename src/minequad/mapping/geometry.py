@@ -105,19 +105,21 @@ class Projection:
     def pixels(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Nearest pixel of points (N, 3): rows, cols (int), ranges, inside-the-image mask."""
         h, w = self.shape
-        rng = np.sqrt(np.einsum("ij,ij->i", p, p))
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        rng = np.sqrt(x * x + y * y + z * z)
         if len(p) == 0:
             z = np.zeros(0, np.int64)
             return z, z, rng, np.zeros(0, bool)
-        el = np.arcsin(np.clip(p[:, 2] / np.maximum(rng, 1e-9), -1.0, 1.0))
-        az = np.arctan2(p[:, 1], p[:, 0])
+        el = np.arcsin(np.clip(z / np.maximum(rng, 1e-9), -1.0, 1.0))
+        az = np.arctan2(y, x)
         e = self.elevations
         if self._uniform_el:
             rowf = (el - e[0]) / (e[1] - e[0])
-        elif e[0] > e[-1]:
-            rowf = np.interp(-el, -e, np.arange(h), left=-1.0, right=h)
-        else:
-            rowf = np.interp(el, e, np.arange(h), left=-1.0, right=h)
+        else:  # piecewise linear in the beam angles, extrapolated half a pixel past the ends
+            sign = -1.0 if e[0] > e[-1] else 1.0
+            xp, xv = sign * e, sign * el
+            j = np.clip(np.searchsorted(xp, xv, side="right") - 1, 0, h - 2)
+            rowf = j + (xv - xp[j]) / (xp[j + 1] - xp[j])
         step = self.azimuths[0] - self.azimuths[1]  # signed column spacing
         colf = (self.azimuths[0] - az) / step
         cols = np.rint(colf).astype(np.int64) % w

@@ -43,16 +43,11 @@ def _pixel(x, y, z, el, uniform, az0, step, w):
     else:
         sign = -1.0 if el[0] > el[h - 1] else 1.0
         xv = sign * e
-        if xv < sign * el[0]:
-            rowf = -1.0
-        elif xv > sign * el[h - 1]:
-            rowf = float(h)
-        else:
-            j = 0
-            while j < h - 2 and sign * el[j + 1] < xv:
-                j += 1
-            x0, x1 = sign * el[j], sign * el[j + 1]
-            rowf = j + (xv - x0) / (x1 - x0)
+        j = 0
+        while j < h - 2 and sign * el[j + 1] <= xv:
+            j += 1
+        x0, x1 = sign * el[j], sign * el[j + 1]
+        rowf = j + (xv - x0) / (x1 - x0)
     colf = (az0 - math.atan2(y, x)) / step
     col = int(np.rint(colf)) % w
     row = min(max(int(np.rint(rowf)), 0), h - 1)

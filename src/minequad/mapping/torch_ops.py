@@ -53,7 +53,7 @@ class TorchOps:
 
     def _pixels(self, tab: dict[str, Any], p: torch.Tensor):
         h, w = tab["h"], tab["w"]
-        rng = torch.sqrt((p * p).sum(dim=1))
+        rng = torch.sqrt(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1] + p[:, 2] * p[:, 2])
         el = torch.asin(torch.clamp(p[:, 2] / torch.clamp(rng, min=1e-9), -1.0, 1.0))
         az = torch.atan2(p[:, 1], p[:, 0])
         e = tab["elevations"]
@@ -64,7 +64,6 @@ class TorchOps:
             xp, x = sign * e, sign * el
             j = torch.clamp(torch.searchsorted(xp, x, right=True) - 1, 0, h - 2)
             rowf = j.to(_F) + (x - xp[j]) / (xp[j + 1] - xp[j])
-            rowf = torch.where(x < xp[0], -1.0, torch.where(x > xp[-1], float(h), rowf))
         colf = (tab["az0"] - az) / tab["step"]
         cols = torch.round(colf).long() % w
         rows = torch.round(rowf).long()
