@@ -77,6 +77,9 @@ class Recorder:
         self.order: dict[str, int] = {}
         self._logged: set[tuple[bytes, bool]] = set()
 
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=30.0)
+
     def mine(self, meta: dict, graph) -> None:
         rr, rec = self.rr, self.rec
         grey = (110, 110, 110)

@@ -93,8 +93,14 @@ class Team:
 
     def close(self) -> None:
         if not self.closed:
+            for r in self.robots:
+                for node in r.extras.values():
+                    if hasattr(node, "close"):
+                        node.close()
             close_network(self.nodes)
             self.backend.close()
+            if self.base.recorder is not None:
+                self.base.recorder.close()
             self.closed = True
 
 
@@ -110,34 +116,50 @@ def _optional(module: str) -> Any | None:
 def build(
     mine_dir: Path, cfg: TeamConfig, out: Path, n_robots: int | None = None, recorder: Any = None
 ) -> Team:
-    """The whole team in ``mine_dir``; databases, keys (and the recording) under ``out``."""
-    from minequad.backends.sim import SimBackend, SimBackendConfig
-    from minequad.basestation.node import BasestationNode
-    from minequad.runtime import Bus, Executor
+    """The whole team in the mine at ``mine_dir``; databases and keys under ``out``."""
+    from minequad.backends.sim import SimBackend
     from minequad.worlds import load_mine
 
     n = n_robots or len(cfg.robots)
     if n < 1:
         raise UserError(f"--robots: need at least one robot, got {n}")
-    deps = deployments(cfg, n)
-    art = _optional("minequad.artifacts") if cfg.artifacts else None
-    if cfg.artifacts and (art is None or not hasattr(art, "ArtifactNode")):
-        raise UserError("artifacts: true, but minequad.artifacts.ArtifactNode is not available")
-    streams = [*mi.STREAMS, "link", *(getattr(art, "STREAMS", ARTIFACT_STREAMS) if art else [])]
     mine = load_mine(Path(mine_dir))
-    be = SimBackend.from_mine(
-        Path(mine_dir),
-        n_robots=n,
-        fidelity=cfg.fidelity,
-        config=SimBackendConfig(seed=cfg.seed).only(sorted(set(streams))),
-    )
+    be = SimBackend.from_mine(Path(mine_dir), n_robots=n, fidelity=cfg.fidelity, config=backend_config(cfg))
+    try:
+        return assemble_team(be, cfg, out, mine, recorder)
+    except BaseException:
+        be.close()
+        raise
+
+
+def backend_config(cfg: TeamConfig):
+    """The simulated sensors the team reads: the single-robot stack's, the radio (database sync) and,
+    with artifact detection, the cameras and Bluetooth."""
+    from minequad.backends.sim import SimBackendConfig
+
+    streams = [*mi.STREAMS, "link", *(ARTIFACT_STREAMS if cfg.artifacts else [])]
+    return SimBackendConfig(seed=cfg.seed).only(sorted(set(streams)))
+
+
+def assemble_team(be: Any, cfg: TeamConfig, out: Path, mine: Any = None, recorder: Any = None) -> Team:
+    """Every robot's stack, database node and writers plus the basestation on one SimBackend (made with
+    :func:`backend_config`) and one Executor; deployments from ``cfg.robots`` (see :func:`deployments`)."""
+    from minequad.basestation.node import BasestationNode
+    from minequad.runtime import Bus, Executor
+
+    deps = deployments(cfg, len(be.robots()))
+    art = _optional("minequad.artifacts.node") if cfg.artifacts else None
+    if cfg.artifacts and (art is None or not hasattr(art, "ArtifactNode")):
+        raise UserError("artifacts: true, but minequad.artifacts.node.ArtifactNode is not available")
+    op = _optional("minequad.operator.node") if cfg.operator else None
+    if cfg.operator and (op is None or not hasattr(op, "OperatorNode")):
+        raise UserError("operator: true, but minequad.operator.node.OperatorNode is not available")
     bus, ex = Bus(), Executor(be)
     nodes = make_network(be.robots(), Path(out), cfg.network)
+    robots: list[RobotStack] = []
     try:
         route_links(be, nodes)
         t0 = be.clock.now()
-        robots = []
-        op = _optional("minequad.operator") if cfg.operator else None
         for i, (name, dep) in enumerate(zip(be.robots(), deps, strict=True)):
             m = mi.assemble(
                 be,
@@ -155,23 +177,38 @@ def build(
             sw = StatusWriter(m, name, db.db, tr, cfg.writers.status_rate_hz)
             rw = ReportWriter(bus, name, db.db, tr)
             stack = RobotStack(name, dep, m, db, mw, sw, rw, cfg.mission.go_at_s + dep.start_delay_s)
+            robots.append(stack)
             if art is not None:
-                stack.extras["artifacts"] = art.ArtifactNode(be, name, bus, art.ArtifactConfig())
-                if hasattr(stack.extras["artifacts"], "tick"):
-                    ex.add(stack.extras["artifacts"], start=t0 + 0.13)
-            if op is not None and hasattr(op, "OperatorNode"):
-                stack.extras["operator"] = op.OperatorNode(name, m.sm, bus, op.OperatorConfig())
+                from minequad.artifacts.config import ArtifactsConfig
+
+                node = stack.extras["artifacts"] = art.ArtifactNode(be, name, bus, ArtifactsConfig())
+                ex.add(node, start=t0 + 0.13)
+            if op is not None:
+                from minequad.operator.config import OperatorConfig
+
+                node = stack.extras["operator"] = op.OperatorNode(
+                    name,
+                    m.sm,
+                    bus,
+                    OperatorConfig(),
+                    backend=be,
+                    gate=op.LinkGate.from_backend(be, name),
+                    exploration=m.node,
+                )
+                ex.add(node, start=t0 + 0.14)
             # staggered a little so that the robots' writers and syncs do not all fall on one instant
             ex.add(sw, start=t0 + 0.5 + 0.01 * i)
             ex.add(mw, start=t0 + 0.51 + 0.01 * i)
             ex.add(db, start=t0 + 0.52 + 0.01 * i)
-            robots.append(stack)
         base = BasestationNode(nodes[BASESTATION].db, mine, cfg.basestation, recorder)
         ex.add(nodes[BASESTATION], start=t0 + 0.6)
         ex.add(base, start=t0 + cfg.basestation.refresh_s)
     except BaseException:
+        for r in robots:
+            for node in r.extras.values():
+                if hasattr(node, "close"):
+                    node.close()
         close_network(nodes)
-        be.close()
         raise
     return Team(be, ex, bus, robots, nodes, base, mine, cfg, Path(out))
 

@@ -1,0 +1,171 @@
+"""``minequad team``: a headless multi-robot mission with a basestation, on simulated time."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from minequad.config import load_config, parse_floats, save_config
+from minequad.errors import UserError
+
+console = Console(stderr=True)
+DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "team.yaml"
+
+
+def parse_team_turns(text: str, n: int) -> list[list[str]]:
+    """ "L,R;R,L;" -> one turn specification per robot (``;`` between robots, empty = none)."""
+    from minequad.exploration.behaviour import parse_turns
+
+    groups = text.split(";")
+    if len(groups) != n:
+        raise UserError(
+            f"--turns {text!r}: {len(groups)} specifications for {n} robots "
+            f"(one per robot, separated by ';', e.g. \"L,R;R,L;\")"
+        )
+    out = []
+    for i, g in enumerate(groups):
+        try:
+            out.append(parse_turns(g))
+        except UserError as e:
+            raise UserError(f"--turns: robot {i + 1}: {e}") from None
+    return out
+
+
+def apply_cli(cfg, n: int, turns: str | None, time_limits: str | None, start_delays: str | None):
+    """The config's deployments for ``n`` robots with the CLI's per-robot lists laid over them."""
+    from minequad.team.mission import deployments
+
+    deps = [d.model_copy() for d in deployments(cfg, n)]
+    if turns is not None:
+        for d, t in zip(deps, parse_team_turns(turns, n), strict=True):
+            d.turns = t
+    for flag, text, attr in (
+        ("--time-limits", time_limits, "time_limit_s"),
+        ("--start-delays", start_delays, "start_delay_s"),
+    ):
+        if text is None:
+            continue
+        vals = parse_floats(text, n, flag, "one per robot")
+        for i, (d, v) in enumerate(zip(deps, vals, strict=True)):
+            if v < 0 or (attr == "time_limit_s" and v == 0):
+                need = "positive" if attr == "time_limit_s" else "non-negative"
+                raise UserError(f"{flag}: robot {i + 1}: {v:g} must be {need}")
+            setattr(d, attr, v)
+    return cfg.model_copy(update={"robots": deps})
+
+
+def command(
+    mine: Annotated[Path, typer.Option("--mine", help="Mine directory (minequad mine generate).")],
+    out: Annotated[
+        Path, typer.Option("--out", help="Run directory: report.json, config.yaml, db/, keys/.")
+    ] = Path("out/team"),
+    robots: Annotated[
+        int | None, typer.Option("--robots", help="Number of robots (default: the config's).")
+    ] = None,
+    duration: Annotated[float, typer.Option("--duration", help="Simulated seconds at most.")] = 300.0,
+    turns: Annotated[
+        str | None, typer.Option("--turns", help='Per robot, ";"-separated: "L,R;R,L;".')
+    ] = None,
+    time_limits: Annotated[
+        str | None, typer.Option("--time-limits", help="Per robot (s): 240,200,160.")
+    ] = None,
+    start_delays: Annotated[
+        str | None, typer.Option("--start-delays", help="Per robot (s): 0,30,60.")
+    ] = None,
+    rrd: Annotated[Path | None, typer.Option("--rrd", help="Write the operator view to this .rrd.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Team config YAML.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value.")] = None,
+) -> None:
+    """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # its import-time INFO line is no news
+    if not duration > 0:
+        raise UserError(f"--duration: must be positive, got {duration}")
+    if robots is not None and not 1 <= robots <= 8:
+        raise UserError(f"--robots: between 1 and 8, got {robots}")
+    if not (Path(mine) / "mine.json").is_file():
+        raise UserError(f"--mine: {mine}: no mine.json there (make one with `minequad mine generate`)")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a directory")
+    for sub in ("db", "keys"):
+        if (out / sub).exists():
+            raise UserError(f"--out: {out / sub} exists (an earlier run); choose a new run directory")
+    from minequad.team import mission as tm
+    from minequad.team.config import TeamConfig
+
+    cfg_path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
+    cfg = load_config(TeamConfig, cfg_path, list(set_ or []))
+    n = robots or len(cfg.robots)
+    cfg = apply_cli(cfg, n, turns, time_limits, start_delays)
+    for name in (
+        "minequad.robot",
+        "minequad.planning.node",
+        "minequad.backends.sim",
+        "minequad.exploration",
+        "minequad.db",
+        "minequad.mapping",
+    ):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    out.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out)
+    t0 = time.perf_counter()
+    rec = None
+    if rrd is not None:
+        from minequad.basestation.render import Recorder
+
+        rec = Recorder(rrd)
+    with console.status(f"loading the mine and {n} robots"):
+        team = tm.build(Path(mine), cfg, out, n, rec)
+    try:
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            console=console,
+        ) as bar:
+            task = bar.add_task("sim", total=duration, info="")
+
+            def progress(t: float, team: tm.Team) -> None:
+                snap = team.base.snapshot
+                kf = sum(len(v.keyframes) for v in snap.robots.values()) if snap else 0
+                states = " ".join(f"{r.name[-1]}:{r.mission.sm.state.value[:4]}" for r in team.robots)
+                bar.update(
+                    task,
+                    completed=t,
+                    description=f"t={t:5.0f} s",
+                    info=f"{states}  base: {kf} keyframes  rtf {t / max(time.perf_counter() - t0, 1e-9):.2f}",
+                )
+
+            tm.run(team, duration, progress)
+            bar.update(task, completed=duration)
+        rep = tm.report(team)
+    finally:
+        team.close()
+    (out / "report.json").write_text(json.dumps(rep, indent=1, default=float))
+    short = {
+        "explored_union_m": rep["explored_union_m"],
+        "redundancy": rep["redundancy"],
+        "keyframes_delivered": rep["keyframes_delivered"],
+        "score": rep["basestation"]["score"] if rep["basestation"] else 0,
+        "robots": {
+            k: {
+                "distance_m": v["distance_m"],
+                "explored_length_m": v["explored_length_m"],
+                "falls": v["falls"],
+                "turns_taken": v["turns_taken"],
+            }
+            for k, v in rep["robots"].items()
+        },
+        "rtf": rep["rtf"],
+    }
+    console.print(json.dumps(short), highlight=False)
+    console.print(
+        f"[green]wrote[/] {out / 'report.json'}" + ("" if rrd is None else f", {rrd}"), highlight=False
+    )

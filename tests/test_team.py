@@ -1,0 +1,230 @@
+"""minequad.team: writers, the deployment pattern, a short team run with real database nodes on
+loopback (fast: flat terrain; slow: the `small` mine preset), and the CLI's one-line errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from minequad.db.config import DatabaseConfig
+from minequad.db.store import Database
+from minequad.db.translators import ArtifactReport, BluetoothReport, Translators
+from minequad.mapping import export
+from minequad.mapping.geometry import pose_to_matrix
+from minequad.mapping.node import KeyframeMessage
+from minequad.mapping.posegraph import PoseGraph
+from minequad.messages import Pose
+from minequad.runtime import Bus
+from minequad.team import mission as tm
+from minequad.team.config import RobotDeployment, TeamConfig
+from minequad.team.writers import MapWriter, MissionStatus, ReportWriter, decode_mission, encode_mission
+
+RNG = np.random.default_rng(7)
+
+
+def _pose(x, y, yaw):
+    return Pose.from_xy_yaw(x, y, yaw)
+
+
+def test_map_and_report_writers_rows_decode_back():
+    db = Database(None, "robot1")
+    tr = Translators(DatabaseConfig().features)
+    bus = Bus()
+    mw = MapWriter(bus, "robot1", db, tr, period_s=5.0)
+    ReportWriter(bus, "robot1", db, tr)  # the bus holds it
+    depth = RNG.uniform(0.5, 40.0, (64, 1024))
+    depth[RNG.random(depth.shape) < 0.1] = 0.0
+    png = export.depth_to_png(depth, 1, 2)
+    bus.publish("robot1/map/keyframe", KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2))
+    g = PoseGraph()
+    for i in range(3):
+        g.add_node(
+            i,
+            pose_to_matrix(np.array([3.0 * i, 0.5 * i, 0.0]), np.array([1.0, 0, 0, 0])),
+            2.0 * i,
+            fixed=i == 0,
+        )
+    g.add_edge(0, 1, np.eye(4), np.eye(6) * 1e-2, "icp")
+    g.add_edge(1, 2, np.eye(4), np.eye(6) * 1e-2, "icp")
+    graph_bytes = export.pose_graph_to_bytes(g)
+    bus.publish("robot1/map/pose_graph", graph_bytes)
+    mw.tick(20.0)
+    mw.tick(25.0)  # unchanged graph: no second row
+    rep = ArtifactReport("robot1/a1", "backpack", np.array([1.0, -0.5, 0.2]), 13.0, 0.8, keyframe=3)
+    bt = BluetoothReport(14.0, "00:11:22:33:44:55", -61.0, _pose(4.0, 1.0, 0.0), "phone")
+    bus.publish("robot1/artifacts/report", rep)
+    bus.publish("robot1/artifacts/bluetooth", bt)
+
+    kf = tr.read(db.latest("robot1", "keyframe", "3"))
+    assert kf.id == 3 and kf.stamp == 12.5 and np.allclose(kf.pose.position, [1.0, 2.0, 0.0])
+    assert np.array_equal(export.png_to_raw(kf.png), export.png_to_raw(png))  # the depth, losslessly
+    assert np.allclose(
+        export.png_to_depth(kf.png),
+        np.rint(depth[:, ::2] / export.DEPTH_UNIT_M) * export.DEPTH_UNIT_M,
+        atol=1e-6,
+    )
+    assert db.head("robot1", "pose_graph") == 1 and mw.pose_graphs == 1
+    pg = tr.read(db.latest("robot1", "pose_graph"))
+    nodes, edges = export.pose_graph_from_bytes(graph_bytes)
+    assert list(pg.node_ids) == sorted(nodes)
+    for i, p in zip(pg.node_ids, pg.poses, strict=True):
+        assert np.allclose(pose_to_matrix(p[:3], p[3:]), nodes[int(i)][1], atol=1e-6)
+    assert sorted(map(tuple, pg.edges.tolist())) == sorted((i, j) for i, j, _ in edges)
+    a = tr.read(db.latest("robot1", "artifact", "robot1/a1"))
+    assert a.type == "backpack" and a.keyframe == 3 and np.allclose(a.position, rep.position)
+    b = tr.read(db.latest("robot1", "bluetooth", bt.mac))
+    assert b.rssi_dbm == -61.0 and np.allclose(b.pose.position, [4.0, 1.0, 0.0])
+    ms = MissionStatus(3.0, "EXPLORE", "EXPLORE", 2.0, 60.0, ["R"], ["L"], 4)
+    assert decode_mission(encode_mission(ms)) == ms
+
+
+def test_deployments_continue_the_pattern():
+    cfg = TeamConfig(
+        robots=[
+            RobotDeployment(start_delay_s=0, time_limit_s=200, turns=["L"]),
+            RobotDeployment(start_delay_s=20, time_limit_s=170, turns=["R"]),
+        ]
+    )
+    d = tm.deployments(cfg, 4)
+    assert [x.start_delay_s for x in d] == [0, 20, 40, 60]
+    assert [x.time_limit_s for x in d] == [200, 170, 140, 110]
+    assert d[2].turns == [] and d[1].turns == ["R"]
+    assert len(tm.deployments(TeamConfig(), 1)) == 1
+
+
+def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tmp_path):
+    from minequad.backends.sim import SimBackend
+
+    cfg = TeamConfig(
+        robots=[
+            RobotDeployment(time_limit_s=30, turns=["L"]),
+            RobotDeployment(start_delay_s=1.0, time_limit_s=20),
+        ],
+        seed=3,
+    )
+    cfg.basestation.refresh_s = 2.0
+    be = SimBackend.from_terrain("flat", n_robots=2, config=tm.backend_config(cfg))
+    team = tm.assemble_team(be, cfg, tmp_path)
+    try:
+        tm.run(team, 3.0)
+        rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1)
+        team.bus.publish("robot1/artifacts/report", rep)
+        tm.run(team, 3.0)
+        assert team.robots[1].mission.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
+        base = team.nodes["basestation"].db
+        snap = team.base.snapshot
+        for r in team.robots:
+            assert base.list(table=r.name, feature="status"), r.name  # statuses arrived
+            assert len(base.list(table=r.name, feature="keyframe")) >= 1, r.name
+            st = base.latest(r.name, "status")
+            assert st.stamp <= 6.0
+        assert snap.robots["robot1"].mission.state == "EXPLORE"
+        art = base.latest("robot1", "artifact", "robot1/a1")
+        assert art is not None and base.is_acked(art.hash)  # the basestation showed it and acked
+        placed = snap.robots["robot1"].artifacts[0]
+        assert np.allclose(placed.position, [4.0, 1.0, 0.5])
+        # the ack travelled back over the radio to the robot that reported it
+        assert team.nodes["robot1"].db.is_acked(art.hash)
+        # the robots relay each other's tables
+        assert team.nodes["robot2"].db.list(table="robot1", feature="status")
+    finally:
+        team.close()
+
+
+def _cli(*args, timeout=120):
+    env = {**os.environ, "COLUMNS": "400"}
+    return subprocess.run(
+        [sys.executable, "-m", "minequad.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--robots", "3", "--turns", "L;R"], "--turns 'L;R': 2 specifications for 3 robots"),
+        (["--robots", "2", "--turns", "L;Q"], "--turns: robot 2: --turns: item 1 'Q' is not L or R"),
+        (
+            ["--robots", "2", "--time-limits", "100"],
+            "--time-limits '100': expected 2 comma-separated numbers",
+        ),
+        (["--robots", "2", "--time-limits", "100,0"], "--time-limits: robot 2: 0 must be positive"),
+        (["--set", "network.sync_rate_hz=-1"], "network.sync_rate_hz"),
+    ],
+)
+def test_team_cli_bad_input_is_one_line(tmp_path, extra, message):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "mine.json").write_text("{}")
+    r = _cli("team", "--mine", str(tmp_path / "mine"), "--out", str(tmp_path / "run"), *extra)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_team_cli_refuses_an_earlier_runs_directory(tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "mine.json").write_text("{}")
+    (tmp_path / "run" / "db").mkdir(parents=True)
+    (tmp_path / "run" / "db" / "basestation.sqlite").write_bytes(b"keep me")
+    r = _cli("team", "--mine", str(tmp_path / "mine"), "--out", str(tmp_path / "run"))
+    assert r.returncode == 2 and "exists (an earlier run)" in r.stderr
+    assert (tmp_path / "run" / "db" / "basestation.sqlite").read_bytes() == b"keep me"
+
+
+@pytest.fixture(scope="module")
+def small_mine(tmp_path_factory):
+    d = tmp_path_factory.mktemp("small") / "mine"
+    r = _cli("mine", "generate", "--preset", "small", "--out", str(d), timeout=300)
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+@pytest.mark.slow
+def test_two_robots_in_the_small_mine_deliver_keyframes_and_status(small_mine, tmp_path):
+    out = tmp_path / "run"
+    r = _cli(
+        "team",
+        "--mine",
+        str(small_mine),
+        "--robots",
+        "2",
+        "--duration",
+        "16",
+        "--turns",
+        "L;R",
+        "--time-limits",
+        "60,50",
+        "--start-delays",
+        "0,3",
+        "--out",
+        str(out),
+        "--rrd",
+        str(out / "team.rrd"),
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((out / "report.json").read_text())
+    for name in ("robot1", "robot2"):
+        rb = rep["robots"][name]
+        assert rb["at_basestation"]["keyframe"]["rows"] >= 1, name
+        assert rb["at_basestation"]["status"]["rows"] >= 5, name
+        assert rb["distance_m"] > 2.0 and rb["falls"] == 0
+    assert rep["robots"]["robot2"]["go_at_s"] == pytest.approx(4.0)
+    assert rep["explored_union_m"] >= max(rb["explored_length_m"] for rb in rep["robots"].values())
+    assert (out / "team.rrd").stat().st_size > 10_000
+    # the basestation renders the same database again, from the command line
+    r = _cli(
+        "basestation", "--db", str(out / "db"), "--mine", str(small_mine), "--rrd", str(tmp_path / "b.rrd")
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stderr.strip().splitlines()[0])
+    assert (
+        summary["robots"]["robot1"]["keyframes"]
+        == rep["robots"]["robot1"]["at_basestation"]["keyframe"]["rows"]
+    )
