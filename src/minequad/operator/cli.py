@@ -111,7 +111,8 @@ def _call(method: str, *args, **kwargs):
     try:
         return getattr(c, method)(*args, **kwargs)
     except OperatorError as e:
-        raise UserError(f"{c.robot}: {e}") from None
+        named = f" (field {e.field})" if e.field and e.code != "refused" else ""
+        raise UserError(f"{c.robot}: {e.message}{named}") from None
     except LinkError as e:
         raise UserError(str(e)) from None
     finally:

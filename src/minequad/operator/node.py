@@ -229,7 +229,7 @@ class OperatorNode(Node):
             self.counters["refused"] += 1
             self.server.send_reply(
                 req,
-                error=pr.ProtocolError("refused", f"{cmd}: {REFUSED[cmd]} (state {sm.state.value})", "cmd"),
+                error=pr.ProtocolError("refused", f"{cmd} refused: {REFUSED[cmd]} (state {sm.state.value})", "cmd"),
             )
 
     def _set_turns(self, turns: list[str]) -> bool:
