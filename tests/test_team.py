@@ -223,7 +223,7 @@ def test_two_robots_in_the_small_mine_deliver_keyframes_and_status(small_mine, t
         "basestation", "--db", str(out / "db"), "--mine", str(small_mine), "--rrd", str(tmp_path / "b.rrd")
     )
     assert r.returncode == 0, r.stderr
-    summary = json.loads(r.stderr.strip().splitlines()[0])
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert (
         summary["robots"]["robot1"]["keyframes"]
         == rep["robots"]["robot1"]["at_basestation"]["keyframe"]["rows"]

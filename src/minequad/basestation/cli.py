@@ -34,6 +34,9 @@ def command(
     no_ack: Annotated[bool, typer.Option("--no-ack", help="Show without acking the reports.")] = False,
 ) -> None:
     """Global cloud, topological graphs, detections and statuses of every robot in the database."""
+    import logging
+
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # its import-time INFO line is no news
     from minequad.basestation.render import Recorder
     from minequad.basestation.view import Basestation
 
@@ -58,7 +61,7 @@ def command(
             rec.mine(m.meta, m.graph())
         rec.snapshot(snap, base)
         rec.close()
-        console.print(json.dumps(snap.summary()), highlight=False)
+        print(json.dumps(snap.summary()))  # stdout: for scripts
         console.print(f"[green]wrote[/] {rrd}", highlight=False)
     finally:
         store.close()
