@@ -6,3 +6,13 @@ ZED Mini as a UVC camera with its factory calibration (:mod:`.zed`). :mod:`.repl
 side of the Ouster protocol, for replaying recordings to the backend. Streams without a driver
 (pico flexx, T265, Boson, Rajant link, mainboard actuation) are refused by name.
 """
+
+from minequad.backends.hardware.backend import (  # noqa: E402
+    NO_DRIVER,
+    DriverMissing,
+    HardwareBackend,
+    HardwareConfig,
+    load_hardware_config,
+)
+
+__all__ = ["NO_DRIVER", "DriverMissing", "HardwareBackend", "HardwareConfig", "load_hardware_config"]

@@ -1,0 +1,49 @@
+# The real robot (minequad.backends.hardware.HardwareConfig): `minequad hardware check --config
+# configs/hardware.yaml` probes every device below. Every key is optional; these are the defaults.
+# Relative paths are relative to this file. Bring-up, addresses and udev names: hardware/README.md.
+robot: robot1
+ouster:                       # Ouster OS-1 64, legacy UDP packet format (udp_profile_lidar LEGACY)
+  enabled: true
+  host: 192.168.50.2          # the sensor's static address (hardware/network/ouster.md)
+  metadata: null              # saved metadata JSON (FW 1.x); null: GET /api/v1/sensor/metadata (FW 2.x)
+  http_port: 80
+  bind: 0.0.0.0               # the sensor's udp_dest must be this computer
+  lidar_port: 7502
+  imu_port: 7503
+  min_valid_fraction: 0.5     # sweeps with fewer valid columns are dropped (e.g. the first, partial one)
+  timeout_s: 5.0              # first packet at start-up; longest silence while running
+hc05:                         # HC-05 in command mode on an FT232RL USB-serial adapter
+  enabled: true
+  device: /dev/minequad-hc05  # udev symlink (hardware/udev/99-minequad.rules)
+  baudrate: 38400             # the HC-05 command-mode rate
+  max_devices: 9              # AT+INQM=1,<max_devices>,<inquiry_units>
+  inquiry_units: 2            # inquiry length in 1.28 s units: one BluetoothScan every ~2.6 s
+  timeout_s: 2.0
+zed:                          # ZED Mini as a UVC camera (no ZED SDK), left|right side by side
+  enabled: true
+  device: /dev/minequad-zed   # V4L2 device (udev symlink), a camera index, or a side-by-side video file
+  calibration: /etc/minequad/zed/SN.conf   # the camera's factory SN<serial>.conf from Stereolabs
+  stereo:                     # the simulator's StereoConfig: rate, resolution and SGBM parameters
+    enabled: true
+    rate_hz: 5.0
+    resolution: 672x376
+    depth: true
+    pixel_noise_std: 1.0      # the camera's own noise, used by the texture gate (nothing is added)
+    min_depth_m: 0.1
+    min_match_depth_m: 0.3
+    max_depth_m: 15.0
+    block_size: 7
+    uniqueness_ratio: 10
+    min_texture: 1.5
+  timeout_s: 5.0
+# Body-from-sensor poses (x along the sensor's look direction, y left, z up; quaternions w, x, y, z).
+# Defaults are the sites of sim/vision60/vision60.xml; measure your robot and override here.
+extrinsics:
+  lidar: {position: [0.05, 0.0, 0.2115], quaternion: [1.0, 0.0, 0.0, 0.0]}
+  imu: {position: [0.0, 0.0, 0.0], quaternion: [1.0, 0.0, 0.0, 0.0]}
+  tof_left: {position: [0.425, 0.1, -0.04], quaternion: [0.9212, -0.0778, 0.2468, 0.2905]}
+  tof_right: {position: [0.425, -0.1, -0.04], quaternion: [0.9212, 0.0778, 0.2468, -0.2905]}
+  t265: {position: [0.443, 0.0, -0.05], quaternion: [1.0, 0.0, 0.0, 0.0]}
+  zed_left: {position: [0.455, 0.0315, 0.05], quaternion: [1.0, 0.0, 0.0, 0.0]}
+  zed_right: {position: [0.455, -0.0315, 0.05], quaternion: [1.0, 0.0, 0.0, 0.0]}
+  boson: {position: [0.455, 0.0, 0.0], quaternion: [1.0, 0.0, 0.0, 0.0]}

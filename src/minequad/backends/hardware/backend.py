@@ -1,0 +1,281 @@
+"""HardwareBackend: the real robot's sensors behind the Backend interface, on a wall clock.
+
+Each device runs in its own thread (:mod:`.ouster`, :mod:`.hc05`, :mod:`.zed`) and puts typed
+messages on one queue, stamped on the backend's ``WallClock``; ``advance(t)`` waits until wall time
+``t`` and delivers what arrived, in stamp order within what is waiting, on the caller's thread, so
+nodes see the same single-threaded callbacks as in simulation. A device that does not answer within
+its timeout at start-up, or stops, is a ``UserError`` naming it and its address.
+
+Streams with no driver here are refused by name at ``subscribe`` (:data:`NO_DRIVER`), and so is
+actuation: the Vision 60 mainboard's UDP twist/mode protocol is not public, so ``send_twist``,
+``set_mode`` and ``state`` raise :class:`DriverMissing` instead of dropping commands.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pydantic
+
+from minequad.backend import Backend, check_stream
+from minequad.backends.hardware.hc05 import Hc05Driver
+from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, load_metadata
+from minequad.backends.hardware.zed import RESOLUTIONS, ZedDriver, load_zed_calibration
+from minequad.clock import WallClock
+from minequad.config import BaseConfig, load_config
+from minequad.errors import UserError
+from minequad.messages import Mode, Pose, RobotState, Twist
+from minequad.sensors.stereo import StereoConfig
+
+log = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+class Extrinsic(BaseConfig):
+    """A sensor's pose in the body frame (x forward along its look direction, y left, z up)."""
+
+    position: Vec3
+    quaternion: Quat = (1.0, 0.0, 0.0, 0.0)  # w, x, y, z
+
+    @pydantic.field_validator("quaternion")
+    @classmethod
+    def _unit(cls, q: Quat) -> Quat:
+        n = float(np.linalg.norm(q))
+        if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
+            raise ValueError(f"must be a unit quaternion (w, x, y, z), has norm {n:.4f}")
+        return q
+
+    def pose(self) -> Pose:
+        q = np.asarray(self.quaternion, float)
+        return Pose(np.asarray(self.position, float), q / np.linalg.norm(q))
+
+
+class ExtrinsicsConfig(BaseConfig):
+    """Defaults are the sensor sites of sim/vision60/vision60.xml, so sim and robot agree."""
+
+    lidar: Extrinsic = Extrinsic(position=(0.05, 0.0, 0.2115))
+    imu: Extrinsic = Extrinsic(position=(0.0, 0.0, 0.0))
+    tof_left: Extrinsic = Extrinsic(position=(0.425, 0.1, -0.04),
+                                    quaternion=(0.9212, -0.0778, 0.2468, 0.2905))
+    tof_right: Extrinsic = Extrinsic(position=(0.425, -0.1, -0.04),
+                                     quaternion=(0.9212, 0.0778, 0.2468, -0.2905))
+    t265: Extrinsic = Extrinsic(position=(0.443, 0.0, -0.05))
+    zed_left: Extrinsic = Extrinsic(position=(0.455, 0.0315, 0.05))
+    zed_right: Extrinsic = Extrinsic(position=(0.455, -0.0315, 0.05))
+    boson: Extrinsic = Extrinsic(position=(0.455, 0.0, 0.0))
+
+
+class OusterConfig(BaseConfig):
+    enabled: bool = True
+    host: str = "192.168.50.2"  # the sensor (static address, hardware/network/ouster.md)
+    metadata: Path | None = None  # saved metadata JSON; None: GET /api/v1/sensor/metadata from host
+    http_port: int = pydantic.Field(80, ge=1, le=65535)
+    bind: str = "0.0.0.0"  # where its UDP packets arrive (the sensor's udp_dest is this computer)
+    lidar_port: int = pydantic.Field(7502, ge=0, le=65535)  # 0: any free port (tests)
+    imu_port: int = pydantic.Field(7503, ge=0, le=65535)
+    min_valid_fraction: float = pydantic.Field(0.5, ge=0, le=1)  # sweeps with fewer columns are dropped
+    timeout_s: float = pydantic.Field(5.0, gt=0)  # first packet at start-up; longest silence after
+
+
+class Hc05Config(BaseConfig):
+    enabled: bool = True
+    device: str = "/dev/minequad-hc05"  # udev symlink of the FT232RL (hardware/udev)
+    baudrate: int = pydantic.Field(38400, gt=0)  # HC-05 command mode
+    max_devices: int = pydantic.Field(9, ge=1, le=99)
+    inquiry_units: int = pydantic.Field(2, ge=1, le=48)  # inquiry length in 1.28 s units
+    timeout_s: float = pydantic.Field(2.0, gt=0)
+
+
+class ZedConfig(BaseConfig):
+    enabled: bool = True
+    device: str = "/dev/minequad-zed"  # V4L2 device (udev symlink), camera index, or a side-by-side video
+    calibration: Path = Path("/etc/minequad/zed/SN.conf")  # Stereolabs factory SN<serial>.conf
+    stereo: StereoConfig = StereoConfig(pixel_noise_std=1.0)  # rate, resolution, SGBM as in simulation
+    timeout_s: float = pydantic.Field(5.0, gt=0)
+
+
+class HardwareConfig(BaseConfig):
+    """Devices of one robot; paths are relative to the YAML file that names them."""
+
+    robot: str = "robot1"
+    ouster: OusterConfig = OusterConfig()
+    hc05: Hc05Config = Hc05Config()
+    zed: ZedConfig = ZedConfig()
+    extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
+
+
+_PICO = "pmd pico flexx: no driver (its Royale SDK is not on PyPI and its USB protocol is not public)"
+NO_DRIVER: dict[str, str] = {
+    "tof_left": _PICO,
+    "tof_right": _PICO,
+    "odom": "RealSense T265: no driver (pyrealsense2 could not be exercised without the device; "
+            "librealsense dropped the T265 after v2.53)",
+    "thermal": "FLIR Boson: no driver (its radiometric Y16 output could not be exercised without the camera)",
+    "segmentation": "ground-truth segmentation exists only in simulation",
+    "link": "Rajant radios: no driver (the BreadCrumb API is not public); on hardware the database's "
+            "HeartbeatMonitor (minequad.db.link) measures each link",
+}
+MAINBOARD = ("Vision 60 mainboard: no driver; Ghost Robotics' UDP twist/mode protocol is not public, so "
+             "actuation and the mainboard's state are not available on the hardware backend")
+STREAM_DEVICE = {"lidar": "ouster", "imu": "ouster", "bluetooth": "hc05", "stereo": "zed"}
+
+
+class DriverMissing(UserError):
+    """The hardware backend has no driver for this stream or actuator."""
+
+
+class HardwareBackend(Backend):
+    """One real robot: sensors out on wall time; actuation refused until a mainboard driver exists."""
+
+    def __init__(self, config: HardwareConfig | None = None, wait: bool = True) -> None:
+        self.cfg = cfg = config or HardwareConfig()
+        self.clock = WallClock()
+        self._queue: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
+        self.counts: dict[str, int] = defaultdict(int)
+        self.drivers: dict[str, Any] = {}
+        ex = cfg.extrinsics
+        try:
+            if cfg.ouster.enabled:
+                o = cfg.ouster
+                meta = (load_metadata(o.metadata) if o.metadata is not None
+                        else fetch_metadata(o.host, o.http_port, o.timeout_s))
+                self.drivers["ouster"] = OusterDriver(
+                    meta, self.clock.now, self._emit, o.bind, o.lidar_port, o.imu_port,
+                    ex.lidar.pose().rotation_matrix(), o.min_valid_fraction, address=o.host)
+            if cfg.hc05.enabled:
+                h = cfg.hc05
+                self.drivers["hc05"] = Hc05Driver(h.device, self.clock.now, self._emit, h.baudrate,
+                                                  h.max_devices, h.inquiry_units, h.timeout_s)
+            if cfg.zed.enabled:
+                z = cfg.zed
+                cal = load_zed_calibration(z.calibration, z.stereo.resolution)
+                self.drivers["zed"] = ZedDriver(z.device, cal, z.stereo, self.clock.now, self._emit)
+            for d in self.drivers.values():
+                d.start()
+            if wait:
+                self.wait_ready()
+        except BaseException:
+            self.close()
+            raise
+
+    @classmethod
+    def from_config(cls, path: Path | None, overrides: list[str] | None = None, wait: bool = True,
+                    ) -> HardwareBackend:
+        return cls(load_hardware_config(path, overrides), wait=wait)
+
+    def timeout_s(self, device: str) -> float:
+        return float(getattr(self.cfg, device).timeout_s)
+
+    def wait_ready(self, devices: list[str] | None = None) -> None:
+        """Block until every (named) device answered; a silent one is a UserError naming it."""
+        for name in devices or list(self.drivers):
+            self.drivers[name].wait_ready(self.timeout_s(name))
+
+    def _emit(self, stream: str, msg: Any) -> None:  # driver threads
+        self._queue.put((stream, msg))
+
+    # ------------------------------------------------------------------ Backend interface
+    def robots(self) -> list[str]:
+        return [self.cfg.robot]
+
+    def _check_robot(self, robot: str) -> None:
+        if robot != self.cfg.robot:
+            raise KeyError(f"no robot {robot!r}; robots: {self.cfg.robot}")
+
+    def available_streams(self) -> list[str]:
+        return [s for s, dev in STREAM_DEVICE.items() if dev in self.drivers]
+
+    def extrinsic(self, sensor: str) -> Pose:
+        """Body-from-sensor pose of ``sensor`` (a site name of the simulated robot)."""
+        return getattr(self.cfg.extrinsics, sensor).pose()
+
+    def subscribe(self, robot: str, stream: str, callback: Callable[[Any], None]) -> None:
+        check_stream(stream)
+        self._check_robot(robot)
+        if stream in NO_DRIVER:
+            raise DriverMissing(f"hardware backend: no {stream!r} stream: {NO_DRIVER[stream]}")
+        dev = STREAM_DEVICE[stream]
+        if dev not in self.drivers:
+            raise UserError(f"hardware backend: {stream!r} comes from the {dev}, which is switched off in "
+                            f"the config ({dev}.enabled: false)")
+        self._subs[stream].append(callback)
+
+    def send_twist(self, robot: str, twist: Twist) -> None:
+        self._check_robot(robot)
+        raise DriverMissing(f"send_twist: {MAINBOARD}")
+
+    def set_mode(self, robot: str, mode: Mode) -> None:
+        self._check_robot(robot)
+        raise DriverMissing(f"set_mode: {MAINBOARD}")
+
+    def state(self, robot: str) -> RobotState:
+        self._check_robot(robot)
+        raise DriverMissing(f"state: {MAINBOARD}")
+
+    def advance(self, t: float) -> None:
+        """Wait until wall time ``t``, delivering messages as they arrive (at once if ``t`` is past)."""
+        while True:
+            self._check_drivers()
+            batch = []
+            while True:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            if batch:
+                self._deliver(batch)
+                continue
+            remaining = t - self.clock.now()
+            if remaining <= 0:
+                return
+            try:
+                self._deliver([self._queue.get(timeout=min(remaining, 0.1))])
+            except queue.Empty:
+                pass
+
+    def _deliver(self, batch: list[tuple[str, Any]]) -> None:
+        batch.sort(key=lambda sm: sm[1].stamp)
+        for stream, msg in batch:
+            self.counts[stream] += 1
+            for cb in self._subs.get(stream, ()):
+                cb(msg)
+
+    def _check_drivers(self) -> None:
+        now = self.clock.now()
+        for name, d in self.drivers.items():
+            if d.error is not None:
+                raise UserError(f"{name} {d.address}: stopped: {d.error}")
+        o = self.drivers.get("ouster")
+        if o is not None and o.counters.last_packet_s is not None:
+            silent = now - o.counters.last_packet_s
+            if silent > self.cfg.ouster.timeout_s:
+                raise UserError(f"ouster {o.address}: no lidar packet for {silent:.1f} s "
+                                f"(ouster.timeout_s: {self.cfg.ouster.timeout_s:g})")
+
+    def close(self) -> None:
+        for d in self.drivers.values():
+            d.close()
+        self.drivers = {}
+
+
+def load_hardware_config(path: Path | None, overrides: list[str] | None = None) -> HardwareConfig:
+    """The config with ``ouster.metadata`` and ``zed.calibration`` resolved against the YAML's folder."""
+    cfg = load_config(HardwareConfig, path, overrides)
+    if path is not None:
+        base = Path(path).resolve().parent
+        if cfg.ouster.metadata is not None and not cfg.ouster.metadata.is_absolute():
+            cfg.ouster.metadata = base / cfg.ouster.metadata
+        if not cfg.zed.calibration.is_absolute():
+            cfg.zed.calibration = base / cfg.zed.calibration
+    if cfg.zed.enabled and cfg.zed.stereo.resolution not in RESOLUTIONS:
+        raise UserError(f"zed.stereo.resolution: {cfg.zed.stereo.resolution} is not a ZED Mini mode")
+    return cfg
