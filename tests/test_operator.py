@@ -282,6 +282,7 @@ def test_the_link_gate_drops_commands_and_telemetry_while_the_radio_is_down(link
         gate.on_link(LinkQuality(2.0, "basestation", True, -70.0, 2e6))
         assert ok(call(node, c, 2.5, "go"))["state"] == "EXPLORE" and sm.started == 2.5
         assert not ping.done() and not status.done() and not fut.done()
+        c.ping()  # its reply follows the telemetry of the last tick
         tel = [t["t"] for t in c.poll_telemetry()]
         assert 1.1 not in tel and 1.2 not in tel and 1.3 not in tel and 2.5 in tel
 

@@ -300,6 +300,8 @@ class LaunchManager:
                 line = raw.decode("utf-8", "replace").rstrip("\n")
                 p.tail.append(line)
                 f.write(line + "\n")
+                with self._cond:  # wait_for() callers may be waiting for a line
+                    self._cond.notify_all()
         popen.stdout.close()
 
     def _wait(self, p: _Proc, popen: subprocess.Popen, gen: int) -> None:

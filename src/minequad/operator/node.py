@@ -117,8 +117,9 @@ class OperatorNode(Node):
         except (ValueError, OSError) as e:
             from minequad.errors import UserError
 
-            raise UserError(f"operator: bind {cfg.bind}: cannot listen: {getattr(e, 'strerror', None) or e}") \
-                from None
+            raise UserError(
+                f"operator: bind {cfg.bind}: cannot listen: {getattr(e, 'strerror', None) or e}"
+            ) from None
 
     def _link_up(self) -> bool:
         return self.gate is None or self.gate.connected
@@ -169,7 +170,7 @@ class OperatorNode(Node):
             self.sm.tick(now)  # a lowered limit takes effect now, not at the exploration node's next sweep
         if link_up:
             self.seq += 1
-            self.server.push_telemetry(self.telemetry(now), now, self.seq)
+            self.server.push_telemetry(self.telemetry(now), now, self.seq, 0.5 / self.rate_hz)
 
     def _apply(self, req: Request, now: float) -> None:
         sm = self.sm
@@ -229,7 +230,9 @@ class OperatorNode(Node):
             self.counters["refused"] += 1
             self.server.send_reply(
                 req,
-                error=pr.ProtocolError("refused", f"{cmd} refused: {REFUSED[cmd]} (state {sm.state.value})", "cmd"),
+                error=pr.ProtocolError(
+                    "refused", f"{cmd} refused: {REFUSED[cmd]} (state {sm.state.value})", "cmd"
+                ),
             )
 
     def _set_turns(self, turns: list[str]) -> bool:

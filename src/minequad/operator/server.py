@@ -115,8 +115,11 @@ class LinkServer:
             self.counters["errors"] += 1
         self._enqueue(req.client, pr.reply(req.id, result, error), reply=True)
 
-    def push_telemetry(self, data: dict, now: float, seq: int) -> int:
-        """Send ``data`` to each subscribed client whose rate (in node time ``now``) makes it due."""
+    def push_telemetry(self, data: dict, now: float, seq: int, slack: float = 1e-9) -> int:
+        """Send ``data`` to each subscribed client whose rate (in node time ``now``) makes it due.
+
+        ``slack`` (half the node's tick period) lets a tick slightly early for a slot take it: on a wall
+        clock ticks jitter around their grid, and a strict comparison would drop every jittered slot."""
         frame = {"type": "telemetry", "v": pr.VERSION, "seq": seq, "data": data}
         sent = 0
         with self._lock:
@@ -124,7 +127,7 @@ class LinkServer:
             for c in self._clients.values():
                 if c.rate_hz <= 0 or not c.authed or c.closing:
                     continue
-                if c.next_due is None or now >= c.next_due - 1e-9:
+                if c.next_due is None or now >= c.next_due - slack:
                     # Next slot on the rate's grid; after a gap (link down) start again from now.
                     period = 1.0 / c.rate_hz
                     c.next_due = (
