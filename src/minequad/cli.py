@@ -36,6 +36,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "explore": ("minequad.exploration.cli", "Run one robot end to end: explore a mine and return to base."),
     "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
     "plan": ("minequad.planning.cli", "One planning cycle at a pose in a mine, shown in Rerun."),
+    "hardware": ("minequad.backends.hardware.cli", "The real robot: probe, record and replay its devices."),
     "operator": ("minequad.operator.cli", "Operator link: command robots and watch their telemetry (TCP)."),
     "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
 }

@@ -21,6 +21,7 @@ heard several times in one inquiry: the strongest reading is kept. Lines that ar
 from __future__ import annotations
 
 import logging
+import os
 import re
 import threading
 import time
@@ -176,7 +177,8 @@ def open_serial(device: str, baudrate: int) -> Any:
     try:
         return serial.Serial(device, baudrate=baudrate, timeout=0.05, write_timeout=1.0)
     except (serial.SerialException, OSError) as e:
-        raise UserError(f"hc05: cannot open serial port {device}: {e}") from None
+        why = os.strerror(e.errno) if isinstance(e.errno, int) else str(e)
+        raise UserError(f"hc05: cannot open serial port {device}: {why}") from None
 
 
 class Hc05Driver:

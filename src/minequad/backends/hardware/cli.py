@@ -1,0 +1,194 @@
+"""``minequad hardware``: probe the robot's devices, record them to Rerun, replay recordings as an OS-1."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from minequad.backends.hardware.backend import (
+    MAINBOARD,
+    NO_DRIVER,
+    STREAM_DEVICE,
+    HardwareBackend,
+    HardwareConfig,
+    load_hardware_config,
+)
+from minequad.errors import UserError
+
+app = typer.Typer(help="The real robot: probe devices, record them, replay recordings.", no_args_is_help=True,
+                  pretty_exceptions_enable=False, add_completion=False)
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[4] / "configs" / "hardware.yaml"
+DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)"}
+ConfigOpt = Annotated[Path | None, typer.Option("--config", show_default=False,
+                                                 help="Hardware YAML (default: configs/hardware.yaml).")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a setting: key.path=value.")]
+
+
+def _config(config: Path | None, overrides: list[str] | None) -> tuple[HardwareConfig, Path | None]:
+    path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
+    return load_hardware_config(path, overrides), path
+
+
+def _address(cfg: HardwareConfig, dev: str) -> str:
+    if dev == "ouster":
+        o = cfg.ouster
+        return f"{o.host} (UDP {o.lidar_port}/{o.imu_port})"
+    return str(getattr(cfg, dev).device)
+
+
+def _details(dev: str, be: HardwareBackend, counts: Counter[str], seconds: float, packets0: int) -> str:
+    d = be.drivers[dev]
+    rates = ", ".join(f"{s} {counts[s] / seconds:.1f} Hz" for s, owner in STREAM_DEVICE.items()
+                      if owner == dev)
+    if dev == "ouster":
+        a, m = d.counters.assembler, d.meta
+        valid = a.columns / max(a.packets * 16, 1)
+        pps = (d.counters.lidar_packets - packets0) / seconds
+        return (f"{rates}; {m.columns}x{m.rate_hz}, {m.beams} beams, fw {m.firmware or '?'}, "
+                f"sn {m.serial or '?'}; {pps:.0f} packets/s, {100 * valid:.1f} % valid columns, "
+                f"{a.partial_sweeps} partial sweeps, {d.counters.bad_packets} bad packets")
+    if dev == "hc05":
+        c = d.counters
+        return f"{rates}; firmware {d.version or '?'}; {c.replies} replies, {c.garbage_lines} noise lines"
+    c = d.counters
+    return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed"
+
+
+@app.command()
+def check(config: ConfigOpt = None, overrides: SetOpt = None,
+          seconds: Annotated[float, typer.Option("--seconds", help="Listening time per device.")] = 3.0,
+          ) -> None:
+    """Probe each configured device: did it answer, at what rates."""
+    if not seconds > 0:
+        raise UserError(f"--seconds {seconds}: must be positive")
+    cfg, path = _config(config, overrides)
+    console = Console(width=None if sys.stdout.isatty() else 160)
+    table = Table(title=f"minequad hardware check ({path or 'defaults'})")
+    for col in ("device", "address", "status", "measured"):
+        table.add_column(col)
+    failed = 0
+    for dev, label in DEVICES.items():
+        if not getattr(cfg, dev).enabled:
+            table.add_row(label, _address(cfg, dev), "[dim]switched off[/]", "")
+            continue
+        one = cfg.model_copy(deep=True)
+        for other in DEVICES:
+            getattr(one, other).enabled = other == dev
+        counts: Counter[str] = Counter()
+        be = None
+        try:
+            be = HardwareBackend(one, wait=False)
+            be.wait_ready()
+            for s in be.available_streams():
+                be.subscribe(cfg.robot, s, lambda m, s=s, c=counts: c.update([s]))
+            packets0 = be.drivers[dev].counters.lidar_packets if dev == "ouster" else 0
+            be.advance(be.clock.now() + seconds)
+            table.add_row(label, _address(cfg, dev), "[green]answered[/]",
+                          _details(dev, be, counts, seconds, packets0))
+        except UserError as e:
+            failed += 1
+            table.add_row(label, _address(cfg, dev), "[red]no answer[/]", str(e))
+        finally:
+            if be is not None:
+                be.close()
+    for label, stream in (("pmd pico flexx x2", "tof_left"), ("RealSense T265", "odom"),
+                          ("FLIR Boson", "thermal"), ("Rajant radio", "link")):
+        table.add_row(label, "", "[yellow]no driver[/]", NO_DRIVER[stream])
+    table.add_row("Vision 60 mainboard", "", "[yellow]no driver[/]", MAINBOARD)
+    console.print(table)
+    if failed:
+        raise typer.Exit(1)
+
+
+class RerunLogger:
+    """Logs the hardware streams in the body frame on a wall-time timeline."""
+
+    def __init__(self, rec: Any, be: HardwareBackend) -> None:
+        self.rec, self.be = rec, be
+        self.counts: Counter[str] = Counter()
+        self.lidar = be.extrinsic("lidar")
+
+    def __call__(self, stream: str, msg: Any) -> None:
+        import rerun as rr
+
+        self.counts[stream] += 1
+        self.rec.set_time("wall_time", duration=float(msg.stamp))
+        r = self.be.cfg.robot
+        if stream == "lidar":
+            pts = msg.points() @ self.lidar.rotation_matrix().T + self.lidar.position
+            self.rec.log(f"{r}/body/lidar", rr.Points3D(pts, radii=0.02))
+            self.rec.log(f"{r}/lidar/range_image", rr.DepthImage(msg.ranges, meter=1.0))
+        elif stream == "imu":
+            self.rec.log(f"{r}/imu/gyro", rr.Scalars(msg.angular_velocity))
+            self.rec.log(f"{r}/imu/accel", rr.Scalars(msg.linear_acceleration))
+        elif stream == "stereo":
+            self.rec.log(f"{r}/stereo/left", rr.Image(msg.left).compress(jpeg_quality=85))
+            self.rec.log(f"{r}/stereo/depth", rr.DepthImage(msg.depth, meter=1.0))
+        elif stream == "bluetooth":
+            for dev in msg.devices:
+                self.rec.log(f"{r}/bluetooth/{dev.mac.replace(':', '')}", rr.Scalars(dev.rssi_dbm))
+
+
+@app.command()
+def record(out: Annotated[Path, typer.Option("--out", help="Rerun recording (.rrd) to write.")],
+           config: ConfigOpt = None, overrides: SetOpt = None,
+           duration: Annotated[float, typer.Option("--duration", help="Seconds to record.")] = 10.0) -> None:
+    """Record every stream of the configured devices to a Rerun file."""
+    from minequad.viz import open_recording
+
+    if not duration > 0:
+        raise UserError(f"--duration {duration}: must be positive")
+    cfg, _ = _config(config, overrides)
+    be = HardwareBackend(cfg)
+    try:
+        rec = open_recording("minequad-hardware", out)
+        log = RerunLogger(rec, be)
+        for s in be.available_streams():
+            be.subscribe(cfg.robot, s, lambda m, s=s: log(s, m))
+        be.advance(be.clock.now() + duration)
+        rec.flush()
+    finally:
+        be.close()
+    Console().print(f"{out}: " + ", ".join(f"{s} {n}" for s, n in sorted(log.counts.items())))
+
+
+@app.command()
+def replay(scans: Annotated[Path, typer.Option("--scans", help="minequad-scans-1 recording (.npz).")],
+           metadata_out: Annotated[Path, typer.Option("--metadata-out",
+                                                      help="Write the replayed sensor's metadata JSON here "
+                                                           "(give it to ouster.metadata).")],
+           host: Annotated[str, typer.Option("--host", help="Where the packets go.")] = "127.0.0.1",
+           lidar_port: Annotated[int, typer.Option("--lidar-port")] = 7502,
+           imu_port: Annotated[int, typer.Option("--imu-port")] = 7503,
+           speed: Annotated[float, typer.Option("--speed", help="Playback speed factor.")] = 1.0) -> None:
+    """Play a recording of sweeps and IMU to a host as Ouster OS-1 legacy UDP packets."""
+    from minequad.backends.hardware.ouster import MODES, parse_metadata
+    from minequad.backends.hardware.replay import metadata_doc
+    from minequad.backends.hardware.replay import replay as send
+    from minequad.mapping.scans import load_scans
+
+    if not speed > 0:
+        raise UserError(f"--speed {speed}: must be positive")
+    rec = load_scans(scans)
+    w = len(rec.data["azimuths"])
+    cs = rec.data["lidar_column_stamps"][0]
+    rate = int(round((w - 1) / (w * (cs[-1] - cs[0])))) if w > 1 else 0
+    if (w, rate) not in MODES:
+        raise UserError(f"{scans}: lidar_column_stamps: {w} columns at {rate} Hz is not an OS-1 mode")
+    doc = metadata_doc(rec.data["elevations"], w, rate)
+    metadata_out.parent.mkdir(parents=True, exist_ok=True)
+    metadata_out.write_text(json.dumps(doc, indent=1))
+    meta = parse_metadata(doc, str(metadata_out))
+    t0 = time.monotonic()
+    n = send(rec, meta, host, lidar_port, imu_port, speed)
+    Console().print(f"sent {n} packets ({rec.n_sweeps} sweeps) to {host} in {time.monotonic() - t0:.1f} s; "
+                    f"metadata in {metadata_out}")
