@@ -37,8 +37,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "map": ("minequad.mapping.cli", "Map a simulated traverse or recorded scans."),
     "plan": ("minequad.planning.cli", "One planning cycle at a pose in a mine, shown in Rerun."),
     "hardware": ("minequad.backends.hardware.cli", "The real robot: probe, record and replay its devices."),
+    "team": ("minequad.team.cli", "Multi-robot mission with a basestation, headless."),
+    "basestation": ("minequad.basestation.cli", "Render a basestation database's operator view to Rerun."),
     "operator": ("minequad.operator.cli", "Operator link: command robots and watch their telemetry (TCP)."),
     "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
+    "artifacts": ("minequad.artifacts.cli", "Artifact detection: render a dataset, train ERFNet, detect."),
 }
 
 def _load(name: str):

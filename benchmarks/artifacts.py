@@ -1,0 +1,144 @@
+"""Artifact detection benchmark (paper Sec. VII) on a mine the network never saw (NIOSH EX).
+
+1. Segmentation: held-out frames of the generated NIOSH EX course (preset ``niosh-ex``; training
+   used four random ``small`` mines), rendered as in training (views of artifacts from 1-15 m and
+   random poses). Per-class IoU over all pixels and mIoU over the five artifact classes for
+   ERFNet on RGB + registered IR (ours) and the baseline: the same ERFNet trained the same way
+   (same frames, seed, iterations, class-balanced loss) on RGB only. Both are in the committed
+   checkpoint; the baseline measures what the Boson adds. Inference ms per frame on the CPU
+   (1 thread, network only, and the node's whole frame: resize, IR registration, network).
+2. End to end: the robot walks past ``--per-type`` artifacts of each type along their drifts
+   (10 m before to 2 m past, 0.25 m per 5 Hz stereo frame; poses are the simulator's true LiDAR
+   pose, so the mapper's error is excluded) with stereo, thermal and Bluetooth; every report is
+   scored the DARPA way: a ground-truth artifact of the same type within 5 m. ``found_fraction``
+   = in-view artifacts reported within 5 m / artifacts in view (left camera saw >= 80 px over the
+   walk), ``false_reports`` = reports near no artifact of their type, ``mean_error_m`` of the
+   found ones; ``phone_error_m``: the Bluetooth estimate (robot position at the strongest RSSI).
+
+Targets (ours): mIoU > baseline; >= 80 % of in-view artifacts within 5 m (the paper localised 1
+of its 4-5 detections within 5 m); network >= 5 Hz on one CPU thread (<= 200 ms).
+
+Prints one JSON object as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from minequad.artifacts.config import ArtifactsConfig, SegmenterConfig  # noqa: E402
+from minequad.artifacts.dataset import render_mine  # noqa: E402
+from minequad.artifacts.evaluate import (  # noqa: E402
+    iou,
+    node_reports,
+    phone_errors,
+    pick_artifacts,
+    score,
+    walk_past,
+)
+from minequad.artifacts.node import ArtifactNode  # noqa: E402
+from minequad.artifacts.segment import Segmenter  # noqa: E402
+from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
+from minequad.messages import ARTIFACT_CLASSES  # noqa: E402
+from minequad.runtime import Bus  # noqa: E402
+
+
+def _r(v: float | None, n: int = 2) -> float | None:
+    return None if v is None else round(float(v), n)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mine", type=Path, help="held-out mine (default: generate preset niosh-ex)")
+    ap.add_argument("--frames", type=int, default=120, help="held-out frames looking at artifacts")
+    ap.add_argument("--negatives", type=int, default=40, help="held-out frames at random poses")
+    ap.add_argument("--per-type", type=int, default=2, help="artifacts of each type walked past")
+    ap.add_argument("--checkpoint", type=Path, default=SegmenterConfig().checkpoint)
+    ap.add_argument("--seed", type=int, default=100)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    tmp = tempfile.TemporaryDirectory(prefix="minequad_bench_artifacts_")
+    mine = args.mine
+    if mine is None:
+        mine = Path(tmp.name) / "niosh-ex"
+        subprocess.run([sys.executable, "-m", "minequad.cli", "mine", "generate", "--preset", "niosh-ex",
+                        "--out", str(mine)], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    meta = json.loads((mine / "mine.json").read_text())
+    ours = Segmenter(args.checkpoint, "rgb_ir")
+    base = Segmenter(args.checkpoint, "rgb")
+    size = SegmenterConfig().size
+
+    # 1. segmentation on held-out frames
+    t0 = time.perf_counter()
+    frames = render_mine(mine, args.frames, args.negatives, size, args.seed)
+    render_s = time.perf_counter() - t0
+    seg = {}
+    for name, s in (("rgb_ir", ours), ("rgb", base)):
+        pred = np.concatenate([s.predict(frames.rgb[i:i + 8], frames.ir[i:i + 8].astype(np.float32))
+                               for i in range(0, len(frames), 8)])
+        per = iou(pred, frames.label)
+        seg[name] = {"iou": {c: (None if np.isnan(v) else round(float(v), 3))
+                             for c, v in zip(ARTIFACT_CLASSES, per, strict=True)},
+                     "miou": round(float(np.nanmean(per[1:])), 3)}
+    x_rgb, x_ir = frames.rgb[:1], frames.ir[:1].astype(np.float32)
+    ms = {}
+    for name, s in (("rgb_ir", ours), ("rgb", base)):
+        s.predict(x_rgb, x_ir)
+        t = time.perf_counter()
+        for _ in range(10):
+            s.predict(x_rgb, x_ir)
+        ms[name] = round(1000 * (time.perf_counter() - t) / 10, 1)
+
+    # 2. end to end past artifacts
+    chosen = pick_artifacts(meta, args.per_type, args.seed)
+    cfg = SimBackendConfig(seed=args.seed).only(["stereo", "thermal", "segmentation", "bluetooth"])
+    backend = SimBackend.from_mine(mine, 1, "kinematic", cfg)
+    try:
+        node = ArtifactNode(backend, "robot1", Bus(), ArtifactsConfig(), segmenter=ours)
+        node_b = ArtifactNode(backend, "robot1", Bus(), ArtifactsConfig(), segmenter=base)
+        walk = walk_past(mine, [node, node_b], backend, chosen)
+    finally:
+        backend.close()
+    e2e = score(node_reports(node), meta, walk.in_view)
+    e2e_b = score(node_reports(node_b), meta, walk.in_view)
+    phones = phone_errors(node, meta)
+
+    out = {
+        "benchmark": "artifacts",
+        "mine": "niosh-ex" if args.mine is None else str(args.mine),
+        "segmentation_frames": len(frames),
+        "miou": seg["rgb_ir"]["miou"], "miou_baseline_rgb": seg["rgb"]["miou"],
+        "iou": seg["rgb_ir"]["iou"], "iou_baseline_rgb": seg["rgb"]["iou"],
+        "network_ms_cpu_1thread": ms["rgb_ir"], "network_ms_baseline": ms["rgb"],
+        "node_ms_per_frame": round(1000 * float(np.mean(node.infer_s)), 1),
+        "walk_frames": walk.frames, "walked_past": len(chosen),
+        "in_view": e2e["in_view"], "found": e2e["found"], "found_fraction": round(e2e["found_fraction"], 3),
+        "false_reports": e2e["false_reports"], "reports": e2e["reports"],
+        "mean_error_m": _r(e2e["mean_error_m"]),
+        "found_per_type": e2e["found_per_type"], "in_view_per_type": e2e["in_view_per_type"],
+        "confidence_true_reports": _r(e2e["confidence_true_mean"], 3),
+        "confidence_false_reports": _r(e2e["confidence_false_mean"], 3),
+        "baseline_found_fraction": round(e2e_b["found_fraction"], 3),
+        "baseline_false_reports": e2e_b["false_reports"],
+        "baseline_mean_error_m": _r(e2e_b["mean_error_m"]),
+        "phone_error_m": {str(k): round(v, 2) for k, v in phones.items()},
+        "phone_error_mean_m": round(float(np.mean(list(phones.values()))), 2) if phones else None,
+        "targets": {"miou": "> baseline", "found_fraction": ">= 0.8", "network_ms_cpu_1thread": "<= 200"},
+        "render_s": round(render_s, 1), "walk_s": round(walk.seconds, 1),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,18 @@
+# Artifact detection (paper Sec. VII): ERFNet on ZED RGB + registered Boson IR, 3-D from stereo
+# depth, keyframe-relative positions, clustering with confidence. These are the defaults.
+# segmenter.checkpoint defaults to assets/models/erfnet_artifacts.pt in the repository.
+rate_hz: 5.0
+segmenter:
+  size: [336, 192]      # network input (W, H): half the ZED's 672x376
+  threads: 1
+  fallback_m: 5.0       # IR registration range where stereo has no depth
+localize:
+  min_pixels: 6
+  min_depth_pixels: 3
+  min_depth_fraction: 0.2
+  max_range_m: 15.0
+  max_pose_age_s: 0.5
+cluster:
+  distance_m: 1.5
+  window_s: 30.0
+  min_detections: 1
