@@ -225,6 +225,7 @@ def test_the_operator_starts_and_stops_subsystems_over_tcp(manager):
             assert "mapper, planner" in e.value.message
             with pytest.raises(OperatorError, match="no state machine"):
                 c.go()
+            assert c.status()["subsystems"] == {"mapper": "stopped", "planner": "running"}
             c.subscribe(20.0)
             tel = c.next_telemetry(5.0)
             assert tel["subsystems"]["mapper"] == "stopped" and "state" not in tel

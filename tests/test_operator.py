@@ -137,7 +137,7 @@ def test_telemetry_is_pushed_at_the_subscribed_rate_in_node_time(link):
         assert all(g["state"] == "START" and g["robot"] == "robot1" for g in got)
         assert c.subscribe(0) == 0.0
         node.tick(2.05)
-        c.ping()
+        c.ping(), c2.ping()
         assert c.poll_telemetry() == [] and len(c2.poll_telemetry()) == 1
         node.tick(2.1)
         assert next(c2.telemetry(timeout=5.0))["t"] == 2.1

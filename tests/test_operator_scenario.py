@@ -70,6 +70,7 @@ def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
             assert list(m.node.explorer.queue) == ["L"]  # the turn reached the exploration node's queue
             assert c.subscribe(2.0) == 2.0
             mi.run(m, 5.0)
+            c.ping()  # answered after every telemetry frame already sent
             tel = c.poll_telemetry()
             assert len(tel) >= 8  # 2 Hz over 5 s of simulated time
             last = tel[-1]
@@ -85,6 +86,7 @@ def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
             assert back.target is State.MOVEBASE and "time limit 3 s" in back.reason
             assert back.stamp == pytest.approx(res["t"])
             mi.run(m, 1.0)
+            c.ping()
             tel = c.poll_telemetry()
             assert tel and tel[-1]["state"] == "MOVEBASE" and tel[-1]["mode"] == "walk"
     finally:

@@ -126,7 +126,7 @@ def _show_state(res: dict) -> None:
         f"{tel.get('robot', '')}: {tel.get('state')}  elapsed {tel.get('elapsed_s', 0):.1f} s"
         f" / limit {lim:.0f} s  turns left {''.join(tel.get('turns_left', [])) or '-'}"
         if lim is not None
-        else f"{tel}"
+        else f"{tel.get('robot', '')}: no mission state on this endpoint (a launch-manager link)"
     )
 
 

@@ -174,6 +174,9 @@ class OperatorNode(Node):
 
     def _apply(self, req: Request, now: float) -> None:
         sm = self.sm
+        if req.cmd == "status":  # a snapshot at this tick (a launch-manager link: its subsystems)
+            self.server.send_reply(req, self.telemetry(now))
+            return
         if sm is None:
             self.server.send_reply(
                 req,
@@ -183,9 +186,6 @@ class OperatorNode(Node):
             )
             return
         cmd, a = req.cmd, req.args
-        if cmd == "status":
-            self.server.send_reply(req, self.telemetry(now))
-            return
         before = sm.state
         if cmd == "go":
             ok = sm.state.value == "START"
