@@ -128,7 +128,7 @@ def test_backend_publishes_every_device(tmp_path, metadata_server):  # noqa: F81
     scan = got["lidar"][0]
     assert scan.ranges.shape == (64, 1024) and scan.frame == "lidar"
     np.testing.assert_allclose(scan.ranges, random_scan(os1_meta(), np.random.default_rng(7), 0.0).ranges,
-                               atol=1e-6)
+                               atol=2e-5)
     assert scan.stamp <= be.clock.now()
     assert 0.05 < got["lidar"][1].stamp - got["lidar"][0].stamp < 0.2
     bt = got["bluetooth"][0]

@@ -127,5 +127,5 @@ def test_replay_a_recording_into_the_backend(tmp_path):
     assert json.loads((tmp_path / "out.json").read_text()) == json.loads(meta_path.read_text())
     assert len(got) == 3
     for a, b in zip(rec.scans, got, strict=True):
-        np.testing.assert_allclose(b.ranges, a.ranges, atol=1e-6)
+        np.testing.assert_allclose(b.ranges, a.ranges, atol=2e-5)
         np.testing.assert_allclose(np.diff(b.column_stamps), np.diff(a.column_stamps), atol=1e-8)

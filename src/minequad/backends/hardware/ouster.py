@@ -277,6 +277,12 @@ class SweepGeometry:
     cos_origin: np.ndarray  # (H,) cos(angle between beam and its origin's radial direction), channel order
     beam_origin_m: float
     column_period_s: float
+    gather: np.ndarray  # (H*W,) image pixel (row-major) <- index into the (W, H) block array, flattened
+
+    def image(self, by_block: np.ndarray) -> np.ndarray:
+        """(H, W) range image from per-pixel values in packet order (measurement id, channel)."""
+        h = len(self.rows)
+        return by_block.reshape(-1)[self.gather].reshape(h, -1)
 
     @staticmethod
     def of(meta: OusterMetadata) -> SweepGeometry:
@@ -291,7 +297,13 @@ class SweepGeometry:
         az[np.isclose(az, -np.pi)] = np.pi  # keep the simulator's +pi for column 0
         el = np.deg2rad(meta.altitude_deg[order])
         cos_o = np.cos(np.deg2rad(meta.altitude_deg)) * np.cos(np.deg2rad(meta.azimuth_deg))
-        return SweepGeometry(rows, shift, el, az, cos_o, meta.beam_origin_mm * 1e-3, 1.0 / (meta.rate_hz * w))
+        # Destagger as one gather: image[rows[ch], (m + shift[ch]) % W] = block[m, ch].
+        h = len(rows)
+        dest = rows[:, None] * w + (np.arange(w)[None, :] + shift[:, None]) % w  # (H ch, W m)
+        gather = np.empty(h * w, np.int64)
+        gather[dest.ravel()] = (np.arange(w)[None, :] * h + np.arange(h)[:, None]).ravel()
+        return SweepGeometry(rows, shift, el, az, cos_o, meta.beam_origin_mm * 1e-3, 1.0 / (meta.rate_hz * w),
+                             gather)
 
 
 def origin_range(r_beam: np.ndarray, beam_origin_m: float, cos_o: np.ndarray) -> np.ndarray:
@@ -300,10 +312,14 @@ def origin_range(r_beam: np.ndarray, beam_origin_m: float, cos_o: np.ndarray) ->
     Ouster's model: point = (r - n) d + n e, e the radial unit vector of the beam origin, so
     |point|^2 = (r - n)^2 + n^2 + 2 n (r - n) (d . e).
     """
-    n = beam_origin_m
-    s = r_beam - n
-    r0 = np.sqrt(np.maximum(s * s + n * n + 2 * n * s * cos_o, 0.0))
-    return np.where(r_beam > 0, r0, 0.0)
+    n = np.float32(beam_origin_m)
+    r = np.asarray(r_beam, np.float32)
+    c = np.asarray(cos_o, np.float32)
+    # = (r - n + n c)^2 + n^2 (1 - c^2): a sum of squares, no cancellation
+    a = r - n + n * c
+    r0 = np.sqrt(a * a + n * n * (1 - c * c))
+    r0 *= r > 0
+    return r0
 
 
 class ClockMap:
@@ -348,9 +364,7 @@ class AssemblerStats:
 @dataclass
 class _Frame:
     frame_id: int
-    ranges: np.ndarray
-    intensity: np.ndarray
-    stamp_ns: np.ndarray  # (W,) int64, measurement-id order
+    blocks: np.ndarray  # (W,) raw azimuth blocks by measurement id; never received = all zero = no return
     received: np.ndarray  # (W,) bool
 
 
@@ -373,9 +387,8 @@ class SweepAssembler:
         self._last_done: int | None = None
 
     def _new_frame(self, frame_id: int) -> _Frame:
-        h, w = self.meta.beams, self.meta.columns
-        return _Frame(frame_id, np.zeros((h, w), np.float32), np.zeros((h, w), np.float32),
-                      np.zeros(w, np.int64), np.zeros(w, bool))
+        w = self.meta.columns
+        return _Frame(frame_id, np.zeros(w, column_dtype(self.meta.beams)), np.zeros(w, bool))
 
     @staticmethod
     def _newer(a: int, b: int) -> bool:
@@ -385,45 +398,43 @@ class SweepAssembler:
     def feed(self, cols: np.ndarray) -> list[LidarScan]:
         """One decoded packet (``decode_lidar_packet``); returns the sweeps it finished (0, 1 or 2)."""
         self.stats.packets += 1
-        out: list[LidarScan] = []
         w = self.meta.columns
         ok = cols["status"] == STATUS_VALID
+        mid = cols["measurement_id"]
+        fids = cols["frame_id"]
+        f0 = int(fids[0])
+        if ok.all() and (fids == f0).all() and int(mid.max()) < w:  # the usual packet: one frame, all valid
+            return self._feed_frame(f0, cols, mid)
         self.stats.bad_status += int(np.count_nonzero(~ok))
-        mid = cols["measurement_id"].astype(np.int64)
         in_range = mid < w
         self.stats.bad_measurement_id += int(np.count_nonzero(ok & ~in_range))
         ok &= in_range
-        fids = cols["frame_id"]
-        for fid in dict.fromkeys(int(f) for f in fids[ok]):  # packet order; normally one frame
+        out: list[LidarScan] = []
+        for fid in dict.fromkeys(int(f) for f in fids[ok]):  # packet order; a frame boundary mid-packet
             sel = ok & (fids == fid)
-            if self._cur is not None and fid != self._cur.frame_id:
-                if self._newer(fid, self._cur.frame_id):
-                    out.extend(self._finish())
-                else:
-                    self.stats.stale_columns += int(np.count_nonzero(sel))
-                    continue
-            if self._cur is None:
-                if self._last_done is not None and not self._newer(fid, self._last_done):
-                    self.stats.stale_columns += int(np.count_nonzero(sel))
-                    continue
-                self._cur = self._new_frame(fid)
-            self._place(self._cur, cols[sel], mid[sel])
-            if self._cur.received[w - 1]:
-                out.extend(self._finish())
+            out += self._feed_frame(fid, cols[sel], mid[sel])
         return out
 
-    def _place(self, f: _Frame, c: np.ndarray, mid: np.ndarray) -> None:
-        g = self.geo
+    def _feed_frame(self, fid: int, cols: np.ndarray, mid: np.ndarray) -> list[LidarScan]:
+        out: list[LidarScan] = []
+        if self._cur is not None and fid != self._cur.frame_id:
+            if not self._newer(fid, self._cur.frame_id):
+                self.stats.stale_columns += len(mid)
+                return out
+            out += self._finish()
+        if self._cur is None:
+            if self._last_done is not None and not self._newer(fid, self._last_done):
+                self.stats.stale_columns += len(mid)
+                return out
+            self._cur = self._new_frame(fid)
+        # Per packet only a copy of the raw blocks: decoding runs once per sweep, vectorised.
+        f = self._cur
         self.stats.columns += len(mid)
-        px = c["pixels"]  # (n, H)
-        r = (px["range"] & RANGE_MASK).astype(np.float64).T * 1e-3  # (H, n) beam-origin range, m
-        r = origin_range(r, g.beam_origin_m, g.cos_origin[:, None])
-        dest = (mid[None, :] + g.shift[:, None]) % self.meta.columns  # (H, n)
-        rows = np.broadcast_to(g.rows[:, None], dest.shape)
-        f.ranges[rows, dest] = r
-        f.intensity[rows, dest] = px["reflectivity"].T
-        f.stamp_ns[mid] = c["timestamp"].astype(np.int64)
+        f.blocks[mid] = cols
         f.received[mid] = True
+        if f.received[-1]:
+            out += self._finish()
+        return out
 
     def flush(self) -> list[LidarScan]:
         """Finish the sweep in progress (no packet came for a while)."""
@@ -438,17 +449,20 @@ class SweepAssembler:
         if n < self.min_valid_fraction * w:
             self.stats.dropped_sweeps += 1
             return []
-        # A destaggered column also holds pixels of neighbouring measurement ids: no-return where any
-        # pixel's column was not received is already 0 (never written). Stamps of missing columns
-        # follow the nominal period from the received ones.
-        stamps = self.to_seconds(f.stamp_ns).astype(np.float64)
+        g = self.geo
+        px = f.blocks["pixels"]  # (W, H); blocks never received are zero: no return
+        r = (px["range"] & RANGE_MASK).astype(np.float32) * np.float32(1e-3)
+        ranges = g.image(origin_range(r, g.beam_origin_m, g.cos_origin[None, :]))
+        intensity = g.image(px["reflectivity"].astype(np.float32))
+        # Stamps of missing columns follow the nominal column period from the received ones.
+        stamps = self.to_seconds(f.blocks["timestamp"].astype(np.int64)).astype(np.float64)
         if n < w:
             self.stats.partial_sweeps += 1
             m = np.arange(w)
             base = np.median(stamps[f.received] - m[f.received] * self.geo.column_period_s)
             stamps = np.where(f.received, stamps, base + m * self.geo.column_period_s)
         self.stats.sweeps += 1
-        return [LidarScan(stamp=float(stamps[-1]), frame=self.frame, ranges=f.ranges, intensity=f.intensity,
+        return [LidarScan(stamp=float(stamps[-1]), frame=self.frame, ranges=ranges, intensity=intensity,
                           column_stamps=stamps, elevations=self.geo.elevations.copy(),
                           azimuths=self.geo.azimuths.copy())]
 

@@ -1,0 +1,164 @@
+"""Ouster OS-1 64 packet decoding and sweep assembly: throughput against the sensor's rate, and latency.
+
+Ours: one ``np.frombuffer`` view per packet plus vectorised placement (SweepAssembler). Baseline: the
+classic per-column / per-pixel ``struct.unpack_from`` decoder in pure Python, writing the same range
+image. Both run on one core in this process on the same packets (OS-1 64 beam intrinsics, 1024x10,
+real beam azimuth offsets and beam-origin offset); their images are checked equal. The sensor sends
+640 packets/s at 1024x10 (1280 at 2048x10 or 1024x20). Latency: the time from the last packet of a
+sweep to its LidarScan, in-process (``feed``) and through a UDP loopback socket into the OusterDriver.
+
+Prints one JSON object as its last line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import struct
+import threading
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from minequad.backends.hardware import ouster  # noqa: E402
+from minequad.backends.hardware.replay import metadata_doc, scan_to_packets  # noqa: E402
+from minequad.messages import LidarScan  # noqa: E402
+
+ALT = np.linspace(16.611, -16.611, 64)
+AZ = np.tile([3.164, 1.055, -1.055, -3.164], 16)
+SENSOR_PPS = {"1024x10": 640, "2048x10": 1280}
+
+
+def make_sweeps(meta: ouster.OusterMetadata, n: int, rng: np.random.Generator) -> list[list[bytes]]:
+    g = meta.geometry
+    out = []
+    for k in range(n):
+        r = rng.uniform(0.8, 60.0, (64, meta.columns)).astype(np.float32)
+        r[rng.random(r.shape) < 0.2] = 0
+        stamps = k / meta.rate_hz + np.arange(meta.columns) * g.column_period_s
+        scan = LidarScan(float(stamps[-1]), "lidar", r, np.zeros_like(r), stamps, g.elevations, g.azimuths)
+        out.append(scan_to_packets(scan, meta, k, np.rint(stamps * 1e9).astype(np.int64)))
+    return out
+
+
+_HDR = struct.Struct("<QHHI")
+_PX = struct.Struct("<IHHH")
+
+
+def baseline_sweep(packets: list[bytes], meta: ouster.OusterMetadata) -> np.ndarray:
+    """Per-column, per-pixel struct.unpack decoder into the same destaggered range image."""
+    g = meta.geometry
+    w, h = meta.columns, meta.beams
+    img = np.zeros((h, w), np.float32)
+    n = g.beam_origin_m
+    col_bytes = ouster.column_bytes(h)
+    rows, shift, cos_o = g.rows.tolist(), g.shift.tolist(), g.cos_origin.tolist()
+    for pkt in packets:
+        for c in range(16):
+            base = c * col_bytes
+            _ts, mid, _fid, _enc = _HDR.unpack_from(pkt, base)
+            (status,) = struct.unpack_from("<I", pkt, base + 16 + 12 * h)
+            if status != ouster.STATUS_VALID or mid >= w:
+                continue
+            for ch in range(h):
+                rng_raw, _refl, _sig, _amb = _PX.unpack_from(pkt, base + 16 + 12 * ch)
+                r = (rng_raw & ouster.RANGE_MASK) * 1e-3
+                if r > 0:
+                    s = r - n
+                    r = (s * s + n * n + 2 * n * s * cos_o[ch]) ** 0.5
+                img[rows[ch], (mid + shift[ch]) % w] = r
+    return img
+
+
+def ours_throughput(sweeps: list[list[bytes]], meta: ouster.OusterMetadata) -> tuple[float, list[float],
+                                                                                      list[LidarScan]]:
+    asm = ouster.SweepAssembler(meta, lambda t: np.asarray(t) * 1e-9)
+    scans: list[LidarScan] = []
+    last_feed = []
+    t0 = time.perf_counter()
+    for pkts in sweeps:
+        for pkt in pkts[:-1]:
+            scans += asm.feed(ouster.decode_lidar_packet(pkt, meta.beams))
+        a = time.perf_counter()
+        scans += asm.feed(ouster.decode_lidar_packet(pkts[-1], meta.beams))
+        last_feed.append(time.perf_counter() - a)
+    dt = time.perf_counter() - t0
+    return sum(len(p) for p in sweeps) / dt, last_feed, scans
+
+
+def udp_latency(sweeps: list[list[bytes]], meta: ouster.OusterMetadata) -> list[float]:
+    """Seconds from sending a sweep's last packet to the driver emitting its LidarScan."""
+    got = threading.Event()
+    t_emit: list[float] = []
+
+    def emit(stream, msg):
+        if stream == "lidar":
+            t_emit.append(time.perf_counter())
+            got.set()
+
+    drv = ouster.OusterDriver(meta, time.monotonic, emit, bind="127.0.0.1", lidar_port=0, imu_port=0)
+    drv.start()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    lat = []
+    sent = 0
+
+    def wait_received(n: int) -> None:
+        deadline = time.monotonic() + 2.0
+        while drv.counters.lidar_packets < n and time.monotonic() < deadline:
+            time.sleep(0.0001)
+
+    try:
+        for pkts in sweeps:
+            got.clear()
+            for pkt in pkts[:-1]:
+                tx.sendto(pkt, ("127.0.0.1", drv.lidar_port))
+                sent += 1
+                wait_received(sent - 4)  # keep the loopback buffer from overflowing
+            wait_received(sent)
+            t_send = time.perf_counter()
+            tx.sendto(pkts[-1], ("127.0.0.1", drv.lidar_port))
+            sent += 1
+            if got.wait(2.0):
+                lat.append(t_emit[-1] - t_send)
+    finally:
+        tx.close()
+        drv.close()
+    return lat
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    result: dict[str, object] = {}
+    for mode, cols in (("1024x10", 1024), ("2048x10", 2048)):
+        meta = ouster.parse_metadata(metadata_doc(np.deg2rad(ALT), cols, 10, AZ, 12.163), "bench")
+        sweeps = make_sweeps(meta, 20 if cols == 1024 else 10, rng)
+        pps, last_feed, scans = ours_throughput(sweeps, meta)
+        nb = 2
+        t0 = time.perf_counter()
+        imgs = [baseline_sweep(p, meta) for p in sweeps[:nb]]
+        base_pps = nb * len(sweeps[0]) / (time.perf_counter() - t0)
+        for img, s in zip(imgs, scans, strict=False):
+            np.testing.assert_allclose(img, s.ranges, atol=1e-5)  # the two decoders agree
+        result[mode] = {
+            "packets_per_s": round(pps),
+            "sensor_packets_per_s": SENSOR_PPS[mode],
+            "fraction_of_sensor_rate_one_core": round(pps / SENSOR_PPS[mode], 2),
+            "baseline_struct_unpack_packets_per_s": round(base_pps),
+            "baseline_fraction_of_sensor_rate": round(base_pps / SENSOR_PPS[mode], 3),
+            "speedup_vs_baseline": round(pps / base_pps, 1),
+            "cpu_share_at_sensor_rate": round(SENSOR_PPS[mode] / pps, 3),
+            "assembly_latency_ms_median": round(1e3 * statistics.median(last_feed), 3),
+        }
+        if mode == "1024x10":
+            lat = udp_latency(sweeps[:10], meta)
+            result[mode]["udp_to_scan_latency_ms_median"] = round(1e3 * statistics.median(lat), 3)
+            result[mode]["udp_to_scan_latency_ms_max"] = round(1e3 * max(lat), 3)
+    print(json.dumps({"benchmark": "hardware", **result}))
+
+
+if __name__ == "__main__":
+    main()
