@@ -339,3 +339,43 @@ def test_blocking_client_against_a_node_ticking_on_its_own_thread(link):
     finally:
         stop.set()
         th.join()
+
+
+def test_a_client_that_stops_reading_never_blocks_the_robot(link):
+    node, sm = link(token=None)
+    node.cfg.max_outbuf_bytes = 16384
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: it stalls sooner
+    s.connect(tuple(node.server.address))
+    f = s.makefile("rb")
+    f.readline()  # hello
+    s.sendall(pr.encode({"v": 1, "id": 1, "cmd": "subscribe", "args": {"rate_hz": 20.0}}))
+    assert json.loads(f.readline())["ok"]  # ... and never reads again
+    with OperatorClient(node.endpoint) as good:
+        good.subscribe(20.0)
+        k = 0
+        while node.server.counters["telemetry_skipped"] == 0:  # until the stalled client's buffers fill
+            k += 1
+            assert k < 50_000, "telemetry was never skipped"
+            node.tick(k / 20)
+            assert good.next_telemetry(5.0)["t"] == k / 20  # the reading client gets every frame
+        t0 = time.monotonic()
+        for j in range(1, 31):  # a burst within the reading client's buffer
+            node.tick((k + j) / 20)
+        assert time.monotonic() - t0 < 2.0  # ticks do not wait for the stalled client
+        good.ping()
+        assert len(good.poll_telemetry()) == 30
+        assert ok(call(node, good, (k + 31) / 20, "go"))["state"] == "EXPLORE"
+    assert node.server.counters["telemetry_skipped"] >= 30
+    s.close()
+
+
+def test_clients_beyond_max_clients_are_refused_with_a_reply(link):
+    node, sm = link(token=None)
+    node.server.cfg.max_clients = 2
+    with OperatorClient(node.endpoint) as a, OperatorClient(node.endpoint) as b:
+        a.ping(), b.ping()
+        with pytest.raises(LinkError, match="at most 2 clients"):
+            OperatorClient(node.endpoint)
+    with OperatorClient(node.endpoint) as c:
+        assert c.ping()["robot"] == "robot1"

@@ -16,7 +16,7 @@ mjcf = pytest.importorskip("dm_control.mjcf")
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.exploration import mission as mi  # noqa: E402
 from minequad.exploration.state_machine import State  # noqa: E402
-from minequad.operator import OperatorClient, OperatorConfig, OperatorNode  # noqa: E402
+from minequad.operator import LinkGate, OperatorClient, OperatorConfig, OperatorNode  # noqa: E402
 from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
 
@@ -52,17 +52,18 @@ def call(m, op: OperatorNode, fut, t_end: float) -> dict:
 
 def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
     world = World(drift(), [RobotSpec("robot1", "kinematic", seed=2)])
-    be = SimBackend(world, SimBackendConfig(seed=5).only(mi.STREAMS))
+    be = SimBackend(world, SimBackendConfig(seed=5).only([*mi.STREAMS, "link"]))
     cfg = mi.MissionConfig(go_at_s=1e9)  # no scripted go: the operator's comes over TCP
     m = mi.assemble(be, 300.0, [], cfg)
+    gate = LinkGate.from_backend(be, "robot1", "basestation")  # commands flow only over the radio
     op = OperatorNode(
-        "robot1", m.sm, m.planner.bus, OperatorConfig(token=TOKEN), backend=be, exploration=m.node
+        "robot1", m.sm, m.planner.bus, OperatorConfig(token=TOKEN), backend=be, gate=gate, exploration=m.node
     )
     m.executor.add(op)
     try:
+        mi.run(m, 1.0)  # standing up in the staging area; the radio's first sample at 1 s
+        assert m.sm.state is State.START and gate.connected  # (before it, the link would admit nothing)
         with OperatorClient(op.endpoint, TOKEN, timeout_s=10.0) as c:
-            mi.run(m, 1.0)  # standing up in the staging area
-            assert m.sm.state is State.START
             res = call(m, op, c.submit("go", time_limit_s=60, turns=["L"]), 3.0)
             assert res["state"] == "EXPLORE" and m.sm.time_limit == 60 and m.sm.turns == ["L"]
             t_go = m.sm.started
@@ -76,6 +77,7 @@ def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
             last = tel[-1]
             assert last["state"] == "EXPLORE" and last["mode"] == "walk" and not last["fallen"]
             assert last["turns_left"] == ["L"] and last["time_limit_s"] == 60
+            assert last["link"]["connected"] and last["link"]["rssi_dbm"] > -90
             assert last["pose"]["position"][0] > 1.0  # the mapper's pose: walked down the drift
             assert last["elapsed_s"] == pytest.approx(last["t"] - t_go, abs=1e-3)
             # In contact, the operator shortens the limit below the elapsed time: MOVEBASE at that tick.

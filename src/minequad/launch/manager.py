@@ -298,9 +298,9 @@ class LaunchManager:
         with open(p.log_path, "a", encoding="utf-8", buffering=1) as f:
             for raw in popen.stdout:
                 line = raw.decode("utf-8", "replace").rstrip("\n")
-                p.tail.append(line)
                 f.write(line + "\n")
-                with self._cond:  # wait_for() callers may be waiting for a line
+                with self._cond:  # status() copies the tail under the lock; wait_for() may want a line
+                    p.tail.append(line)
                     self._cond.notify_all()
         popen.stdout.close()
 

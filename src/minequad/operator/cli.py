@@ -292,6 +292,7 @@ def watch(
     clients: dict[str, OperatorClient | None] = dict.fromkeys(targets)
     last: dict[str, tuple[dict, float]] = {}
     why: dict[str, str] = dict.fromkeys(targets, "connecting")
+    names: dict[str, str] = {r: r for r in targets}  # the robot's own name once connected
     period = 1.0 / _ctx.cfg.watch_hz
     n = 0
 
@@ -312,7 +313,7 @@ def watch(
         now = time.monotonic()
         for r in targets:
             tel, at = last.get(r, (None, None))
-            _row(t, r, tel, why[r], None if at is None else now - at)
+            _row(t, names[r], tel, why[r], None if at is None else now - at)
         return t
 
     try:
@@ -325,6 +326,7 @@ def watch(
                             c = clients[r] = OperatorClient(ep, token, _ctx.timeout)
                             c.subscribe(_ctx.cfg.watch_hz)
                             why[r] = "connected"
+                            names[r] = c.robot or r
                         except (LinkError, OSError) as e:
                             why[r] = str(e).split(": ", 1)[-1]
                             continue
