@@ -11,8 +11,8 @@
    (10 m before to 2 m past, 0.25 m per 5 Hz stereo frame; poses are the simulator's true LiDAR
    pose, so the mapper's error is excluded) with stereo, thermal and Bluetooth; every report is
    scored the DARPA way: a ground-truth artifact of the same type within 5 m. ``found_fraction``
-   = in-view artifacts reported within 5 m / artifacts in view (left camera saw >= 80 px over the
-   walk), ``false_reports`` = reports near no artifact of their type, ``mean_error_m`` of the
+   = in-view artifacts reported within 5 m / artifacts in view (>= 40 px of it in the 672x376 left
+   image in >= 3 frames), ``false_reports`` = reports near no artifact of their type, ``mean_error_m`` of the
    found ones; ``phone_error_m``: the Bluetooth estimate (robot position at the strongest RSSI).
 
 Targets (ours): mIoU > baseline; >= 80 % of in-view artifacts within 5 m (the paper localised 1

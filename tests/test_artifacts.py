@@ -197,3 +197,17 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
     torch.save(ck, tmp_path / "classes.pt")
     with pytest.raises(UserError, match="classes"):
         load_model(tmp_path / "classes.pt")
+
+
+def test_pack_merges_variants(tmp_path):
+    from minequad.artifacts.segment import pack
+
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "a.pt", {"rgb_ir": {"model": ERFNet(6, 4, 0.25), "meta": {"v": "a"}}})
+    save_checkpoint(tmp_path / "b.pt", {"rgb": {"model": ERFNet(6, 3, 0.25), "meta": {"v": "b"}}})
+    assert pack(tmp_path / "ab.pt", [tmp_path / "a.pt", tmp_path / "b.pt"]) == ["rgb_ir", "rgb"]
+    assert load_model(tmp_path / "ab.pt", "rgb")[0].in_channels == 3
+    assert load_model(tmp_path / "ab.pt", "rgb_ir")[1] == {"v": "a"}
+    (tmp_path / "junk.pt").write_bytes(b"x")
+    with pytest.raises(UserError, match="junk.pt"):
+        pack(tmp_path / "c.pt", [tmp_path / "junk.pt"])

@@ -76,3 +76,8 @@ def test_cli_bad_input(tmp_path):
     assert r.returncode == 2 and "--variants" in r.stderr
     r = _cli("detect", "--mine", str(tmp_path))
     assert r.returncode == 2 and "not a mine directory" in r.stderr
+    r = _cli("detect", "--mine", str(tmp_path), "--config", str(tmp_path / "nope.yaml"))
+    assert r.returncode == 2 and "nope.yaml" in r.stderr
+    (tmp_path / "a.yaml").write_text("cluster:\n  distance_m: -1\n")
+    r = _cli("detect", "--mine", str(tmp_path), "--config", str(tmp_path / "a.yaml"))
+    assert r.returncode == 2 and "a.yaml" in r.stderr and "distance_m" in r.stderr

@@ -2,6 +2,7 @@
 
 - ``dataset --mine DIR ... --out FILE_PREFIX``: simulator frames (see :mod:`minequad.artifacts.dataset`).
 - ``train --data NPZ ... --out CKPT``: class-balanced cross-entropy training.
+- ``pack A.pt B.pt --out CKPT``: models trained separately into one checkpoint.
 - ``detect --mine DIR``: place the robot along the drifts and print what it reports.
 """
 
@@ -107,7 +108,7 @@ def train(
 def detect(
     mine: Annotated[Path, typer.Option(help="Mine directory.")],
     per_type: Annotated[int, typer.Option(help="Artifacts of each type to walk past.")] = 1,
-    config: Annotated[Path, typer.Option(help="Artifact detection config.")] = Path("configs/artifacts.yaml"),
+    config: Annotated[Path | None, typer.Option(help="Config (default configs/artifacts.yaml).")] = None,
     set_: Annotated[list[str], typer.Option("--set", help="Config override key=value (repeatable).")] = [],  # noqa: B006
     seed: Annotated[int, typer.Option(help="Random seed (sensors, artifact choice).")] = 0,
 ) -> None:
@@ -125,7 +126,10 @@ def detect(
 
     if per_type < 1:
         raise UserError(f"--per-type {per_type}: must be >= 1")
-    cfg = load_config(ArtifactsConfig, config if config.is_file() else None, list(set_))
+    if config is not None and not config.is_file():
+        raise UserError(f"{config}: no such config file")
+    default = Path("configs/artifacts.yaml")
+    cfg = load_config(ArtifactsConfig, config or (default if default.is_file() else None), list(set_))
     meta = json.loads((_mine_dir(mine) / "mine.json").read_text())
     chosen = pick_artifacts(meta, per_type, seed)
     if not chosen:
@@ -146,3 +150,18 @@ def detect(
     out["phone_error_m"] = phone_errors(node, meta)
     out["frames"], out["ms_per_frame"] = res.frames, 1000 * float(np.mean(node.infer_s or [0.0]))
     console.print_json(json.dumps(out))
+
+
+@app.command()
+def pack(
+    sources: Annotated[list[Path], typer.Argument(help="Checkpoints to merge (later ones win).")],
+    out: Annotated[Path, typer.Option(help="Checkpoint to write.")],
+) -> None:
+    """Merge models trained separately (e.g. ours and the RGB baseline) into one checkpoint."""
+    from minequad.artifacts.segment import pack as run
+
+    for s in sources:
+        if not s.is_file():
+            raise UserError(f"{s}: no such checkpoint")
+    names = run(out, list(sources))
+    console.print(f"wrote {out}: {', '.join(names)} ({out.stat().st_size / 1e6:.2f} MB)")

@@ -63,7 +63,7 @@ class WalkResult:
 
 def walk_past(mine_dir: Path, nodes: list, backend, artifacts: list[int], before_m: float = 10.0,
               after_m: float = 2.0, step_m: float = 0.25, keyframe_m: float = 3.0,
-              min_view_pixels: int = 20) -> WalkResult:
+              min_view_pixels: int = 40, min_view_frames: int = 3) -> WalkResult:
     """Drive every node in ``nodes`` (ArtifactNodes on ``backend``'s robot1) past ``artifacts``."""
     meta = json.loads((Path(mine_dir) / "mine.json").read_text())
     placer = Placer(backend)
@@ -100,10 +100,10 @@ def walk_past(mine_dir: Path, nodes: list, backend, artifacts: list[int], before
                 n.tick(stereo.stamp)
             res.frames += 1
             inst, cnt = np.unique(seg.instance_id[seg.instance_id >= 0], return_counts=True)
-            for i, c in zip(inst.tolist(), cnt.tolist(), strict=True):
-                seen_px[i] = seen_px.get(i, 0) + c
-    # "in view": the camera saw enough of it (full-resolution pixels summed over the walk)
-    res.in_view = {i for i, c in seen_px.items() if c >= min_view_pixels * 4}
+            for i in inst[cnt >= min_view_pixels].tolist():
+                seen_px[i] = seen_px.get(i, 0) + 1
+    # "in view": the left camera saw at least ``min_view_pixels`` of it in ``min_view_frames`` frames
+    res.in_view = {i for i, n in seen_px.items() if n >= min_view_frames}
     res.seconds = time.perf_counter() - t0
     return res
 

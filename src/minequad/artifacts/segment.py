@@ -98,3 +98,24 @@ class Segmenter:
     def predict(self, rgb: np.ndarray, ir: np.ndarray | None) -> np.ndarray:
         """(H, W) or (B, H, W) uint8 class ids."""
         return self.logits(rgb, ir).argmax(-3).to(torch.uint8).cpu().numpy()
+
+
+def pack(out: Path, sources: list[Path]) -> list[str]:
+    """Merge the models of several checkpoints into one file (later sources win); variant names."""
+    merged: dict[str, Any] = {}
+    for src in sources:
+        load_model(src, next(iter(_raw(src)["models"]), "rgb_ir"), torch.device("cpu"))  # validates
+        merged.update(_raw(src)["models"])
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": FORMAT, "classes": list(ARTIFACT_CLASSES), "models": merged}, out)
+    return list(merged)
+
+
+def _raw(path: Path) -> dict:
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise UserError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT or not ck.get("models"):
+        raise UserError(f"{path}: not a {FORMAT} checkpoint with models")
+    return ck
