@@ -2,6 +2,10 @@
 # configs/hardware.yaml` probes every device below. Every key is optional; these are the defaults.
 # Relative paths are relative to this file. Bring-up, addresses and udev names: hardware/README.md.
 robot: robot1
+# A node subscribing to a stream with no driver (pico flexx ToF, T265 odom, Boson thermal, Rajant link)
+# or from a switched-off device: error (the default) stops it with the missing driver's name; warn logs
+# that and delivers nothing, for nodes that cope without the stream (the mapper runs without odom).
+missing_streams: error
 ouster:                       # Ouster OS-1 64, legacy UDP packet format (udp_profile_lidar LEGACY)
   enabled: true
   host: 192.168.50.2          # the sensor's static address (hardware/network/ouster.md)

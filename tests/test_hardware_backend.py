@@ -206,3 +206,17 @@ def test_streams_and_actuation_without_a_driver_are_refused():
         assert be.clock.now() >= t0 + 0.05
     finally:
         be.close()
+
+
+def test_missing_streams_can_be_a_warning(caplog):
+    cfg = only()
+    cfg.missing_streams = "warn"
+    be = HardwareBackend(cfg)
+    try:
+        with caplog.at_level("WARNING"):
+            be.subscribe("robot1", "odom", print)  # the mapper subscribes to odom; it copes without
+        assert "no 'odom' stream: RealSense T265" in caplog.text
+        with pytest.raises(DriverMissing):
+            be.send_twist("robot1", Twist())  # actuation is never silently dropped
+    finally:
+        be.close()

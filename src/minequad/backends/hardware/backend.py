@@ -18,7 +18,7 @@ import queue
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pydantic
@@ -106,6 +106,10 @@ class HardwareConfig(BaseConfig):
     """Devices of one robot; paths are relative to the YAML file that names them."""
 
     robot: str = "robot1"
+    # A subscription to a stream with no driver (NO_DRIVER) or a switched-off device: "error" raises,
+    # "warn" logs which driver is missing and delivers nothing (for nodes that cope without it, such
+    # as the mapper without T265 odometry).
+    missing_streams: Literal["error", "warn"] = "error"
     ouster: OusterConfig = OusterConfig()
     hc05: Hc05Config = Hc05Config()
     zed: ZedConfig = ZedConfig()
@@ -202,12 +206,17 @@ class HardwareBackend(Backend):
         check_stream(stream)
         self._check_robot(robot)
         if stream in NO_DRIVER:
-            raise DriverMissing(f"hardware backend: no {stream!r} stream: {NO_DRIVER[stream]}")
-        dev = STREAM_DEVICE[stream]
-        if dev not in self.drivers:
-            raise UserError(f"hardware backend: {stream!r} comes from the {dev}, which is switched off in "
-                            f"the config ({dev}.enabled: false)")
+            self._missing(DriverMissing(f"hardware backend: no {stream!r} stream: {NO_DRIVER[stream]}"))
+        elif STREAM_DEVICE[stream] not in self.drivers:
+            dev = STREAM_DEVICE[stream]
+            self._missing(UserError(f"hardware backend: {stream!r} comes from the {dev}, which is switched "
+                                    f"off in the config ({dev}.enabled: false)"))
         self._subs[stream].append(callback)
+
+    def _missing(self, err: UserError) -> None:
+        if self.cfg.missing_streams == "error":
+            raise err
+        log.warning("%s; nothing will be delivered (missing_streams: warn)", err)
 
     def send_twist(self, robot: str, twist: Twist) -> None:
         self._check_robot(robot)
