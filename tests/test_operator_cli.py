@@ -66,23 +66,31 @@ def test_bad_input_and_connection_errors_are_one_line_exit_2(tmp_path, robot):
     one_line_error(cli("operator", "status"), "--endpoint")
     bad = tmp_path / "bad.token"
     bad.write_text("0" * 32)
-    one_line_error(cli("operator", "--endpoint", node.endpoint, "--token-file", str(bad), "status"),
-                   "authentication refused")
+    one_line_error(
+        cli("operator", "--endpoint", node.endpoint, "--token-file", str(bad), "status"),
+        "authentication refused",
+    )
     one_line_error(cli("operator", "--endpoint", node.endpoint, "status"), "requires a token")
     cfg = tmp_path / "operator.yaml"
     cfg.write_text("basestation:\n  robots: {robot1: 127.0.0.1:1}\n  timeout_s: -1\n")
-    one_line_error(cli("operator", "--config", str(cfg), "status"), "operator.yaml:3", "basestation.timeout_s")
+    one_line_error(
+        cli("operator", "--config", str(cfg), "status"), "operator.yaml:3", "basestation.timeout_s"
+    )
     assert sm.state is State.START  # none of it reached the state machine
 
 
 def test_cli_commands_reach_the_robot(tmp_path, robot):
     node, sm, tok = robot
     cfg = tmp_path / "operator.yaml"
-    cfg.write_text(yaml.safe_dump({"basestation": {"robots": {"robot1": node.endpoint}, "token_file": str(tok)}}))
+    cfg.write_text(
+        yaml.safe_dump({"basestation": {"robots": {"robot1": node.endpoint}, "token_file": str(tok)}})
+    )
     base = ["operator", "--config", str(cfg)]
     r = cli(*base, "go", "--time-limit", "60", "--turns", "L,right")
     assert r.returncode == 0, r.stderr
-    assert "EXPLORE" in r.stdout and sm.state is State.EXPLORE and sm.time_limit == 60 and sm.turns == ["L", "R"]
+    assert (
+        "EXPLORE" in r.stdout and sm.state is State.EXPLORE and sm.time_limit == 60 and sm.turns == ["L", "R"]
+    )
     r = cli(*base, "go")
     one_line_error(r, "refused", "START")
     assert cli(*base, "--robot", "robot1", "limit", "90").returncode == 0 and sm.time_limit == 90
@@ -120,16 +128,22 @@ def test_launch_run_serves_the_operator_and_sigterm_stops_every_child(tmp_path):
     forever = "import time\nprint('up', flush=True)\nwhile True: time.sleep(0.05)"
     deaf = "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\nwhile True: time.sleep(0.05)"
     cfg = tmp_path / "launch.yaml"
-    cfg.write_text(yaml.safe_dump({
-        "robot": "robot7",
-        "log_dir": str(tmp_path / "logs"),
-        "operator": {"bind": "127.0.0.1:0", "token_file": str(tok)},
-        "subsystems": [
-            {"name": "mapper", "command": ["{python}", "-c", forever], "restart": "always"},
-            {"name": "deaf", "command": ["{python}", "-c", deaf], "stop_timeout_s": 0.3},
-        ],
-    }))
-    proc = subprocess.Popen([MINEQUAD, "launch", "run", "--config", str(cfg)], stdout=subprocess.PIPE, text=True)
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "robot": "robot7",
+                "log_dir": str(tmp_path / "logs"),
+                "operator": {"bind": "127.0.0.1:0", "token_file": str(tok)},
+                "subsystems": [
+                    {"name": "mapper", "command": ["{python}", "-c", forever], "restart": "always"},
+                    {"name": "deaf", "command": ["{python}", "-c", deaf], "stop_timeout_s": 0.3},
+                ],
+            }
+        )
+    )
+    proc = subprocess.Popen(
+        [MINEQUAD, "launch", "run", "--config", str(cfg)], stdout=subprocess.PIPE, text=True
+    )
     try:
         line = read_line(proc, 30)
         assert "launch manager for robot7" in line, line
@@ -152,7 +166,10 @@ def test_launch_run_serves_the_operator_and_sigterm_stops_every_child(tmp_path):
         assert proc.wait(timeout=20) == 0
         assert "stopped" in proc.stdout.read()
         for pid in pids:
-            assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split(") ")[1][0] == "Z"
+            assert (
+                not os.path.exists(f"/proc/{pid}")
+                or open(f"/proc/{pid}/stat").read().split(") ")[1][0] == "Z"
+            )
         assert (tmp_path / "logs" / "mapper.log").read_text().count("=== started pid") == 2
     finally:
         if proc.poll() is None:
