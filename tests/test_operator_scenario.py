@@ -91,6 +91,9 @@ def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
             c.ping()
             tel = c.poll_telemetry()
             assert tel and tel[-1]["state"] == "MOVEBASE" and tel[-1]["mode"] == "walk"
+            # ESTOP sits the robot down at the very tick that applies it.
+            res = call(m, op, c.submit("estop"), m.backend.clock.now() + 1.0)
+            assert res["state"] == "ESTOP" and res["telemetry"]["mode"] == "estop"
     finally:
         op.close()
         be.close()

@@ -211,6 +211,12 @@ class OperatorNode(Node):
             raise AssertionError(cmd)
         if ok:
             sm.tick(now)
+            if self.backend is not None and sm.state is not before:
+                # The mode follows at once (ESTOP sits the robot down at this tick, not at the
+                # exploration node's next sweep, which then finds the mode already set).
+                from minequad.exploration.node import MODES
+
+                self.backend.set_mode(self.robot, MODES[sm.state])
             self.counters["applied"] += 1
             if self.bus is not None:
                 self.bus.publish(f"{self.robot}/operator/command", {"t": now, "cmd": cmd, "args": a})
