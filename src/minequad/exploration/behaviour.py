@@ -97,6 +97,11 @@ class Explorer:
         self._since: dict[int, float] = {}  # track id -> since when it has been a candidate, unbroken
         self._pick: tuple[int, float, str, np.ndarray] | None = None  # turn taken: id, bearing, turn, where
 
+    def set_turns(self, turns: list[str]) -> None:
+        """A new mission specification (before the first step: the operator may change it in START)."""
+        self.turns = list(turns)
+        self.queue = deque(self.turns)
+
     def _persists(self, tr: Track, now: float) -> bool:
         return tr.frontier and now - self._since.get(tr.id, now) >= self.params.junction_persist_s
 

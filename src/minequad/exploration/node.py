@@ -110,6 +110,7 @@ class ExplorationNode(Node):
         self.lidar_yaw = extrinsics["lidar"].yaw
         self.tracker = BearingTracker(cfg.tracking.params())
         self.explorer = Explorer(list(sm.turns), cfg.behaviour.params())
+        self._started = False
         self.crumbs = Breadcrumbs(cfg.return_to_base.breadcrumb_m)
         self.history: deque[tuple[float, float, float]] = deque()  # (t, x, y) odometry
         self.body: Pose | None = None
@@ -156,6 +157,10 @@ class ExplorationNode(Node):
     def tick(self, now: float) -> None:
         sm = self.sm
         sm.tick(now)
+        if not self._started and sm.state is not State.START:
+            # the turn specification as the operator left it at go (it can change only in START)
+            self._started = True
+            self.explorer.set_turns(sm.turns)
         self._apply_mode()
         if self.body is None:
             return

@@ -71,8 +71,8 @@ class OperatorNode(Node):
     - ``backend``: mode and fall flag in telemetry (``backend.state(robot)``);
     - ``launch``: a :class:`~minequad.launch.manager.LaunchManager` for the subsystem commands;
     - ``gate``: a :class:`LinkGate`;
-    - ``exploration``: the robot's ExplorationNode, so a new turn specification reaches its turn
-      queue (the Explorer copies the turns when it is built) and telemetry shows the turns left.
+    - ``exploration``: the robot's ExplorationNode, for the state label and the turns left in
+      telemetry (it loads the state machine's turn specification at go).
     """
 
     name = "operator"
@@ -242,14 +242,7 @@ class OperatorNode(Node):
             )
 
     def _set_turns(self, turns: list[str]) -> bool:
-        if not self.sm.set_turns(turns):
-            return False
-        ex = getattr(self.exploration, "explorer", None)
-        if ex is not None:
-            from collections import deque
-
-            ex.turns, ex.queue = list(turns), deque(turns)
-        return True
+        return self.sm.set_turns(turns)  # the exploration node loads sm.turns at go
 
     def _launch_command(self, req: Request) -> None:
         lm, cmd, name = self.launch, req.cmd, req.args.get("name")
