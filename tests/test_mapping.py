@@ -194,8 +194,9 @@ def test_pose_graph_serialisation_and_topology():
         g.add_edge(k - 1, k, inv(poses[k - 1]) @ poses[k], np.eye(6) * 1e-4)
     g.add_edge(0, len(poses) - 1, inv(poses[0]) @ poses[-1], np.eye(6) * 1e-4, "loop")
     g.optimise()
-    data = export.pose_graph_to_bytes(g)
-    nodes, edges = export.pose_graph_from_bytes(data)
+    data = export.pose_graph_to_bytes(g, "robot2")
+    robot, nodes, edges = export.read_pose_graph(data)
+    assert robot == "robot2" and export.pose_graph_from_bytes(data)[1] == edges
     assert len(data) < 80 * len(poses)  # ~60 bytes per keyframe: shared often
     for k, (stamp, p) in nodes.items():
         assert stamp == float(k) and np.allclose(p, g.pose(k), atol=1e-6)
@@ -204,6 +205,15 @@ def test_pose_graph_serialisation_and_topology():
     assert topo.number_of_nodes() == len(poses) and topo.number_of_edges() == len(poses)
     with pytest.raises(ValueError, match="pose graph"):
         export.pose_graph_from_bytes(data[:-3])
+    # Version 1 (no robot name) still reads.
+    head = 14 + 2 + len("robot2")  # header, name length, name
+    v1 = b"MQPG" + (1).to_bytes(2, "little") + data[6:14] + data[head:]
+    r1, n1, e1 = export.read_pose_graph(v1)
+    assert r1 == "" and e1 == edges and all(np.array_equal(n1[k][1], nodes[k][1]) for k in nodes)
+    with pytest.raises(ValueError, match="robot"):
+        export.pose_graph_to_bytes(g, "robot/2")
+    with pytest.raises(ValueError, match="robot"):
+        export.keyframe_uid("", 3)
 
 
 def test_bad_scans_get_clear_errors(projection):

@@ -264,4 +264,13 @@ def test_mapping_node_on_the_sim_backend():
         )
     )
     assert node.errors == 1 and len(poses) == 10
+    # What leaves the robot names it: keyframe indices restart at 0 on every robot.
+    from minequad.mapping import export
+
+    graphs, kfs = [], []
+    bus.subscribe(f"{robot}/map/pose_graph", graphs.append)
+    bus.subscribe(f"{robot}/map/keyframe", kfs.append)
+    node._publish_finished(0)
+    assert kfs[-1].robot == robot and export.read_pose_graph(graphs[-1])[0] == robot
+    assert export.keyframe_uid(robot, kfs[-1].index) == f"{robot}/k0"
     backend.close()

@@ -3,9 +3,12 @@
 - Finished keyframe depth, downsampled and losslessly compressed as a 16-bit
   PNG (OpenCV): ranges are quantised to ``DEPTH_UNIT_M`` (2 mm, below the
   OS-1's 1.2 cm resolution, reach 131 m); the PNG itself round-trips exactly.
-- The optimised pose graph, compactly: keyframe ids, stamps and poses, and the
-  edges, as little-endian binary (a few hundred bytes per keyframe), shared
-  often because it is small.
+- The optimised pose graph, compactly: the robot's name (keyframe indices are
+  per robot), keyframe ids, stamps and poses, and the edges, as little-endian
+  binary (~60 bytes per keyframe), shared often because it is small. In the
+  database the robot's own table names the robot (rows are identified by
+  table, feature and key), so keyframe ids need no prefix there;
+  :func:`keyframe_uid` names a keyframe anywhere else.
 - The topological keyframe graph (networkx) for return-to-base searches.
 - A global point cloud assembled from keyframe depths and their latest poses,
   so a pose update needs no retransmission of the depth.
@@ -58,40 +61,78 @@ def png_to_raw(data: bytes) -> np.ndarray:
 
 
 _HEADER = struct.Struct("<4sHII")  # magic, version, nodes, edges
+_ROBOT = struct.Struct("<H")  # version 2: robot name length, then the UTF-8 name
 _NODE = np.dtype([("id", "<u4"), ("stamp", "<f8"), ("position", "<f8", 3), ("quaternion", "<f4", 4)])
 _EDGE = np.dtype([("i", "<u4"), ("j", "<u4"), ("kind", "u1")])
 
 
-def pose_graph_to_bytes(graph: PoseGraph) -> bytes:
-    """Compact serialisation of the current optimised graph: nodes (id, stamp, pose) and edges."""
+def keyframe_uid(robot: str, index: int) -> str:
+    """A keyframe's identity once it leaves its robot: keyframe indices restart at 0 on every
+    robot, so ``robot1/k3`` and ``robot2/k3`` are different places (like ``robot1/a17`` for an
+    artifact report)."""
+    if not robot or "/" in robot:
+        raise ValueError(f"robot: expected a non-empty name without '/', got {robot!r}")
+    return f"{robot}/k{int(index)}"
+
+
+def pose_graph_to_bytes(graph: PoseGraph, robot: str = "") -> bytes:
+    """Compact serialisation of the current optimised graph of ``robot``'s keyframes: the robot's
+    name (node ids are only unique per robot; the mapping node always gives it), nodes (id,
+    stamp, pose) and edges."""
+    name = robot.encode()
+    if len(name) > 255 or b"/" in name:
+        raise ValueError(f"robot: expected a name without '/' (<= 255 bytes), got {robot!r}")
     poses = graph.poses()
     nodes = np.zeros(len(poses), _NODE)
     for k, i in enumerate(sorted(poses)):
         p, q = matrix_to_pose(poses[i])
         nodes[k] = (i, graph.stamps[i], p, q)
     edges = np.array([(e.i, e.j, _EDGE_KINDS.index(e.kind)) for e in graph.edges], _EDGE)
-    return _HEADER.pack(b"MQPG", 1, len(nodes), len(edges)) + nodes.tobytes() + edges.tobytes()
+    head = _HEADER.pack(b"MQPG", 2, len(nodes), len(edges)) + _ROBOT.pack(len(name)) + name
+    return head + nodes.tobytes() + edges.tobytes()
+
+
+def read_pose_graph(
+    data: bytes,
+) -> tuple[str, dict[int, tuple[float, np.ndarray]], list[tuple[int, int, str]]]:
+    """``robot``, ``{id: (stamp, 4x4 pose)}`` and ``[(i, j, kind)]`` from :func:`pose_graph_to_bytes`
+    (version 1, without a robot name, reads with robot ``""``)."""
+    if len(data) < _HEADER.size:
+        raise ValueError("pose graph: truncated header")
+    magic, version, n, m = _HEADER.unpack_from(data)
+    if magic != b"MQPG" or version not in (1, 2):
+        raise ValueError(f"pose graph: not a minequad pose graph (magic {magic!r}, version {version})")
+    off, robot = _HEADER.size, ""
+    if version == 2:
+        if len(data) < off + _ROBOT.size:
+            raise ValueError("pose graph: truncated header")
+        (k,) = _ROBOT.unpack_from(data, off)
+        off += _ROBOT.size
+        try:
+            robot = bytes(data[off:off + k]).decode()
+        except UnicodeDecodeError:
+            raise ValueError("pose graph: robot name is not UTF-8") from None
+        off += k
+    need = off + n * _NODE.itemsize + m * _EDGE.itemsize
+    if len(data) != need:
+        raise ValueError(f"pose graph: expected {need} bytes, got {len(data)}")
+    nodes = np.frombuffer(data, _NODE, n, off)
+    edges = np.frombuffer(data, _EDGE, m, off + n * _NODE.itemsize)
+    if np.any(edges["kind"] >= len(_EDGE_KINDS)):
+        raise ValueError("pose graph: unknown edge kind")
+    out = {
+        int(r["id"]): (float(r["stamp"]), pose_to_matrix(r["position"], r["quaternion"].astype(float)))
+        for r in nodes
+    }
+    return robot, out, [(int(e["i"]), int(e["j"]), _EDGE_KINDS[int(e["kind"])]) for e in edges]
 
 
 def pose_graph_from_bytes(
     data: bytes,
 ) -> tuple[dict[int, tuple[float, np.ndarray]], list[tuple[int, int, str]]]:
-    """``{id: (stamp, 4x4 pose)}`` and ``[(i, j, kind)]`` from :func:`pose_graph_to_bytes`."""
-    if len(data) < _HEADER.size:
-        raise ValueError("pose graph: truncated header")
-    magic, version, n, m = _HEADER.unpack_from(data)
-    if magic != b"MQPG" or version != 1:
-        raise ValueError(f"pose graph: not a minequad pose graph (magic {magic!r}, version {version})")
-    need = _HEADER.size + n * _NODE.itemsize + m * _EDGE.itemsize
-    if len(data) != need:
-        raise ValueError(f"pose graph: expected {need} bytes, got {len(data)}")
-    nodes = np.frombuffer(data, _NODE, n, _HEADER.size)
-    edges = np.frombuffer(data, _EDGE, m, _HEADER.size + n * _NODE.itemsize)
-    out = {
-        int(r["id"]): (float(r["stamp"]), pose_to_matrix(r["position"], r["quaternion"].astype(float)))
-        for r in nodes
-    }
-    return out, [(int(e["i"]), int(e["j"]), _EDGE_KINDS[int(e["kind"])]) for e in edges]
+    """``{id: (stamp, 4x4 pose)}`` and ``[(i, j, kind)]`` (see :func:`read_pose_graph` for the robot)."""
+    _, nodes, edges = read_pose_graph(data)
+    return nodes, edges
 
 
 def topological_graph(graph: PoseGraph) -> nx.Graph:

@@ -86,7 +86,8 @@ class MappingNode(Node):
             f"{self.robot}/map/keyframe",
             KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step, cfg.png_col_step),
         )
-        self.bus.publish(f"{self.robot}/map/pose_graph", export.pose_graph_to_bytes(self.mapper.graph))
+        graph = export.pose_graph_to_bytes(self.mapper.graph, self.robot)
+        self.bus.publish(f"{self.robot}/map/pose_graph", graph)
 
     def tick(self, now: float) -> None:
         return None
