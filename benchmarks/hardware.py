@@ -70,7 +70,9 @@ def baseline_sweep(packets: list[bytes], meta: ouster.OusterMetadata) -> np.ndar
                 if r > 0:
                     s = r - n
                     r = (s * s + n * n + 2 * n * s * cos_o[ch]) ** 0.5
-                img[rows[ch], (mid + shift[ch]) % w] = r
+                col = mid + shift[ch]
+                if 0 <= col < w:  # pixels past the sweep's seam are dropped, as in ours
+                    img[rows[ch], col] = r
     return img
 
 

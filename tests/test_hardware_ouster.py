@@ -36,7 +36,9 @@ def random_scan(meta: ouster.OusterMetadata, rng: np.random.Generator, t0: float
     beam = np.rint(rng.uniform(0.8, 110.0, (h, w)) * 1000) / 1000
     r = np.where(r > 0, beam, 0.0)
     ranges = ouster.origin_range(r, g.beam_origin_m, g.cos_origin[np.argsort(g.rows)][:, None])
+    ranges[g.seam] = 0  # a real sweep has no pixel there (see test_seam_pixels_are_dropped)
     inten = rng.integers(0, 256, (h, w)).astype(np.float32)
+    inten[g.seam] = 0
     stamps = t0 + np.arange(w) * g.column_period_s
     return LidarScan(float(stamps[-1]), "lidar", ranges.astype(np.float32), inten, stamps,
                      g.elevations.copy(), g.azimuths.copy())
@@ -106,6 +108,24 @@ def test_destagger_places_each_beam_at_its_azimuth():
     true_az = np.pi - 2 * np.pi * m / w - np.deg2rad(AZ[0])
     col = (m + g.shift[0]) % w
     assert abs(g.azimuths[col] - true_az) <= np.pi / w + 1e-12
+
+
+def test_seam_pixels_are_dropped():
+    """A beam pointing ahead of its column by +shift: its last pixels would land on the sweep's first
+    columns, measured a whole sweep after those columns' stamps; they are dropped, not wrapped."""
+    meta = os1_meta()
+    g = meta.geometry
+    w = meta.columns
+    ch = 0  # azimuth offset +3.164 deg: shift +9 at 1024 columns
+    assert g.shift[ch] == 9 and g.shift[3] == -9
+    assert np.all(g.seam[g.rows[ch], :9]) and not g.seam[g.rows[ch], 9:].any()
+    assert np.all(g.seam[g.rows[3], w - 9:]) and not g.seam[g.rows[3], :w - 9].any()
+    assert g.seam.sum() == 16 * (9 + 3 + 3 + 9)
+    blocks = np.zeros((w, 64), np.float32)
+    blocks[w - 2, ch] = 5.0  # lands past the last column: dropped
+    blocks[100, ch] = 7.0
+    img = g.image(blocks)
+    assert img[g.rows[ch], 109] == 7.0 and np.count_nonzero(img) == 1
 
 
 def test_roundtrip_is_exact():

@@ -31,7 +31,9 @@ rows are beams sorted by elevation, highest first; column ``c`` has azimuth
 ``pi - 2 pi c / W``. Each beam's pixels are shifted by ``round(beam_azimuth *
 W / 360)`` columns ("destaggered") so that a column holds the pixels that
 point at its azimuth (residual <= half a column); ``column_stamps[c]`` is the
-time of measurement id ``c``. Ranges are measured from the beam origin, ~12 mm
+time of measurement id ``c``, within |shift| columns of when its pixels were
+measured (the few pixels that would wrap round the sweep's seam are dropped:
+``SweepGeometry.seam``). Ranges are measured from the beam origin, ~12 mm
 off the lidar axis: they are converted to the distance from the lidar origin,
 which is what ``LidarScan.points`` assumes (the few-mm lateral offset of the
 beam origin is dropped). Columns that never arrived, or arrived with a bad
@@ -277,12 +279,15 @@ class SweepGeometry:
     cos_origin: np.ndarray  # (H,) cos(angle between beam and its origin's radial direction), channel order
     beam_origin_m: float
     column_period_s: float
-    gather: np.ndarray  # (H*W,) image pixel (row-major) <- index into the (W, H) block array, flattened
+    gather: np.ndarray  # (H*W,) image pixel (row-major) <- index into the (W, H) block array + 1 zero
+    seam: np.ndarray  # (H, W) bool: image pixels left empty at the sweep's seam (see ``of``)
 
     def image(self, by_block: np.ndarray) -> np.ndarray:
         """(H, W) range image from per-pixel values in packet order (measurement id, channel)."""
         h = len(self.rows)
-        return by_block.reshape(-1)[self.gather].reshape(h, -1)
+        flat = np.zeros(by_block.size + 1, by_block.dtype)
+        flat[:-1] = by_block.reshape(-1)
+        return flat[self.gather].reshape(h, -1)
 
     @staticmethod
     def of(meta: OusterMetadata) -> SweepGeometry:
@@ -297,13 +302,20 @@ class SweepGeometry:
         az[np.isclose(az, -np.pi)] = np.pi  # keep the simulator's +pi for column 0
         el = np.deg2rad(meta.altitude_deg[order])
         cos_o = np.cos(np.deg2rad(meta.altitude_deg)) * np.cos(np.deg2rad(meta.azimuth_deg))
-        # Destagger as one gather: image[rows[ch], (m + shift[ch]) % W] = block[m, ch].
+        # Destagger as one gather: image[rows[ch], m + shift[ch]] = block[m, ch]. A pixel whose column
+        # falls off either end (m + shift outside [0, W)) points at the next or previous rotation's
+        # azimuths and was measured ~a sweep away from that column's stamp: it is dropped, and its
+        # image pixel stays empty (|shift| columns per beam at the seam, behind the robot).
         h = len(rows)
-        dest = rows[:, None] * w + (np.arange(w)[None, :] + shift[:, None]) % w  # (H ch, W m)
-        gather = np.empty(h * w, np.int64)
-        gather[dest.ravel()] = (np.arange(w)[None, :] * h + np.arange(h)[:, None]).ravel()
+        col = np.arange(w)[None, :] + shift[:, None]  # (H ch, W m)
+        inside = (col >= 0) & (col < w)
+        dest = rows[:, None] * w + col % w
+        src = np.arange(w)[None, :] * h + np.arange(h)[:, None]
+        gather = np.full(h * w, h * w, np.int64)  # h * w: the appended zero
+        gather[dest[inside]] = src[inside]
+        seam = (gather == h * w).reshape(h, w)
         return SweepGeometry(rows, shift, el, az, cos_o, meta.beam_origin_mm * 1e-3, 1.0 / (meta.rate_hz * w),
-                             gather)
+                             gather, seam)
 
 
 def origin_range(r_beam: np.ndarray, beam_origin_m: float, cos_o: np.ndarray) -> np.ndarray:
