@@ -185,6 +185,9 @@ def test_streams_and_actuation_without_a_driver_are_refused():
     be = HardwareBackend(only())
     try:
         assert be.robots() == ["robot1"] and be.available_streams() == []
+        ext = be.extrinsics()
+        assert set(ext) == {"lidar", "imu", "tof_left", "tof_right", "t265", "zed_left", "zed_right", "boson"}
+        np.testing.assert_allclose(ext["lidar"].position, [0.05, 0.0, 0.2115])
         with pytest.raises(DriverMissing, match="send_twist: Vision 60 mainboard: no driver"):
             be.send_twist("robot1", Twist(0.5, 0, 0))
         with pytest.raises(DriverMissing, match="set_mode: Vision 60 mainboard"):

@@ -202,6 +202,10 @@ class HardwareBackend(Backend):
         """Body-from-sensor pose of ``sensor`` (a site name of the simulated robot)."""
         return getattr(self.cfg.extrinsics, sensor).pose()
 
+    def extrinsics(self) -> dict[str, Pose]:
+        """Every sensor's body-from-sensor pose: what ``planning.node.extrinsics_from_robot`` gives in sim."""
+        return {name: self.extrinsic(name) for name in ExtrinsicsConfig.model_fields}
+
     def subscribe(self, robot: str, stream: str, callback: Callable[[Any], None]) -> None:
         check_stream(stream)
         self._check_robot(robot)
