@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import threading
 import time
@@ -223,3 +224,18 @@ def test_missing_streams_can_be_a_warning(caplog):
             be.send_twist("robot1", Twist())  # actuation is never silently dropped
     finally:
         be.close()
+
+
+def test_unplugged_serial_device_stops_advance():
+    hc = Hc05Device(devices=PHONES, repeat=1)
+    hc.start()
+    be = HardwareBackend(only(hc05=dict(device=hc.path, inquiry_units=1, timeout_s=1.0)))
+    try:
+        hc._halt.set()
+        hc.join(timeout=2)
+        os.close(hc.master)  # the adapter is pulled out: the line hangs up
+        with pytest.raises(UserError, match=rf"hc05 {hc.path}: stopped: "):
+            be.advance(be.clock.now() + 5.0)
+    finally:
+        be.close()
+        os.close(hc.slave)
