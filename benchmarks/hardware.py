@@ -12,13 +12,20 @@ Prints one JSON object as its last line.
 
 from __future__ import annotations
 
-import json
 import os
-import socket
-import statistics
-import struct
-import threading
-import time
+import sys
+
+# benchmarks/operator.py would shadow the stdlib module `operator` (imported by json -> re -> enum)
+# when this file runs as a script from this folder: keep the folder off the import path.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+import json  # noqa: E402
+import socket  # noqa: E402
+import statistics  # noqa: E402
+import struct  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
