@@ -9,8 +9,10 @@ missing_streams: error
 ouster:                       # Ouster OS-1 64, legacy UDP packet format (udp_profile_lidar LEGACY)
   enabled: true
   host: 192.168.50.2          # the sensor's static address (hardware/network/ouster.md)
-  metadata: null              # saved metadata JSON (FW 1.x); null: GET /api/v1/sensor/metadata (FW 2.x)
+  metadata: null              # a saved metadata JSON file; null: ask the sensor (api below)
+  api: http                   # http: GET /api/v1/sensor/metadata (FW 2.x); tcp: text commands (FW 1.x)
   http_port: 80
+  tcp_port: 7501
   bind: 0.0.0.0               # the sensor's udp_dest must be this computer
   lidar_port: 7502
   imu_port: 7503

@@ -362,3 +362,73 @@ def test_clock_map_least_delay_drift_and_reset():
     assert abs(est - (sensor_last * (1 + 1e-4) + true_offset)) < 0.003
     cm.update(1000.0, int(5e9))  # the sensor rebooted: its clock restarted
     assert cm(int(5e9)) == pytest.approx(1000.0)
+
+
+class Fw1Sensor(threading.Thread):
+    """The TCP command port (7501) of a FW 1.x OS-1: one text command per line, one reply line each."""
+
+    def __init__(self, garbage: bool = False):
+        super().__init__(daemon=True)
+        doc = metadata_doc(np.deg2rad(ALT), 2048, 10, AZ, 12.163, nested=False)
+        self.replies = {
+            "get_sensor_info": {"prod_sn": "991900123456", "build_rev": "v1.13.0", "status": "RUNNING",
+                                "prod_line": "OS-1-64"},
+            "get_beam_intrinsics": {k: doc[k] for k in ("beam_altitude_angles", "beam_azimuth_angles",
+                                                        "lidar_origin_to_beam_origin_mm")},
+            "get_imu_intrinsics": {"imu_to_sensor_transform": doc["imu_to_sensor_transform"]},
+            "get_lidar_intrinsics": {"lidar_to_sensor_transform": doc["lidar_to_sensor_transform"]},
+            "get_config_param active": {"lidar_mode": "2048x10", "udp_ip": "192.168.50.1",
+                                        "udp_port_lidar": 7502, "udp_port_imu": 7503},
+        }
+        self.garbage = garbage
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.seen: list[str] = []
+
+    def run(self) -> None:
+        conn, _ = self.server.accept()
+        with conn, conn.makefile("rwb") as f:
+            for raw in f:
+                cmd = raw.decode().strip()
+                self.seen.append(cmd)
+                if self.garbage and cmd == "get_imu_intrinsics":
+                    f.write(b"error: unknown command\n")
+                elif cmd in self.replies:
+                    f.write(json.dumps(self.replies[cmd]).encode() + b"\n")
+                else:
+                    f.write(b"error: unknown command\n")
+                f.flush()
+
+    def close(self) -> None:
+        self.server.close()
+
+
+def test_fetch_metadata_from_fw1_tcp_commands():
+    dev = Fw1Sensor()
+    dev.start()
+    try:
+        m = ouster.fetch_metadata_tcp("127.0.0.1", dev.port, timeout_s=2.0)
+    finally:
+        dev.join(timeout=2)
+        dev.close()
+    assert dev.seen == list(ouster.TCP_COMMANDS)
+    assert (m.columns, m.rate_hz, m.beams) == (2048, 10, 64)
+    assert m.serial == "991900123456" and m.firmware == "v1.13.0" and m.udp_port_lidar == 7502
+    np.testing.assert_allclose(m.azimuth_deg, AZ)
+
+
+def test_fetch_metadata_tcp_errors():
+    dev = Fw1Sensor(garbage=True)
+    dev.start()
+    try:
+        with pytest.raises(UserError, match=r"'get_imu_intrinsics' answered b'error: unknown.*not JSON"):
+            ouster.fetch_metadata_tcp("127.0.0.1", dev.port, timeout_s=2.0)
+    finally:
+        dev.join(timeout=2)
+        dev.close()
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    with pytest.raises(UserError, match=rf"no metadata from tcp://127.0.0.1:{port}"):
+        ouster.fetch_metadata_tcp("127.0.0.1", port, timeout_s=1.0)

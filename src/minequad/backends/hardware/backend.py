@@ -25,7 +25,7 @@ import pydantic
 
 from minequad.backend import Backend, check_stream
 from minequad.backends.hardware.hc05 import Hc05Driver
-from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, load_metadata
+from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, fetch_metadata_tcp, load_metadata
 from minequad.backends.hardware.zed import RESOLUTIONS, ZedDriver, load_zed_calibration
 from minequad.clock import WallClock
 from minequad.config import BaseConfig, load_config
@@ -76,8 +76,10 @@ class ExtrinsicsConfig(BaseConfig):
 class OusterConfig(BaseConfig):
     enabled: bool = True
     host: str = "192.168.50.2"  # the sensor (static address, hardware/network/ouster.md)
-    metadata: Path | None = None  # saved metadata JSON; None: GET /api/v1/sensor/metadata from host
+    metadata: Path | None = None  # saved metadata JSON; None: ask the sensor (api)
+    api: Literal["http", "tcp"] = "http"  # FW 2.x: GET /api/v1/sensor/metadata; FW 1.x: TCP text commands
     http_port: int = pydantic.Field(80, ge=1, le=65535)
+    tcp_port: int = pydantic.Field(7501, ge=1, le=65535)
     bind: str = "0.0.0.0"  # where its UDP packets arrive (the sensor's udp_dest is this computer)
     lidar_port: int = pydantic.Field(7502, ge=0, le=65535)  # 0: any free port (tests)
     imu_port: int = pydantic.Field(7503, ge=0, le=65535)
@@ -150,8 +152,12 @@ class HardwareBackend(Backend):
         try:
             if cfg.ouster.enabled:
                 o = cfg.ouster
-                meta = (load_metadata(o.metadata) if o.metadata is not None
-                        else fetch_metadata(o.host, o.http_port, o.timeout_s))
+                if o.metadata is not None:
+                    meta = load_metadata(o.metadata)
+                elif o.api == "tcp":
+                    meta = fetch_metadata_tcp(o.host, o.tcp_port, o.timeout_s)
+                else:
+                    meta = fetch_metadata(o.host, o.http_port, o.timeout_s)
                 self.drivers["ouster"] = OusterDriver(
                     meta, self.clock.now, self._emit, o.bind, o.lidar_port, o.imu_port,
                     ex.lidar.pose().rotation_matrix(), o.min_valid_fraction, address=o.host)

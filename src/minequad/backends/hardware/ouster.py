@@ -17,8 +17,10 @@ An IMU packet is 48 bytes: u64 system / accelerometer / gyroscope timestamps
 (ns) then f32 acceleration x, y, z (g) and angular velocity x, y, z (deg/s).
 
 Beam geometry comes from the metadata JSON the sensor serves (``GET
-/api/v1/sensor/metadata`` on FW 2.x; FW 1.x clients save the same fields flat
-in a file): ``beam_altitude_angles``, ``beam_azimuth_angles`` (deg),
+/api/v1/sensor/metadata`` on FW 2.x; on FW 1.x the JSON replies to the text
+commands ``get_sensor_info``, ``get_beam_intrinsics``, ``get_imu_intrinsics``,
+``get_lidar_intrinsics``, ``get_config_param active`` on TCP port 7501, merged
+flat as Ouster's example client saves them): ``beam_altitude_angles``, ``beam_azimuth_angles`` (deg),
 ``lidar_origin_to_beam_origin_mm``, ``lidar_to_sensor_transform``,
 ``imu_to_sensor_transform`` (row-major 4x4, mm). Following Ouster's
 ``make_xyz_lut``, beam ``u`` of measurement id ``m`` points at azimuth
@@ -265,6 +267,38 @@ def fetch_metadata(host: str, port: int = 80, timeout_s: float = 5.0) -> OusterM
                         f"is powered and on the network, or give ouster.metadata (a saved metadata file)") \
             from None
     return parse_metadata(body, url)
+
+
+TCP_COMMANDS = ("get_sensor_info", "get_beam_intrinsics", "get_imu_intrinsics", "get_lidar_intrinsics",
+                "get_config_param active")
+
+
+def fetch_metadata_tcp(host: str, port: int = 7501, timeout_s: float = 5.0) -> OusterMetadata:
+    """Metadata of a FW 1.x sensor from its TCP command port: one text command per line, one JSON reply
+    line each; the replies are merged flat, as Ouster's example client saves them."""
+    where = f"tcp://{host}:{port}"
+    doc: dict[str, Any] = {}
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            f = sock.makefile("rwb")
+            for cmd in TCP_COMMANDS:
+                f.write(cmd.encode("ascii") + b"\n")
+                f.flush()
+                line = f.readline()
+                if not line.endswith(b"\n"):
+                    raise OSError(f"no reply to {cmd!r}")
+                try:
+                    reply = json.loads(line)
+                except json.JSONDecodeError:
+                    raise UserError(f"ouster {where}: {cmd!r} answered {line[:60]!r}, not JSON") from None
+                if not isinstance(reply, dict):
+                    raise UserError(f"ouster {where}: {cmd!r} answered {line[:60]!r}, not a JSON object")
+                doc.update(reply)
+    except (OSError, TimeoutError) as e:
+        raise UserError(f"ouster: no metadata from {where} within {timeout_s:g} s ({e}); check the sensor "
+                        f"is powered and on the network, or give ouster.metadata (a saved metadata file)") \
+            from None
+    return parse_metadata(doc, where)
 
 
 # ---------------------------------------------------------------------------------------- assembly
