@@ -30,7 +30,7 @@ zed:                          # ZED Mini as a UVC camera (no ZED SDK), left|righ
   device: /dev/minequad-zed   # V4L2 device (udev symlink), a camera index, or a side-by-side video file
   calibration: /etc/minequad/zed/SN.conf   # the camera's factory SN<serial>.conf from Stereolabs
   stereo:                     # the simulator's StereoConfig: rate, resolution and SGBM parameters
-    enabled: true
+    enabled: true             # false also switches the camera off
     rate_hz: 5.0
     resolution: 672x376
     depth: true

@@ -134,6 +134,13 @@ MAINBOARD = ("Vision 60 mainboard: no driver; Ghost Robotics' UDP twist/mode pro
 STREAM_DEVICE = {"lidar": "ouster", "imu": "ouster", "bluetooth": "hc05", "stereo": "zed"}
 
 
+def device_enabled(cfg: HardwareConfig, device: str) -> bool:
+    """Whether ``device`` (ouster, hc05, zed) is switched on; ``zed.stereo.enabled: false`` also turns
+    the camera off."""
+    on = bool(getattr(cfg, device).enabled)
+    return on and cfg.zed.stereo.enabled if device == "zed" else on
+
+
 class DriverMissing(UserError):
     """The hardware backend has no driver for this stream or actuator."""
 
@@ -165,7 +172,7 @@ class HardwareBackend(Backend):
                 h = cfg.hc05
                 self.drivers["hc05"] = Hc05Driver(h.device, self.clock.now, self._emit, h.baudrate,
                                                   h.max_devices, h.inquiry_units, h.timeout_s)
-            if cfg.zed.enabled:
+            if device_enabled(cfg, "zed"):
                 z = cfg.zed
                 cal = load_zed_calibration(z.calibration, z.stereo.resolution)
                 self.drivers["zed"] = ZedDriver(z.device, cal, z.stereo, self.clock.now, self._emit)

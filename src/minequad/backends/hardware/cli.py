@@ -19,6 +19,7 @@ from minequad.backends.hardware.backend import (
     STREAM_DEVICE,
     HardwareBackend,
     HardwareConfig,
+    device_enabled,
     load_hardware_config,
 )
 from minequad.errors import UserError
@@ -77,7 +78,7 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
         table.add_column(col)
     failed = 0
     for dev, label in DEVICES.items():
-        if not getattr(cfg, dev).enabled:
+        if not device_enabled(cfg, dev):
             table.add_row(label, _address(cfg, dev), "[dim]switched off[/]", "")
             continue
         one = cfg.model_copy(deep=True)

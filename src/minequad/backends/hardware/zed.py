@@ -202,6 +202,7 @@ class ZedDriver:
         if not self.is_file:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, 2 * w)
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
+            cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued while SGBM ran
         self.file_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0) if self.is_file else 0.0
         self.cap = cap
         self._ready = threading.Event()
