@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from minequad.backends.hardware import HardwareBackend, HardwareConfig
 from minequad.backends.hardware.replay import metadata_doc
 from minequad.cli import app
-from minequad.mapping.scans import ScanRecorder
+from minequad.mapping.scans import ScanRecorder, load_scans
 from minequad.messages import Imu, LidarScan
 from minequad.sensors.lidar import LidarConfig, beam_angles, column_stamps
 from test_hardware_backend import OusterSensor
@@ -69,11 +69,13 @@ def test_record_writes_rerun_file(tmp_path):
     out = tmp_path / "hw.rrd"
     try:
         r = runner.invoke(app, ["hardware", "record", "--config", cfg, "--out", str(out),
-                                "--duration", "0.5"])
+                                "--duration", "0.5", "--scans-out", str(tmp_path / "scans.npz")])
     finally:
         sensor.halt.set()
     assert r.exit_code == 0, r.output
     assert out.stat().st_size > 100_000 and "lidar" in r.output
+    rec = load_scans(tmp_path / "scans.npz")  # what `minequad map --scans` reads
+    assert rec.n_sweeps >= 2 and rec.data["lidar_ranges"].shape[1:] == (64, 1024)
 
 
 def test_record_without_device_is_one_line_error(tmp_path):

@@ -142,23 +142,33 @@ class RerunLogger:
 @app.command()
 def record(out: Annotated[Path, typer.Option("--out", help="Rerun recording (.rrd) to write.")],
            config: ConfigOpt = None, overrides: SetOpt = None,
-           duration: Annotated[float, typer.Option("--duration", help="Seconds to record.")] = 10.0) -> None:
+           duration: Annotated[float, typer.Option("--duration", help="Seconds to record.")] = 10.0,
+           scans_out: Annotated[Path | None, typer.Option(
+               "--scans-out", help="Also save lidar + IMU as minequad-scans-1 (.npz) for `minequad map "
+                                   "--scans`.")] = None) -> None:
     """Record every stream of the configured devices to a Rerun file."""
+    from minequad.mapping.scans import ScanRecorder
     from minequad.viz import open_recording
 
     if not duration > 0:
         raise UserError(f"--duration {duration}: must be positive")
     cfg, _ = _config(config, overrides)
     be = HardwareBackend(cfg)
+    scans = ScanRecorder()
     try:
         rec = open_recording("minequad-hardware", out)
         log = RerunLogger(rec, be)
         for s in be.available_streams():
             be.subscribe(cfg.robot, s, lambda m, s=s: log(s, m))
+        if scans_out is not None and "lidar" in be.available_streams():
+            be.subscribe(cfg.robot, "lidar", scans.scans.append)
+            be.subscribe(cfg.robot, "imu", scans.imu.append)
         be.advance(be.clock.now() + duration)
         rec.flush()
     finally:
         be.close()
+    if scans_out is not None:
+        scans.save(scans_out)  # no sweep recorded (or no lidar configured): a one-line UserError
     Console().print(f"{out}: " + ", ".join(f"{s} {n}" for s, n in sorted(log.counts.items())))
 
 
