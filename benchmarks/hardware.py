@@ -12,28 +12,21 @@ Prints one JSON object as its last line.
 
 from __future__ import annotations
 
+import json
 import os
-import sys
-
-# benchmarks/operator.py would shadow the stdlib module `operator` (imported by json -> re -> enum)
-# when this file runs as a script from this folder: keep the folder off the import path.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
-
-import json  # noqa: E402
-import socket  # noqa: E402
-import statistics  # noqa: E402
-import struct  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
+import socket
+import statistics
+import struct
+import threading
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from minequad.backends.hardware import ouster  # noqa: E402
-from minequad.backends.hardware.replay import metadata_doc, scan_to_packets  # noqa: E402
-from minequad.messages import LidarScan  # noqa: E402
+from minequad.backends.hardware import ouster
+from minequad.backends.hardware.replay import metadata_doc, scan_to_packets
+from minequad.messages import LidarScan
 
 ALT = np.linspace(16.611, -16.611, 64)
 AZ = np.tile([3.164, 1.055, -1.055, -3.164], 16)

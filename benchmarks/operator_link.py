@@ -8,24 +8,18 @@
 - Launch manager: failure detection (SIGKILL -> exit seen) and restart (-> new process up) latency,
   against a supervisor polling ``Popen.poll()`` at the manager's own poll rate.
 
-    python benchmarks/operator.py [--quick]
+    python benchmarks/operator_link.py [--quick]
 """
 
 # ruff: noqa: E402
 from __future__ import annotations
 
-import os
-import sys
-
-# This file is named like the standard library's ``operator``: keep its directory off the import path
-# (``python benchmarks/operator.py`` puts it first), or ``import json`` would import this file.
-_here = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
-
 import argparse
 import json
+import os
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
