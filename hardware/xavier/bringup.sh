@@ -37,12 +37,8 @@ sudo -u "$ROBOT_USER" "$PIP" install -q --upgrade pip
 # torch: the GPU build for Jetson is NVIDIA's wheel for the installed JetPack (see hardware/README.md);
 # give its path in TORCH_WHEEL. Without it the generic aarch64 CPU wheel is installed.
 sudo -u "$ROBOT_USER" "$PIP" install -q "${TORCH_WHEEL:-torch==2.13.0}"
-# embreex (simulation ray casting) has no aarch64 wheel: install minequad without the simulator-only
-# packages, then the ones the robot stack imports.
-sudo -u "$ROBOT_USER" "$PIP" install -q --no-deps -e "$REPO"
-sudo -u "$ROBOT_USER" "$PIP" install -q numpy scipy "opencv-python-headless>=4.9" "gtsam>=4.2" "pyzmq>=25" \
-    "rerun-sdk>=0.41,<0.42" "networkx>=3.2" "pydantic>=2.6" "pyyaml>=6.0" "typer>=0.12" "rich>=13" \
-    "scikit-image>=0.22" "osqp>=0.6" "numba>=0.60" "pyserial>=3.5" trimesh
+# minequad and its dependencies (embreex, the simulator's ray caster, is x86-only and skipped here)
+sudo -u "$ROBOT_USER" "$PIP" install -q -e "$REPO"
 
 echo "== done. Next: log in again (groups), copy the ZED calibration, then"
 echo "   $REPO/.venv/bin/minequad hardware check --config $REPO/configs/hardware.yaml"
