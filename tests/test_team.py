@@ -81,6 +81,22 @@ def test_map_and_report_writers_rows_decode_back():
     assert decode_mission(encode_mission(ms)) == ms
 
 
+def test_walked_counts_each_drift_once_for_robots_that_follow_each_other():
+    import networkx as nx
+
+    g = nx.Graph()
+    g.add_edge(1, 2, polyline=[[0.0, 0, 0], [20.0, 0, 0]])
+    g.add_edge(2, 3, polyline=[[20.0, 0, 0], [20.0, 30.0, 0]])
+    g.add_edge(2, 4, polyline=[[20.0, 0, 0], [20.0, -30.0, 0]])
+    down = np.column_stack([np.linspace(0, 20, 41), np.zeros(41), np.zeros(41)])
+    left = np.column_stack([np.full(31, 20.0), np.linspace(0, 30, 31), np.zeros(31)])
+    right = left * [1, -1, 1]
+    same, each = tm.walked(g, [down, down, down])
+    assert same == each[0] and sum(each) == 3 * same  # three robots, one drift
+    apart, each = tm.walked(g, [np.vstack([down, left]), np.vstack([down, right])])
+    assert apart > same + 50 and apart < sum(each)
+
+
 def test_deployments_continue_the_pattern():
     cfg = TeamConfig(
         robots=[
@@ -104,6 +120,7 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
             RobotDeployment(start_delay_s=1.0, time_limit_s=20),
         ],
         seed=3,
+        operator=True,
     )
     cfg.basestation.refresh_s = 2.0
     be = SimBackend.from_terrain("flat", n_robots=2, config=tm.backend_config(cfg))
@@ -130,6 +147,18 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
         assert team.nodes["robot1"].db.is_acked(art.hash)
         # the robots relay each other's tables
         assert team.nodes["robot2"].db.list(table="robot1", feature="status")
+        # the operator link of each robot is served (TCP, loopback) and reaches its state machine
+        from minequad.operator.client import OperatorClient
+
+        with OperatorClient(team.robot("robot2").extras["operator"].endpoint, timeout_s=10.0) as c:
+            fut = c.submit("set_time_limit", time_limit_s=15.0)
+            for _ in range(20):
+                if fut.done():
+                    break
+                tm.run(team, 0.5)
+            rep = fut.result(timeout=1.0)
+            assert rep["ok"] and rep["result"]["applied"] and rep["result"]["state"] == "EXPLORE"
+        assert team.robot("robot2").mission.sm.time_limit == 15.0
     finally:
         team.close()
 

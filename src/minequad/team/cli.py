@@ -64,8 +64,11 @@ def apply_cli(cfg, n: int, turns: str | None, time_limits: str | None, start_del
 def command(
     mine: Annotated[Path, typer.Option("--mine", help="Mine directory (minequad mine generate).")],
     out: Annotated[
-        Path, typer.Option("--out", help="Run directory: report.json, config.yaml, db/, keys/.")
-    ] = Path("out/team"),
+        Path | None,
+        typer.Option(
+            "--out", help="Run directory: report.json, config.yaml, db/, keys/ (default out/team/<time>)."
+        ),
+    ] = None,
     robots: Annotated[
         int | None, typer.Option("--robots", help="Number of robots (default: the config's).")
     ] = None,
@@ -91,6 +94,8 @@ def command(
         raise UserError(f"--robots: between 1 and 8, got {robots}")
     if not (Path(mine) / "mine.json").is_file():
         raise UserError(f"--mine: {mine}: no mine.json there (make one with `minequad mine generate`)")
+    if out is None:
+        out = Path("out/team") / time.strftime("%Y%m%d-%H%M%S")
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a directory")
     for sub in ("db", "keys"):

@@ -286,6 +286,36 @@ def union_explored(team: Team) -> float:
     )
 
 
+def walked(
+    graph: Any, paths: list[np.ndarray], radius_m: float = 3.0, step_m: float = 1.0
+) -> tuple[float, list[float]]:
+    """Metres of drift centreline each robot walked (came within ``radius_m`` of, in plan), and of the
+    union: where "explored" counts what a robot saw, this counts where it went, so robots that follow
+    one another down the same drift add nothing here."""
+    from scipy.spatial import cKDTree
+
+    pts = []
+    for _, _, e in graph.edges(data=True):
+        poly = np.asarray(e["polyline"], float)[:, :2]
+        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        q = np.arange(0.0, s[-1] + 1e-9, step_m)
+        pts.append(np.column_stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])]))
+    pts = np.concatenate(pts) if pts else np.zeros((0, 2))
+    union = np.zeros(len(pts), bool)
+    each = []
+    for p in paths:
+        p = np.asarray(p, float).reshape(len(p), -1)[:, :2]
+        if len(p) == 0 or len(pts) == 0:
+            each.append(0.0)
+            continue
+        d, _ = cKDTree(p).query(pts, distance_upper_bound=radius_m)
+        hit = np.isfinite(d)
+        union |= hit
+        each.append(float(hit.sum()) * step_m)
+    return float(union.sum()) * step_m, each
+
+
 def _sync_bytes(node: DatabaseNode) -> dict[str, int]:
     tot = {"sent": 0, "received": 0, "payload": 0, "rows": 0}
     for ch in node.channels.values():
@@ -343,6 +373,10 @@ def report(team: Team) -> dict:
             "sync": _sync_bytes(r.db),
         }
     union = union_explored(team)
+    paths = [np.array(r.mission.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
+    walked_union, walked_each = walked(team.mine.graph(), paths)
+    for r, w in zip(team.robots, walked_each, strict=True):
+        robots[r.name]["walked_m"] = round(w, 1)
     kf_total = sum(r.map_writer.keyframes for r in team.robots)
     kf_base = sum(robots[r.name]["at_basestation"]["keyframe"]["rows"] for r in team.robots)
     sync = [_sync_bytes(n) for n in team.nodes.values()]
@@ -357,6 +391,9 @@ def report(team: Team) -> dict:
         "explored_union_m": round(union, 1),
         "explored_sum_m": round(explored_sum, 1),
         "redundancy": round(explored_sum / union, 3) if union > 0 else None,
+        "walked_union_m": round(walked_union, 1),
+        "walked_sum_m": round(sum(walked_each), 1),
+        "walked_redundancy": round(sum(walked_each) / walked_union, 3) if walked_union > 0 else None,
         "keyframes_delivered": round(kf_base / kf_total, 3) if kf_total else None,
         "sync_bytes": {k: sum(s[k] for s in sync) for k in ("sent", "received", "payload")},
         "sync_rows": sum(s["rows"] for s in sync),
