@@ -104,12 +104,16 @@ class Projection:
 
     def pixels(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Nearest pixel of points (N, 3): rows, cols (int), ranges, inside-the-image mask."""
+        return self.pixels_offset(p)[:4]
+
+    def pixels_offset(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`pixels` and each point's squared distance from its pixel's centre, in pixels."""
         h, w = self.shape
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         rng = np.sqrt(x * x + y * y + z * z)
         if len(p) == 0:
             z = np.zeros(0, np.int64)
-            return z, z, rng, np.zeros(0, bool)
+            return z, z, rng, np.zeros(0, bool), rng.copy()
         el = np.arcsin(np.clip(z / np.maximum(rng, 1e-9), -1.0, 1.0))
         az = np.arctan2(y, x)
         e = self.elevations
@@ -122,10 +126,12 @@ class Projection:
             rowf = j + (xv - xp[j]) / (xp[j + 1] - xp[j])
         step = self.azimuths[0] - self.azimuths[1]  # signed column spacing
         colf = (self.azimuths[0] - az) / step
-        cols = np.rint(colf).astype(np.int64) % w
-        rows = np.rint(rowf).astype(np.int64)
+        cr, rr = np.rint(colf), np.rint(rowf)
+        cols = cr.astype(np.int64) % w
+        rows = rr.astype(np.int64)
         ok = (rowf > -0.5) & (rowf < h - 0.5) & (rng > 0)
-        return np.clip(rows, 0, h - 1), cols, rng, ok
+        off = (rowf - rr) ** 2 + (colf - cr) ** 2
+        return np.clip(rows, 0, h - 1), cols, rng, ok, off
 
     def points(self, ranges: np.ndarray) -> np.ndarray:
         """(H, W, 3) points of a range image (0 range -> origin)."""

@@ -33,7 +33,8 @@ def projection_args(pj: Projection) -> tuple:
 
 @numba.njit(cache=True, inline="always")
 def _pixel(x, y, z, el, uniform, az0, step, w):
-    """Nearest pixel of a point: row, col, range, inside (as Projection.pixels)."""
+    """Nearest pixel of a point: row, col, range, inside (as Projection.pixels), and the squared
+    distance from the pixel centre in pixels."""
     h = el.shape[0]
     rng = math.sqrt(x * x + y * y + z * z)
     s = min(max(z / max(rng, 1e-9), -1.0), 1.0)
@@ -52,7 +53,8 @@ def _pixel(x, y, z, el, uniform, az0, step, w):
     col = int(np.rint(colf)) % w
     row = min(max(int(np.rint(rowf)), 0), h - 1)
     ok = rowf > -0.5 and rowf < h - 0.5 and rng > 0
-    return row, col, rng, ok
+    off = (rowf - np.rint(rowf)) ** 2 + (colf - np.rint(colf)) ** 2
+    return row, col, rng, ok, off
 
 
 @numba.njit(cache=True, inline="always")
@@ -102,7 +104,7 @@ def icp_normal_equations(src, t, depth, el, uniform, az0, step, cos_el, sin_el, 
         qx = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
         qy = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
         qz = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
-        row, col, _, ok = _pixel(qx, qy, qz, el, uniform, az0, step, w)
+        row, col, _, ok, _ = _pixel(qx, qy, qz, el, uniform, az0, step, w)
         if not ok:
             continue
         vx, vy, vz, nx, ny, nz = _surface(depth, row, col, cos_el, sin_el, cos_az, sin_az, k, edge_rel)
@@ -142,7 +144,7 @@ def coverage(points, t, depth, el, uniform, az0, step, agree_abs, agree_rel):
         qx = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
         qy = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
         qz = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
-        row, col, rng, ok = _pixel(qx, qy, qz, el, uniform, az0, step, w)
+        row, col, rng, ok, _ = _pixel(qx, qy, qz, el, uniform, az0, step, w)
         d = np.float64(depth[row, col])
         if ok and d > 0 and abs(rng - d) <= 3.0 * max(agree_abs, agree_rel * d):
             good += 1
@@ -151,9 +153,10 @@ def coverage(points, t, depth, el, uniform, az0, step, agree_abs, agree_rel):
 
 @numba.njit(cache=True)
 def integrate(points, t, depth, conf, el, uniform, az0, step, cos_el, sin_el, cos_az, sin_az,
-              k, edge_rel, agree_abs, agree_rel, max_conf, slot):
-    """The keyframe update (see Keyframe.integrate) in place on ``depth`` and ``conf``; ``slot`` is
-    an int64 scratch of depth.size. Returns counts (new, agree, disagree, replaced)."""
+              k, edge_rel, agree_abs, agree_rel, max_conf, slot, best):
+    """The keyframe update (see Keyframe.integrate) in place on ``depth`` and ``conf``; ``slot``
+    (int64) and ``best`` (float64) are scratch arrays of depth.size. Returns counts (new, agree,
+    disagree, replaced)."""
     h, w = depth.shape
     n = points.shape[0]
     q = np.empty((n, 3))
@@ -161,18 +164,22 @@ def integrate(points, t, depth, conf, el, uniform, az0, step, cos_el, sin_el, co
     rg = np.empty(n)
     m = 0
     slot[:] = -1
+    best[:] = np.inf
     for i in range(n):
         px, py, pz = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
         qx = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
         qy = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
         qz = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
-        row, col, rng, ok = _pixel(qx, qy, qz, el, uniform, az0, step, w)
+        row, col, rng, ok, off = _pixel(qx, qy, qz, el, uniform, az0, step, w)
         if not ok:
             continue
         q[m, 0], q[m, 1], q[m, 2] = qx, qy, qz
-        lin[m] = row * w + col
+        p = row * w + col
+        lin[m] = p
         rg[m] = rng
-        slot[row * w + col] = m  # the last observation of a pixel in sweep order wins
+        if off < best[p]:  # the observation nearest the pixel's centre ray wins (the first of a tie)
+            best[p] = off
+            slot[p] = m
         m += 1
     # All new values come from the keyframe as it was (normals included), then are written.
     px_out = np.empty(m, np.int64)
@@ -247,7 +254,7 @@ def reproject(depth_o, conf_o, t, depth, conf, el, uniform, az0, step, cos_el, s
             nrm[i, 1] = t[1, 0] * nx + t[1, 1] * ny + t[1, 2] * nz
             nrm[i, 2] = t[2, 0] * nx + t[2, 1] * ny + t[2, 2] * nz
             cf[i] = conf_o[row, col]
-            r2, c2, rng, ok = _pixel(qx, qy, qz, el, uniform, az0, step, w)
+            r2, c2, rng, ok, _ = _pixel(qx, qy, qz, el, uniform, az0, step, w)
             if ok:
                 p = r2 * w + c2
                 lin[i] = p

@@ -79,9 +79,10 @@ class Keyframe:
         """Fuse points (N, 3), expressed in the keyframe frame or moved into it by ``transform``
         (4x4 keyframe from points); returns counts per rule (new, agree, disagree, replaced).
 
-        One observation per pixel (the last in sweep order: taking the nearest would bias noisy
-        ranges short; occluders win through the confidence rule), moved along the stored surface
-        to the pixel's own ray. An empty pixel takes it; a range that agrees within
+        One observation per pixel, the one nearest the pixel's centre ray (taking the nearest range
+        would bias noisy ranges short, and the first or last in sweep order favours one side of the
+        sweep, a yaw bias when moving; occluders win through the confidence rule), moved along the
+        stored surface to the pixel's own ray. An empty pixel takes it; a range that agrees within
         max(agree_abs_m, agree_rel * range) is averaged in; one that disagrees lowers the
         confidence, and when none is left the new range replaces the old.
         """

@@ -183,13 +183,20 @@ class NumpyOps:
     def integrate(self, kf, points, t):
         pr, pj = kf.params, kf.projection
         q = transform(t, np.asarray(points, np.float64))
-        rows, cols, rng, ok = pj.pixels(q)
+        rows, cols, rng, ok, off = pj.pixels_offset(q)
         w = kf.depth.shape[1]
         lin = (rows * w + cols)[ok]
-        q, rng = q[ok], rng[ok]
-        slot = np.full(kf.depth.size, -1, np.int64)
-        np.maximum.at(slot, lin, np.arange(len(lin)))  # the last observation of a pixel wins
-        win = np.flatnonzero(slot[lin] == np.arange(len(lin)))
+        q, rng, off = q[ok], rng[ok], off[ok]
+        # One observation per pixel: the one nearest the pixel's centre ray (the first of a tie).
+        # Not the nearest range (the minimum of noisy ranges is biased short), nor the first or last
+        # in sweep order (which favours one side of the sweep: a shear, i.e. a yaw bias, when moving).
+        best = np.full(kf.depth.size, np.inf)
+        np.minimum.at(best, lin, off)
+        idx = np.arange(len(lin))
+        cand = off == best[lin]
+        first = np.full(kf.depth.size, len(lin), np.int64)
+        np.minimum.at(first, lin[cand], idx[cand])
+        win = np.flatnonzero(first[lin] == idx)
         px = lin[win]
         r_, c_ = px // w, px % w
         _, n = kf.surface_at(r_, c_)
@@ -288,11 +295,11 @@ class NumbaOps:
     def integrate(self, kf, points, t):
         p = kf.params
         el, uni, az0, step, ce, se, ca, sa = self.k.projection_args(kf.projection)
-        slot, _ = self._buffers(kf.depth.size)
+        slot, best = self._buffers(kf.depth.size)
         new, agree, dis, gone = self.k.integrate(
             self._points(points), np.ascontiguousarray(t, np.float64), kf.depth, kf.confidence,
             el, uni, az0, step, ce, se, ca, sa, p.normal_cols, p.edge_rel,
-            float(p.agree_abs_m), float(p.agree_rel), float(p.max_confidence), slot,
+            float(p.agree_abs_m), float(p.agree_rel), float(p.max_confidence), slot, best,
         )
         return {"new": int(new), "agree": int(agree), "disagree": int(dis), "replaced": int(gone)}
 

@@ -65,10 +65,12 @@ class TorchOps:
             j = torch.clamp(torch.searchsorted(xp, x, right=True) - 1, 0, h - 2)
             rowf = j.to(_F) + (x - xp[j]) / (xp[j + 1] - xp[j])
         colf = (tab["az0"] - az) / tab["step"]
-        cols = torch.round(colf).long() % w
-        rows = torch.round(rowf).long()
+        cr, rr = torch.round(colf), torch.round(rowf)
+        cols = cr.long() % w
+        rows = rr.long()
         ok = (rowf > -0.5) & (rowf < h - 0.5) & (rng > 0)
-        return torch.clamp(rows, 0, h - 1), cols, rng, ok
+        off = (rowf - rr) ** 2 + (colf - cr) ** 2  # squared distance from the pixel centre
+        return torch.clamp(rows, 0, h - 1), cols, rng, ok, off
 
     @staticmethod
     def _surface(tab: dict[str, Any], depth: torch.Tensor, rows, cols, params):
@@ -123,7 +125,7 @@ class TorchOps:
     def normal_equations(self, ctx, t, gate, huber):
         tab, depth, src, params = ctx
         q = self._transform(self._to(t), src)
-        rows, cols, _, ok = self._pixels(tab, q)
+        rows, cols, _, ok, _ = self._pixels(tab, q)
         v, n = self._surface(tab, depth, rows, cols, params)
         diff = q - v
         ok = ok & (n.abs().sum(dim=1) > 0) & ((diff * diff).sum(dim=1) < gate**2)
@@ -143,13 +145,16 @@ class TorchOps:
         size = kf.depth.size
         depth, conf = self._to(kf.depth.ravel()), self._to(kf.confidence.ravel())
         q = self._transform(self._to(t), self._to(points))
-        rows, cols, rng, ok = self._pixels(tab, q)
+        rows, cols, rng, ok, off = self._pixels(tab, q)
         keep = torch.nonzero(ok).ravel()
-        lin, q, rng = (rows * tab["w"] + cols)[keep], q[keep], rng[keep]
+        lin, q, rng, off = (rows * tab["w"] + cols)[keep], q[keep], rng[keep], off[keep]
         order = torch.arange(len(lin), device=self.device)
-        slot = torch.full((size,), -1, dtype=torch.long, device=self.device)
-        slot.scatter_reduce_(0, lin, order, "amax")  # the last observation of a pixel wins
-        win = torch.nonzero(slot[lin] == order).ravel()
+        best = torch.full((size,), float("inf"), dtype=_F, device=self.device)
+        best.scatter_reduce_(0, lin, off, "amin")  # the observation nearest the pixel centre ...
+        cand = torch.nonzero(off == best[lin]).ravel()
+        first = torch.full((size,), len(lin), dtype=torch.long, device=self.device)
+        first.scatter_reduce_(0, lin[cand], order[cand], "amin")  # ... the first of a tie
+        win = torch.nonzero(first[lin] == order).ravel()
         px = lin[win]
         r_, c_ = px // tab["w"], px % tab["w"]
         _, n = self._surface(tab, depth, r_, c_, pr)
@@ -173,7 +178,7 @@ class TorchOps:
 
     def coverage(self, kf, points, t):
         tab = self._proj(kf.projection)
-        rows, cols, rng, ok = self._pixels(tab, self._transform(self._to(t), self._to(points)))
+        rows, cols, rng, ok, _ = self._pixels(tab, self._transform(self._to(t), self._to(points)))
         d = self._to(kf.depth.ravel())[rows * tab["w"] + cols]
         tol = torch.clamp(kf.params.agree_rel * d, min=kf.params.agree_abs_m)
         good = ok & (d > 0) & ((rng - d).abs() <= 3.0 * tol)
@@ -187,7 +192,7 @@ class TorchOps:
         v, n = self._surface(tab, depth_o, idx // w, idx % w, other.params)
         t = self._to(self_from_other)
         pts, nrm = self._transform(t, v), n @ t[:3, :3].T
-        rows, cols, rng, ok = self._pixels(tab, pts)
+        rows, cols, rng, ok, _ = self._pixels(tab, pts)
         keep = torch.nonzero(ok).ravel()
         lin, rng, cf, pts, nrm = (rows * w + cols)[keep], rng[keep], conf_o[idx][keep], pts[keep], nrm[keep]
         dmin = torch.full((size,), float("inf"), dtype=_F, device=self.device)
