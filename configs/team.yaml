@@ -14,6 +14,8 @@ network:
   sync_rate_hz: 1.0          # every channel samples its link and pulls this often
   synchronous: NORMAL        # SQLite WAL + NORMAL: survives a crash of the process
   robot_to_robot: true       # robots pull from each other too: they relay their teammates' rows
+  channel:
+    timeout_s: 5.0           # loopback in one process: late (busy machine), never lost
   link:
     kind: link_quality       # the simulator's radio model gates every channel
     up_after: 3

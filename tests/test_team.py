@@ -257,3 +257,12 @@ def test_two_robots_in_the_small_mine_deliver_keyframes_and_status(small_mine, t
         summary["robots"]["robot1"]["keyframes"]
         == rep["robots"]["robot1"]["at_basestation"]["keyframe"]["rows"]
     )
+
+
+def test_configs_team_yaml_is_the_defaults():
+    from pathlib import Path
+
+    from minequad.config import load_config
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "team.yaml"
+    assert load_config(TeamConfig, path) == TeamConfig()

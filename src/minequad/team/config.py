@@ -45,7 +45,9 @@ class NetworkConfig(BaseConfig):
     sync_rate_hz: float = pydantic.Field(1.0, gt=0)
     synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "NORMAL"  # WAL + NORMAL: durable across crashes
     link: LinkConfig = LinkConfig(kind="link_quality")
-    channel: ChannelConfig = ChannelConfig()
+    # Every node is in this process on loopback: a reply is never lost, only late when the machine is
+    # busy, so wait longer than the db default before a round counts as cut (the link monitor decides).
+    channel: ChannelConfig = ChannelConfig(timeout_s=5.0)
     robot_to_robot: bool = pydantic.Field(True, description="robots sync with each other (relaying)")
 
 
