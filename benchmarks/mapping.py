@@ -9,7 +9,8 @@ loop's start again (~450 m; every loop of the course is >= 330 m from the start)
 probes the ground ahead with the kinematic model's own step rule and steers round rubble it
 could not walk over (as an operator watching the video would); it never reads the mapper.
 KISS-ICP (its default config, its own deskew from per-point timestamps) gets the same raw
-sweeps. The effect of loop closure: the same pose graph re-optimised without its loop edges.
+sweeps, in a worker process beside the simulator and our mapper (each timed in its own
+process). The effect of loop closure: the same pose graph re-optimised without its loop edges.
 
 Timing: both run single-threaded (BLAS/OpenMP/numba/torch threads and KISS-ICP's
 ``max_num_threads`` = 1), timed around the same calls; ``*_ms_per_sweep`` is CPU time
@@ -59,6 +60,28 @@ def kiss_icp(max_range: float):
     cfg.mapping.voxel_size = cfg.data.max_range / 100.0  # KISS-ICP's own default rule
     cfg.registration.max_num_threads = 1
     return KissICP(cfg)
+
+
+def kiss_worker(conn, max_range: float) -> None:
+    """KISS-ICP in its own process (the 2-core machine runs it beside the simulator and our mapper):
+    sweeps (ranges, column stamps, beam angles) in, its poses and per-sweep times out at the end."""
+    from minequad.messages import LidarScan
+
+    kiss = kiss_icp(max_range)
+    poses, cpu, wall = [], [], []
+    while (msg := conn.recv()) is not None:
+        ranges, cs, el, az = msg
+        scan = LidarScan(0.0, "lidar", ranges, ranges, cs, el, az)
+        valid = ranges > 0
+        pts = scan.points().astype(np.float64)
+        ts = np.broadcast_to(((cs - cs[0]) / (cs[-1] - cs[0]))[None, :], ranges.shape)[valid]
+        c0, w0 = time.process_time(), time.perf_counter()
+        kiss.register_frame(pts, ts.astype(np.float64))
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+        poses.append(kiss.last_pose.copy())
+    conn.send((np.array(poses), np.array(cpu), np.array(wall)))
+    conn.close()
 
 
 class RouteDriver:
@@ -184,7 +207,14 @@ def main() -> None:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     side = {d: Mapper(MapperConfig(device=d)) for d in devices} if args.torch_sweeps > 0 else {}
     side_t: dict[str, list[float]] = {d: [] for d in side}
-    kiss = None if args.no_kiss else kiss_icp(100.0)
+    kiss = proc = None
+    if not args.no_kiss:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # a clean interpreter: no forked thread pools
+        kiss, child = ctx.Pipe()
+        proc = ctx.Process(target=kiss_worker, args=(child, 100.0), daemon=True)
+        proc.start()
 
     # Ground truth: the LiDAR site at every motion tick (200 Hz, when the IMU is read).
     truth_t: list[float] = []
@@ -212,8 +242,7 @@ def main() -> None:
     backend.subscribe(robot, "lidar", scans.append)
     backend.set_mode(robot, Mode.WALK)
 
-    cpu_ours, wall_ours, cpu_kiss, wall_kiss, degen = [], [], [], [], []
-    kiss_traj, odom, sweep_t = [], [], []
+    cpu_ours, wall_ours, degen, odom, sweep_t = [], [], [], [], []
     path, last_xy = 0.0, np.asarray(backend.state(robot).pose.position[:2], float)
     t_sim = 0.0
     while not driver.done() and (max_m <= 0 or path < max_m):
@@ -252,23 +281,18 @@ def main() -> None:
                 m.process(scan)
                 side_t[d].append(time.process_time() - c0)
             if kiss is not None:
-                valid = scan.ranges > 0
-                pts = scan.points().astype(np.float64)
-                cs = scan.column_stamps
-                ts = np.broadcast_to(((cs - cs[0]) / (cs[-1] - cs[0]))[None, :], scan.ranges.shape)[valid]
-                c0, w0 = time.process_time(), time.perf_counter()
-                kiss.register_frame(pts, ts.astype(np.float64))
-                cpu_kiss.append(time.process_time() - c0)
-                wall_kiss.append(time.perf_counter() - w0)
-                kiss_traj.append(kiss.last_pose.copy())
+                kiss.send((scan.ranges, scan.column_stamps, scan.elevations, scan.azimuths))
             if len(cpu_ours) % 500 == 0:
                 print(
-                    f"sweep {len(cpu_ours)}: {path:.0f} m, ours {1e3 * np.mean(cpu_ours[-500:]):.1f} ms, "
-                    f"kiss {1e3 * np.mean(cpu_kiss[-500:]) if cpu_kiss else 0:.1f} ms (CPU)",
+                    f"sweep {len(cpu_ours)}: {path:.0f} m, ours {1e3 * np.mean(cpu_ours[-500:]):.1f} ms CPU",
                     file=sys.stderr,
                 )
         scans.clear()
     backend.close()
+    if kiss is not None:
+        kiss.send(None)
+        kiss_traj, cpu_kiss, wall_kiss = kiss.recv()
+        proc.join()
 
     # Truth at each sweep start (ours, KISS-ICP) and end (KISS-ICP), interpolated at 200 Hz.
     tt, tp = np.array(truth_t), np.array(truth_p)
@@ -309,7 +333,7 @@ def main() -> None:
     out["no_loop_ate_m"] = round(metrics.ate_m(est_off, truth), 3)
     out["no_loop_ate_start_m"] = round(metrics.ate_start_m(est_off, truth), 3)
     if kiss is not None:
-        kt = np.array(kiss_traj)
+        kt = kiss_traj
         # KISS-ICP's pose refers to its deskew reference time: score it against the sweep start and
         # the sweep end and report the better of each figure, to be fair to it.
         out["kiss_icp_ate_m"] = round(min(metrics.ate_m(kt, truth), metrics.ate_m(kt, truth_end)), 3)
@@ -336,7 +360,8 @@ def main() -> None:
         recorder.save(args.save_scans)
     if args.save is not None:
         np.savez(args.save, truth=truth, truth_end=truth_end, odom=odom, ours=est, ours_no_loop=est_off,
-                 kiss=np.array(kiss_traj), degenerate=np.array(degen), keyframe=np.array(ours.track.keyframe))
+                 kiss=kiss_traj if kiss is not None else np.zeros((0, 4, 4)), degenerate=np.array(degen),
+                 keyframe=np.array(ours.track.keyframe))
     out["targets"] = {
         "drift_pct": "<= 0.5",
         "ate_m": "< kiss_icp_ate_m",
