@@ -266,3 +266,37 @@ def test_configs_team_yaml_is_the_defaults():
 
     path = Path(__file__).resolve().parents[1] / "configs" / "team.yaml"
     assert load_config(TeamConfig, path) == TeamConfig()
+
+
+def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_path):
+    from minequad.messages import LinkQuality
+    from minequad.team.config import NetworkConfig
+    from minequad.team.network import close_network, make_network
+
+    nodes = make_network(["robot1", "robot2"], tmp_path, NetworkConfig())
+    try:
+        base, r1, r2 = nodes["basestation"], nodes["robot1"], nodes["robot2"]
+        rs = Translators(DatabaseConfig().features)
+        row = rs.write(r1.db, ArtifactReport("robot1/a1", "survivor", np.zeros(3), 1.0), "artifact")
+
+        def links(t, up):  # what the radio says, from both ends of each pair
+            for a, b in (("robot1", "basestation"), ("robot1", "robot2"), ("robot2", "basestation")):
+                good = (a, b) in up
+                for x, y in ((a, b), (b, a)):
+                    nodes[x].on_link(LinkQuality(t, y, good, -60.0 if good else -120.0, 2e7 if good else 0.0))
+
+        def tick(t):
+            for n in ("robot1", "robot2", "basestation"):
+                nodes[n].tick(t)
+
+        # robot1 is out of the basestation's range but in robot2's; robot2 reaches the basestation
+        for t in range(4):
+            links(float(t), {("robot1", "robot2"), ("robot2", "basestation")})
+            tick(float(t))
+        assert r2.db.get(row.hash) is not None  # robot2 pulled robot1's table ...
+        tick(4.0)
+        assert base.db.get(row.hash) is not None  # ... and carried it home
+        assert base.channels["robot1"].totals.requests == 0  # never tried the dead link
+        assert base.db.peer_since("robot1") == 0
+    finally:
+        close_network(nodes)
