@@ -66,6 +66,7 @@ def train(
     width: Annotated[float, typer.Option(help="ERFNet width multiplier (1 = the paper's 16/64/128).")] = 0.5,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     threads: Annotated[int, typer.Option(help="CPU threads.")] = 1,
+    init: Annotated[Path | None, typer.Option(help="Start from this checkpoint's weights.")] = None,
 ) -> None:
     """Train ERFNet variants on the same frames and write them into one checkpoint."""
     import shlex
@@ -94,9 +95,16 @@ def train(
     torch.set_num_threads(threads)
     command = "minequad artifacts " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("train"):])
     models = {}
+    from minequad.artifacts.segment import load_model
+
     for v in names:
-        net, record = run(frames, chans[v], width, iters, seed=seed)
+        start, before = load_model(init, v, torch.device("cpu")) if init is not None else (None, None)
+        if start is not None and start.width != width:
+            raise UserError(f"{init}: model {v!r} has width {start.width}, not --width {width}")
+        net, record = run(frames, chans[v], width, iters, seed=seed, init=start)
         record.update(command=command, data=[p.name for p in data])
+        if before is not None:
+            record["init"] = {"file": init.name, "meta": before}
         models[v] = {"model": net, "meta": record}
         console.print(f"{v}: loss {record['loss_first']:.3f} -> {record['loss_last']:.3f} "
                       f"in {record['cpu_s']:.0f} s CPU")

@@ -1,9 +1,10 @@
 """Training ERFNet on simulator frames with class-balanced cross-entropy.
 
-Artifacts cover a few hundred of 64k pixels, so the loss weights each class by
-1 / ln(1.02 + p_class) (the ENet/ERFNet weighting; p = pixel frequency in the training set), and
-most crops are centred on an artifact pixel. Crops, flips and brightness changes are drawn from
-one seeded generator: the same data, seed and iterations give the same weights.
+Artifacts cover a few hundred of 64k pixels, so the loss weights each class by the inverse
+square root of its pixel frequency relative to the background (capped), and most crops are
+centred on a pixel of an artifact class drawn uniformly (class-balanced sampling). Crops, flips
+and brightness changes are drawn from one seeded generator: the same data, seed, iterations (and
+starting weights, ``init``) give the same weights.
 """
 
 from __future__ import annotations
@@ -23,23 +24,37 @@ from minequad.messages import ARTIFACT_CLASSES
 log = logging.getLogger(__name__)
 
 
-def class_weights(labels: np.ndarray, num_classes: int = len(ARTIFACT_CLASSES)) -> np.ndarray:
+def class_weights(labels: np.ndarray, num_classes: int = len(ARTIFACT_CLASSES),
+                  cap: float = 50.0) -> np.ndarray:
+    """Inverse square-root pixel frequency relative to the background (background 1, capped).
+
+    The ENet weighting 1 / ln(1.02 + p) gives every rare class the same ~50 and leaves the
+    artifact classes to fight over pixels, where the largest (survivor) wins."""
     counts = np.bincount(labels.ravel(), minlength=num_classes).astype(float)
-    p = counts / counts.sum()
-    return (1.0 / np.log(1.02 + p)).astype(np.float32)
+    p = np.maximum(counts / counts.sum(), 1e-9)
+    return np.minimum(np.sqrt(p[0] / p), cap).astype(np.float32)
+
+
+def class_frames(frames: Frames) -> dict[int, np.ndarray]:
+    """Artifact class -> indices of the frames showing it."""
+    present = frames.label.reshape(len(frames), -1)
+    return {int(c): np.flatnonzero((present == c).any(axis=1)) for c in np.unique(frames.label) if c}
 
 
 def batch(frames: Frames, n: int, crop: tuple[int, int], rng: np.random.Generator, use_ir: bool,
-          focus: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+          focus: float = 0.6, by_class: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``n`` crops (H, W) = ``crop``: a fraction ``focus`` centred near an artifact pixel."""
     ch, cw = crop
     N, H, W = frames.label.shape
     xs, ys = [], []
-    art = [i for i in range(N) if frames.label[i].any()]
+    # class-balanced sampling: a class first, then a frame showing it, then one of its pixels
+    by_class = class_frames(frames) if by_class is None else by_class
+    classes = sorted(by_class)
     for _ in range(n):
-        if art and rng.random() < focus:
-            i = int(rng.choice(art))
-            vv, uu = np.nonzero(frames.label[i])
+        if classes and rng.random() < focus:
+            c = classes[rng.integers(len(classes))]
+            i = int(rng.choice(by_class[c]))
+            vv, uu = np.nonzero(frames.label[i] == c)
             k = rng.integers(len(vv))
             cy, cx = vv[k] + rng.integers(-ch // 3, ch // 3 + 1), uu[k] + rng.integers(-cw // 3, cw // 3 + 1)
         else:
@@ -61,21 +76,25 @@ def batch(frames: Frames, n: int, crop: tuple[int, int], rng: np.random.Generato
 
 def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int = 1000, batch_size: int = 6,
           crop: tuple[int, int] = (128, 224), lr: float = 2e-3, seed: int = 0,
-          log_every: int = 50) -> tuple[ERFNet, dict]:
+          log_every: int = 50, init: ERFNet | None = None) -> tuple[ERFNet, dict]:
     """A trained ERFNet and its training record (losses, weights used, time)."""
     if in_channels not in (3, 4):
         raise ValueError(f"in_channels must be 3 (RGB) or 4 (RGB + IR), got {in_channels}")
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     dev = device()
-    net = ERFNet(len(ARTIFACT_CLASSES), in_channels, width).to(dev).train()
+    net = ERFNet(len(ARTIFACT_CLASSES), in_channels, width)
+    if init is not None:  # continue from earlier weights (a second training stage)
+        net.load_state_dict(init.state_dict())
+    net = net.to(dev).train()
     w = torch.from_numpy(class_weights(frames.label)).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(iters, 2), pct_start=0.1)
     losses = []
+    by_class = class_frames(frames)
     t0 = time.process_time()
     for it in range(iters):
-        x, y = batch(frames, batch_size, crop, rng, in_channels == 4)
+        x, y = batch(frames, batch_size, crop, rng, in_channels == 4, by_class=by_class)
         out = net(torch.from_numpy(x).to(dev))
         loss = F.cross_entropy(out, torch.from_numpy(y).to(dev), weight=w)
         opt.zero_grad()
