@@ -99,6 +99,9 @@ def geom_triangles(model: mujoco.MjModel, g: int, sections: int = 32) -> tuple[n
     return np.asarray(m.vertices, float), np.asarray(m.faces, np.int32)
 
 
+FEW_RAYS = 256  # up to this many rays near a robot are intersected directly, without an Embree build
+
+
 class BodyCaster:
     """Rays against the robots' visual geoms (geom group 2) where they are now: the moving bodies.
 
@@ -138,45 +141,126 @@ class BodyCaster:
             else:
                 self._local.append((np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0, int),
                                     np.zeros(0, int)))
-        self._cache: dict[int, tuple[bytes, MeshScene | None, np.ndarray]] = {}
+        # per robot: its geoms and each geom's reach from its own origin, for a bounding sphere
+        self._geoms = [np.flatnonzero(geom_robot == k) for k in range(len(self.robot_names))]
+        self._reach = np.zeros(model.ngeom)
+        for v, _, vg, _ in self._local:
+            if len(v):
+                np.maximum.at(self._reach, vg, np.linalg.norm(v, axis=1))
+        # each geom's triangles in its own frame, for the few-ray path
+        self._tris: dict[int, np.ndarray] = {}
+        for v, f, _, fg in self._local:
+            for g in np.unique(fg):
+                self._tris[int(g)] = v[f[fg == g]]  # (T, 3, 3)
+        self._cache: dict[tuple[int, ...], tuple[bytes, MeshScene | None, np.ndarray]] = {}
 
-    def _scene(self, exclude_robot: int) -> tuple[MeshScene | None, np.ndarray]:
-        """Embree scene of every robot but ``exclude_robot`` at the current poses, and face -> geom."""
-        mine = self.geom_robot >= 0
+    def _sphere(self, k: int) -> tuple[np.ndarray, float]:
+        """A sphere holding every triangle of robot ``k`` where it is now."""
+        g = self._geoms[k]
+        pos = self.data.geom_xpos[g]
+        c = pos.mean(axis=0)
+        return c, float(np.max(np.linalg.norm(pos - c, axis=1) + self._reach[g]))
+
+    def _candidates(self, origins: np.ndarray, directions: np.ndarray, limit: np.ndarray,
+                    exclude_robot: int) -> tuple[list[int], np.ndarray]:
+        """Robots some ray can reach before ``limit``, and which rays: a ray that passes no robot's
+        bounding sphere cannot hit it, so most scans skip the body scene entirely."""
+        robots, near = [], np.zeros(len(directions), bool)
+        for k in range(len(self.robot_names)):
+            if k == exclude_robot or len(self._local[k][1]) == 0:
+                continue
+            c, r = self._sphere(k)
+            oc = c - origins
+            t = np.clip(np.einsum("ij,ij->i", oc, directions), 0.0, limit)
+            gap = oc - t[:, None] * directions
+            reach = np.einsum("ij,ij->i", gap, gap) <= r * r
+            if reach.any():
+                robots.append(k)
+                near |= reach
+        return robots, near
+
+    def _scene(self, robots: list[int]) -> tuple[MeshScene | None, np.ndarray]:
+        """Embree scene of ``robots`` at their current poses, and face -> geom."""
+        mine = np.concatenate([self._geoms[k] for k in robots])
         key = self.data.geom_xpos[mine].tobytes() + self.data.geom_xmat[mine].tobytes()
-        hit = self._cache.get(exclude_robot)
+        hit = self._cache.get(tuple(robots))
         if hit is not None and hit[0] == key:
             return hit[1], hit[2]
         verts, faces, fgeom, n = [], [], [], 0
-        for k, (v, f, vg, fg) in enumerate(self._local):
-            if k == exclude_robot or len(f) == 0:
-                continue
+        for k in robots:
+            v, f, vg, fg = self._local[k]
             rot = self.data.geom_xmat[vg].reshape(-1, 3, 3)
             verts.append(np.einsum("nij,nj->ni", rot, v) + self.data.geom_xpos[vg])
             faces.append(f + n)
             fgeom.append(fg)
             n += len(v)
-        if not verts:
-            scene, fg_all = None, np.zeros(0, int)
-        else:
-            scene, fg_all = MeshScene(np.concatenate(verts), np.concatenate(faces)), np.concatenate(fgeom)
-        self._cache[exclude_robot] = (key, scene, fg_all)
+        scene, fg_all = MeshScene(np.concatenate(verts), np.concatenate(faces)), np.concatenate(fgeom)
+        self._cache[tuple(robots)] = (key, scene, fg_all)
         return scene, fg_all
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float,
+    def _direct(self, robots: list[int], origins: np.ndarray, directions: np.ndarray,
+                limit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest hit of a few rays on the triangles of the geoms whose bounding spheres they pass
+        (Moller-Trumbore, both faces, float64): cheaper than building an Embree scene for them."""
+        n = len(directions)
+        dist, geom, cos_inc = np.full(n, np.inf), np.full(n, -1), np.zeros(n)
+        g = np.concatenate([self._geoms[k] for k in robots])
+        oc = self.data.geom_xpos[g][None] - origins[:, None]
+        t = np.clip(np.einsum("rgj,rj->rg", oc, directions), 0.0, limit[:, None])
+        gap = oc - t[..., None] * directions[:, None]
+        passes = np.einsum("rgj,rgj->rg", gap, gap) <= self._reach[g][None] ** 2
+        for j in np.flatnonzero(passes.any(axis=0)):
+            gj = int(g[j])
+            rays = np.flatnonzero(passes[:, j])
+            R = self.data.geom_xmat[gj].reshape(3, 3)
+            tri = self._tris[gj] @ R.T + self.data.geom_xpos[gj]  # (T, 3, 3) world
+            v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+            d, o = directions[rays][:, None], origins[rays][:, None]
+            p = np.cross(d, e2[None])
+            det = np.einsum("tj,rtj->rt", e1, p)
+            ok = np.abs(det) > 1e-12
+            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+            sv = o - v0[None]
+            u = np.einsum("rtj,rtj->rt", sv, p) * inv
+            q = np.cross(sv, e1[None])
+            v = np.einsum("rtj,rtj->rt", np.broadcast_to(d, q.shape), q) * inv
+            tt = np.einsum("tj,rtj->rt", e2, q) * inv
+            ok &= (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 0) & (tt <= limit[rays][:, None])
+            tt = np.where(ok, tt, np.inf)
+            k = np.argmin(tt, axis=1)
+            best = tt[np.arange(len(rays)), k]
+            closer = best < dist[rays]
+            r = rays[closer]
+            dist[r], geom[r] = best[closer], gj
+            nrm = np.cross(e1[k[closer]], e2[k[closer]])
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+            cos_inc[r] = np.abs(np.einsum("ij,ij->i", nrm, directions[r]))
+        robot = np.where(geom >= 0, self.geom_robot[np.maximum(geom, 0)], -1).astype(np.int16)
+        return dist, robot, cos_inc
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float | np.ndarray,
              exclude_robot: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (inf = miss), robot index (-1) and |cos incidence| per ray, ignoring
-        robot ``exclude_robot`` (the one carrying the sensor)."""
+        robot ``exclude_robot`` (the one carrying the sensor). ``max_range`` may be per ray (e.g.
+        the static scene's hit distance: a body behind the rock cannot be seen)."""
         n = len(directions)
-        scene, fgeom = self._scene(exclude_robot)
-        if scene is None:
-            return np.full(n, np.inf), np.full(n, -1, np.int16), np.zeros(n)
-        dist, face = scene.cast(origins, directions, max_range)
-        robot = np.full(n, -1, np.int16)
-        cos_inc = np.zeros(n)
+        origins = np.broadcast_to(np.asarray(origins, np.float64), directions.shape)
+        limit = np.broadcast_to(np.asarray(max_range, np.float64), (n,))
+        dist, robot, cos_inc = np.full(n, np.inf), np.full(n, -1, np.int16), np.zeros(n)
+        robots, near = self._candidates(origins, directions, np.minimum(limit, 1e9), exclude_robot)
+        if not robots:
+            return dist, robot, cos_inc
+        idx = np.flatnonzero(near)
+        if len(idx) <= FEW_RAYS:
+            dist[idx], robot[idx], cos_inc[idx] = self._direct(robots, origins[idx], directions[idx],
+                                                               np.minimum(limit[idx], 1e9))
+            return dist, robot, cos_inc
+        scene, fgeom = self._scene(robots)
+        d, face = scene.cast(origins[idx], directions[idx], float(np.max(limit[idx])))
         hit = face >= 0
-        robot[hit] = self.geom_robot[fgeom[face[hit]]]
-        cos_inc[hit] = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[hit]], directions[hit]))
+        dist[idx] = d
+        robot[idx[hit]] = self.geom_robot[fgeom[face[hit]]]
+        cos_inc[idx[hit]] = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[hit]], directions[idx[hit]]))
         return dist, robot, cos_inc
 
 
@@ -220,7 +304,7 @@ class RayCaster:
         cos_inc[~hit] = 0.0
         robot = np.full(len(dist), -1, np.int16)
         if self.bodies is not None:
-            bd, br, bc = self.bodies.cast(origins, directions, max_range, exclude_robot)
+            bd, br, bc = self.bodies.cast(origins, directions, np.minimum(dist, max_range), exclude_robot)
             nearer = bd < dist
             if nearer.any():
                 dist[nearer] = bd[nearer]
