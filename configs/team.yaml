@@ -5,7 +5,7 @@ robots:                      # deployed one by one from the staging area (paper 
   - {start_delay_s: 30.0, time_limit_s: 200.0, turns: [R, L]}
   - {start_delay_s: 60.0, time_limit_s: 160.0, turns: []}
 # more robots than listed continue the pattern (same start gap, same time-limit decrease, no turns)
-fidelity: kinematic          # robots do not collide with each other; the start delays keep them apart
+fidelity: kinematic          # kinematic robots block each other; the start delays keep them apart
 seed: 0
 writers:
   status_rate_hz: 1.0        # status + mission-state rows per robot

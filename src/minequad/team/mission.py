@@ -8,9 +8,8 @@ and :class:`minequad.basestation.node.BasestationNode` (operator view, acks, sco
 through the databases, over CurveZMQ on loopback, and only while the simulated radio link is up.
 
 Robots leave the staging area one by one (``start_delay_s``), with decreasing time limits and their own
-turn specifications. Robots do not collide with each other in the kinematic simulation (their bodies
-only stop on rock; each one's LiDAR does see the others), so the start delays are what keeps them
-apart at the entrance, as in the paper.
+turn specifications, as in the paper, so they do not queue at the entrance: kinematic robots block
+each other (trunk and payload), and each one's LiDAR sees the others, so its planner steers round them.
 """
 
 from __future__ import annotations
@@ -398,6 +397,4 @@ def report(team: Team) -> dict:
         "sync_bytes": {k: sum(s[k] for s in sync) for k in ("sent", "received", "payload")},
         "sync_rows": sum(s["rows"] for s in sync),
         "basestation": snap.summary() if snap is not None else None,
-        "notes": "robots do not collide with each other in the kinematic simulation; start delays keep "
-        "them apart at the entrance",
     }
