@@ -20,6 +20,7 @@ channel:
   reconnect_ivl_ms: 20
   flush_rows: 512                  # pulled rows commit in transactions of this many rows ...
   flush_bytes: 8388608             # ... or data bytes (a crash loses none: they are pulled again)
+  preempt: true                    # a round cut short by the byte budget pulls newer, higher-priority rows first
 link:
   kind: heartbeat                  # heartbeat | link_quality (simulator / radio) | always
   up_after: 3                      # hysteresis: good samples in a row before syncing starts
@@ -27,10 +28,13 @@ link:
   max_rtt_s: 0.25
   up_bandwidth_bps: 1.0e+6         # link_quality: up above this ...
   down_bandwidth_bps: 2.0e+5       # ... down below this
+  bandwidth_limit: true            # link_quality: a round moves at most bandwidth x time since the last one
+  max_bandwidth_bps: null          # a fixed cap in bit/s for any kind (null: none)
 peers: []                          # e.g. [{id: robot1, endpoint: "tcp://10.0.0.11:5600"}]
 features:                          # feature name -> translator, priority (higher syncs first)
   artifact: {translator: artifact, priority: 200}
   bluetooth: {translator: bluetooth, priority: 180}
   status: {translator: status, priority: 150}
+  mission: {translator: mission, priority: 150}     # state machine state, time limit, turns
   pose_graph: {translator: pose_graph, priority: 100}
   keyframe: {translator: keyframe, priority: 50}

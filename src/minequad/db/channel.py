@@ -57,6 +57,7 @@ class SyncStats:
     payload_bytes: int = 0  # sum of the data fields of the new rows
     seconds: float = 0.0
     error: str = ""  # why the sync stopped, if the peer misbehaved
+    budget_bytes: float | None = None  # what this sync was allowed to move (None: no limit)
     rejected: list[tuple[str, str]] = field(default_factory=list)  # (hash, reason)
 
 
@@ -70,6 +71,7 @@ class _Round:
     listed_all: bool = False
     pending: deque[bytes] = field(default_factory=deque)
     damaged: bool = False  # a row failed its hash: do not advance the cursor past it
+    at_prio: int = 255  # priority of the last row pulled: where the round stands
 
 
 class Channel:
@@ -85,7 +87,11 @@ class Channel:
         self.ctx = context or zmq.Context.instance()
         self.sock: zmq.Socket | None = None
         self.mon: zmq.Socket | None = None
-        self._round: _Round | None = None
+        self._rounds: list[_Round] = []  # unfinished rounds, oldest window first; the last is pulled
+        self._done_until = 0  # highest `until` of the finished windows of the rounds in progress
+        self._damaged = False
+        self._left: float | None = None  # bytes left in this sync's budget (None: no budget)
+        self._debt = 0.0  # what the last budgeted sync overshot, <= 0
         # verified rows not yet committed: one transaction per flush, not per reply
         self._buffer: list[Row] = []
         self._buffered: set[bytes] = set()
@@ -135,11 +141,16 @@ class Channel:
             self.sock.send_multipart(frames)
             stats.requests += 1
             stats.bytes_sent += size
+            if self._left is not None:
+                self._left -= size
             reply = self._await_reply(timeout_s or self.cfg.timeout_s)
             if reply is None:
                 self._drop()  # a REQ socket with a lost reply is stuck: close it and open a new one
                 continue
-            stats.bytes_recv += sum(len(f) for f in reply)
+            got = sum(len(f) for f in reply)
+            stats.bytes_recv += got
+            if self._left is not None:
+                self._left -= got
             if reply[0] == P.OK:
                 return reply[1:]
             if reply[0] == P.ERR and len(reply) == 2:
@@ -193,16 +204,28 @@ class Channel:
     def head(self, table: str, feature: str, key: str = "") -> int:
         return P.U32.unpack(self.request([P.HEAD, table.encode(), feature.encode(), key.encode()])[0])[0]
 
-    def step(self) -> SyncStats | None:
-        """Sync if the link monitor says the link is good (call periodically)."""
+    def step(self, max_bytes: float | None = None) -> SyncStats | None:
+        """Sync if the link monitor says the link is good (call periodically), moving at most
+        ``max_bytes`` (what the link carries since the last step; None: no limit)."""
         if self.monitor is not None and not self.monitor.good:
+            self._debt = 0.0  # the radio idled meanwhile: an overshoot is paid off
             return None
-        return self.sync()
+        return self.sync(max_bytes=max_bytes)
 
-    def sync(self, max_seconds: float | None = None) -> SyncStats:
-        """Pull everything new; returns with ``completed=False`` when the link went down."""
+    def sync(self, max_seconds: float | None = None, max_bytes: float | None = None) -> SyncStats:
+        """Pull everything new; returns with ``completed=False`` when the link went down, or when
+        ``max_seconds`` or the byte budget ran out (the next sync resumes where this one stopped).
+
+        The budget counts every frame sent and received (as ``bytes_sent + bytes_recv``). A request
+        starts only while budget is left, so one round may overshoot by one request; the overshoot
+        is carried as a debt into the next sync's budget, unused budget is not (a radio cannot bank
+        airtime). Over any run of syncs the bytes moved are at most the sum of their budgets plus one
+        request (with ``batch_rows=1``: one row).
+        """
         stats = SyncStats(self.peer)
         t0 = time.perf_counter()
+        self._left = None if max_bytes is None else self._debt + float(max_bytes)
+        stats.budget_bytes = self._left
         try:
             self._pull(stats, None if max_seconds is None else t0 + max_seconds)
         except LinkDown as e:
@@ -211,30 +234,76 @@ class Channel:
             # a peer that answers nonsense: log it, start the listing afresh next time, keep serving
             log.warning("%s: sync from %s failed: %s", self.db.node_id, self.peer, e)
             stats.error = str(e)
-            self._round = None
+            self._rounds.clear()
+            self._damaged = False
             self._drop()
         finally:
             self._flush(stats)
+            self._debt = 0.0 if self._left is None else min(self._left, 0.0)
+            self._left = None
             stats.seconds = time.perf_counter() - t0
             for k in ("rows_received", "rows_new", "rows_rejected", "requests", "retries", "bytes_sent",
                       "bytes_recv", "payload_bytes"):
                 setattr(self.totals, k, getattr(self.totals, k) + getattr(stats, k))
         return stats
 
+    def _may_go_on(self, deadline: float | None) -> bool:
+        in_time = deadline is None or time.perf_counter() <= deadline
+        return in_time and (self._left is None or self._left > 0)
+
     def _pull(self, stats: SyncStats, deadline: float | None) -> None:
-        if self._round is None:
-            self._round = _Round(since=self.db.peer_since(self.peer))
-        r = self._round
+        if not self._rounds:
+            self._rounds.append(_Round(since=self.db.peer_since(self.peer)))
+            self._done_until = 0
+        elif self.cfg.preempt:
+            self._preempt(stats)
+        while self._rounds:
+            r = self._rounds[-1]
+            if not self._pull_round(r, stats, deadline):
+                return
+            self._rounds.pop()
+            self._done_until = max(self._done_until, r.until)
+            self._damaged |= r.damaged
+        # every window up to `until` is in: remember it, durably, and start afresh next time
+        self._flush(stats, None if self._damaged else (self.peer, self._done_until))
+        self._damaged = False
+        stats.completed = True
+
+    def _preempt(self, stats: SyncStats) -> None:
+        """A round left unfinished (budget, time, cut): if the peer wrote a row since the round was
+        listed that outranks the rows the round is at, pull the newer rows first, in their own round
+        (windows are contiguous: the cursor is stored once every window is complete)."""
+        top = self._rounds[-1]
+        if not top.until or not self._may_go_on(None):
+            return
+        req = P.LIST_REQ.pack(top.until, 0, 0, 0, 0, 1)
+        try:
+            reply = self.request([P.LIST, req], stats)
+        except P.RemoteError:
+            return  # e.g. the peer's numbering restarted: the round itself will find out
+        if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
+            raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
+        until, _, prio, _ = P.LIST_REP.unpack(reply[0])
+        if reply[1] and until > top.until and prio > top.at_prio:
+            self._rounds.append(_Round(since=top.until))
+
+    def _pull_round(self, r: _Round, stats: SyncStats, deadline: float | None) -> bool:
+        """Pull one round's rows in the peer's order; True once its whole listing is in."""
         while True:
             r.pending = deque(h for h in r.pending if h not in self.db and h not in self._buffered)
             while r.pending:
-                if deadline is not None and time.perf_counter() > deadline:
-                    return
+                if not self._may_go_on(deadline):
+                    return False
                 self._fetch(r, stats)
             if r.listed_all:
-                break
+                return True
+            if not self._may_go_on(deadline):
+                return False
+            limit = self.cfg.list_page
+            if self._left is not None:  # do not spend a slow link's budget on hashes it cannot fetch yet
+                limit = max(1, min(limit, int(self._left // HASH_BYTES)))
             has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
-            req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, self.cfg.list_page)
+            req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, limit)
             try:
                 reply = self.request([P.LIST, req], stats)
             except P.RemoteError as e:
@@ -253,10 +322,6 @@ class Channel:
             r.pending = deque(bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES))
             r.after = (lp, ls) if more else None
             r.listed_all = not more
-        # the whole listing up to `until` is in: remember it, durably, and start afresh next time
-        self._flush(stats, None if r.damaged else (self.peer, r.until))
-        self._round = None
-        stats.completed = True
 
     def _fetch(self, r: _Round, stats: SyncStats) -> None:
         batch = [r.pending[i] for i in range(min(self.cfg.batch_rows, len(r.pending)))]
@@ -287,6 +352,7 @@ class Channel:
                 log.warning("%s: row %s from %s rejected: %s", self.db.node_id, h.hex(), self.peer, e)
                 continue
             rows.append(row)
+            r.at_prio = row.priority
         for row in rows:
             if row.hash not in self.db and row.hash not in self._buffered:
                 self._buffer.append(row)

@@ -24,6 +24,9 @@ class ChannelConfig(BaseConfig):
     reconnect_ivl_ms: int = pydantic.Field(20, ge=1)
     flush_rows: int = pydantic.Field(512, ge=1)  # pulled rows are committed in transactions of this many
     flush_bytes: int = pydantic.Field(8 << 20, ge=1)  # or of this many data bytes
+    # under a byte budget a round spans several steps: at each resumption, rows written since it was
+    # listed that outrank where it stands are pulled first (a new artifact does not wait for a backlog)
+    preempt: bool = True
 
 
 class LinkConfig(BaseConfig):
@@ -33,6 +36,9 @@ class LinkConfig(BaseConfig):
     max_rtt_s: float = pydantic.Field(0.25, gt=0)  # heartbeat: a ping slower than this is a bad sample
     up_bandwidth_bps: float = pydantic.Field(1e6, ge=0)  # link_quality: good above this bandwidth
     down_bandwidth_bps: float = pydantic.Field(2e5, ge=0)  # and bad below this one (hysteresis band)
+    # link_quality: a sync round moves at most the reported bandwidth x the time since the last round
+    bandwidth_limit: bool = True
+    max_bandwidth_bps: float | None = pydantic.Field(None, gt=0)  # a fixed cap for any kind (None: none)
 
 
 class PeerConfig(BaseConfig):
@@ -60,6 +66,7 @@ class DatabaseConfig(BaseConfig):
         "artifact": FeatureConfig(translator="artifact", priority=200),
         "bluetooth": FeatureConfig(translator="bluetooth", priority=180),
         "status": FeatureConfig(translator="status", priority=150),
+        "mission": FeatureConfig(translator="mission", priority=150),
         "pose_graph": FeatureConfig(translator="pose_graph", priority=100),
         "keyframe": FeatureConfig(translator="keyframe", priority=50),
     }

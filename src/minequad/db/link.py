@@ -96,10 +96,12 @@ class LinkQualityMonitor(LinkMonitor):
             raise ValueError("down_bps must not exceed up_bps")
         self.peer, self.up_bps, self.down_bps = peer, up_bps, down_bps
         self.state = Hysteresis(up_after, down_after)
+        self.bandwidth_bps = 0.0  # the last report's: what a sync may move (DatabaseNode.budget)
 
     def on_link(self, msg: LinkQuality) -> None:
         if msg.peer != self.peer:
             return
+        self.bandwidth_bps = float(msg.bandwidth_bps) if msg.connected else 0.0
         if not msg.connected or msg.bandwidth_bps < self.down_bps:
             self.state.update(False)
         elif msg.bandwidth_bps >= self.up_bps:

@@ -35,11 +35,21 @@ class DatabaseNode(Node):
         self.db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
         self.server = DatabaseServer(self.db, keys, keyring, cfg.server)
         self.channels: dict[str, Channel] = {}
+        self._ticked: dict[str, float] = {}  # peer -> time of its last step (the byte budget's dt)
         for p in cfg.peers:
-            ch = Channel(self.db, p.id, p.endpoint, keys, keyring.public(p.id), cfg.channel)
-            ch.monitor = self._monitor(ch)
-            self.channels[p.id] = ch
+            self.add_peer(p.id, p.endpoint)
         self.last: dict[str, SyncStats] = {}
+
+    def add_peer(self, peer_id: str, endpoint: str, monitor: LinkMonitor | None = None) -> Channel:
+        """A channel pulling ``peer_id`` at ``endpoint`` (for peers whose endpoint is known only once
+        their server is bound), with this node's channel config and, unless given, a link monitor
+        made from its link config. The peer's key must be in the keyring."""
+        if peer_id in self.channels:
+            raise ValueError(f"{self.db.node_id}: already has a channel to {peer_id!r}")
+        ch = Channel(self.db, peer_id, endpoint, self.keys, self.keyring.public(peer_id), self.cfg.channel)
+        ch.monitor = monitor if monitor is not None else self._monitor(ch)
+        self.channels[peer_id] = ch
+        return ch
 
     def _monitor(self, ch: Channel) -> LinkMonitor:
         lc = self.cfg.link
@@ -60,11 +70,26 @@ class DatabaseNode(Node):
         self.server.start()
         return self
 
+    def budget(self, ch: Channel, dt: float) -> float | None:
+        """Bytes the link to ``ch.peer`` carries in ``dt`` seconds: the link monitor's bandwidth (radio
+        reports) capped by ``link.max_bandwidth_bps``; None: no limit."""
+        lc = self.cfg.link
+        bps = lc.max_bandwidth_bps
+        if lc.bandwidth_limit and isinstance(ch.monitor, LinkQualityMonitor) and ch.monitor.bandwidth_bps:
+            bps = ch.monitor.bandwidth_bps if bps is None else min(bps, ch.monitor.bandwidth_bps)
+        return None if bps is None else bps / 8.0 * dt
+
     def tick(self, now: float) -> None:
+        """Sample the links and sync from each peer whose link is good, moving at most what its link
+        carries since the last tick (``now`` is the executor's time: simulated time in simulation,
+        so the same run moves the same bytes in the same rounds)."""
         for peer, ch in self.channels.items():
             if isinstance(ch.monitor, HeartbeatMonitor):
                 ch.monitor.sample()
-            st = ch.step()
+            last = self._ticked.get(peer)
+            self._ticked[peer] = now
+            dt = 1.0 / self.rate_hz if last is None else max(now - last, 0.0)
+            st = ch.step(self.budget(ch, dt))
             if st is not None:
                 self.last[peer] = st
                 if st.rows_new or not st.completed:

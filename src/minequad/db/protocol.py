@@ -5,7 +5,7 @@ Requests (client -> server), replies ``[b"OK", ...]`` or ``[b"ERR", reason]``:
 =======  ==============================================  =================================================
 PING     ``[]``                                          ``[node_id, u64 max_seq]``
 LIST     ``[<QQBBQI since, until, has_after, prio,        ``[<QBBQ until, more, prio, seq, hashes 6*n]``
-         seq, limit>]``  (until 0 = the server's now)
+         seq, limit>]``  (until 0 = the server's now)     (prio, seq: cursor of the last hash listed)
 GET      ``[hashes 6*n]``                                ``[row, row, ...]`` the first rows asked for,
                                                          up to the server's reply size limit
 PUT      ``[row, row, ...]`` rows of the caller's table   ``[<I new>]`` (all or nothing)

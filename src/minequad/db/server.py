@@ -177,7 +177,12 @@ class DatabaseServer:
             raise P.ProtocolError(f"LIST: cursor out of order (since={since}, seq={seq}, until={until})")
         limit = min(limit, self.cfg.max_reply_bytes // HASH_BYTES)
         hashes, last = self.db.hash_page(since, until, (prio, seq) if has_after else None, limit)
-        more, lp, ls = (1, *last) if last is not None else (0, 0, 0)
+        # the cursor of the last hash listed, also on the last page (a client peeks at the top priority
+        # of what is new with limit=1); it resumes the listing only when `more` is set
+        if last is not None:
+            more, (lp, ls) = 1, last
+        else:
+            more, (lp, ls) = 0, self.db.cursor(hashes[-1]) if hashes else (0, 0)
         return [P.OK, P.LIST_REP.pack(until, more, lp, ls), b"".join(hashes)]
 
     def _get(self, peer: str, args: list) -> list:

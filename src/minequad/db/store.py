@@ -251,6 +251,11 @@ class Database:
     def seq(self, hash_: bytes) -> int:
         return self._meta[hash_][5]
 
+    def cursor(self, hash_: bytes) -> tuple[int, int]:
+        """``(priority, seq)``: where a row stands in the sync order."""
+        m = self._meta[hash_]
+        return m[4], m[5]
+
     def head(self, table: str, feature: str, key: str = "") -> int:
         """Newest version number of an identity, 0 if none."""
         v = self._versions.get((table, feature, key))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import struct
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -49,16 +49,37 @@ class Keyframe:
     stamp: float
     pose: Pose
     png: bytes
+    row_step: int = 0  # the LiDAR image's downsampling into the PNG (depth[::row_step, ::col_step]);
+    col_step: int = 0  # 0: not recorded (rows written before steps were), infer them from the PNG shape
 
 
 @dataclass(frozen=True)
 class PoseGraph:
-    """The robot's keyframe pose graph: poses (N,7: xyz + quaternion wxyz) and edges (M,2)."""
+    """The robot's keyframe pose graph: poses (N,7: xyz + quaternion wxyz), edges (M,2) and each edge's
+    kind (:data:`EDGE_KINDS`; empty for rows written before kinds were kept)."""
 
     stamp: float
     node_ids: np.ndarray
     poses: np.ndarray
     edges: np.ndarray
+    kinds: tuple[str, ...] = ()
+
+
+EDGE_KINDS = ("icp", "odom", "loop")  # the mapper's edge kinds (minequad.mapping.export), stored by index
+
+
+@dataclass(frozen=True)
+class MissionStatus:
+    """What the operator's status monitor shows besides the RobotState (paper Fig. 4)."""
+
+    stamp: float
+    state: str  # the state machine's state
+    label: str  # the state with its qualifiers, e.g. "MOVEBASE (fallback: breadcrumbs)"
+    elapsed_s: float
+    time_limit_s: float
+    turns_left: list[str] = field(default_factory=list)
+    turns_taken: list[str] = field(default_factory=list)
+    keyframes: int = 0
 
 
 @dataclass(frozen=True)
@@ -216,10 +237,15 @@ class BluetoothTranslator(_JsonTranslator):
 
 
 class KeyframeTranslator(Translator):
-    """``u64 id | f64 stamp | 7 f64 pose (xyz, wxyz) | PNG bytes``."""
+    """``u64 id | f64 stamp | 7 f64 pose (xyz, wxyz) | u16 row_step | u16 col_step | PNG bytes``.
+
+    Rows written before the steps were recorded have the PNG right after the pose; they still read
+    (steps 0: unknown). A PNG starts with 0x89 0x50, which no step below 256 encodes to.
+    """
 
     name, message, dtype = "keyframe", Keyframe, DataType.PNG
     _HEAD = struct.Struct("<Qd7d")
+    _STEPS = struct.Struct("<HH")
     _PNG = b"\x89PNG\r\n\x1a\n"
 
     def key(self, msg: Keyframe) -> str:
@@ -228,36 +254,79 @@ class KeyframeTranslator(Translator):
     def encode(self, m: Keyframe) -> bytes:
         if not m.png.startswith(self._PNG):
             raise ValueError("Keyframe.png is not a PNG")
-        return self._HEAD.pack(m.id, m.stamp, *m.pose.position, *m.pose.quaternion) + m.png
+        if not (0 <= m.row_step < 256 and 0 <= m.col_step < 256):
+            raise ValueError(f"Keyframe steps must be 0..255, got {m.row_step}, {m.col_step}")
+        head = self._HEAD.pack(m.id, m.stamp, *m.pose.position, *m.pose.quaternion)
+        return head + self._STEPS.pack(m.row_step, m.col_step) + m.png
 
     def _decode(self, data: bytes) -> Keyframe:
         i, stamp, *p = self._HEAD.unpack_from(data)
-        png = bytes(data[self._HEAD.size:])
+        o, steps = self._HEAD.size, (0, 0)
+        if bytes(data[o:o + len(self._PNG)]) != self._PNG:  # the format with steps
+            steps = self._STEPS.unpack_from(data, o)
+            o += self._STEPS.size
+        png = bytes(data[o:])
         if not png.startswith(self._PNG):
             raise DecodeError("keyframe: data after the header is not a PNG")
-        return Keyframe(i, stamp, Pose(np.array(p[:3]), np.array(p[3:])), png)
+        return Keyframe(i, stamp, Pose(np.array(p[:3]), np.array(p[3:])), png, *steps)
 
 
 class PoseGraphTranslator(Translator):
+    """Arrays ``stamp``, ``node_ids``, ``poses`` (N,7), ``edges`` (M,2) and ``kinds`` (M,) uint8 indices
+    into :data:`EDGE_KINDS` (absent in rows written before kinds were kept: read as no kinds)."""
+
     name, message, dtype = "pose_graph", PoseGraph, DataType.ARRAYS
 
     def key(self, msg: PoseGraph) -> str:
         return ""  # the graph grows: each one is a new version of the same identity
 
     def encode(self, m: PoseGraph) -> bytes:
-        return pack_arrays({"stamp": np.array([m.stamp]), "node_ids": np.asarray(m.node_ids, np.int64),
-                            "poses": np.asarray(m.poses, np.float64), "edges": np.asarray(m.edges, np.int64)})
+        edges = np.asarray(m.edges, np.int64).reshape(-1, 2)
+        arrays = {"stamp": np.array([m.stamp]), "node_ids": np.asarray(m.node_ids, np.int64),
+                  "poses": np.asarray(m.poses, np.float64), "edges": edges}
+        if m.kinds:
+            if len(m.kinds) != len(edges):
+                raise ValueError(f"pose_graph: {len(m.kinds)} kinds for {len(edges)} edges")
+            unknown = set(m.kinds) - set(EDGE_KINDS)
+            if unknown:
+                raise ValueError(f"pose_graph: unknown edge kinds {sorted(unknown)}; one of {EDGE_KINDS}")
+            arrays["kinds"] = np.array([EDGE_KINDS.index(k) for k in m.kinds], np.uint8)
+        return pack_arrays(arrays)
 
     def _decode(self, data: bytes) -> PoseGraph:
         a = unpack_arrays(data)
         poses, edges = a["poses"], a["edges"]
         if poses.ndim != 2 or poses.shape[1] != 7 or edges.ndim != 2 or edges.shape[1] != 2:
             raise DecodeError("pose_graph: poses must be (N,7) and edges (M,2)")
-        return PoseGraph(float(a["stamp"][0]), a["node_ids"], poses, edges)
+        kinds: tuple[str, ...] = ()
+        if "kinds" in a:
+            k = a["kinds"]
+            if k.shape != (len(edges),) or np.any(k >= len(EDGE_KINDS)):
+                raise DecodeError("pose_graph: kinds must be (M,) indices into the edge kinds")
+            kinds = tuple(EDGE_KINDS[int(i)] for i in k)
+        return PoseGraph(float(a["stamp"][0]), a["node_ids"], poses, edges, kinds)
+
+
+class MissionTranslator(_JsonTranslator):
+    name, message = "mission", MissionStatus
+
+    def key(self, msg: MissionStatus) -> str:
+        return ""  # one identity per robot: each status is a new version
+
+    def to_json(self, m: MissionStatus) -> dict[str, Any]:
+        return {"stamp": m.stamp, "state": m.state, "label": m.label, "elapsed_s": m.elapsed_s,
+                "time_limit_s": m.time_limit_s, "turns_left": list(m.turns_left),
+                "turns_taken": list(m.turns_taken), "keyframes": m.keyframes}
+
+    def from_json(self, d: dict[str, Any]) -> MissionStatus:
+        return MissionStatus(float(d["stamp"]), str(d["state"]), str(d["label"]), float(d["elapsed_s"]),
+                             float(d["time_limit_s"]), [str(t) for t in d["turns_left"]],
+                             [str(t) for t in d["turns_taken"]], int(d["keyframes"]))
 
 
 TRANSLATORS: dict[str, type[Translator]] = {t.name: t for t in (
-    ArtifactTranslator, StatusTranslator, BluetoothTranslator, KeyframeTranslator, PoseGraphTranslator)}
+    ArtifactTranslator, StatusTranslator, BluetoothTranslator, KeyframeTranslator, PoseGraphTranslator,
+    MissionTranslator)}
 
 
 class Translators:
