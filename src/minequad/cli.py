@@ -42,6 +42,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "operator": ("minequad.operator.cli", "Operator link: command robots and watch their telemetry (TCP)."),
     "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
     "artifacts": ("minequad.artifacts.cli", "Artifact detection: render a dataset, train ERFNet, detect."),
+    "stack": ("minequad.stack.cli", "One robot's stack as one process, on the simulator or the robot."),
 }
 
 def _load(name: str):

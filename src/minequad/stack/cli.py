@@ -1,0 +1,96 @@
+"""``minequad stack run``: one robot's stack as one process, on the simulator or the real robot."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated, Literal
+
+import typer
+
+from minequad.config import load_config
+from minequad.errors import UserError
+
+app = typer.Typer(
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+    help="One robot's stack (mapping, planning, exploration, artifacts, database writers, operator link).",
+)
+DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "stack.yaml"
+
+
+@app.callback()
+def _group() -> None:
+    """One robot's stack as one process, on the simulator or the real robot."""
+
+
+@app.command()
+def run(
+    backend: Annotated[Literal["sim", "hardware"], typer.Option(help="sim or hardware.")] = "sim",
+    mine: Annotated[Path | None, typer.Option(help="sim: a mine from `minequad mine generate`.")] = None,
+    terrain: Annotated[str | None, typer.Option(help="sim: a test terrain instead of a mine.")] = None,
+    robot: Annotated[str | None, typer.Option(help="The robot's name (default: the config's).")] = None,
+    duration: Annotated[float | None, typer.Option(help="Seconds to run (default: until SIGTERM).")] = None,
+    realtime: Annotated[bool, typer.Option(help="sim: pace the simulation to wall time.")] = False,
+    hardware_config: Annotated[Path | None, typer.Option(help="hardware: configs/hardware.yaml.")] = None,
+    db: Annotated[Path | None, typer.Option(help="The stack's SQLite store (default: store.path).")] = None,
+    keys: Annotated[Path | None, typer.Option(help="The robot's CurveZMQ keys dir (store.keys_dir).")] = None,
+    db_server: Annotated[str | None, typer.Option(help="Forward rows to this `db serve` endpoint.")] = None,
+    operator_bind: Annotated[str | None, typer.Option(help="host:port of the operator link.")] = None,
+    operator_token_file: Annotated[str | None, typer.Option(help="Shared operator token file.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="configs/stack.yaml.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")] = None,
+    hw_set: Annotated[list[str] | None, typer.Option("--hw-set", help="Override a hardware setting.")] = None,
+) -> None:
+    """Run until --duration or SIGTERM/SIGINT; the store is flushed and closed either way."""
+    from minequad.stack import runner
+    from minequad.stack.config import StackConfig
+    from minequad.stack.stack import RobotStack, artifacts_will_run, sim_backend
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)
+    path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
+    overrides = list(set_ or [])
+    for key, val in (("robot", robot), ("operator.bind", operator_bind),
+                     ("operator.token_file", operator_token_file), ("store.server", db_server)):
+        if val is not None:
+            overrides.append(f"{key}={val}")
+    cfg = load_config(StackConfig, path, overrides)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    if backend == "sim":
+        if (mine is None) == (terrain is None):
+            raise UserError("--backend sim: give exactly one of --mine DIR or --terrain KIND")
+        be, mine_obj = sim_backend(cfg, mine, terrain, artifacts=artifacts_will_run(cfg))
+    else:
+        if mine is not None or terrain is not None or realtime:
+            raise UserError("--backend hardware: --mine, --terrain and --realtime are for the simulator")
+        from minequad.backends.hardware import HardwareBackend
+
+        # Perception-only nodes cope without the streams that have no driver (T265, pico flexx):
+        # warn, do not stop (a later --hw-set missing_streams=error still wins).
+        hw = ["missing_streams=warn", f"robot={cfg.robot}", *(hw_set or [])]
+        be, mine_obj = HardwareBackend.from_config(hardware_config, hw), None
+    try:
+        stack = RobotStack(be, cfg, mine_obj, db, keys)
+    except BaseException:
+        be.close()
+        raise
+    s = stack.summary()
+    print(f"stack {cfg.robot} on {backend}: operator link on {stack.operator.endpoint}; "
+          f"{'; '.join(s['notes'])}", flush=True)
+    t = 0.0
+    try:
+        t = runner.run(stack, duration, stop, realtime)
+    finally:
+        summary = stack.summary()
+        stack.close()
+        summary["t"] = round(t, 3)
+        summary["stopped"] = "signal" if stop.is_set() else "duration"
+        print(json.dumps(summary), flush=True)

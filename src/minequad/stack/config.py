@@ -1,0 +1,56 @@
+"""Configuration of one robot's on-robot stack (``configs/stack.yaml``)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import pydantic
+
+from minequad.config import BaseConfig
+from minequad.db.config import ChannelConfig, DatabaseConfig, FeatureConfig
+from minequad.exploration.mission import MissionConfig
+from minequad.operator.config import OperatorConfig
+from minequad.team.config import WriterConfig
+
+
+class StoreConfig(BaseConfig):
+    """The stack's own SQLite store and the robot's database server it forwards its rows to."""
+
+    path: str = pydantic.Field("out/stack/{robot}.sqlite", description="the stack's store (WAL)")
+    basestation: str = "basestation"
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
+    features: dict[str, FeatureConfig] = DatabaseConfig().features
+    # The robot's database node (`minequad db serve`, the launch manager's `database` subsystem) owns
+    # its own SQLite file; a minequad Database indexes its file when it opens it, so a second process
+    # writing the same file would be neither seen nor safe (both allocate row numbers). The stack
+    # therefore PUTs its rows to that server over CurveZMQ with the robot's own key.
+    server: str | None = pydantic.Field(None, description="e.g. tcp://127.0.0.1:5600; None: keep rows local")
+    keys_dir: str = pydantic.Field("out/keys/{robot}", description="the robot's CurveZMQ keys (db keys)")
+    forward_rate_hz: float = pydantic.Field(1.0, gt=0, description="how often new rows are forwarded")
+    forward_batch_bytes: int = pydantic.Field(4 << 20, ge=1024, description="rows per PUT, by size")
+    retry_after_s: float = pydantic.Field(2.0, gt=0, description="server unreachable: try again after")
+    channel: ChannelConfig = ChannelConfig(timeout_s=0.5, retries=1)  # loopback: fail fast, retry later
+
+
+class SimConfig(BaseConfig):
+    seed: int = 0
+    fidelity: Literal["kinematic", "dynamic"] = "kinematic"
+
+
+class StackConfig(BaseConfig):
+    robot: str = pydantic.Field("robot1", description="the robot's name: its database table, topics")
+    mission: MissionConfig = MissionConfig()
+    time_limit_s: float = pydantic.Field(600.0, gt=0, description="exploration time before returning")
+    turns: list[Literal["L", "R"]] = []
+    auto_go_s: float | None = pydantic.Field(
+        None, ge=0, description="go by itself at this time (None: wait for the operator's go)"
+    )
+    artifacts: bool = pydantic.Field(True, description="run ArtifactNode if its package and checkpoint exist")
+    artifacts_config: dict[str, Any] = pydantic.Field(
+        default_factory=dict, description="minequad.artifacts ArtifactsConfig fields"
+    )
+    writers: WriterConfig = WriterConfig()
+    store: StoreConfig = StoreConfig()
+    operator: OperatorConfig = OperatorConfig()
+    sim: SimConfig = SimConfig()
+    step_s: float = pydantic.Field(0.1, gt=0, description="the run loop checks for a stop this often")

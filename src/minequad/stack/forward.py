@@ -1,0 +1,89 @@
+"""Forwarder: the stack's rows into the robot's database server (PUT over CurveZMQ, own table only).
+
+The stack writes every row into its own SQLite store first (durable when ``put`` returns), so a
+database server that is down or restarting loses nothing: the forwarder keeps the sequence number
+up to which the server has acknowledged everything and PUTs what is newer, in sync order (priority
+first). A PUT of a row the server already holds is a no-op there (same hash, same bytes), so
+re-sending after a cut or a restart of either process is safe.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from minequad.db import protocol as P
+from minequad.db.channel import Channel, LinkDown
+from minequad.db.keys import load
+from minequad.db.store import Database, Rejected
+from minequad.runtime import Node
+from minequad.stack.config import StoreConfig
+
+log = logging.getLogger(__name__)
+
+
+class Forwarder(Node):
+    name = "db_forward"
+
+    def __init__(self, db: Database, cfg: StoreConfig, keys_dir: Path) -> None:
+        self.db, self.cfg = db, cfg
+        self.rate_hz = cfg.forward_rate_hz
+        keys, ring = load(Path(keys_dir), db.node_id)  # UserError naming the missing key file
+        public = ring.public(db.node_id)  # the robot's own server holds the robot's key pair
+        self.channel = Channel(db, db.node_id, cfg.server, keys, public, cfg.channel)
+        self.acked_seq = 0  # every row with seq <= this is on the server
+        self.rows_sent = 0
+        self.rows_new = 0
+        self.up: bool | None = None
+        self._retry_at = float("-inf")
+
+    @property
+    def pending(self) -> int:
+        return len(self.db.hash_page(self.acked_seq, self.db.max_seq, None, 1 << 30)[0])
+
+    def tick(self, now: float) -> None:
+        if now < self._retry_at:
+            return
+        if not self.push():
+            self._retry_at = now + self.cfg.retry_after_s
+
+    def push(self) -> bool:
+        """Forward everything new; False when the server could not be reached (try again later)."""
+        until = self.db.max_seq
+        if until <= self.acked_seq:
+            return True
+        hashes, _ = self.db.hash_page(self.acked_seq, until, None, 1 << 30)
+        batch: list = []
+        size = 0
+        try:
+            for h in hashes:
+                row = self.db.get(h)
+                if batch and size + len(row.data) > self.cfg.forward_batch_bytes:
+                    self._put(batch)
+                    batch, size = [], 0
+                batch.append(row)
+                size += len(row.data)
+            if batch:
+                self._put(batch)
+        except (LinkDown, P.ProtocolError) as e:
+            if self.up is not False:
+                log.warning("%s: database server %s unreachable (%s); rows stay in %s and are sent later",
+                            self.db.node_id, self.cfg.server, e, self.db.path)
+            self.up = False
+            return False
+        except (P.RemoteError, Rejected) as e:  # a rule or version clash: the store is not the server's
+            log.error("%s: database server %s refused rows: %s", self.db.node_id, self.cfg.server, e)
+            self.up = False
+            return False
+        if self.up is not True:
+            log.info("%s: forwarding rows to database server %s", self.db.node_id, self.cfg.server)
+        self.up = True
+        self.acked_seq = until
+        return True
+
+    def _put(self, rows: list) -> None:
+        self.rows_new += self.channel.put(rows)
+        self.rows_sent += len(rows)
+
+    def close(self) -> None:
+        self.channel.close()
