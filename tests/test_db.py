@@ -31,6 +31,7 @@ from minequad.db.translators import (
     BluetoothReport,
     DecodeError,
     Keyframe,
+    MissionStatus,
     PoseGraph,
     Translators,
     pack_arrays,
@@ -169,8 +170,12 @@ def test_translators_roundtrip_through_the_database():
         ArtifactReport("a1", "backpack", np.array([3.0, 4.0, 0.5]), 10.0, 0.9, 4),
         RobotState(11.0, pose, Mode.WALK, False, Twist(0.5, 0.0, 0.1)),
         BluetoothReport(12.0, "AA:BB:CC:DD:EE:FF", -61.0, pose, "phone"),
-        Keyframe(4, 13.0, pose, _png()),
-        PoseGraph(14.0, np.arange(3), np.tile([0, 0, 0, 1.0, 0, 0, 0], (3, 1)), np.array([[0, 1], [1, 2]])),
+        Keyframe(4, 13.0, pose, _png(), 1, 2),
+        Keyframe(5, 13.5, pose, _png(1)),  # steps not known
+        PoseGraph(14.0, np.arange(3), np.tile([0, 0, 0, 1.0, 0, 0, 0], (3, 1)), np.array([[0, 1], [1, 2]]),
+                  ("icp", "loop")),
+        PoseGraph(14.5, np.arange(2), np.tile([0, 0, 0, 1.0, 0, 0, 0], (2, 1)), np.array([[0, 1]])),
+        MissionStatus(15.0, "EXPLORE", "EXPLORE (fallback: breadcrumbs)", 12.0, 240.0, ["L"], ["R", "R"], 7),
     ]
     for m in msgs:
         row = tr.write(db, m)
@@ -187,6 +192,39 @@ def test_translators_roundtrip_through_the_database():
                 assert a == b, f
     stronger = BluetoothReport(15.0, "AA:BB:CC:DD:EE:FF", -40.0, pose)
     assert tr.write(db, stronger).version == 2  # the same phone, heard louder: a new version
+
+
+def test_rows_written_before_keyframe_steps_edge_kinds_and_the_mission_translator_still_read():
+    import json
+    import struct
+
+    tr = Translators(DatabaseConfig().features)
+    db = Database(None, "robot1")
+    pose = Pose(np.array([1.0, 2.0, 0.3]), np.array([1.0, 0.0, 0.0, 0.0]))
+    png = _png(2)
+    old_kf = struct.pack("<Qd7d", 9, 3.0, *pose.position, *pose.quaternion) + png  # id, stamp, pose, PNG
+    kf = tr.read(db.put("keyframe", old_kf, key="9", dtype=DataType.PNG, priority=50))
+    assert (kf.id, kf.png, kf.row_step, kf.col_step) == (9, png, 0, 0)
+    old_pg = pack_arrays({"stamp": np.array([4.0]), "node_ids": np.arange(2), "poses": np.zeros((2, 7)),
+                          "edges": np.array([[0, 1]])})
+    pg = tr.read(db.put("pose_graph", old_pg, dtype=DataType.ARRAYS, priority=100))
+    assert pg.kinds == () and pg.edges.tolist() == [[0, 1]]
+    # team.writers wrote the mission state as JSON with these keys before it had a translator
+    old_ms = {"stamp": 5.0, "state": "RETURN", "label": "RETURN", "elapsed_s": 200.0, "time_limit_s": 180.0,
+              "turns_left": [], "turns_taken": ["L"], "keyframes": 12}
+    ms = tr.read(db.put("mission", json.dumps(old_ms).encode(), dtype=DataType.JSON, priority=150))
+    assert ms == MissionStatus(5.0, "RETURN", "RETURN", 200.0, 180.0, [], ["L"], 12)
+    with pytest.raises(ValueError, match="unknown edge kinds"):
+        tr.write(db, PoseGraph(1.0, np.arange(2), np.zeros((2, 7)), np.array([[0, 1]]), ("gps",)))
+    with pytest.raises(ValueError, match="kinds for"):
+        tr.write(db, PoseGraph(1.0, np.arange(2), np.zeros((2, 7)), np.array([[0, 1]]), ("icp", "odom")))
+    bad = pack_arrays({"stamp": np.array([4.0]), "node_ids": np.arange(2), "poses": np.zeros((2, 7)),
+                       "edges": np.array([[0, 1]]), "kinds": np.array([7], np.uint8)})
+    with pytest.raises(DecodeError):
+        tr.read(db.put("pose_graph", bad, dtype=DataType.ARRAYS, priority=100))
+    steps_no_png = struct.pack("<Qd7dHH", 1, 1.0, *pose.position, *pose.quaternion, 1, 2) + b"junk"
+    with pytest.raises(DecodeError):
+        tr.read(db.put("keyframe", steps_no_png, key="1", dtype=DataType.PNG, priority=50))
 
 
 def test_array_container_refuses_objects_and_truncation():

@@ -11,7 +11,7 @@ import pytest
 
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
-from minequad.db.translators import ArtifactReport, BluetoothReport, Translators
+from minequad.db.translators import ArtifactReport, BluetoothReport, MissionStatus, Translators
 from minequad.mapping import export
 from minequad.mapping.geometry import pose_to_matrix
 from minequad.mapping.node import KeyframeMessage
@@ -20,7 +20,7 @@ from minequad.messages import Pose
 from minequad.runtime import Bus
 from minequad.team import mission as tm
 from minequad.team.config import RobotDeployment, TeamConfig
-from minequad.team.writers import MapWriter, MissionStatus, ReportWriter, decode_mission, encode_mission
+from minequad.team.writers import MapWriter, ReportWriter
 
 RNG = np.random.default_rng(7)
 
@@ -48,8 +48,8 @@ def test_map_and_report_writers_rows_decode_back():
             fixed=i == 0,
         )
     g.add_edge(0, 1, np.eye(4), np.eye(6) * 1e-2, "icp")
-    g.add_edge(1, 2, np.eye(4), np.eye(6) * 1e-2, "icp")
-    graph_bytes = export.pose_graph_to_bytes(g)
+    g.add_edge(1, 2, np.eye(4), np.eye(6) * 1e-2, "odom")
+    graph_bytes = export.pose_graph_to_bytes(g, "robot1")
     bus.publish("robot1/map/pose_graph", graph_bytes)
     mw.tick(20.0)
     mw.tick(25.0)  # unchanged graph: no second row
@@ -60,6 +60,7 @@ def test_map_and_report_writers_rows_decode_back():
 
     kf = tr.read(db.latest("robot1", "keyframe", "3"))
     assert kf.id == 3 and kf.stamp == 12.5 and np.allclose(kf.pose.position, [1.0, 2.0, 0.0])
+    assert (kf.row_step, kf.col_step) == (1, 2)
     assert np.array_equal(export.png_to_raw(kf.png), export.png_to_raw(png))  # the depth, losslessly
     assert np.allclose(
         export.png_to_depth(kf.png),
@@ -73,12 +74,15 @@ def test_map_and_report_writers_rows_decode_back():
     for i, p in zip(pg.node_ids, pg.poses, strict=True):
         assert np.allclose(pose_to_matrix(p[:3], p[3:]), nodes[int(i)][1], atol=1e-6)
     assert sorted(map(tuple, pg.edges.tolist())) == sorted((i, j) for i, j, _ in edges)
+    assert sorted(zip(map(tuple, pg.edges.tolist()), pg.kinds, strict=True)) == sorted(
+        ((i, j), k) for i, j, k in edges
+    ) and set(pg.kinds) == {"icp", "odom"}
     a = tr.read(db.latest("robot1", "artifact", "robot1/a1"))
     assert a.type == "backpack" and a.keyframe == 3 and np.allclose(a.position, rep.position)
     b = tr.read(db.latest("robot1", "bluetooth", bt.mac))
     assert b.rssi_dbm == -61.0 and np.allclose(b.pose.position, [4.0, 1.0, 0.0])
     ms = MissionStatus(3.0, "EXPLORE", "EXPLORE", 2.0, 60.0, ["R"], ["L"], 4)
-    assert decode_mission(encode_mission(ms)) == ms
+    assert tr.read(tr.write(db, ms, "mission")) == ms
 
 
 def test_walked_counts_each_drift_once_for_robots_that_follow_each_other():

@@ -26,6 +26,7 @@ from minequad.db.translators import (
     BluetoothReport,
     DecodeError,
     Keyframe,
+    MissionStatus,
     PoseGraph,
     Translators,
 )
@@ -83,14 +84,26 @@ def voxel_thin(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 
 def topological_graph(graph: PoseGraph | None, poses: dict[int, np.ndarray]) -> nx.Graph:
+    """Keyframes at their poses, joined by the pose graph's edges; an edge keeps its kind (icp, odom,
+    loop; None for rows written before kinds were kept), a loop closure or ICP edge over an odometry
+    one between the same two keyframes."""
     g = nx.Graph()
     for i, T in poses.items():
         g.add_node(i, position=T[:3, 3].copy())
     if graph is not None:
-        for i, j in graph.edges:
-            if int(i) in g and int(j) in g:
-                g.add_edge(int(i), int(j))
+        kinds = graph.kinds or (None,) * len(graph.edges)
+        for (i, j), kind in zip(graph.edges, kinds, strict=True):
+            i, j = int(i), int(j)
+            if i in g and j in g and not (kind == "odom" and g.has_edge(i, j)):
+                g.add_edge(i, j, kind=kind)
     return g
+
+
+def keyframe_steps(kf: Keyframe, full: tuple[int, int], shape: tuple[int, int]) -> tuple[int, int]:
+    """The keyframe's row and column steps: as recorded in its row, else inferred from the PNG shape."""
+    if kf.row_step > 0 and kf.col_step > 0:
+        return kf.row_step, kf.col_step
+    return downsample_steps(full, shape)
 
 
 # ---------------------------------------------------------------- the view
@@ -114,7 +127,7 @@ class RobotView:
     artifacts: list[PlacedArtifact] = field(default_factory=list)
     bluetooth: list[tuple[BluetoothReport, bytes]] = field(default_factory=list)
     status: RobotState | None = None
-    mission: object | None = None  # minequad.team.writers.MissionStatus
+    mission: MissionStatus | None = None
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     rows: int = 0
     bytes: int = 0
@@ -199,8 +212,6 @@ class Basestation:
             return None
 
     def read_robot(self, name: str) -> RobotView:
-        from minequad.team.writers import MISSION_FEATURE, decode_mission
-
         db = self.db
         v = RobotView(name)
         for row in db.list(table=name, feature="keyframe", latest_only=True):
@@ -225,12 +236,8 @@ class Basestation:
         if states:
             v.status = states[-1]
             v.trajectory = np.array([s.pose.position for s in states], float)
-        row = db.latest(name, MISSION_FEATURE)
-        if row is not None:
-            try:
-                v.mission = decode_mission(row.data)
-            except (ValueError, KeyError, TypeError) as e:
-                log.warning("mission row %s does not decode: %s", row.hex, e)
+        row = db.latest(name, "mission")
+        v.mission = self._decode(row) if row is not None else None
         rows = db.list(table=name)
         v.rows, v.bytes = len(rows), sum(len(r.data) for r in rows)
         return v
@@ -280,7 +287,7 @@ class Basestation:
         for i in sorted(view.keyframes):
             d = self.depth(view, i)
             try:
-                rs, cs = downsample_steps(proj.shape, d.shape)
+                rs, cs = keyframe_steps(view.keyframes[i], proj.shape, d.shape)
             except ValueError as e:
                 log.warning("%s keyframe %d: %s", view.name, i, e)
                 continue

@@ -3,21 +3,20 @@
 Each node gets its CurveZMQ key pair and the keyring of every node (:func:`minequad.db.keys.generate`
 into ``out/keys``), its SQLite store in ``out/db``, and a real server bound to an ephemeral loopback
 port. Channels need their peer's endpoint, known only once the peer's server is bound, so the nodes are
-made first and wired afterwards. Every channel's link monitor is a ``LinkQualityMonitor`` fed by the
-simulator's ``link`` stream (the radio model between every pair of robots and the basestation):
-a channel pulls only while its link is up. Robots pull from each other as well as from the
-basestation, so a robot carries its teammates' rows home (relaying) and the basestation's acks
-travel back out the same way.
+made first and wired afterwards (:meth:`DatabaseNode.add_peer`). Every channel's link monitor is a
+``LinkQualityMonitor`` fed by the simulator's ``link`` stream (the radio model between every pair of
+robots and the basestation): a channel pulls only while its link is up, and each round moves at most
+what the link's reported bandwidth carries since the last round (simulated time), in priority order.
+Robots pull from each other as well as from the basestation, so a robot carries its teammates' rows
+home (relaying) and the basestation's acks travel back out the same way.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from minequad.db.channel import Channel
 from minequad.db.config import DatabaseConfig
 from minequad.db.keys import generate, load
-from minequad.db.link import LinkQualityMonitor
 from minequad.db.node import DatabaseNode
 from minequad.errors import UserError
 from minequad.messages import LinkQuality
@@ -64,21 +63,9 @@ def make_network(robots: list[str], out: Path, cfg: NetworkConfig) -> dict[str, 
             dc = node_config(n, out, cfg)
             keys, ring = load(Path(dc.resolved_keys_dir()), n)
             nodes[n] = DatabaseNode(dc, keys, ring).start()
-        lc = cfg.link
         for n, node in nodes.items():
             for p in peers_of(n, robots, cfg):
-                mon = LinkQualityMonitor(
-                    p, lc.up_bandwidth_bps, lc.down_bandwidth_bps, lc.up_after, lc.down_after
-                )
-                node.channels[p] = Channel(
-                    node.db,
-                    p,
-                    nodes[p].server.endpoint,
-                    node.keys,
-                    node.keyring.public(p),
-                    cfg.channel,
-                    monitor=mon,
-                )
+                node.add_peer(p, nodes[p].server.endpoint)
     except BaseException:
         close_network(nodes)
         raise

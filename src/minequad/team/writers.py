@@ -5,80 +5,54 @@
 - the mapper's optimised pose graph (``{robot}/map/pose_graph`` bytes) -> a ``pose_graph`` row when it
   changed, at most every ``pose_graph_period_s`` (it is re-optimised on every keyframe);
 - the robot's status at ``status_rate_hz``: a ``status`` row (:class:`RobotState` with the robot's own
-  map-frame pose estimate) and a ``mission`` row (state machine state, elapsed, time limit, turns);
+  map-frame pose estimate) and a ``mission`` row (:class:`MissionStatus`: state machine state, elapsed,
+  time limit, turns);
 - artifact and Bluetooth reports (``{robot}/artifacts/report`` / ``{robot}/artifacts/bluetooth``)
   -> ``artifact`` / ``bluetooth`` rows, written the moment they arrive (they matter most).
 """
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from minequad.db.row import DataType
 from minequad.db.store import Database
-from minequad.db.translators import ArtifactReport, BluetoothReport, Keyframe, PoseGraph, Translators
+from minequad.db.translators import (
+    ArtifactReport,
+    BluetoothReport,
+    Keyframe,
+    MissionStatus,
+    PoseGraph,
+    Translators,
+)
 from minequad.messages import Pose, RobotState
 from minequad.runtime import Bus, Node
 
-MISSION_FEATURE = "mission"
-MISSION_PRIORITY = 150
+__all__ = ["MapWriter", "MissionStatus", "ReportWriter", "StatusWriter", "keyframe_row", "pose_graph_row"]
 
 
 # ---------------------------------------------------------------- conversions (plain functions)
 def keyframe_row(msg: Any) -> Keyframe:
-    """A mapper KeyframeMessage as the database's Keyframe (its PNG is the depth image itself)."""
-    return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png))
+    """A mapper KeyframeMessage as the database's Keyframe (its PNG is the depth image itself, with the
+    LiDAR image's downsampling steps)."""
+    return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png), int(msg.row_step),
+                    int(msg.col_step))
 
 
 def pose_graph_row(data: bytes, stamp: float) -> PoseGraph:
-    """The mapper's compact pose graph bytes as the database's PoseGraph (poses xyz + wxyz)."""
-    from minequad.mapping.export import pose_graph_from_bytes
+    """The mapper's compact pose graph bytes as the database's PoseGraph (poses xyz + wxyz, edge kinds)."""
+    from minequad.mapping.export import read_pose_graph
     from minequad.mapping.geometry import matrix_to_pose
 
-    nodes, edges = pose_graph_from_bytes(data)
+    _, nodes, edges = read_pose_graph(data)
     ids = np.array(sorted(nodes), np.int64)
     poses = np.zeros((len(ids), 7))
     for k, i in enumerate(ids):
         p, q = matrix_to_pose(nodes[int(i)][1])
         poses[k, :3], poses[k, 3:] = p, q
     e = np.array([(i, j) for i, j, _ in edges], np.int64).reshape(-1, 2)
-    return PoseGraph(float(stamp), ids, poses, e)
-
-
-@dataclass(frozen=True)
-class MissionStatus:
-    """What the operator's status monitor shows besides the RobotState (Fig. 4)."""
-
-    stamp: float
-    state: str
-    label: str  # the state with its qualifiers, e.g. "MOVEBASE (fallback: breadcrumbs)"
-    elapsed_s: float
-    time_limit_s: float
-    turns_left: list[str] = field(default_factory=list)
-    turns_taken: list[str] = field(default_factory=list)
-    keyframes: int = 0
-
-
-def encode_mission(m: MissionStatus) -> bytes:
-    return json.dumps(m.__dict__, separators=(",", ":")).encode()
-
-
-def decode_mission(data: bytes) -> MissionStatus:
-    d = json.loads(data)
-    return MissionStatus(
-        float(d["stamp"]),
-        str(d["state"]),
-        str(d["label"]),
-        float(d["elapsed_s"]),
-        float(d["time_limit_s"]),
-        [str(t) for t in d["turns_left"]],
-        [str(t) for t in d["turns_taken"]],
-        int(d["keyframes"]),
-    )
+    return PoseGraph(float(stamp), ids, poses, e, tuple(k for _, _, k in edges))
 
 
 # ---------------------------------------------------------------- thin nodes
@@ -160,9 +134,7 @@ class StatusWriter(Node):
     def tick(self, now: float) -> None:
         rs, ms = self.status(now)
         a = self.tr.write(self.db, rs, "status", stamp=now)
-        b = self.db.put(
-            MISSION_FEATURE, encode_mission(ms), dtype=DataType.JSON, priority=MISSION_PRIORITY, stamp=now
-        )
+        b = self.tr.write(self.db, ms, "mission", stamp=now)
         self.rows += 2
         self.bytes += len(a.data) + len(b.data)
 
