@@ -87,6 +87,27 @@ def test_global_cloud_from_keyframe_pngs_matches_the_direct_transform(base_db):
     assert view.topology.number_of_edges() == 1  # from the newest pose graph
 
 
+def test_recorded_keyframe_steps_win_over_the_shape_and_edges_keep_their_kind(base_db):
+    robot = Robot("robot1", base_db)
+    proj = Projection(*beam_angles(LidarConfig()))
+    d = RNG.uniform(0.8, 30.0, proj.shape)
+    png = export.depth_to_png(d, 2, 130)  # a shape that 2 x 128 would give as well
+    assert downsample_steps(proj.shape, export.png_to_depth(png).shape) == (2, 128)
+    robot.write(Keyframe(0, 0.0, Pose(np.array([0.0, 0, 0.5]), _quat(0.0)), png, 2, 130))
+    robot.write(Keyframe(1, 1.0, Pose(np.array([2.0, 0, 0.5]), _quat(0.0)), export.depth_to_png(d, 1, 2)))
+    g = _graph(2.0, {0: ([0.0, 0, 0.5], 0.0), 1: ([2.0, 0, 0.5], 0.0)})
+    robot.write(PoseGraph(g.stamp, g.node_ids, g.poses, np.array([[0, 1], [0, 1]]), ("loop", "odom")))
+    base = Basestation(base_db)
+    view = base.snapshot().robots["robot1"]
+    cloud = base.cloud(view, thin=False)
+    dd = export.png_to_depth(png)
+    m = dd > 0
+    first = proj.directions[::2, ::130][m] * dd[m][:, None] + [0.0, 0, 0.5]
+    assert np.allclose(cloud[: len(first)], first, atol=1e-6)  # keyframe 0 at the steps it was sent with
+    assert len(cloud) == len(first) + np.count_nonzero(export.png_to_depth(export.depth_to_png(d, 1, 2)))
+    assert view.topology.edges[0, 1]["kind"] == "loop"  # odometry does not hide the loop closure
+
+
 def test_downsample_steps():
     assert downsample_steps((64, 1024), (64, 512)) == (1, 2)
     assert downsample_steps((64, 1024), (22, 342)) == (3, 3)
