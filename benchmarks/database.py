@@ -13,7 +13,16 @@ Measures, in one run:
   counts every row it serves), for batch_rows=1 (default) and batch_rows=64;
 - a naive baseline in the same run: a server that sends its whole table on
   every sync (still over CurveZMQ), over 10 rounds of a growing table;
-  ``naive_ratio`` = naive wire bytes / ours.
+  ``naive_ratio`` = naive wire bytes / ours;
+- a bandwidth-limited link (``--link-kbps``, default 100 kB/s shared by two
+  robots' channels): each robot holds a backlog of ~50 kB keyframes and a few
+  artifacts (two written after the backlog, two more while it streams); the
+  basestation syncs once a simulated second with a byte budget of bandwidth x dt.
+  Simulated seconds until the first / every artifact arrives with priorities
+  (artifacts 200, keyframes 50), with priorities but no preemption of the round
+  in progress, and FIFO (every row the same priority: write order); bytes per
+  simulated second achieved (channel frames and, through the relay, on the wire)
+  against the budget.
 
 Last line: one JSON object.
 """
@@ -251,17 +260,100 @@ def naive_vs_ours(keys, rows, rounds: int) -> dict:
             "naive_ratio": round(naive_bytes / ours, 2)}
 
 
+def bandwidth_limited(keys, link_bps: float, n_keyframes: int, mode: str, dt: float = 1.0,
+                      mid_at: float = 8.0) -> dict:
+    """Two robots' backlogs over one link of ``link_bps`` bit/s (each channel gets half), in simulated time.
+
+    ``mode``: "priorities" | "no_preempt" | "fifo" (every row priority 100: the order they were written).
+    """
+    kb, ring = keys["basestation"]
+    robots = ("robot1", "robot2")
+    fifo = mode == "fifo"
+    cfg = ChannelConfig(preempt=mode != "no_preempt")
+    nrng = np.random.default_rng(11)
+    pngs = [keyframe_png(nrng) for _ in range(4)]
+    base = Database(None, "basestation")
+    srcs, servers, proxies, chans, arts = {}, [], [], {}, {}
+    try:
+        for k, name in enumerate(robots):
+            db = srcs[name] = Database(None, name)
+            rng = random.Random(20 + k)
+            for i in range(n_keyframes):
+                db.put("keyframe", pngs[i % 4][:-16] + rng.randbytes(16), key=str(i), dtype=DataType.PNG,
+                       priority=100 if fifo else 50, stamp=float(i))
+            for j in range(2):  # reported before the link came up, after the keyframes in write order
+                data = json.dumps({"id": f"{name}/a{j}", "type": "survivor"}).encode()
+                row = db.put("artifact", data, key=f"{name}/a{j}", dtype=DataType.JSON,
+                             priority=100 if fifo else 200, stamp=0.0)
+                arts[row.hash] = (0.0, None)
+            kr, _ = keys[name]
+            srv = DatabaseServer(db, kr, ring).start()
+            servers.append(srv)
+            px = LinkProxy(srv.endpoint).start()
+            proxies.append(px)
+            chans[name] = Channel(base, name, px.endpoint, kb, ring.public(name), cfg)
+            chans[name].ping()  # the handshake before the clock starts, like a link that was up before
+        budget = link_bps / 8.0 * dt / len(robots)
+        wire0 = sum(px.bytes_total for px in proxies)
+        t, full_rounds, full_bytes, wire_full = 0.0, 0, 0, 0
+        done = dict.fromkeys(robots, False)
+        w0 = time.perf_counter()
+        while not all(done.values()) and t < 100 * n_keyframes:
+            if abs(t - mid_at) < 1e-9:  # detected while the backlog streams
+                for name in robots:
+                    row = srcs[name].put("artifact", json.dumps({"id": f"{name}/a9"}).encode(),
+                                         key=f"{name}/a9", dtype=DataType.JSON,
+                                         priority=100 if fifo else 200, stamp=t)
+                    arts[row.hash] = (t, None)
+            wire_before = sum(px.bytes_total for px in proxies)
+            moved, exhausted = 0, True
+            for name in robots:
+                st = chans[name].step(budget)
+                moved += st.bytes_sent + st.bytes_recv
+                done[name] = st.completed and len(srcs[name].hashes() - base.hashes()) == 0
+                exhausted &= not st.completed
+            t += dt
+            if exhausted:  # both channels ran out of budget: what the link carried in a full round
+                full_rounds += 1
+                full_bytes += moved
+                wire_full += sum(px.bytes_total for px in proxies) - wire_before
+            for h, (written, got) in arts.items():
+                if got is None and h in base:
+                    arts[h] = (written, t)
+        wall = time.perf_counter() - w0
+        wire = sum(px.bytes_total for px in proxies) - wire0
+    finally:
+        for c in chans.values():
+            c.close()
+        for px in proxies:
+            px.stop()
+        for srv in servers:
+            srv.stop()
+    early = [got for w, got in arts.values() if w == 0.0]
+    mid = [got - w for w, got in arts.values() if w > 0.0]
+    link_Bps = link_bps / 8.0
+    return {"mode": mode, "keyframes_per_robot": n_keyframes, "link_kB_per_s": round(link_Bps / 1e3, 1),
+            "first_artifact_s": min(early), "every_artifact_s": max(got for _, got in arts.values()),
+            "mid_sync_artifact_latency_s": max(mid), "everything_s": t,
+            "channel_B_per_s_full_rounds": round(full_bytes / (full_rounds * dt)) if full_rounds else None,
+            "wire_B_per_s_full_rounds": round(wire_full / (full_rounds * dt)) if full_rounds else None,
+            "budget_B_per_s": round(link_Bps), "wire_bytes": wire, "wall_s": round(wall, 2),
+            "identical": all(srcs[n].hashes() <= base.hashes() for n in robots)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--big", type=int, default=50_000, help="size of the largest sync")
     ap.add_argument("--cuts", type=int, default=100)
+    ap.add_argument("--link-kbps", type=float, default=800.0, help="bandwidth-limited link, kbit/s")
+    ap.add_argument("--keyframes", type=int, default=20, help="keyframe backlog per robot (~50 kB each)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out: dict = {"machine": f"{os.cpu_count()} cores, loopback TCP, CurveZMQ"}
     with tempfile.TemporaryDirectory(prefix="mq_db_bench_") as d:
         tmp = Path(d)
-        dbkeys.generate(["basestation", "robot1"], tmp / "keys")
-        keys = {n: dbkeys.load(tmp / "keys" / n, n) for n in ("basestation", "robot1")}
+        dbkeys.generate(["basestation", "robot1", "robot2"], tmp / "keys")
+        keys = {n: dbkeys.load(tmp / "keys" / n, n) for n in ("basestation", "robot1", "robot2")}
         default = ChannelConfig()
         batched = ChannelConfig(batch_rows=64)
 
@@ -284,6 +376,9 @@ def main() -> None:
         out["resume"] = resume_under_cuts(keys, cut_rows, default, args.cuts, seed=7)
         out["resume_batched"] = resume_under_cuts(keys, cut_rows, batched, args.cuts, seed=7)
         out["naive"] = naive_vs_ours(keys, make_rows(2000, 5, "mixed"), rounds=10)
+        for mode in ("priorities", "no_preempt", "fifo"):
+            out[f"radio_{mode}"] = bandwidth_limited(keys, args.link_kbps * 1e3, args.keyframes, mode)
+            print(json.dumps({f"radio_{mode}": out[f"radio_{mode}"]}), flush=True)
 
     summary = {
         "sync_10k_s": out["sync_small_10k"]["seconds"],
@@ -298,6 +393,17 @@ def main() -> None:
         "overhead_pct_small": out["wire_small_10k"]["overhead_pct"],
         "overhead_pct_small_batched": out["wire_small_10k_batched"]["overhead_pct"],
         "naive_ratio": out["naive"]["naive_ratio"],
+        "radio_first_artifact_s": out["radio_priorities"]["first_artifact_s"],
+        "radio_first_artifact_s_fifo": out["radio_fifo"]["first_artifact_s"],
+        "radio_mid_sync_artifact_latency_s": out["radio_priorities"]["mid_sync_artifact_latency_s"],
+        "radio_mid_sync_artifact_latency_s_no_preempt":
+            out["radio_no_preempt"]["mid_sync_artifact_latency_s"],
+        "radio_mid_sync_artifact_latency_s_fifo": out["radio_fifo"]["mid_sync_artifact_latency_s"],
+        "radio_everything_s": out["radio_priorities"]["everything_s"],
+        "radio_everything_s_fifo": out["radio_fifo"]["everything_s"],
+        "radio_budget_B_per_s": out["radio_priorities"]["budget_B_per_s"],
+        "radio_channel_B_per_s": out["radio_priorities"]["channel_B_per_s_full_rounds"],
+        "radio_wire_B_per_s": out["radio_priorities"]["wire_B_per_s_full_rounds"],
         "targets": {"sync_10k_s": 2.0, "resume_resent_max": 1, "overhead_pct_keyframe": 10.0},
     }
     print(json.dumps(out, indent=1))
