@@ -1,0 +1,213 @@
+"""RobotStack in-process: the whole stack on a SimBackend (rows written, the operator's go over TCP,
+rows forwarded to the robot's database server and pulled from there by the basestation), and
+perception-only on a HardwareBackend fed OS-1 packets over loopback."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
+from minequad.db.channel import Channel  # noqa: E402
+from minequad.db.config import DatabaseConfig  # noqa: E402
+from minequad.db.keys import generate, load  # noqa: E402
+from minequad.db.node import DatabaseNode  # noqa: E402
+from minequad.db.store import Database  # noqa: E402
+from minequad.exploration import mission as mi  # noqa: E402
+from minequad.exploration.state_machine import State  # noqa: E402
+from minequad.operator import OperatorClient  # noqa: E402
+from minequad.robot.world import RobotSpec, World  # noqa: E402
+from minequad.stack import RobotStack, StackConfig, runner  # noqa: E402
+from test_operator_scenario import drift  # noqa: E402
+
+
+def features(db: Database, table: str = "robot1") -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in db.list(table=table):
+        out[r.feature] = out.get(r.feature, 0) + 1
+    return out
+
+
+def run_for(stack: RobotStack, seconds: float) -> None:
+    runner.run(stack, seconds, threading.Event())
+
+
+def ask(stack: RobotStack, client: OperatorClient, cmd: str, **args) -> dict:
+    """One request, answered at the operator node's tick while the stack runs; the raw reply."""
+    fut = client.submit(cmd, **args)
+    deadline = time.monotonic() + 20.0
+    while not fut.done():
+        assert time.monotonic() < deadline, f"{cmd}: no reply"
+        run_for(stack, 0.1)
+    return fut.result(5.0)
+
+
+def test_sim_stack_writes_rows_forwards_them_and_goes_on_the_operators_command(tmp_path):
+    generate(["robot1", "basestation"], tmp_path / "keys")
+    server = DatabaseNode(DatabaseConfig(node_id="robot1", path=str(tmp_path / "server" / "robot1.sqlite"),
+                                         keys_dir=str(tmp_path / "keys" / "robot1"))).start()
+    cfg = StackConfig.model_validate({
+        "artifacts": False,
+        "store": {"server": server.server.endpoint, "forward_rate_hz": 2.0},
+    })
+    be = SimBackend(World(drift(), [RobotSpec("robot1", "kinematic", seed=2)]),
+                    SimBackendConfig(seed=5).only(mi.STREAMS))
+    stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite", keys_dir=tmp_path / "keys" / "robot1")
+    try:
+        assert stack.actuation and stack.mission is not None
+        run_for(stack, 1.0)
+        assert stack.mission.sm.state is State.START  # no go of its own: it waits for the operator
+        with OperatorClient(stack.operator.endpoint, None, timeout_s=10.0) as c:
+            rep = ask(stack, c, "go", time_limit_s=120)
+            assert rep["ok"] and rep["result"]["state"] == "EXPLORE", rep
+            t_end = stack.backend.clock.now() + 15.0  # a keyframe finishes 3 m on (walking ~0.5 m/s)
+            while not features(stack.db).get("keyframe") and stack.backend.clock.now() < t_end:
+                run_for(stack, 0.5)
+            tel = ask(stack, c, "status")["result"]
+        assert tel["state"] == "EXPLORE" and tel["mode"] == "walk"
+        assert tel["stack"]["actuation"]["available"] is True
+        assert be.state("robot1").pose.position[0] > 1.0  # it walked down the drift
+        rows = features(stack.db)
+        assert rows.get("keyframe", 0) >= 1 and rows["status"] >= 5 and rows["mission"] >= 5, rows
+        stack.flush()
+        assert stack.forwarder.up and stack.forwarder.acked_seq == stack.db.max_seq
+        # Everything the stack wrote is on the robot's database server, and travels on from there.
+        assert features(server.db) == features(stack.db)
+        keys, ring = load(tmp_path / "keys" / "basestation", "basestation")
+        base = Database(None, "basestation")
+        ch = Channel(base, "robot1", server.server.endpoint, keys, ring.public("robot1"))
+        st = ch.sync()
+        ch.close()
+        assert st.completed and features(base) == features(stack.db)
+    finally:
+        stack.close()
+        server.close()
+    db = Database(tmp_path / "stack.sqlite", "robot1")  # reopened: every row verifies
+    try:
+        assert features(db) == features(base)
+    finally:
+        db.close()
+
+
+def test_rows_wait_in_the_store_while_the_server_is_down(tmp_path):
+    """The server comes up late: nothing is lost, it gets every row at the next try."""
+    generate(["robot1"], tmp_path / "keys")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = StackConfig.model_validate({"artifacts": False, "mission": {"mapping": False},
+                                      "store": {"server": f"tcp://127.0.0.1:{port}", "retry_after_s": 0.5}})
+    be = SimBackend(World(drift(), [RobotSpec("robot1", "kinematic", seed=2)]),
+                    SimBackendConfig(seed=5).only(mi.STREAMS))
+    stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite", keys_dir=tmp_path / "keys" / "robot1")
+    server = None
+    try:
+        run_for(stack, 2.0)
+        assert stack.forwarder.up is False and stack.forwarder.acked_seq == 0 and len(stack.db) >= 2
+        server = DatabaseNode(DatabaseConfig(
+            node_id="robot1", path=str(tmp_path / "server.sqlite"),
+            keys_dir=str(tmp_path / "keys" / "robot1"), server={"bind": f"tcp://127.0.0.1:{port}"})).start()
+        run_for(stack, 1.0)
+        assert stack.forwarder.up is True
+        assert stack.forwarder.acked_seq == stack.db.max_seq and features(server.db) == features(stack.db)
+    finally:
+        stack.close()
+        if server is not None:
+            server.close()
+
+
+# ---------------------------------------------------------------- hardware: perception only
+def ouster_feed(tmp_path, speed_mps: float = 2.0, duration_s: float = 5.0):
+    """A ray-cast traverse of a rough tunnel as OS-1-32 packets, and the hardware config receiving it."""
+    from minequad.backends.hardware import HardwareConfig
+    from minequad.backends.hardware.ouster import parse_metadata
+    from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets
+    from minequad.mapping import synthetic as sy
+    from minequad.sensors.lidar import LidarConfig
+
+    cl = np.array([[0.0, 0, 0], [30, 0, 0]])
+    caster, refl = sy.caster_for(*sy.tunnel_mesh(cl, roughness_m=0.15, seed=5))
+    lidar = LidarConfig(beams=32, columns=512)
+    frames = list(sy.simulate(sy.Traverse(cl, speed_mps), caster, refl, duration_s, lidar=lidar, seed=1))
+    doc = metadata_doc(frames[0].scan.elevations, 512, 10)
+    (tmp_path / "os1.json").write_text(json.dumps(doc))
+    meta = parse_metadata(doc)
+    cfg = HardwareConfig(missing_streams="warn")
+    cfg.hc05.enabled = cfg.zed.enabled = False
+    o = cfg.ouster
+    o.metadata, o.bind, o.lidar_port, o.imu_port = tmp_path / "os1.json", "127.0.0.1", 0, 0
+    events = []
+    for k, fr in enumerate(frames):
+        stamps = np.rint(fr.scan.column_stamps * 1e9).astype(np.int64)
+        for i, pkt in enumerate(scan_to_packets(fr.scan, meta, k, stamps)):
+            events.append((float(fr.scan.column_stamps[16 * i + 15]), 1, "lidar", pkt))
+        for x in fr.imu:
+            events.append((x.stamp, 0, "imu", imu_packet(int(round(x.stamp * 1e9)), x.angular_velocity,
+                                                          x.linear_acceleration)))
+    events.sort(key=lambda e: (e[0], e[1]))
+    return cfg, events
+
+
+def play(events, drv, halt: threading.Event) -> threading.Thread:
+    def sensor():  # the sensor's own pace
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        t0 = time.monotonic() - events[0][0]
+        for t, _, kind, pkt in events:
+            if halt.wait(max(0.0, t0 + t - time.monotonic())):
+                break
+            tx.sendto(pkt, ("127.0.0.1", drv.lidar_port if kind == "lidar" else drv.imu_port))
+        tx.close()
+
+    th = threading.Thread(target=sensor, daemon=True)
+    th.start()
+    return th
+
+
+def test_hardware_stack_runs_perception_only(tmp_path, caplog):
+    from minequad.backends.hardware import HardwareBackend
+
+    hw, events = ouster_feed(tmp_path)
+    be = HardwareBackend(hw, wait=False)
+    cfg = StackConfig.model_validate({"artifacts": False})
+    stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite")
+    poses = []
+    stack.bus.subscribe("robot1/map/pose", poses.append)
+    halt = threading.Event()
+    th = play(events, be.drivers["ouster"], halt)
+    try:
+        assert not stack.actuation and stack.mission is None and stack.mapper is not None
+        assert "mainboard" in stack.actuation_reason
+        be.wait_ready()
+        with OperatorClient(stack.operator.endpoint, None, timeout_s=5.0) as c:
+            deadline = time.monotonic() + 20.0
+            while features(stack.db).get("keyframe", 0) < 2 and time.monotonic() < deadline:
+                run_for(stack, 0.5)  # wall time: the backend waits for it
+            rep = ask(stack, c, "go")
+            assert not rep["ok"] and "no state machine" in rep["error"]["message"], rep
+            tel = ask(stack, c, "status")["result"]
+        assert tel["state"] == "PERCEPTION_ONLY" and "mainboard" in tel["label"]
+        assert tel["stack"]["actuation"] == {"available": False, "reason": stack.actuation_reason}
+        assert "mode" not in tel and tel["pose"]["position"][0] > 1.0  # the mapper's pose: moved along
+    finally:
+        halt.set()
+        th.join()
+        stack.close()
+    assert len(poses) >= 20
+    x = [p.position[0] for p in poses]
+    assert x[-1] > 2.0 and np.all(np.diff(x) > -0.2)  # it follows the traverse forward
+    db = Database(tmp_path / "stack.sqlite", "robot1")
+    try:
+        rows = features(db)
+        assert rows.get("keyframe", 0) >= 2 and rows["mission"] >= 2 and "status" not in rows, rows
+        ms = stack.translators.read(db.latest("robot1", "mission"))
+        assert ms.state == "PERCEPTION_ONLY" and "mainboard" in ms.label and ms.keyframes >= 2
+    finally:
+        db.close()
+    assert not [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL") or r.exc_info]
