@@ -4,10 +4,12 @@ Modules: ``row`` (the message of Table I, its encoding and 48-bit hash),
 ``store`` (:class:`Database`: every row in memory, persisted in SQLite WAL),
 ``server`` (:class:`DatabaseServer`: ZeroMQ REP + CurveZMQ, table rules),
 ``channel`` (:class:`Channel`: the client-driven pull with Lazy Pirate
-retries), ``link`` (link monitors with hysteresis), ``translators`` (robot
+retries, in priority order, within a byte budget per step), ``link`` (link
+monitors with hysteresis; the radio's bandwidth), ``translators`` (robot
 messages <-> rows), ``node`` (:class:`DatabaseNode`: all of it for one
-node), ``keys`` (CurveZMQ key pairs), ``linkproxy`` (a byte-counting,
-cuttable TCP relay for tests and benchmarks), ``cli`` (``minequad db``).
+node; ``add_peer``; each tick's budget = bandwidth x dt), ``keys`` (CurveZMQ
+key pairs), ``linkproxy`` (a byte-counting, cuttable TCP relay for tests and
+benchmarks), ``cli`` (``minequad db``).
 
 Usage::
 

@@ -17,6 +17,14 @@ listing and the rows still to fetch live in the channel, so the next sync
 resumes exactly where the cut happened: only the one request in flight is
 repeated. Every row of every table the peer has is pulled, so a robot relays
 another robot's rows to the basestation (and the basestation's acks back).
+
+On a radio link a sync may be given a byte budget (``step(max_bytes)``, from
+the link's bandwidth x the time since the last step: :meth:`DatabaseNode.tick`).
+The round then stops when the budget is spent and the next step resumes it; a
+request starts only while budget is left and its overshoot is owed to the next
+step. A round that spans several steps lets rows written since it was listed
+go first when they outrank the rows it is at (``preempt``): a new artifact
+does not wait behind a keyframe backlog.
 """
 
 from __future__ import annotations
