@@ -14,7 +14,7 @@ log_lines: 200                       # last lines kept in memory (shown by `mine
 log_max_bytes: 8388608
 poll_hz: 10.0
 operator:                            # the operator link served for the launch manager
-  bind: 127.0.0.1:0                  # on the robot: 0.0.0.0:7300 with token_file set
+  bind: 127.0.0.1:0                  # on the robot: 0.0.0.0:7300 with token_file set (the systemd unit)
   token_file: null
 subsystems:
   # The robot's distributed-database node (paper Sec. VIII): server + sync channels to its peers.
@@ -27,5 +27,19 @@ subsystems:
     backoff: {initial_s: 1.0, factor: 2.0, max_s: 30.0, reset_after_s: 30.0}
     check: {tcp_port: 5600}
     stop_timeout_s: 5.0
-  # Not listed: sensors drivers, mapper, planner/controller and exploration have no on-robot process
-  # entry point yet (the hardware backend is not built); they run in one process in simulation.
+  # The robot's stack (minequad.stack): sensors (HardwareBackend), atlas mapper, artifact detection,
+  # database writers and the robot's operator link, on the wall clock. The Vision 60 mainboard
+  # protocol is not public, so on the real robot it runs perception-only and says so in its status
+  # rows and telemetry. Its rows go into out/stack/{robot}.sqlite first, then to the database
+  # subsystem above over CurveZMQ (its own key; retried while that is down or restarting). Ready once
+  # its operator link accepts; the basestation commands the robot there (same token as the manager).
+  - name: stack
+    command: [minequad, stack, run, --backend, hardware, --hardware-config, configs/hardware.yaml,
+              --config, configs/stack.yaml, --robot, "{robot}",
+              --db, "out/stack/{robot}.sqlite", --keys, "out/keys/{robot}",
+              --db-server, "tcp://127.0.0.1:5600",
+              --operator-bind, "0.0.0.0:7301", --operator-token-file, /etc/minequad/operator.token]
+    restart: always
+    backoff: {initial_s: 2.0, factor: 2.0, max_s: 30.0, reset_after_s: 60.0}
+    check: {tcp_port: 7301, ready_timeout_s: 60.0}   # device start-up (sensor metadata) comes first
+    stop_timeout_s: 10.0             # SIGTERM: the writers flush, the store closes, then it exits 0
