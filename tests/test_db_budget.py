@@ -109,14 +109,17 @@ def test_a_new_artifact_overtakes_the_keyframe_backlog(keys, serve, preempt):
     left = len(robot.hashes() - base.hashes())
     if preempt:
         assert rounds == 1 and left > 25  # next round, ahead of the old keyframes
-        order = sorted(base.hashes(), key=base.seq)
-        assert order.index(art.hash) < order.index(status.hash)  # and still in priority order
     else:
         assert rounds > 10 and left <= 2  # it waited for the whole backlog's round
     for _ in range(100):
         if ch.step(8000.0).completed:
             break
     assert base.hashes() == robot.hashes() and keyframe.hash in base
+    if preempt:  # what came after the artifact was written: (priority, write order), as one listing
+        order = sorted(base.hashes(), key=base.seq)
+        later = order[order.index(art.hash):]
+        assert later == sorted(later, key=lambda h: (-robot.get(h).priority, robot.seq(h)))
+        assert later[:2] == [art.hash, status.hash] and later[-1] == keyframe.hash
     assert base.peer_since("robot1") == robot.max_seq  # every window in: the cursor moved to the end
     assert ch.step(8000.0).rows_new == 0  # and the next round lists nothing old
     ch.close()
@@ -212,3 +215,19 @@ def test_add_peer_uses_the_nodes_link_config(tmp_path):
         assert node.budget(ch, 1.0) == pytest.approx(1e4)  # the fixed cap under the radio's figure
     finally:
         node.close()
+
+
+def test_listing_pages_hold_one_priority_and_name_it():
+    db = Database(None, "robot1")
+    rows = [db.put("f", b"x", key=str(i), priority=p) for i, p in enumerate([50, 200, 50, 150, 200, 50])]
+    pages, after = [], None
+    while True:
+        hashes, last = db.hash_page(0, db.max_seq, after, 2, one_priority=True)
+        pages.append({db.cursor(h)[0] for h in hashes})
+        if last is None:
+            break
+        assert {db.cursor(h)[0] for h in hashes} == {last[0]}
+        after = last
+    assert pages == [{200}, {150}, {50}, {50}]
+    assert db.hash_page(0, db.max_seq, None, 10)[0] == [r.hash for r in sorted(
+        rows, key=lambda r: (-r.priority, db.seq(r.hash)))]  # without: one page in sync order

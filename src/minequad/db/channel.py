@@ -79,7 +79,17 @@ class _Round:
     listed_all: bool = False
     pending: deque[bytes] = field(default_factory=deque)
     damaged: bool = False  # a row failed its hash: do not advance the cursor past it
-    at_prio: int = 255  # priority of the last row pulled: where the round stands
+    page_prio: int = 0  # the priority of every hash in `pending` (the server's pages hold one)
+    hint: int = 255  # before the first page: the highest priority in the window, if known
+
+    @property
+    def level(self) -> int:
+        """The priority of the rows this round pulls next (at most that, before a LIST)."""
+        if self.pending:
+            return self.page_prio
+        if self.listed_all:
+            return 256  # nothing left: close it first, it costs no request
+        return self.after[0] if self.after is not None else self.hint
 
 
 class Channel:
@@ -266,25 +276,33 @@ class Channel:
         elif self.cfg.preempt:
             self._preempt(stats)
         while self._rounds:
-            r = self._rounds[-1]
-            if not self._pull_round(r, stats, deadline):
+            # the windows are contiguous and pages hold one priority: pulling the window whose next
+            # rows rank highest (the oldest on a tie) keeps (priority, seq) order across all of them
+            i = max(range(len(self._rounds)), key=lambda k: (self._rounds[k].level, -k))
+            r = self._rounds[i]
+            if not self._skip_held(r) and r.listed_all:
+                del self._rounds[i]
+                self._done_until = max(self._done_until, r.until)
+                self._damaged |= r.damaged
+                continue
+            if not self._may_go_on(deadline):
                 return
-            self._rounds.pop()
-            self._done_until = max(self._done_until, r.until)
-            self._damaged |= r.damaged
+            if r.pending:
+                self._fetch(r, stats)
+            else:
+                self._list(r, stats)
         # every window up to `until` is in: remember it, durably, and start afresh next time
         self._flush(stats, None if self._damaged else (self.peer, self._done_until))
         self._damaged = False
         stats.completed = True
 
     def _preempt(self, stats: SyncStats) -> None:
-        """A round left unfinished (budget, time, cut): if the peer wrote a row since the round was
-        listed that outranks the rows the round is at, pull the newer rows first, in their own round
-        (windows are contiguous: the cursor is stored once every window is complete)."""
-        top = self._rounds[-1]
-        if not top.until or not self._may_go_on(None):
+        """A round left unfinished (budget, time, cut): if the peer wrote rows since its newest window
+        was listed that outrank what is pulled next, open a window for them, so they go first."""
+        newest = self._rounds[-1]
+        if not newest.until or not self._may_go_on(None):
             return
-        req = P.LIST_REQ.pack(top.until, 0, 0, 0, 0, 1)
+        req = P.LIST_REQ.pack(newest.until, 0, 0, 0, 0, 1)
         try:
             reply = self.request([P.LIST, req], stats)
         except P.RemoteError:
@@ -292,44 +310,42 @@ class Channel:
         if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
             raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
         until, _, prio, _ = P.LIST_REP.unpack(reply[0])
-        if reply[1] and until > top.until and prio > top.at_prio:
-            self._rounds.append(_Round(since=top.until))
+        if reply[1] and until > newest.until and prio > max(r.level for r in self._rounds):
+            self._rounds.append(_Round(since=newest.until, hint=prio))
 
-    def _pull_round(self, r: _Round, stats: SyncStats, deadline: float | None) -> bool:
-        """Pull one round's rows in the peer's order; True once its whole listing is in."""
-        while True:
-            r.pending = deque(h for h in r.pending if h not in self.db and h not in self._buffered)
-            while r.pending:
-                if not self._may_go_on(deadline):
-                    return False
-                self._fetch(r, stats)
-            if r.listed_all:
-                return True
-            if not self._may_go_on(deadline):
-                return False
-            limit = self.cfg.list_page
-            if self._left is not None:  # do not spend a slow link's budget on hashes it cannot fetch yet
-                limit = max(1, min(limit, int(self._left // HASH_BYTES)))
-            has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
-            req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, limit)
-            try:
-                reply = self.request([P.LIST, req], stats)
-            except P.RemoteError as e:
-                if r.until or r.since == 0 or "out of order" not in str(e):
-                    raise
-                # the peer holds fewer rows than our cursor says: its database was replaced
-                log.warning("%s: %s restarted its numbering (%s); listing from the start",
-                            self.db.node_id, self.peer, e)
-                r.since = 0
-                continue
-            if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
-                raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
-            head, blob = reply
-            until, more, lp, ls = P.LIST_REP.unpack(head)
-            r.until = until
-            r.pending = deque(bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES))
-            r.after = (lp, ls) if more else None
-            r.listed_all = not more
+    def _skip_held(self, r: _Round) -> bool:
+        """Drop listed hashes we hold already (pulled through another peer); True if any are left."""
+        while r.pending and (r.pending[0] in self.db or r.pending[0] in self._buffered):
+            r.pending.popleft()
+        return bool(r.pending)
+
+    def _list(self, r: _Round, stats: SyncStats) -> None:
+        """The round's next page of hashes (one priority; all of them when they fit the budget)."""
+        limit = self.cfg.list_page
+        if self._left is not None:  # do not spend a slow link's budget on hashes it cannot fetch yet
+            limit = max(1, min(limit, int(self._left // HASH_BYTES)))
+        has_after, prio, seq = (1, *r.after) if r.after else (0, 0, 0)
+        req = P.LIST_REQ.pack(r.since, r.until, has_after, prio, seq, limit)
+        try:
+            reply = self.request([P.LIST, req], stats)
+        except P.RemoteError as e:
+            if r.until or r.since == 0 or "out of order" not in str(e):
+                raise
+            # the peer holds fewer rows than our cursor says: its database was replaced
+            log.warning("%s: %s restarted its numbering (%s); listing from the start",
+                        self.db.node_id, self.peer, e)
+            r.since = 0
+            return
+        if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
+            raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
+        head, blob = reply
+        until, more, lp, ls = P.LIST_REP.unpack(head)
+        r.until = until
+        listed = (bytes(blob[i:i + HASH_BYTES]) for i in range(0, len(blob), HASH_BYTES))
+        r.pending = deque(h for h in listed if h not in self.db and h not in self._buffered)
+        r.page_prio = lp
+        r.after = (lp, ls) if more else None
+        r.listed_all = not more
 
     def _fetch(self, r: _Round, stats: SyncStats) -> None:
         batch = [r.pending[i] for i in range(min(self.cfg.batch_rows, len(r.pending)))]
@@ -360,7 +376,6 @@ class Channel:
                 log.warning("%s: row %s from %s rejected: %s", self.db.node_id, h.hex(), self.peer, e)
                 continue
             rows.append(row)
-            r.at_prio = row.priority
         for row in rows:
             if row.hash not in self.db and row.hash not in self._buffered:
                 self._buffer.append(row)

@@ -176,9 +176,10 @@ class DatabaseServer:
         if since > until or (has_after and not since < seq <= until):
             raise P.ProtocolError(f"LIST: cursor out of order (since={since}, seq={seq}, until={until})")
         limit = min(limit, self.cfg.max_reply_bytes // HASH_BYTES)
-        hashes, last = self.db.hash_page(since, until, (prio, seq) if has_after else None, limit)
-        # the cursor of the last hash listed, also on the last page (a client peeks at the top priority
-        # of what is new with limit=1); it resumes the listing only when `more` is set
+        hashes, last = self.db.hash_page(since, until, (prio, seq) if has_after else None, limit,
+                                         one_priority=True)
+        # a page holds one priority, named by the cursor of its last hash, also on the last page (a
+        # client peeks at the top priority of what is new with limit=1); `more`: the listing goes on
         if last is not None:
             more, (lp, ls) = 1, last
         else:

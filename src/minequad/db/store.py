@@ -292,11 +292,13 @@ class Database:
                     out.append(h)
         return [self.get(h) for h in out]
 
-    def hash_page(self, since: int, until: int, after: tuple[int, int] | None, limit: int
-                  ) -> tuple[list[bytes], tuple[int, int] | None]:
+    def hash_page(self, since: int, until: int, after: tuple[int, int] | None, limit: int,
+                  one_priority: bool = False) -> tuple[list[bytes], tuple[int, int] | None]:
         """Hashes with ``since < seq <= until`` in sync order, after cursor ``(priority, seq)``.
 
         Returns (hashes, cursor of the last one or None when the listing is complete).
+        ``one_priority``: a page holds one priority only, so its cursor names the priority of every
+        hash in it (a client pulling several windows at once picks the most important one).
         """
         out: list[bytes] = []
         last: tuple[int, int] | None = None
@@ -306,6 +308,8 @@ class Database:
                 lane = self._by_prio[p]
                 lo = since if after is None or p != after[0] else max(since, after[1])
                 i = bisect.bisect_right(lane, (lo, b"\xff" * HASH_BYTES))
+                if one_priority and out and i < len(lane) and lane[i][0] <= until:
+                    return out, last  # more, at a lower priority: the next page
                 while i < len(lane) and lane[i][0] <= until:
                     if len(out) == limit:
                         return out, last
