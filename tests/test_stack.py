@@ -20,6 +20,7 @@ from minequad.db.config import DatabaseConfig  # noqa: E402
 from minequad.db.keys import generate, load  # noqa: E402
 from minequad.db.node import DatabaseNode  # noqa: E402
 from minequad.db.store import Database  # noqa: E402
+from minequad.errors import UserError  # noqa: E402
 from minequad.exploration import mission as mi  # noqa: E402
 from minequad.exploration.state_machine import State  # noqa: E402
 from minequad.operator import OperatorClient  # noqa: E402
@@ -211,3 +212,14 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
     finally:
         db.close()
     assert not [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL") or r.exc_info]
+
+
+def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path):
+    from minequad.stack.stack import artifact_module
+
+    assert artifact_module(StackConfig(artifacts=False))[2] == "artifacts: off (artifacts: false)"
+    cfg = StackConfig(artifacts_config={"segmenter": {"checkpoint": str(tmp_path / "none.pt")}})
+    node, _, note = artifact_module(cfg)
+    assert node is None and note == f"artifacts: off (no segmentation checkpoint at {tmp_path / 'none.pt'})"
+    with pytest.raises(UserError, match=r"artifacts_config.segmenter.nonsense: Extra inputs"):
+        artifact_module(StackConfig(artifacts_config={"segmenter": {"nonsense": 1}}))

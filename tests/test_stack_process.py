@@ -1,6 +1,7 @@
-"""``minequad stack run`` as a process: SIGTERM stops it cleanly, and the launch manager runs the real
+"""``minequad stack run`` as a process: SIGTERM stops it cleanly; the launch manager runs the real
 ``database`` + ``stack`` subsystems (simulator backend) to ready, with rows flowing stack -> robot's
-database server -> basestation, and stops them cleanly."""
+database server -> basestation, and stops them cleanly; ``--backend hardware`` fed a loopback OS-1
+runs perception-only; user mistakes are one line."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import socket
 import sqlite3
 import subprocess
 import sys
+import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -133,3 +136,79 @@ def test_launch_manager_runs_database_and_stack(tmp_path):
         assert st["state"] == "stopped" and st["exit_code"] == 0 and st["restarts"] == 0, st
     log = (tmp_path / "logs" / "stack.log").read_text()
     assert "Traceback" not in log and '"stopped": "signal"' in log
+
+
+def udp_bound(port: int) -> bool:
+    """Whether some process on this machine has a UDP socket bound to ``port`` (Linux /proc)."""
+    with open("/proc/net/udp") as f:
+        return any(int(line.split()[1].split(":")[1], 16) == port for line in list(f)[1:])
+
+
+def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
+    """The switch to the real robot: the same command with --backend hardware, fed a loopback OS-1."""
+    from test_stack import ouster_feed, play
+
+    _, events = ouster_feed(tmp_path)
+    lidar_port, imu_port = free_port(), free_port()
+    hw = tmp_path / "hardware.yaml"
+    hw.write_text(f"ouster:\n  metadata: os1.json\n  bind: 127.0.0.1\n  lidar_port: {lidar_port}\n"
+                  f"  imu_port: {imu_port}\nhc05: {{enabled: false}}\nzed: {{enabled: false}}\n")
+    db = tmp_path / "robot1.sqlite"
+    ports = SimpleNamespace(lidar_port=lidar_port, imu_port=imu_port)  # what play() needs of a driver
+    halt = threading.Event()
+    with open(tmp_path / "stderr.log", "w") as err:
+        p = subprocess.Popen([sys.executable, "-m", "minequad.cli", "stack", "run", "--backend", "hardware",
+                              "--hardware-config", str(hw), "--db", str(db), "--set", "artifacts=false"],
+                             stdout=subprocess.PIPE, stderr=err, text=True)
+        th = None
+        try:
+            until(lambda: udp_bound(lidar_port) or p.poll() is not None, 60.0, "the stack never listened")
+            assert p.poll() is None, (tmp_path / "stderr.log").read_text()[-2000:]
+            th = play(events, ports, halt)
+            first = p.stdout.readline()
+            assert "operator link on" in first and "perception only" in first, first
+
+            def keyframes() -> int:
+                try:
+                    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1.0)
+                    try:
+                        return con.execute("SELECT count(*) FROM rows WHERE feature='keyframe'").fetchone()[0]
+                    finally:
+                        con.close()
+                except sqlite3.OperationalError:
+                    return 0
+
+            until(lambda: keyframes() >= 2, 30.0, "no keyframe rows from the replayed sweeps")
+            p.send_signal(signal.SIGTERM)
+            out, _ = p.communicate(timeout=30)
+        finally:
+            halt.set()
+            if th is not None:
+                th.join()
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    log = (tmp_path / "stderr.log").read_text()
+    assert p.returncode == 0 and "Traceback" not in log, log[-2000:]
+    assert "RealSense T265: no driver" in log  # odom: warned about, not fatal (missing_streams: warn)
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["actuation"]["available"] is False and "mainboard" in summary["actuation"]["reason"]
+    assert summary["stopped"] == "signal" and summary["written"]["keyframe"] >= 2
+    store = Database(db, "robot1")
+    try:
+        feats = {r.feature for r in store.list(table="robot1")}
+        assert feats >= {"keyframe", "mission"} and "status" not in feats
+    finally:
+        store.close()
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--backend", "sim"], "give exactly one of --mine DIR or --terrain KIND"),
+    (["--backend", "sim", "--terrain", "flat", "--set", "store.forward_rate_hz=0"],
+     "store.forward_rate_hz: Input should be greater than 0"),
+    (["--backend", "hardware", "--terrain", "flat"], "--mine, --terrain and --realtime are for the simulat"),
+])
+def test_user_mistakes_are_one_line(tmp_path, args, match):
+    r = subprocess.run([sys.executable, "-m", "minequad.cli", "stack", "run", *args,
+                        "--db", str(tmp_path / "x.sqlite")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr, r.stderr
