@@ -19,6 +19,9 @@ wall time. The torch path (device ``cpu``; ``cuda`` too where torch sees a GPU) 
 first ``--torch-sweeps`` sweeps alongside, for its time per sweep and its largest deviation from
 the default path's poses.
 
+``--no-odom`` maps the same sweeps and IMU a second time without the T265 (``odometry: none``, as
+on the real robot, which has no T265 driver): ``no_odom_*`` figures beside the others.
+
 Figures: ``drift_pct`` is the final position error over the distance (both trajectories
 started at the same pose); ``ate_m`` the RMS position error after the best rigid fit of the
 whole trajectory, ``ate_start_m`` without fitting.
@@ -44,6 +47,7 @@ import numpy as np  # noqa: E402
 from minequad.mapping import metrics  # noqa: E402
 from minequad.mapping.config import MapperConfig  # noqa: E402
 from minequad.mapping.mapper import Mapper, _interp_pose  # noqa: E402
+from minequad.mapping.posegraph import GraphError  # noqa: E402
 from minequad.messages import Twist  # noqa: E402
 
 SPEED_MPS = 1.5
@@ -165,6 +169,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--torch-sweeps", type=int, default=300, help="sweeps the torch path maps (0: none)")
     ap.add_argument("--no-kiss", action="store_true")
+    ap.add_argument("--no-odom", action="store_true",
+                    help="also map without the T265 (odometry: none): extra no_odom_* figures")
     ap.add_argument("--save", type=Path, help="write the trajectories (.npz) for inspection")
     ap.add_argument("--save-scans", type=Path, help="record the sweeps, IMU, odometry and truth "
                     "(minequad-scans-1 .npz, for `minequad map --scans`)")
@@ -207,6 +213,9 @@ def main() -> None:
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     side = {d: Mapper(MapperConfig(device=d)) for d in devices} if args.torch_sweeps > 0 else {}
     side_t: dict[str, list[float]] = {d: [] for d in side}
+    blind = Mapper(MapperConfig(odometry="none")) if args.no_odom else None
+    cpu_blind: list[float] = []
+    blind_dropped = 0
     kiss = proc = None
     if not args.no_kiss:
         import multiprocessing as mp
@@ -270,6 +279,15 @@ def main() -> None:
             sweep_t.append(res.stamp)
             o = ours.odom_at(res.stamp)
             odom.append(o if o is not None else np.full((4, 4), np.nan))
+            if blind is not None:
+                c0 = time.process_time()
+                for x in imu:
+                    blind.add_imu(x)
+                try:
+                    blind.process(scan)
+                except GraphError:  # counted; MappingNode drops such a sweep the same way
+                    blind_dropped += 1
+                cpu_blind.append(time.process_time() - c0)
             for d, m in side.items():
                 if len(side_t[d]) >= args.torch_sweeps:
                     continue
@@ -332,6 +350,16 @@ def main() -> None:
     out["no_loop_drift_pct"] = round(metrics.drift_pct(est_off, truth), 3)
     out["no_loop_ate_m"] = round(metrics.ate_m(est_off, truth), 3)
     out["no_loop_ate_start_m"] = round(metrics.ate_start_m(est_off, truth), 3)
+    if blind is not None:
+        b_stamps, b_est = blind.trajectory()
+        b_truth = truth_at(b_stamps)
+        out["no_odom_drift_pct"] = round(metrics.drift_pct(b_est, b_truth), 3)
+        out["no_odom_ate_m"] = round(metrics.ate_m(b_est, b_truth), 3)
+        out["no_odom_ate_start_m"] = round(metrics.ate_start_m(b_est, b_truth), 3)
+        out["no_odom_ms_per_sweep"] = round(1e3 * float(np.mean(cpu_blind)), 2)
+        out["no_odom_keyframes"] = len(blind.keyframes)
+        out["no_odom_loop_closures"] = len(blind.loops)
+        out["no_odom_dropped_sweeps"] = blind_dropped
     if kiss is not None:
         kt = kiss_traj
         # KISS-ICP's pose refers to its deskew reference time: score it against the sweep start and
@@ -367,6 +395,9 @@ def main() -> None:
         "ate_m": "< kiss_icp_ate_m",
         "ms_per_sweep": "<= 20 and < kiss_icp_ms_per_sweep",
     }
+    if blind is not None:
+        out["targets"]["no_odom_drift_pct"] = "<= 1"
+        out["targets"]["no_odom_ate_m"] = "well below odom_ate_m"
     print(json.dumps(out))
 
 

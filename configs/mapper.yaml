@@ -1,6 +1,7 @@
 # Atlas mapper (minequad.mapping.config.MapperConfig). Every key is optional:
 # the values below are the defaults the code uses when this file is absent.
 device: auto               # hot path: auto (cuda if torch sees a GPU, else numba), numba, numpy (reference), cpu/cuda (torch)
+odometry: auto             # T265: auto (use it when messages arrive), t265 (expect it), none (ICP + gyro + constant velocity)
 icp:
   row_step: 2              # sweep subsampling for registration (rows, columns)
   col_step: 8
@@ -23,7 +24,8 @@ graph:
   icp_sigma_m: 0.02        # residual noise that scales the ICP information
   icp_floor_rad: 0.001     # unmodelled error added to every ICP edge
   icp_floor_m: 0.01
-  degenerate_sigma_m: 10.0 # variance along degenerate directions: odometry decides there
+  degenerate_sigma_m: 10.0 # sigma along degenerate directions: odometry decides there
+  motion_sigma_m: 0.3      # ... when there is no odometry edge: the constant-velocity guess ICP kept
   odom: true               # T265 edges between consecutive keyframes
   odom_sigma_m: 0.02
   odom_sigma_per_m: 0.015

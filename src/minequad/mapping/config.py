@@ -35,7 +35,10 @@ class GraphConfig(BaseConfig):
     icp_sigma_m: float = pydantic.Field(0.02, gt=0)  # residual noise scaling the ICP information
     icp_floor_rad: float = pydantic.Field(0.001, gt=0)  # unmodelled error added to every ICP edge
     icp_floor_m: float = pydantic.Field(0.01, gt=0)
-    degenerate_sigma_m: float = pydantic.Field(10.0, gt=0)
+    degenerate_sigma_m: float = pydantic.Field(10.0, gt=0)  # ... when an odometry edge decides there
+    # ... when none does (no T265): the constant-velocity guess ICP kept there. Bounded, so the graph
+    # stays well posed (a 10 m sigma beside millimetre ones makes GTSAM's system indeterminate).
+    motion_sigma_m: float = pydantic.Field(0.3, gt=0)
     odom: bool = True  # T265 edges between consecutive keyframes
     odom_sigma_m: float = pydantic.Field(0.02, gt=0)
     odom_sigma_per_m: float = pydantic.Field(0.015, ge=0)
@@ -71,6 +74,10 @@ class MapperConfig(BaseConfig):
     # Where the hot path runs (minequad.mapping.ops): auto = cuda when torch sees a GPU, else the
     # compiled CPU kernels (numba); numpy = the vectorised reference; cpu/cuda = torch there.
     device: Literal["auto", "numba", "numpy", "cpu", "cuda"] = "auto"
+    # The T265: auto = use its messages when they arrive, t265 = the same (MappingNode warns while
+    # none has come), none = no odometry (MappingNode does not subscribe; add_odom ignores it): the
+    # motion guess is then constant velocity from the ICP poses with the gyro's rotation.
+    odometry: Literal["auto", "t265", "none"] = "auto"
     icp: IcpConfig = IcpConfig()
     keyframe: KeyframeConfig = KeyframeConfig()
     graph: GraphConfig = GraphConfig()

@@ -26,7 +26,7 @@ from minequad.mapping.geometry import Projection, matrix_to_pose, pose_to_matrix
 from minequad.mapping.posegraph import PoseGraph
 
 DEPTH_UNIT_M = 0.002
-_EDGE_KINDS = ("icp", "odom", "loop")
+_EDGE_KINDS = ("icp", "odom", "loop", "motion")  # append only: the wire format
 
 
 def depth_to_png(depth: np.ndarray, row_step: int = 1, col_step: int = 2) -> bytes:

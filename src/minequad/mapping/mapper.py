@@ -1,13 +1,16 @@
 """The mapping pipeline, one sweep at a time (paper Sec. VI).
 
 Per sweep: de-rotate with the IMU to the sweep start, take the T265 pose
-change as the motion guess, register the sweep to the active keyframe by
-projective point-to-plane ICP (directions the scene does not constrain keep
-the odometry), fuse it into the keyframe, and output the pose. A new keyframe
+change as the motion guess (without a T265: the last ICP motion as constant
+velocity, turned by the gyro's integrated rotation), register the sweep to the
+active keyframe by projective point-to-plane ICP (directions the scene does not
+constrain keep the guess), fuse it into the keyframe, and output the pose. A new keyframe
 starts (seeded from the active one re-rendered at the new origin) when the
 active one represents too little of the sweep or the pose is too far from
 its origin; the finished keyframe joins the GTSAM pose graph with its ICP and
 odometry edges, loop closures are sought for it, and the graph is optimised.
+A graph update GTSAM cannot solve drops the sweep: the mapper is left as it was
+before it (:class:`GraphError` tells the caller).
 """
 
 from __future__ import annotations
@@ -22,12 +25,12 @@ from scipy.spatial.transform import Rotation
 
 from minequad.mapping import loopclosure
 from minequad.mapping.config import MapperConfig
-from minequad.mapping.deskew import check_scan, deskew
+from minequad.mapping.deskew import check_scan, deskew, gyro_rotations
 from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle
 from minequad.mapping.icp import IcpParams, IcpResult, register
 from minequad.mapping.keyframe import FusionParams, Keyframe
 from minequad.mapping.ops import make_ops
-from minequad.mapping.posegraph import PoseGraph, left_to_right
+from minequad.mapping.posegraph import GraphError, PoseGraph, left_to_right
 from minequad.messages import Imu, LidarScan, OdomPose
 
 
@@ -80,7 +83,10 @@ class Mapper:
         self._odom_t: deque[float] = deque(maxlen=400)
         self._kf_odom: dict[int, np.ndarray | None] = {}
         self._last_odom: np.ndarray | None = None  # odom LiDAR pose at the previous sweep start
-        self._last_delta = np.eye(4)  # constant-velocity guess when there is no odometry
+        self._last_delta = np.eye(4)  # motion between the last two sweep starts (constant velocity)
+        self._last_dt = 0.0  # ... and the time between them
+        self._last_t0: float | None = None
+        self._first_raw: tuple | None = None  # first sweep, kept while its translation is not de-skewed
         self._path = 0.0
         self._last_world: np.ndarray | None = None
         self._last_result: IcpResult | None = None
@@ -119,6 +125,8 @@ class Mapper:
         self._imu.append((float(msg.stamp), w))
 
     def add_odom(self, msg: OdomPose) -> None:
+        if self.cfg.odometry == "none":
+            return
         t = msg.pose.matrix()
         if not np.all(np.isfinite(t)):
             raise ValueError(f"odom.pose: NaN/inf at stamp {msg.stamp}")
@@ -140,7 +148,26 @@ class Mapper:
         return _interp_pose(ta, a, tb, b, t)
 
     # ------------------------------------------------------------------ one sweep
+    _STATE = ("active", "_last_odom", "_last_delta", "_last_dt", "_last_t0", "_first_raw", "_path",
+              "_last_world", "_last_result", "_up_world")
+
     def process(self, scan: LidarScan) -> SweepResult:
+        """Map one sweep. Raises ValueError for a sweep it cannot use and :class:`GraphError` when
+        GTSAM fails on the graph update; either way the mapper is as it was before the sweep."""
+        saved = {k: getattr(self, k) for k in self._STATE}
+        kfs, kf_odom, path_m = dict(self.keyframes), dict(self._kf_odom), dict(self.path_m)
+        n_loops = len(self.loops)
+        try:
+            return self._process(scan)
+        except GraphError:
+            for k, v in saved.items():
+                setattr(self, k, v)
+            self.keyframes, self._kf_odom, self.path_m = kfs, kf_odom, path_m
+            del self.loops[n_loops:]
+            self._refresh_poses()
+            raise
+
+    def _process(self, scan: LidarScan) -> SweepResult:
         t_start = time.perf_counter()
         if self.projection is None:
             check_scan(scan)
@@ -171,26 +198,46 @@ class Mapper:
 
         if self.active is None:
             kf = self._new_keyframe(t0, self.initial_pose, None, None, full(), o0)
-            self._last_odom, self._last_world = o0, self.initial_pose.copy()
+            self._last_odom, self._last_world, self._last_t0 = o0, self.initial_pose.copy(), t0
+            if cfg.deskew_translation and velocity is None:
+                self._first_raw = (scan, stamps, gyro)
             return self._finish(t0, np.eye(4), kf, True, None, 1.0, 0, t_start)
 
         # Motion guess: the T265 pose change since the last sweep start, else constant velocity.
         kf = self.active
         prev_local = self.track.local[-1]
-        delta = (
-            inv(self._last_odom) @ o0
-            if (o0 is not None and self._last_odom is not None)
-            else self._last_delta
-        )
+        if o0 is not None and self._last_odom is not None:
+            delta = inv(self._last_odom) @ o0
+        else:
+            delta = self._motion_prior(t0)
         guess = prev_local @ delta
         ic = cfg.icp
         cs = max(ic.col_step // fs, 1)
-        sub = sweep.points[:: ic.row_step, ::cs][sweep.valid[:: ic.row_step, ::cs]]
+
+        def subsample(sw) -> np.ndarray:
+            return sw.points[:: ic.row_step, ::cs][sw.valid[:: ic.row_step, ::cs]]
+
+        sub = subsample(sweep)
         res = register(kf, sub, guess, self._icp)
         local = res.transform if res.ok else guess
+        if self._first_raw is not None and res.ok and t0 > self._last_t0:
+            # The first keyframe was made without the motion within its sweep (nothing knew it yet):
+            # now the first registration does; make it again de-skewed, and register this sweep again.
+            velocity = local[:3, 3] / (t0 - self._last_t0)
+            scan0, st0, gy0 = self._first_raw
+            sw0 = deskew(scan0, self.projection, st0, gy0, self._lidar_from_imu, velocity)
+            kf = Keyframe(kf.index, kf.stamp, self.projection, kf.pose, self._fusion, self.ops)
+            kf.integrate(sw0.points[sw0.valid])
+            self.keyframes[kf.index] = self.active = kf
+            sweep = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity, fs)
+            sub = subsample(sweep)
+            res = register(kf, sub, local, self._icp)
+            local = res.transform if res.ok else local
+        self._first_raw = None
         self._last_result = res
         cov = kf.coverage(sub, local)
         self._last_delta = inv(prev_local) @ local
+        self._last_dt, self._last_t0 = t0 - self._last_t0, t0
         self._last_odom = o0
         world = kf.pose @ local
         if self._last_world is not None:
@@ -212,11 +259,25 @@ class Mapper:
         return self._finish(t0, local, kf, False, res, cov, 0, t_start)
 
     def _cv_velocity(self) -> np.ndarray | None:
-        tr = self.track
-        if len(tr.stamps) < 2 or tr.keyframe[-1] != tr.keyframe[-2] or tr.stamps[-1] <= tr.stamps[-2]:
+        """Constant velocity (sensor frame) from the last registered motion, across keyframes."""
+        if self._last_dt <= 0:
             return None
-        d = inv(tr.local[-2]) @ tr.local[-1]
-        return d[:3, 3] / (tr.stamps[-1] - tr.stamps[-2])
+        return self._last_delta[:3, 3] / self._last_dt
+
+    def _motion_prior(self, t0: float) -> np.ndarray:
+        """Pose of this sweep's start in the previous one's without odometry: the gyro's integrated
+        rotation, and the last registered translation scaled to the time since (constant velocity)."""
+        delta = np.eye(4)
+        if self._last_dt > 0:
+            delta[:3, 3] = self._last_delta[:3, 3] * (t0 - self._last_t0) / self._last_dt
+        imu = [(s, w) for s, w in self._imu if self._last_t0 - 0.02 <= s <= t0 + 0.02]
+        if imu:
+            stamps = np.array([s for s, _ in imu])
+            gyro = np.array([w for _, w in imu]) @ self._lidar_from_imu.T
+            delta[:3, :3] = gyro_rotations(np.array([t0]), self._last_t0, stamps, gyro)[0]
+        else:
+            delta[:3, :3] = self._last_delta[:3, :3]
+        return delta
 
     def _finish(
         self,
@@ -272,20 +333,24 @@ class Mapper:
                 self._up_world = (pose[:3, :3] @ odom[:3, :3].T)[:, 2]
             self.graph.add_attitude(i, self._up_world, odom[:3, :3].T[:, 2], g.attitude_sigma_rad)
         if prev is not None:
-            if res is not None and res.ok:
-                cov_l = res.covariance(
-                    g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3, g.degenerate_sigma_m
-                )
-                self.graph.add_edge(prev.index, i, prev_from_new, left_to_right(cov_l, prev_from_new), "icp")
             o_prev = self._kf_odom.get(prev.index)
-            if g.odom and odom is not None and o_prev is not None:
+            odom_edge = g.odom and odom is not None and o_prev is not None
+            if res is not None and res.ok:
+                # Along directions ICP could not see, the odometry edge decides when there is one;
+                # otherwise the edge carries the constant-velocity guess ICP kept there.
+                d_sigma = g.degenerate_sigma_m if odom_edge else g.motion_sigma_m
+                cov_l = res.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3, d_sigma)
+                self.graph.add_edge(prev.index, i, prev_from_new, left_to_right(cov_l, prev_from_new), "icp")
+            if odom_edge:
                 rel = inv(o_prev) @ odom
                 d = float(np.linalg.norm(rel[:3, 3]))
                 sr = g.odom_sigma_rad + g.odom_sigma_rad_per_m * d
                 st = g.odom_sigma_m + g.odom_sigma_per_m * d
                 self.graph.add_edge(prev.index, i, rel, np.diag([sr] * 3 + [st] * 3) ** 2, "odom")
-            elif res is None or not res.ok:  # no ICP and no odometry: keep the graph connected, loosely
-                self.graph.add_edge(prev.index, i, prev_from_new, np.diag([0.1] * 3 + [1.0] * 3) ** 2, "odom")
+            elif res is None or not res.ok:  # no ICP and no odometry: the motion guess, loosely
+                self.graph.add_edge(
+                    prev.index, i, prev_from_new, np.diag([0.1] * 3 + [1.0] * 3) ** 2, "motion"
+                )
             extra = 0
             if self.cfg.loop.enabled:
                 extra = self._close_loops(prev)

@@ -1,7 +1,10 @@
 """Thin mapping node: Backend streams in, mapper out, results on the Bus.
 
-Subscribes to the robot's ``imu``, ``odom`` and ``lidar`` streams; each sweep
-runs the mapper at once (the LiDAR sets the rate). Publishes on the Bus:
+Subscribes to the robot's ``imu``, ``odom`` and ``lidar`` streams (not ``odom``
+with ``odometry: none``: the real robot has no T265 driver); each sweep runs the
+mapper at once (the LiDAR sets the rate). A sweep the mapper cannot use or a
+pose-graph update GTSAM fails on is dropped, logged and counted in ``stats()``:
+the mapper keeps its last good state and the robot carries on. Publishes on the Bus:
 ``<robot>/map/pose`` (:class:`minequad.messages.Pose`, world from LiDAR at the
 sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe:
 index, stamp, pose, 16-bit PNG depth) and ``<robot>/map/pose_graph`` (the
@@ -21,6 +24,7 @@ from minequad.mapping import export
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.geometry import matrix_to_pose
 from minequad.mapping.mapper import Mapper, SweepResult
+from minequad.mapping.posegraph import GraphError
 from minequad.messages import Imu, LidarScan, OdomPose, Pose
 from minequad.runtime import Bus, Node
 
@@ -53,23 +57,35 @@ class MappingNode(Node):
         self.robot, self.bus = robot, bus
         self.mapper = Mapper(config, initial_pose)
         self.last: SweepResult | None = None
-        self.errors = 0
+        self.errors = 0  # sweeps dropped for bad input
+        self.graph_errors = 0  # sweeps dropped because the pose-graph update failed
+        self.odom_messages = 0
+        self._warned_no_odom = False
         backend.subscribe(robot, "imu", self._on_imu)
-        backend.subscribe(robot, "odom", self._on_odom)
+        if self.mapper.cfg.odometry != "none":
+            backend.subscribe(robot, "odom", self._on_odom)
         backend.subscribe(robot, "lidar", self._on_lidar)
 
     def _on_imu(self, msg: Imu) -> None:
         self.mapper.add_imu(msg)
 
     def _on_odom(self, msg: OdomPose) -> None:
+        self.odom_messages += 1
         self.mapper.add_odom(msg)
 
     def _on_lidar(self, scan: LidarScan) -> None:
+        if self.mapper.cfg.odometry == "t265" and not self.odom_messages and not self._warned_no_odom:
+            self._warned_no_odom = True
+            log.warning("%s: odometry: t265 but no odom message has arrived; mapping without it", self.robot)
         try:
             res = self.mapper.process(scan)
         except ValueError as e:  # a bad sweep is dropped, not fatal to the robot
             self.errors += 1
             log.warning("%s: sweep at %.3f dropped: %s", self.robot, scan.stamp, e)
+            return
+        except GraphError as e:  # GTSAM failed; the mapper rolled back to its last good graph
+            self.graph_errors += 1
+            log.error("%s: sweep at %.3f dropped: %s", self.robot, scan.stamp, e)
             return
         self.last = res
         p, q = matrix_to_pose(res.pose)
@@ -93,4 +109,9 @@ class MappingNode(Node):
         return None
 
     def stats(self) -> dict[str, Any]:
-        return {**self.mapper.summary(), "dropped_sweeps": self.errors}
+        return {
+            **self.mapper.summary(),
+            "dropped_sweeps": self.errors + self.graph_errors,
+            "graph_errors": self.graph_errors,
+            "odom_messages": self.odom_messages,
+        }

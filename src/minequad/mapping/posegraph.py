@@ -5,6 +5,9 @@ new keyframe in the previous one (covariance from the ICP normal equations),
 the T265 odometry between the same keyframes (an independent estimate that
 carries the directions ICP could not see), and loop closures under a robust
 (Cauchy or Huber) noise model so that a wrong closure cannot drag the map.
+
+An update that GTSAM cannot solve (an ill-posed system) is rolled back: the
+graph stays as it was after the last good update and :class:`GraphError` says why.
 """
 
 from __future__ import annotations
@@ -15,6 +18,11 @@ import gtsam
 import numpy as np
 
 from minequad.mapping.geometry import adjoint, inv
+
+
+class GraphError(RuntimeError):
+    """GTSAM could not fold an update into the graph (e.g. an indeterminate linear system); the
+    graph is left as it was before the update."""
 
 
 def _key(i: int) -> int:
@@ -48,7 +56,10 @@ class PoseGraph:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(relinearize_threshold)
         p.relinearizeSkip = 1
+        self._params = p
         self.isam = gtsam.ISAM2(p)
+        self._committed = gtsam.NonlinearFactorGraph()  # every factor ISAM2 has accepted
+        self._pending_edges, self._pending_attitudes = 0, []  # not yet folded in: undone on failure
         self.robust, self.robust_k = robust, robust_k
         self.prior_sigma = prior_sigma
         self._factors = gtsam.NonlinearFactorGraph()
@@ -105,6 +116,7 @@ class PoseGraph:
             gtsam.BetweenFactorPose3(_key(i), _key(j), gtsam.Pose3(np.asarray(measured, float)), noise)
         )
         self.edges.append(Edge(i, j, kind, np.array(measured, float), cov, robust_scale))
+        self._pending_edges += 1
 
     def add_attitude(self, i: int, up_world: np.ndarray, up_body: np.ndarray, sigma_rad: float) -> None:
         """Gravity: node i's body frame sees the world's ``up_world`` as ``up_body`` (from the T265,
@@ -119,14 +131,48 @@ class PoseGraph:
             )
         )
         self.attitudes[i] = (np.array(up_world, float), np.array(up_body, float), float(sigma_rad))
+        self._pending_attitudes.append(i)
 
     def optimise(self, extra_iterations: int = 0) -> None:
-        """Fold pending nodes and edges into ISAM2 and refresh every estimate."""
-        self.isam.update(self._factors, self._values)
-        for _ in range(extra_iterations):
-            self.isam.update()
+        """Fold pending nodes and edges into ISAM2 and refresh every estimate. If GTSAM fails, the
+        pending nodes and edges are dropped, ISAM2 is rebuilt from what it had accepted (at the last
+        estimates) and :class:`GraphError` is raised."""
+        try:
+            self.isam.update(self._factors, self._values)
+            for _ in range(extra_iterations):
+                self.isam.update()
+        except RuntimeError as e:  # GTSAM's exceptions reach Python as RuntimeError
+            self._roll_back()
+            why = " ".join(str(e).split()[:12])  # GTSAM's first sentence, without its user-guide text
+            raise GraphError(f"pose graph: update failed, rolled back: {why}") from e
+        for k in range(self._factors.size()):
+            self._committed.add(self._factors.at(k))
         self._factors = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
+        self._pending_edges, self._pending_attitudes = 0, []
+        self._refresh()
+
+    def _roll_back(self) -> None:
+        if self._pending_edges:
+            del self.edges[-self._pending_edges :]
+        for i in self._pending_attitudes:
+            self.attitudes.pop(i, None)
+        for k in self._values.keys():
+            i = gtsam.Symbol(k).index()
+            del self._estimate[i]
+            self.stamps.pop(i, None)
+        self._pending_edges, self._pending_attitudes = 0, []
+        self._factors = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        self.isam = gtsam.ISAM2(self._params)
+        if self._committed.size():
+            init = gtsam.Values()
+            for i, p in self._estimate.items():
+                init.insert(_key(i), gtsam.Pose3(p))
+            self.isam.update(self._committed, init)
+            self._refresh()
+
+    def _refresh(self) -> None:
         est = self.isam.calculateEstimate()
         for i in self._estimate:
             if est.exists(_key(i)):
