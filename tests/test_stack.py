@@ -214,7 +214,7 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
     assert not [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL") or r.exc_info]
 
 
-def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path):
+def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path, monkeypatch):
     from minequad.stack.stack import artifact_module
 
     assert artifact_module(StackConfig(artifacts=False))[2] == "artifacts: off (artifacts: false)"
@@ -223,3 +223,32 @@ def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path):
     assert node is None and note == f"artifacts: off (no segmentation checkpoint at {tmp_path / 'none.pt'})"
     with pytest.raises(UserError, match=r"artifacts_config.segmenter.nonsense: Extra inputs"):
         artifact_module(StackConfig(artifacts_config={"segmenter": {"nonsense": 1}}))
+
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.startswith("minequad.artifacts") else real(name, *a))
+    node, _, note = artifact_module(StackConfig())
+    assert node is None and note == "artifacts: off (minequad.artifacts.node is not installed)"
+
+
+def test_the_robots_launch_config_runs_a_valid_stack_command():
+    """configs/launch.yaml's `stack` argv parses (every option exists) and names the hardware backend."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from minequad.config import load_config
+    from minequad.launch import LaunchConfig
+    from minequad.stack.cli import app
+
+    cfg = load_config(LaunchConfig, Path(__file__).parents[1] / "configs" / "launch.yaml")
+    spec = {s.name: s for s in cfg.subsystems}
+    argv = [a.replace("{robot}", cfg.robot) for a in spec["stack"].command]
+    assert argv[:3] == ["minequad", "stack", "run"] and argv[argv.index("--backend") + 1] == "hardware"
+    assert spec["stack"].check.tcp_port == int(argv[argv.index("--operator-bind") + 1].rsplit(":", 1)[1])
+    db_bind = [a for a in spec["database"].command if a.startswith("server.bind=")][0]
+    assert db_bind.rsplit(":", 1)[1] == argv[argv.index("--db-server") + 1].rsplit(":", 1)[1]
+    r = CliRunner().invoke(app, [*argv[2:], "--help"])
+    assert r.exit_code == 0, r.output

@@ -211,4 +211,5 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
 def test_user_mistakes_are_one_line(tmp_path, args, match):
     r = subprocess.run([sys.executable, "-m", "minequad.cli", "stack", "run", *args,
                         "--db", str(tmp_path / "x.sqlite")], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr, r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and match in lines[0], r.stderr
