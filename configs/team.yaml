@@ -22,6 +22,7 @@ network:
     down_after: 2
     up_bandwidth_bps: 1.0e+6
     down_bandwidth_bps: 2.0e+5
+    bandwidth_limit: true    # a sync round moves at most the radio's bandwidth x the simulated time since the last
 basestation:
   refresh_s: 5.0             # operator view (and its acks) rebuilt this often
   score_radius_m: 5.0        # SubT: a report scores with a same-type artifact this near
