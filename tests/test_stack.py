@@ -252,3 +252,11 @@ def test_the_robots_launch_config_runs_a_valid_stack_command():
     assert db_bind.rsplit(":", 1)[1] == argv[argv.index("--db-server") + 1].rsplit(":", 1)[1]
     r = CliRunner().invoke(app, [*argv[2:], "--help"])
     assert r.exit_code == 0, r.output
+
+
+def test_stack_yaml_equals_the_defaults():
+    from pathlib import Path
+
+    from minequad.config import load_config
+
+    assert load_config(StackConfig, Path(__file__).parents[1] / "configs" / "stack.yaml") == StackConfig()

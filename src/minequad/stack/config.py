@@ -18,7 +18,10 @@ class StoreConfig(BaseConfig):
 
     path: str = pydantic.Field("out/stack/{robot}.sqlite", description="the stack's store (WAL)")
     basestation: str = "basestation"
-    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
+    # NORMAL: WAL commits survive a crash of the stack, not a power cut; the rows are on the database
+    # server (which fsyncs every PUT) within a forward period. FULL would fsync on the executor's
+    # thread: 0.1-0.5 s stalls of the mapper per commit on a slow disk (benchmarks/stack.py).
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "NORMAL"
     features: dict[str, FeatureConfig] = DatabaseConfig().features
     # The robot's database node (`minequad db serve`, the launch manager's `database` subsystem) owns
     # its own SQLite file; a minequad Database indexes its file when it opens it, so a second process
