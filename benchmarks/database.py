@@ -297,6 +297,8 @@ def bandwidth_limited(keys, link_bps: float, n_keyframes: int, mode: str, dt: fl
         wire0 = sum(px.bytes_total for px in proxies)
         t, full_rounds, full_bytes, wire_full = 0.0, 0, 0, 0
         done = dict.fromkeys(robots, False)
+        excess = dict.fromkeys(robots, 0.0)  # running bytes moved minus running budget, per channel
+        worst = 0.0
         w0 = time.perf_counter()
         while not all(done.values()) and t < 100 * n_keyframes:
             if abs(t - mid_at) < 1e-9:  # detected while the backlog streams
@@ -310,6 +312,8 @@ def bandwidth_limited(keys, link_bps: float, n_keyframes: int, mode: str, dt: fl
             for name in robots:
                 st = chans[name].step(budget)
                 moved += st.bytes_sent + st.bytes_recv
+                excess[name] += st.bytes_sent + st.bytes_recv - budget
+                worst = max(worst, excess[name])
                 done[name] = st.completed and len(srcs[name].hashes() - base.hashes()) == 0
                 exhausted &= not st.completed
             t += dt
@@ -338,6 +342,9 @@ def bandwidth_limited(keys, link_bps: float, n_keyframes: int, mode: str, dt: fl
             "channel_B_per_s_full_rounds": round(full_bytes / (full_rounds * dt)) if full_rounds else None,
             "wire_B_per_s_full_rounds": round(wire_full / (full_rounds * dt)) if full_rounds else None,
             "budget_B_per_s": round(link_Bps), "wire_bytes": wire, "wall_s": round(wall, 2),
+            # the most any channel was ever ahead of its running budget (bound: one request, here a row)
+            "ahead_of_budget_max_bytes": round(worst), "largest_row_bytes": max(
+                len(r.data) for db in srcs.values() for r in db.list()),
             "identical": all(srcs[n].hashes() <= base.hashes() for n in robots)}
 
 
@@ -404,6 +411,8 @@ def main() -> None:
         "radio_budget_B_per_s": out["radio_priorities"]["budget_B_per_s"],
         "radio_channel_B_per_s": out["radio_priorities"]["channel_B_per_s_full_rounds"],
         "radio_wire_B_per_s": out["radio_priorities"]["wire_B_per_s_full_rounds"],
+        "radio_ahead_of_budget_max_bytes": out["radio_priorities"]["ahead_of_budget_max_bytes"],
+        "radio_largest_row_bytes": out["radio_priorities"]["largest_row_bytes"],
         "targets": {"sync_10k_s": 2.0, "resume_resent_max": 1, "overhead_pct_keyframe": 10.0},
     }
     print(json.dumps(out, indent=1))
