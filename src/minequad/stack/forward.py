@@ -37,10 +37,6 @@ class Forwarder(Node):
         self.up: bool | None = None
         self._retry_at = float("-inf")
 
-    @property
-    def pending(self) -> int:
-        return len(self.db.hash_page(self.acked_seq, self.db.max_seq, None, 1 << 30)[0])
-
     def tick(self, now: float) -> None:
         if now < self._retry_at:
             return
