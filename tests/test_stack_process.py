@@ -208,8 +208,13 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
      "store.forward_rate_hz: Input should be greater than 0"),
     (["--backend", "hardware", "--terrain", "flat"], "--mine, --terrain and --realtime are for the simulat"),
 ])
-def test_user_mistakes_are_one_line(tmp_path, args, match):
-    r = subprocess.run([sys.executable, "-m", "minequad.cli", "stack", "run", *args,
-                        "--db", str(tmp_path / "x.sqlite")], capture_output=True, text=True, timeout=60)
-    lines = [x for x in r.stderr.splitlines() if x.strip()]
-    assert r.returncode == 2 and len(lines) == 1 and match in lines[0], r.stderr
+def test_user_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, match):
+    from minequad.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["minequad", "stack", "run", *args, "--db", str(tmp_path / "x.sqlite")])
+    with pytest.raises(SystemExit) as e:
+        main()
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert e.value.code == 2 and len(lines) == 1 and match in lines[0], err
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # no handler left behind

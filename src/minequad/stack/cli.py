@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import logging
 import signal
-import sys
 import threading
 from pathlib import Path
 from typing import Annotated, Literal
@@ -52,8 +50,6 @@ def run(
     from minequad.stack.config import StackConfig
     from minequad.stack.stack import RobotStack, artifacts_will_run, sim_backend
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        stream=sys.stderr)
     path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
     overrides = list(set_ or [])
     for key, val in (("robot", robot), ("operator.bind", operator_bind),
@@ -61,16 +57,17 @@ def run(
         if val is not None:
             overrides.append(f"{key}={val}")
     cfg = load_config(StackConfig, path, overrides)
+    if backend == "sim" and (mine is None) == (terrain is None):
+        raise UserError("--backend sim: give exactly one of --mine DIR or --terrain KIND")
+    if backend == "hardware" and (mine is not None or terrain is not None or realtime):
+        raise UserError("--backend hardware: --mine, --terrain and --realtime are for the simulator")
+    # From here on SIGTERM (the launch manager's stop) and SIGINT end the run loop, not the process.
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     if backend == "sim":
-        if (mine is None) == (terrain is None):
-            raise UserError("--backend sim: give exactly one of --mine DIR or --terrain KIND")
         be, mine_obj = sim_backend(cfg, mine, terrain, artifacts=artifacts_will_run(cfg))
     else:
-        if mine is not None or terrain is not None or realtime:
-            raise UserError("--backend hardware: --mine, --terrain and --realtime are for the simulator")
         from minequad.backends.hardware import HardwareBackend
 
         # Perception-only nodes cope without the streams that have no driver (T265, pico flexx):
