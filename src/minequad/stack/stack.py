@@ -40,10 +40,13 @@ PERCEPTION_ONLY = "PERCEPTION_ONLY"
 
 def actuation_of(backend: Any, robot: str) -> tuple[bool, str]:
     """Whether ``backend`` can move ``robot`` and, if not, why (the driver's own message)."""
+    from minequad.errors import UserError
+
     try:
         backend.state(robot)
-    except Exception as e:  # HardwareBackend: DriverMissing naming the mainboard
-        return False, str(e)
+    except UserError as e:  # HardwareBackend: DriverMissing ("state: Vision 60 mainboard: no driver; ...")
+        msg = str(e)
+        return False, msg[len("state: "):] if msg.startswith("state: ") else msg
     return True, ""
 
 
