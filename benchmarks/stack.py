@@ -132,6 +132,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         events, sweeps = feed(tmp, args.beams, args.columns, duration)
+        # Warm-up: the first sweeps compile the mapper's kernels (numba); neither measured run pays it.
+        run("mapper", tmp, [e for e in events if e[0] < events[0][0] + 1.5], 1.5)
         ours = run("stack", tmp, events, duration)
         base = run("mapper", tmp, events, duration)
     result = {

@@ -15,7 +15,7 @@ writers:
 store:
   path: out/stack/{robot}.sqlite   # the stack's own store (--db); rows are never erased
   basestation: basestation
-  synchronous: NORMAL         # crash-safe (WAL); the server fsyncs each PUT. FULL stalls the executor
+  synchronous: FULL           # fsync per row (power-cut safe); NORMAL: crash-safe only, no fsync wait
   server: null                # the robot's `minequad db serve` endpoint to forward rows to (--db-server)
   keys_dir: out/keys/{robot}  # the robot's CurveZMQ keys (--keys), needed with server
   forward_rate_hz: 1.0

@@ -18,10 +18,9 @@ class StoreConfig(BaseConfig):
 
     path: str = pydantic.Field("out/stack/{robot}.sqlite", description="the stack's store (WAL)")
     basestation: str = "basestation"
-    # NORMAL: WAL commits survive a crash of the stack, not a power cut; the rows are on the database
-    # server (which fsyncs every PUT) within a forward period. FULL would fsync on the executor's
-    # thread: 0.1-0.5 s stalls of the mapper per commit on a slow disk (benchmarks/stack.py).
-    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "NORMAL"
+    # FULL: every row survives a power cut once written (an fsync per put, ~5-12 ms here, on the
+    # executor's thread); NORMAL survives a crash of the stack only, the server has them a forward later.
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
     features: dict[str, FeatureConfig] = DatabaseConfig().features
     # The robot's database node (`minequad db serve`, the launch manager's `database` subsystem) owns
     # its own SQLite file; a minequad Database indexes its file when it opens it, so a second process
