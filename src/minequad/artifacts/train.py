@@ -1,7 +1,9 @@
 """Training ERFNet on simulator frames with class-balanced cross-entropy.
 
-Artifacts cover a few hundred of 64k pixels, so the loss weights each class by the inverse
-square root of its pixel frequency relative to the background (capped), and most crops are
+Artifacts cover a few hundred of 64k pixels and the survivor has ten times the pixels of a
+phone, so the loss is class-balanced: half the background's mean cross-entropy and half the
+mean over the artifact classes in the batch of each one's mean (:func:`balanced_loss`; weighting
+pixels by inverse frequency left the survivor to claim every artifact pixel). Most crops are
 centred on a pixel of an artifact class drawn uniformly (class-balanced sampling). Crops, flips
 and brightness changes are drawn from one seeded generator: the same data, seed, iterations (and
 starting weights, ``init``) give the same weights.
@@ -33,6 +35,18 @@ def class_weights(labels: np.ndarray, num_classes: int = len(ARTIFACT_CLASSES),
     counts = np.bincount(labels.ravel(), minlength=num_classes).astype(float)
     p = np.maximum(counts / counts.sum(), 1e-9)
     return np.minimum(np.sqrt(p[0] / p), cap).astype(np.float32)
+
+
+def balanced_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Class-balanced cross-entropy: half the background's mean loss, half the mean over the
+    artifact classes present in the batch of each class's mean loss (each class counts once)."""
+    per = F.cross_entropy(logits, target, reduction="none")
+    bg = target == 0
+    parts = [per[target == c].mean() for c in torch.unique(target).tolist() if c != 0]
+    loss_bg = per[bg].mean() if bool(bg.any()) else per.new_zeros(())
+    if not parts:
+        return loss_bg
+    return 0.5 * loss_bg + 0.5 * torch.stack(parts).mean()
 
 
 def class_frames(frames: Frames) -> dict[int, np.ndarray]:
@@ -96,7 +110,7 @@ def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int =
     for it in range(iters):
         x, y = batch(frames, batch_size, crop, rng, in_channels == 4, by_class=by_class)
         out = net(torch.from_numpy(x).to(dev))
-        loss = F.cross_entropy(out, torch.from_numpy(y).to(dev), weight=w)
+        loss = balanced_loss(out, torch.from_numpy(y).to(dev))
         opt.zero_grad()
         loss.backward()
         opt.step()
