@@ -5,10 +5,16 @@
 #   2. udev rules (hardware/udev/99-minequad.rules), the robot user in dialout/video/plugdev
 #   3. network: netplan for the sensor subnet, a large UDP receive buffer for the Ouster
 #   4. a Python 3.11 venv with minequad and the robot's dependencies
+#   5. the launch manager's systemd unit (runs as ROBOT_USER from the clone, default /opt/minequad)
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
-ROBOT_USER="${SUDO_USER:-${ROBOT_USER:-$(id -un)}}"
+# the unit (hardware/systemd/minequad-launch.service) runs as this user from /opt/minequad
+ROBOT_USER="${ROBOT_USER:-minequad}"
 [[ $EUID -eq 0 ]] || { echo "run as root (sudo $0)" >&2; exit 1; }
+[[ "$REPO" == /opt/minequad ]] || echo "note: the unit expects the clone at /opt/minequad, this one is $REPO" \
+    "(override WorkingDirectory and MINEQUAD_VENV with systemctl edit minequad-launch)" >&2
+id -u "$ROBOT_USER" > /dev/null 2>&1 || useradd --system --user-group --home-dir "$REPO" "$ROBOT_USER"
+chown -R "$ROBOT_USER:$ROBOT_USER" "$REPO"
 
 echo "== 1. power: MAXN, clocks at maximum"
 nvpmodel -m 0            # MAXN on the AGX Xavier (nvpmodel -q shows the mode)
@@ -40,5 +46,11 @@ sudo -u "$ROBOT_USER" "$PIP" install -q "${TORCH_WHEEL:-torch==2.13.0}"
 # minequad and its dependencies (embreex, the simulator's ray caster, is x86-only and skipped here)
 sudo -u "$ROBOT_USER" "$PIP" install -q -e "$REPO"
 
-echo "== done. Next: log in again (groups), copy the ZED calibration, then"
-echo "   $REPO/.venv/bin/minequad hardware check --config $REPO/configs/hardware.yaml"
+echo "== 5. launch manager unit"
+install -m 0644 "$REPO/hardware/systemd/minequad-launch.service" /etc/systemd/system/minequad-launch.service
+systemctl daemon-reload
+systemctl enable minequad-launch.service
+
+echo "== done. Next: copy the ZED calibration and the operator token (/etc/minequad/), check the devices:"
+echo "   sudo -u $ROBOT_USER $REPO/.venv/bin/minequad hardware check --config $REPO/configs/hardware.yaml"
+echo "   then: systemctl start minequad-launch"
