@@ -59,7 +59,9 @@ def deployments(cfg: TeamConfig, n: int) -> list[RobotDeployment]:
 
 
 @dataclass
-class RobotStack:
+class Member:
+    """One robot of the team: its deployment, its single-robot stack, its database node and writers."""
+
     name: str
     deployment: RobotDeployment
     mission: mi.Mission
@@ -77,7 +79,7 @@ class Team:
     backend: Any
     executor: Any
     bus: Any
-    robots: list[RobotStack]
+    robots: list[Member]
     nodes: dict[str, DatabaseNode]
     base: Any  # minequad.basestation.node.BasestationNode
     mine: Any
@@ -87,7 +89,7 @@ class Team:
     sim_s: float = 0.0
     closed: bool = False
 
-    def robot(self, name: str) -> RobotStack:
+    def robot(self, name: str) -> Member:
         return next(r for r in self.robots if r.name == name)
 
     def close(self) -> None:
@@ -155,7 +157,7 @@ def assemble_team(be: Any, cfg: TeamConfig, out: Path, mine: Any = None, recorde
         raise UserError("operator: true, but minequad.operator.node.OperatorNode is not available")
     bus, ex = Bus(), Executor(be)
     nodes = make_network(be.robots(), Path(out), cfg.network)
-    robots: list[RobotStack] = []
+    robots: list[Member] = []
     try:
         route_links(be, nodes)
         t0 = be.clock.now()
@@ -175,7 +177,7 @@ def assemble_team(be: Any, cfg: TeamConfig, out: Path, mine: Any = None, recorde
             mw = MapWriter(bus, name, db.db, tr, cfg.writers.pose_graph_period_s)
             sw = StatusWriter(m, name, db.db, tr, cfg.writers.status_rate_hz)
             rw = ReportWriter(bus, name, db.db, tr)
-            stack = RobotStack(name, dep, m, db, mw, sw, rw, cfg.mission.go_at_s + dep.start_delay_s)
+            stack = Member(name, dep, m, db, mw, sw, rw, cfg.mission.go_at_s + dep.start_delay_s)
             robots.append(stack)
             if art is not None:
                 from minequad.artifacts.config import ArtifactsConfig
@@ -212,7 +214,7 @@ def assemble_team(be: Any, cfg: TeamConfig, out: Path, mine: Any = None, recorde
     return Team(be, ex, bus, robots, nodes, base, mine, cfg, Path(out))
 
 
-def _sample(t: float, r: RobotStack, be: Any) -> None:
+def _sample(t: float, r: Member, be: Any) -> None:
     """One row of the robot's mission trace (what :func:`minequad.exploration.mission.report` reads)."""
     m = r.mission
     st = be.state(r.name)
