@@ -50,6 +50,7 @@ extrinsics:
   t265_in_lidar_m: [0.393, 0.0, -0.2615]
   lidar_from_imu_wxyz: [1.0, 0.0, 0.0, 0.0]
 deskew_translation: true   # besides the IMU de-rotation, remove the odometry translation within a sweep
+velocity_gain: 0.3         # without odometry: weight of the newest ICP velocity in the smoothed one (de-skew, guess)
 odom_jump_mps: 0.3         # a T265 velocity this far from ICP's last one is a relocalisation jump: ignored
 png_col_step: 2            # keyframe depth downsampling for transmission
 png_row_step: 1

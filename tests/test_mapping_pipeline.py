@@ -274,3 +274,151 @@ def test_mapping_node_on_the_sim_backend():
     assert kfs[-1].robot == robot and export.read_pose_graph(graphs[-1])[0] == robot
     assert export.keyframe_uid(robot, kfs[-1].index) == f"{robot}/k0"
     backend.close()
+
+
+def float32_gyro(frames):
+    """The frames with their gyro rounded to float32, as every real IMU packet carries it."""
+    import dataclasses
+
+    return [
+        dataclasses.replace(fr, imu=[dataclasses.replace(x, angular_velocity=np.float32(x.angular_velocity))
+                                     for x in fr.imu])
+        for fr in frames
+    ]
+
+
+def test_float32_imu_with_and_without_odometry(rough_frames):
+    # Without odometry this 6 s traverse lost track (ATE 1.8 m) and its degenerate ICP edges, left
+    # to a 10 m sigma for an odometry edge that never came, made GTSAM's system indeterminate.
+    frames = float32_gyro(rough_frames[:60])
+    m64 = Mapper(small_config(max_distance_m=1.5))
+    _, truth, odom = run(m64, rough_frames[:60])
+    m32 = Mapper(small_config(max_distance_m=1.5))
+    run(m32, frames)
+    _, e64 = m64.trajectory()
+    _, e32 = m32.trajectory()
+    assert abs(metrics.ate_m(e32, truth) - metrics.ate_m(e64, truth)) < 1e-3
+    cfg = small_config(max_distance_m=1.5)
+    cfg.odometry = "none"
+    blind = Mapper(cfg)
+    res, _, _ = run(blind, frames)
+    assert not blind._odom and len(blind.keyframes) >= 3
+    _, est = blind.trajectory()
+    assert metrics.ate_m(est, truth) < 0.02 and metrics.drift_pct(est, truth) < 1.0
+    assert metrics.ate_m(est, truth) < 0.25 * metrics.ate_m(odom, truth)
+    assert {e.kind for e in blind.graph.edges} == {"icp"}
+
+
+def test_a_failed_graph_update_is_rolled_back():
+    from minequad.mapping.posegraph import GraphError, PoseGraph
+
+    g = PoseGraph()
+    step = np.eye(4)
+    step[0, 3] = 1.0
+    g.add_node(0, np.eye(4), fixed=True)
+    g.add_node(1, step)
+    g.add_edge(0, 1, step, np.eye(6) * 1e-4)
+    g.optimise()
+    before = g.poses()
+    # Millimetre sigmas beside a kilometre one along a mixed direction: too ill-posed to factor.
+    g.add_node(2, step @ step)
+    g.add_edge(1, 2, step, 1e-8 * np.eye(6) + 1e6 * np.outer(ILL_POSED, ILL_POSED))
+    with pytest.raises(GraphError, match="rolled back"):
+        g.optimise()
+    assert g.nodes == [0, 1] and len(g.edges) == 1
+    assert all(np.allclose(g.poses()[i], before[i]) for i in before)
+    g.add_node(2, step @ step)
+    g.add_edge(1, 2, step, np.eye(6) * 1e-4)
+    g.optimise()
+    assert np.allclose(g.pose(2)[:3, 3], [2.0, 0, 0]) and g.marginal(2)[3, 3] < 1e-3
+
+
+ILL_POSED = np.array([0.3, 0.1, 0.2, 0.8, 0.4, 0.2]) / np.linalg.norm([0.3, 0.1, 0.2, 0.8, 0.4, 0.2])
+
+
+def poison_next_edge(graph):
+    """Make the graph's next edges ill-posed (millimetre sigmas beside a kilometre one along a mixed
+    direction), so that GTSAM itself fails on the update; returns a function that undoes it."""
+    real = graph.add_edge
+
+    def poisoned(i, j, measured, covariance, kind="icp", robust_scale=1.0):
+        real(i, j, measured, 1e-8 * np.eye(6) + 1e6 * np.outer(ILL_POSED, ILL_POSED), kind, robust_scale)
+
+    graph.add_edge = poisoned
+
+    def undo() -> None:
+        graph.add_edge = real
+
+    return undo
+
+
+def test_mapper_after_a_failed_graph_update_is_as_accurate(rough_frames):
+    from minequad.mapping.posegraph import GraphError
+
+    frames = rough_frames[:60]
+    cfg = small_config(max_distance_m=1.5)
+    cfg.odometry = "none"  # ICP edges alone: with odometry edges beside them a poisoned one is no harm
+    m = Mapper(cfg)
+    truth, failed = [], 0
+    undo = None
+    for k, fr in enumerate(frames):
+        for x in fr.imu:
+            m.add_imu(x)
+        for x in fr.odom:
+            m.add_odom(x)
+        if k == 20:
+            undo = poison_next_edge(m.graph)
+        try:
+            m.process(fr.scan)
+        except GraphError:
+            failed += 1
+            undo()
+            assert len(m.graph) == len(m.keyframes) and len(m.track.stamps) == k
+            continue
+        truth.append(fr.truth)
+    assert failed == 1 and len(m.graph) == len(m.keyframes) >= 4
+    _, est = m.trajectory()
+    assert metrics.ate_m(est, np.array(truth)) < 0.01
+    from minequad.backends.sim import SimBackend, SimBackendConfig
+    from minequad.mapping.node import MappingNode
+    from minequad.messages import Mode, Twist
+    from minequad.runtime import Bus
+
+    # Rails across the way: without odometry a bare plane would leave the motion along it unseen.
+    backend = SimBackend.from_terrain(
+        "rails", fidelity="kinematic", config=SimBackendConfig().only(["lidar", "imu", "odom"])
+    )
+    robot = backend.robots()[0]
+    bus = Bus()
+    poses, graphs = [], []
+    bus.subscribe(f"{robot}/map/pose", poses.append)
+    bus.subscribe(f"{robot}/map/pose_graph", graphs.append)
+    cfg = MapperConfig()
+    cfg.odometry = "none"
+    cfg.keyframe.max_distance_m = 0.4
+    node = MappingNode(backend, robot, bus, cfg)
+    m = node.mapper
+    backend.set_mode(robot, Mode.WALK)
+    backend.send_twist(robot, Twist(0.5, 0.0, 0.0))
+    start = backend.state(robot).pose.position.copy()
+    backend.advance(backend.clock.now() + 2.0)
+    assert node.odom_messages == 0 and not m._odom  # not subscribed
+    n_kf = len(m.keyframes)
+    assert n_kf >= 2 and len(m.graph) == n_kf
+    undo = poison_next_edge(m.graph)  # the next keyframe's update: GTSAM itself fails on it
+    n_poses, graph_before, track_before = len(poses), m.graph.poses(), len(m.track.stamps)
+    while node.graph_errors == 0:
+        backend.advance(backend.clock.now() + 0.1)
+        assert len(m.track.stamps) < track_before + 10
+    assert len(m.keyframes) == len(m.graph) == len(graph_before)  # the last good graph, unchanged
+    assert all(np.allclose(m.graph.pose(i), p) for i, p in graph_before.items())
+    assert len(poses) == n_poses + len(m.track.stamps) - track_before  # no pose for the dropped sweep
+    assert node.stats()["graph_errors"] == 1 and node.stats()["dropped_sweeps"] == 1
+    undo()
+    backend.advance(backend.clock.now() + 1.0)
+    assert len(m.keyframes) > len(graph_before) and len(m.keyframes) == len(m.graph)
+    truth = backend.state(robot).pose.position - start
+    est = m.pose()[:3, 3] - m.initial_pose[:3, 3]
+    assert np.linalg.norm(truth) > 1.0 and abs(est[0] - truth[0]) < 0.15  # still tracking the walk
+    assert all(k in m.graph.poses() for k in m.track.keyframe) and np.all(np.isfinite(m.trajectory()[1]))
+    backend.close()

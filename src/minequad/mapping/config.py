@@ -84,6 +84,9 @@ class MapperConfig(BaseConfig):
     loop: LoopConfig = LoopConfig()
     extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
     deskew_translation: bool = True  # besides the IMU de-rotation, remove the odometry translation
+    # Without odometry: weight of the newest registered velocity in the smoothed one that de-skews the
+    # next sweep and moves its guess (1 = raw, which zigzags undamped; below 1 the error decays).
+    velocity_gain: float = pydantic.Field(0.3, gt=0, le=1)
     odom_jump_mps: float = pydantic.Field(0.3, gt=0)  # T265 velocity this far from ICP's: a jump, ignored
     png_col_step: int = pydantic.Field(2, ge=1)  # keyframe depth downsampling for transmission
     png_row_step: int = pydantic.Field(1, ge=1)

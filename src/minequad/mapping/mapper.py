@@ -86,6 +86,7 @@ class Mapper:
         self._last_delta = np.eye(4)  # motion between the last two sweep starts (constant velocity)
         self._last_dt = 0.0  # ... and the time between them
         self._last_t0: float | None = None
+        self._velocity: np.ndarray | None = None  # smoothed registered velocity, this sweep's frame
         self._first_raw: tuple | None = None  # first sweep, kept while its translation is not de-skewed
         self._path = 0.0
         self._last_world: np.ndarray | None = None
@@ -149,7 +150,7 @@ class Mapper:
 
     # ------------------------------------------------------------------ one sweep
     _STATE = ("active", "_last_odom", "_last_delta", "_last_dt", "_last_t0", "_first_raw", "_path",
-              "_last_world", "_last_result", "_up_world")
+              "_last_world", "_last_result", "_up_world", "_velocity")
 
     def process(self, scan: LidarScan) -> SweepResult:
         """Map one sweep. Raises ValueError for a sweep it cannot use and :class:`GraphError` when
@@ -182,9 +183,12 @@ class Mapper:
             # over this sweep, which follows accelerations, unless it jumped (a relocalisation).
             velocity = self._cv_velocity()
             if o0 is not None and o1 is not None and t1 > t0:
+                # The jump test only against motion registered in this keyframe: the sweep that
+                # started it was registered to a keyframe that no longer represented it well.
+                ref = self._cv_velocity_in_keyframe()
                 v_odom = o0[:3, :3].T @ (o1[:3, 3] - o0[:3, 3]) / (t1 - t0)
-                if velocity is None or np.linalg.norm(v_odom - velocity) < cfg.odom_jump_mps:
-                    velocity = v_odom
+                ok = ref is None or np.linalg.norm(v_odom - ref) < cfg.odom_jump_mps
+                velocity = v_odom if ok else ref
         imu = [(s, w) for s, w in self._imu if t0 - 0.02 <= s <= t1 + 0.02]
         stamps = np.array([s for s, _ in imu])
         gyro = np.array([w for _, w in imu]).reshape(-1, 3)
@@ -238,6 +242,7 @@ class Mapper:
         cov = kf.coverage(sub, local)
         self._last_delta = inv(prev_local) @ local
         self._last_dt, self._last_t0 = t0 - self._last_t0, t0
+        self._smooth_velocity()
         self._last_odom = o0
         world = kf.pose @ local
         if self._last_world is not None:
@@ -258,18 +263,33 @@ class Mapper:
         kf.integrate(sweep.points[sweep.valid], local)
         return self._finish(t0, local, kf, False, res, cov, 0, t_start)
 
-    def _cv_velocity(self) -> np.ndarray | None:
-        """Constant velocity (sensor frame) from the last registered motion, across keyframes."""
-        if self._last_dt <= 0:
+    def _cv_velocity_in_keyframe(self) -> np.ndarray | None:
+        tr = self.track
+        if len(tr.stamps) < 2 or tr.keyframe[-1] != tr.keyframe[-2] or tr.stamps[-1] <= tr.stamps[-2]:
             return None
         return self._last_delta[:3, 3] / self._last_dt
+
+    def _cv_velocity(self) -> np.ndarray | None:
+        """Constant velocity (sensor frame) from the registered motion, across keyframes, smoothed."""
+        return None if self._velocity is None else self._velocity.copy()
+
+    def _smooth_velocity(self) -> None:
+        # Each sweep is de-skewed with the velocity of the motion before it, and a velocity error
+        # biases the registered pose against it by half a sweep's worth: taken raw, the error comes
+        # back with the opposite sign every sweep, undamped (the poses zigzag). Smoothed, it decays.
+        if self._last_dt <= 0:
+            return
+        rot = self._last_delta[:3, :3]
+        v = rot.T @ self._last_delta[:3, 3] / self._last_dt
+        a = self.cfg.velocity_gain
+        self._velocity = v if self._velocity is None else a * v + (1 - a) * rot.T @ self._velocity
 
     def _motion_prior(self, t0: float) -> np.ndarray:
         """Pose of this sweep's start in the previous one's without odometry: the gyro's integrated
         rotation, and the last registered translation scaled to the time since (constant velocity)."""
         delta = np.eye(4)
-        if self._last_dt > 0:
-            delta[:3, 3] = self._last_delta[:3, 3] * (t0 - self._last_t0) / self._last_dt
+        if self._velocity is not None:
+            delta[:3, 3] = self._velocity * (t0 - self._last_t0)
         imu = [(s, w) for s, w in self._imu if self._last_t0 - 0.02 <= s <= t0 + 0.02]
         if imu:
             stamps = np.array([s for s, _ in imu])
