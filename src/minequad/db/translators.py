@@ -352,6 +352,9 @@ class Translators:
     def write(self, db: Database, msg: Any, feature: str | None = None, stamp: float | None = None) -> Row:
         """Store ``msg`` in this node's table as a new version of its identity."""
         feature = feature or self.feature_for(msg)
+        if feature not in self.features:
+            raise UserError(f"features.{feature}: not configured (configs/database.yaml); "
+                            f"configured: {sorted(self.features)}")
         t, prio = self.features[feature]
         if stamp is None:
             stamp = getattr(msg, "stamp", None)
