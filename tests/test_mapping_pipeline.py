@@ -379,6 +379,9 @@ def test_mapper_after_a_failed_graph_update_is_as_accurate(rough_frames):
     assert failed == 1 and len(m.graph) == len(m.keyframes) >= 4
     _, est = m.trajectory()
     assert metrics.ate_m(est, np.array(truth)) < 0.01
+
+
+def test_mapping_node_survives_a_failed_graph_update_and_maps_without_odometry():
     from minequad.backends.sim import SimBackend, SimBackendConfig
     from minequad.mapping.node import MappingNode
     from minequad.messages import Mode, Twist
