@@ -309,7 +309,7 @@ def test_float32_imu_with_and_without_odometry(rough_frames):
     assert {e.kind for e in blind.graph.edges} == {"icp"}
 
 
-def test_a_failed_graph_update_is_rolled_back():
+def test_a_failed_graph_update_is_retried_with_qr_or_rolled_back():
     from minequad.mapping.posegraph import GraphError, PoseGraph
 
     g = PoseGraph()
@@ -320,29 +320,39 @@ def test_a_failed_graph_update_is_rolled_back():
     g.add_edge(0, 1, step, np.eye(6) * 1e-4)
     g.optimise()
     before = g.poses()
-    # Millimetre sigmas beside a kilometre one along a mixed direction: too ill-posed to factor.
+    # Millimetre sigmas beside a kilometre one along a mixed direction: Cholesky finds the system
+    # indeterminate (it squares the condition number); QR solves it.
     g.add_node(2, step @ step)
     g.add_edge(1, 2, step, 1e-8 * np.eye(6) + 1e6 * np.outer(ILL_POSED, ILL_POSED))
+    g.optimise()
+    assert g.isam.params().getFactorization() == "QR" and g.nodes == [0, 1, 2]
+    assert np.allclose(g.pose(2)[:3, 3], [2.0, 0, 0], atol=1e-6)
+    # An update GTSAM cannot do at all: rolled back, the graph as it was.
+    before = g.poses()
+    g.add_node(3, step @ step @ step)
+    g.add_edge(2, 3, step, np.eye(6) * 1e-4)
+    g.add_edge(3, 99, step, np.eye(6) * 1e-4)  # a node the graph never had
     with pytest.raises(GraphError, match="rolled back"):
         g.optimise()
-    assert g.nodes == [0, 1] and len(g.edges) == 1
+    assert g.nodes == [0, 1, 2] and len(g.edges) == 2
     assert all(np.allclose(g.poses()[i], before[i]) for i in before)
-    g.add_node(2, step @ step)
-    g.add_edge(1, 2, step, np.eye(6) * 1e-4)
+    g.add_node(3, step @ step @ step)
+    g.add_edge(2, 3, step, np.eye(6) * 1e-4)
     g.optimise()
-    assert np.allclose(g.pose(2)[:3, 3], [2.0, 0, 0]) and g.marginal(2)[3, 3] < 1e-3
+    assert np.allclose(g.pose(3)[:3, 3], [3.0, 0, 0], atol=1e-6) and g.marginal(1)[3, 3] < 1e-3
 
 
 ILL_POSED = np.array([0.3, 0.1, 0.2, 0.8, 0.4, 0.2]) / np.linalg.norm([0.3, 0.1, 0.2, 0.8, 0.4, 0.2])
 
 
 def poison_next_edge(graph):
-    """Make the graph's next edges ill-posed (millimetre sigmas beside a kilometre one along a mixed
-    direction), so that GTSAM itself fails on the update; returns a function that undoes it."""
+    """Make the graph's next update one GTSAM fails on (an edge to a node it never had, besides the
+    real edge); returns a function that undoes it."""
     real = graph.add_edge
 
     def poisoned(i, j, measured, covariance, kind="icp", robust_scale=1.0):
-        real(i, j, measured, 1e-8 * np.eye(6) + 1e6 * np.outer(ILL_POSED, ILL_POSED), kind, robust_scale)
+        real(i, j, measured, covariance, kind, robust_scale)
+        real(j, 10**6, measured, covariance, kind, robust_scale)
 
     graph.add_edge = poisoned
 
@@ -357,7 +367,7 @@ def test_mapper_after_a_failed_graph_update_is_as_accurate(rough_frames):
 
     frames = rough_frames[:60]
     cfg = small_config(max_distance_m=1.5)
-    cfg.odometry = "none"  # ICP edges alone: with odometry edges beside them a poisoned one is no harm
+    cfg.odometry = "none"
     m = Mapper(cfg)
     truth, failed = [], 0
     undo = None

@@ -6,8 +6,9 @@ the T265 odometry between the same keyframes (an independent estimate that
 carries the directions ICP could not see), and loop closures under a robust
 (Cauchy or Huber) noise model so that a wrong closure cannot drag the map.
 
-An update that GTSAM cannot solve (an ill-posed system) is rolled back: the
-graph stays as it was after the last good update and :class:`GraphError` says why.
+An update that GTSAM's Cholesky cannot solve is retried with QR; one that QR
+cannot solve either is rolled back: the graph stays as it was after the last
+good update and :class:`GraphError` says why.
 """
 
 from __future__ import annotations
@@ -134,17 +135,22 @@ class PoseGraph:
         self._pending_attitudes.append(i)
 
     def optimise(self, extra_iterations: int = 0) -> None:
-        """Fold pending nodes and edges into ISAM2 and refresh every estimate. If GTSAM fails, the
-        pending nodes and edges are dropped, ISAM2 is rebuilt from what it had accepted (at the last
-        estimates) and :class:`GraphError` is raised."""
+        """Fold pending nodes and edges into ISAM2 and refresh every estimate. When GTSAM's Cholesky
+        factorisation finds the system indeterminate (it squares the condition number), ISAM2 is
+        rebuilt with QR from every factor at the last estimates and tried again; if that fails too,
+        the pending nodes and edges are dropped, the graph is left as it was and :class:`GraphError`
+        is raised."""
         try:
             self.isam.update(self._factors, self._values)
             for _ in range(extra_iterations):
                 self.isam.update()
         except RuntimeError as e:  # GTSAM's exceptions reach Python as RuntimeError
-            self._roll_back()
-            why = " ".join(str(e).split()[:12])  # GTSAM's first sentence, without its user-guide text
-            raise GraphError(f"pose graph: update failed, rolled back: {why}") from e
+            try:
+                self._rebuild(with_pending=True)
+            except RuntimeError:
+                self._roll_back()
+                why = " ".join(str(e).split()[:12])  # GTSAM's first sentence, without its user-guide text
+                raise GraphError(f"pose graph: update failed, rolled back: {why}") from e
         for k in range(self._factors.size()):
             self._committed.add(self._factors.at(k))
         self._factors = gtsam.NonlinearFactorGraph()
@@ -152,11 +158,29 @@ class PoseGraph:
         self._pending_edges, self._pending_attitudes = 0, []
         self._refresh()
 
+    def _rebuild(self, with_pending: bool) -> None:
+        """A fresh ISAM2 (QR from now on) over the accepted factors (and the pending ones)."""
+        self._params.setFactorization("QR")
+        graph = gtsam.NonlinearFactorGraph(self._committed)
+        init = gtsam.Values()
+        for i, p in self._estimate.items():
+            init.insert(_key(i), gtsam.Pose3(p))
+        if with_pending:
+            for k in range(self._factors.size()):
+                graph.add(self._factors.at(k))
+        else:
+            for k in self._values.keys():
+                init.erase(k)
+        self.isam = gtsam.ISAM2(self._params)
+        if graph.size():
+            self.isam.update(graph, init)
+
     def _roll_back(self) -> None:
         if self._pending_edges:
             del self.edges[-self._pending_edges :]
         for i in self._pending_attitudes:
             self.attitudes.pop(i, None)
+        self._rebuild(with_pending=False)
         for k in self._values.keys():
             i = gtsam.Symbol(k).index()
             del self._estimate[i]
@@ -164,13 +188,7 @@ class PoseGraph:
         self._pending_edges, self._pending_attitudes = 0, []
         self._factors = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
-        self.isam = gtsam.ISAM2(self._params)
-        if self._committed.size():
-            init = gtsam.Values()
-            for i, p in self._estimate.items():
-                init.insert(_key(i), gtsam.Pose3(p))
-            self.isam.update(self._committed, init)
-            self._refresh()
+        self._refresh()
 
     def _refresh(self) -> None:
         est = self.isam.calculateEstimate()
