@@ -19,9 +19,6 @@ Targets (ours): mIoU > baseline; >= 80 % of in-view artifacts within 5 m (the pa
 of its 4-5 detections within 5 m); network >= 5 Hz on one CPU thread (<= 200 ms, the minimum
 of 15 runs: the machine is shared, so the median and the load average are printed too).
 
-Run it as ``python -P benchmarks/artifacts.py`` (``-P``: benchmarks/operator.py would shadow the
-standard library's ``operator`` module).
-
 Prints one JSON object as the last line.
 """
 
