@@ -173,18 +173,7 @@ def run(
         if st.fallen and not fallen:
             m.falls += 1
         fallen = st.fallen
-        body = m.node.body
-        tr = m.trace
-        tr.t.append(t)
-        tr.true.append((*map(float, st.pose.position), st.pose.yaw))
-        tr.odom.append(
-            (float(body.position[0]), float(body.position[1]), body.yaw)
-            if body is not None
-            else (np.nan, np.nan, np.nan)
-        )
-        tr.state.append(m.sm.state.value)
-        tr.frontiers.append(list(m.node.frontiers_now))
-        tr.raw.append(list(m.node.raw_now))
+        trace_sample(m, t, st)
         if on_sample is not None:
             on_sample(t, m)
         if recorder is not None:
@@ -198,6 +187,22 @@ def run(
     m.wall_s += time.perf_counter() - w0
     m.cpu_s += time.process_time() - c0
     m.sim_s = t
+
+
+def trace_sample(m: Mission, t: float, st) -> None:
+    """Append one sample of the robot's true and estimated pose, state and frontiers to its trace."""
+    body = m.node.body
+    tr = m.trace
+    tr.t.append(t)
+    tr.true.append((*map(float, st.pose.position), st.pose.yaw))
+    tr.odom.append(
+        (float(body.position[0]), float(body.position[1]), body.yaw)
+        if body is not None
+        else (np.nan, np.nan, np.nan)
+    )
+    tr.state.append(m.sm.state.value)
+    tr.frontiers.append(list(m.node.frontiers_now))
+    tr.raw.append(list(m.node.raw_now))
 
 
 def report(m: Mission) -> dict:

@@ -221,18 +221,7 @@ def _sample(t: float, r: Member, be: Any) -> None:
     if st.fallen and not r.fallen:
         m.falls += 1
     r.fallen = st.fallen
-    body = m.node.body
-    tr = m.trace
-    tr.t.append(t)
-    tr.true.append((*map(float, st.pose.position), st.pose.yaw))
-    tr.odom.append(
-        (float(body.position[0]), float(body.position[1]), body.yaw)
-        if body is not None
-        else (np.nan, np.nan, np.nan)
-    )
-    tr.state.append(m.sm.state.value)
-    tr.frontiers.append(list(m.node.frontiers_now))
-    tr.raw.append(list(m.node.raw_now))
+    mi.trace_sample(m, t, st)
 
 
 def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None) -> None:
