@@ -191,7 +191,7 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
             while features(stack.db).get("keyframe", 0) < 2 and time.monotonic() < deadline:
                 run_for(stack, 0.5)  # wall time: the backend waits for it
             rep = ask(stack, c, "go")
-            assert not rep["ok"] and "no state machine" in rep["error"]["message"], rep
+            assert not rep["ok"] and "perception only" in rep["error"]["message"], rep
             tel = ask(stack, c, "status")["result"]
         assert tel["state"] == "PERCEPTION_ONLY" and "mainboard" in tel["label"]
         assert tel["stack"]["actuation"] == {"available": False, "reason": stack.actuation_reason}

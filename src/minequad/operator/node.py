@@ -172,18 +172,18 @@ class OperatorNode(Node):
             self.seq += 1
             self.server.push_telemetry(self.telemetry(now), now, self.seq, 0.5 / self.rate_hz)
 
+    def no_mission_reason(self) -> str:
+        """Why mission commands are refused on an endpoint without a state machine."""
+        return "no state machine on this endpoint (a launch-manager link)"
+
     def _apply(self, req: Request, now: float) -> None:
         sm = self.sm
         if req.cmd == "status":  # a snapshot at this tick (a launch-manager link: its subsystems)
             self.server.send_reply(req, self.telemetry(now))
             return
         if sm is None:
-            self.server.send_reply(
-                req,
-                error=pr.ProtocolError(
-                    "unavailable", "no state machine on this endpoint (a launch-manager link)", "cmd"
-                ),
-            )
+            err = pr.ProtocolError("unavailable", self.no_mission_reason(), "cmd")
+            self.server.send_reply(req, error=err)
             return
         cmd, a = req.cmd, req.args
         before = sm.state

@@ -120,6 +120,11 @@ class StackOperatorNode(OperatorNode):
         super().__init__(*args, **kw)
         self.stack = stack
 
+    def no_mission_reason(self) -> str:
+        if not self.stack.actuation:
+            return f"this robot runs perception only: {self.stack.actuation_reason}"
+        return super().no_mission_reason()
+
     def telemetry(self, now: float) -> dict:
         out = super().telemetry(now)
         s = self.stack
