@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import tempfile
 import threading
 import time
@@ -26,7 +25,7 @@ import numpy as np
 
 from minequad.backends.hardware import HardwareBackend, HardwareConfig
 from minequad.backends.hardware.ouster import parse_metadata
-from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets
+from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets, send_paced
 from minequad.mapping import synthetic as sy
 from minequad.mapping.node import MappingNode
 from minequad.runtime import Bus, Executor
@@ -63,16 +62,10 @@ def hardware(tmp: Path) -> HardwareBackend:
 
 
 def play(events, drv, halt: threading.Event) -> threading.Thread:
-    def sensor():
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        t0 = time.monotonic() - events[0][0]
-        for t, _, kind, pkt in events:
-            if halt.wait(max(0.0, t0 + t - time.monotonic())):
-                break
-            tx.sendto(pkt, ("127.0.0.1", drv.lidar_port if kind == "lidar" else drv.imu_port))
-        tx.close()
-
-    th = threading.Thread(target=sensor, daemon=True)
+    """Send the (time, order, kind, packet) events to the driver's ports at the sensor's own pace."""
+    packets = [(t, kind, pkt) for t, _, kind, pkt in events]
+    th = threading.Thread(target=send_paced, args=(packets, "127.0.0.1", drv.lidar_port, drv.imu_port),
+                          kwargs={"stop": halt}, daemon=True)
     th.start()
     return th
 

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import socket
 import threading
-import time
 
 import numpy as np
 
 from minequad.backends.hardware import HardwareBackend, HardwareConfig
 from minequad.backends.hardware.ouster import parse_metadata
-from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets
+from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets, send_paced
 from minequad.mapping import synthetic as sy
 from minequad.sensors.lidar import LidarConfig
 
@@ -39,23 +37,16 @@ def test_traverse_in_real_time_keeps_data_and_timing(tmp_path):
     for k, fr in enumerate(frames):
         stamps = np.rint(fr.scan.column_stamps * 1e9).astype(np.int64)
         for i, pkt in enumerate(scan_to_packets(fr.scan, meta, k, stamps)):
-            events.append((float(fr.scan.column_stamps[16 * i + 15]), 1, drv.lidar_port, pkt))
+            events.append((float(fr.scan.column_stamps[16 * i + 15]), 1, "lidar", pkt))
         for x in fr.imu:
             pkt = imu_packet(int(round(x.stamp * 1e9)), x.angular_velocity, x.linear_acceleration)
-            events.append((x.stamp, 0, drv.imu_port, pkt))
+            events.append((x.stamp, 0, "imu", pkt))
     events.sort(key=lambda e: (e[0], e[1]))
     halt = threading.Event()
 
-    def sensor():  # the sensor's own pace
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        t0 = time.monotonic() - events[0][0]
-        for t, _, port, pkt in events:
-            if halt.wait(max(0.0, t0 + t - time.monotonic())):
-                break
-            tx.sendto(pkt, ("127.0.0.1", port))
-        tx.close()
-
-    th = threading.Thread(target=sensor, daemon=True)
+    packets = [(t, kind, pkt) for t, _, kind, pkt in events]
+    th = threading.Thread(target=send_paced, args=(packets, "127.0.0.1", drv.lidar_port, drv.imu_port),
+                          kwargs={"stop": halt}, daemon=True)
     th.start()
     try:
         be.wait_ready()

@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from minequad.backends.hardware.replay import send_paced  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.db.channel import Channel  # noqa: E402
 from minequad.db.config import DatabaseConfig  # noqa: E402
@@ -157,16 +158,10 @@ def ouster_feed(tmp_path, speed_mps: float = 2.0, duration_s: float = 5.0):
 
 
 def play(events, drv, halt: threading.Event) -> threading.Thread:
-    def sensor():  # the sensor's own pace
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        t0 = time.monotonic() - events[0][0]
-        for t, _, kind, pkt in events:
-            if halt.wait(max(0.0, t0 + t - time.monotonic())):
-                break
-            tx.sendto(pkt, ("127.0.0.1", drv.lidar_port if kind == "lidar" else drv.imu_port))
-        tx.close()
-
-    th = threading.Thread(target=sensor, daemon=True)
+    """Send the (time, order, kind, packet) events to the driver's ports at the sensor's own pace."""
+    packets = [(t, kind, pkt) for t, _, kind, pkt in events]
+    th = threading.Thread(target=send_paced, args=(packets, "127.0.0.1", drv.lidar_port, drv.imu_port),
+                          kwargs={"stop": halt}, daemon=True)
     th.start()
     return th
 

@@ -14,7 +14,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -125,23 +125,28 @@ def recording_packets(rec: Any, meta: OusterMetadata) -> Iterator[tuple[float, s
         yield t, kind, pkt
 
 
-def replay(rec: Any, meta: OusterMetadata, host: str, lidar_port: int, imu_port: int, speed: float = 1.0,
-           stop: threading.Event | None = None) -> int:
-    """Send a recording to ``host`` as OS-1 packets at ``speed`` x the recorded pace; returns packets sent."""
+def send_paced(packets: Iterable[tuple[float, str, bytes]], host: str, lidar_port: int, imu_port: int,
+               speed: float = 1.0, stop: threading.Event | None = None) -> int:
+    """Send (time s, "lidar"|"imu", packet) to ``host`` at ``speed`` x their own pace, as the sensor
+    would; ``stop`` ends it early. Returns the packets sent."""
+    stop = stop or threading.Event()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     n = 0
     try:
         t0_wall = time.monotonic()
         t0 = None
-        for t, kind, pkt in recording_packets(rec, meta):
-            if stop is not None and stop.is_set():
-                break
+        for t, kind, pkt in packets:
             t0 = t if t0 is None else t0
-            delay = (t - t0) / speed - (time.monotonic() - t0_wall)
-            if delay > 0:
-                time.sleep(delay)
+            if stop.wait(max(0.0, (t - t0) / speed - (time.monotonic() - t0_wall))):
+                break
             sock.sendto(pkt, (host, lidar_port if kind == "lidar" else imu_port))
             n += 1
     finally:
         sock.close()
     return n
+
+
+def replay(rec: Any, meta: OusterMetadata, host: str, lidar_port: int, imu_port: int, speed: float = 1.0,
+           stop: threading.Event | None = None) -> int:
+    """Send a recording to ``host`` as OS-1 packets at ``speed`` x the recorded pace; returns packets sent."""
+    return send_paced(recording_packets(rec, meta), host, lidar_port, imu_port, speed, stop)
