@@ -8,42 +8,14 @@ import random
 
 import pytest
 
-from minequad.db import Channel, Database, DatabaseServer, Keyring, LinkQualityMonitor, NodeKeys
+from dbnet import FAST, NODES, channel
+from minequad.db import Database, LinkQualityMonitor
 from minequad.db import keys as dbkeys
 from minequad.db.config import ChannelConfig, DatabaseConfig, LinkConfig
 from minequad.db.linkproxy import LinkProxy
 from minequad.db.node import DatabaseNode
 from minequad.errors import UserError
 from minequad.messages import LinkQuality
-
-FAST = ChannelConfig(timeout_s=0.5, retries=3)
-NODES = ("basestation", "robot1", "robot2")
-
-
-@pytest.fixture(scope="module")
-def keys():
-    ks = {n: NodeKeys.generate(n) for n in NODES}
-    return ks, Keyring({n: k.public for n, k in ks.items()})
-
-
-@pytest.fixture
-def serve(keys):
-    ks, ring = keys
-    servers = []
-
-    def start(db: Database) -> DatabaseServer:
-        s = DatabaseServer(db, ks[db.node_id], ring).start()
-        servers.append(s)
-        return s
-
-    yield start
-    for s in servers:
-        s.stop()
-
-
-def channel(keys, db, peer, endpoint, cfg=FAST):
-    ks, ring = keys
-    return Channel(db, peer, endpoint, ks[db.node_id], ring.public(peer), cfg)
 
 
 def backlog(db: Database, n: int, seed: int, size: int = 4000) -> None:

@@ -14,41 +14,13 @@ import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from minequad.db import Channel, Database, DatabaseServer, HeartbeatMonitor, Keyring, LinkDown, NodeKeys
+from dbnet import FAST, channel
+from minequad.db import Channel, Database, DatabaseServer, HeartbeatMonitor, LinkDown, NodeKeys
 from minequad.db import keys as dbkeys
 from minequad.db import protocol as P
 from minequad.db.config import ChannelConfig, ServerConfig
 from minequad.db.linkproxy import LinkProxy
 from minequad.db.row import encode, make_row
-
-FAST = ChannelConfig(timeout_s=0.5, retries=3)
-NODES = ("basestation", "robot1", "robot2")
-
-
-@pytest.fixture(scope="module")
-def keys():
-    ks = {n: NodeKeys.generate(n) for n in NODES}
-    return ks, Keyring({n: k.public for n, k in ks.items()})
-
-
-@pytest.fixture
-def serve(keys):
-    ks, ring = keys
-    servers = []
-
-    def start(db: Database, cfg: ServerConfig | None = None) -> DatabaseServer:
-        s = DatabaseServer(db, ks[db.node_id], ring, cfg).start()
-        servers.append(s)
-        return s
-
-    yield start
-    for s in servers:
-        s.stop()
-
-
-def channel(keys, db, peer, endpoint, cfg=FAST, **kw):
-    ks, ring = keys
-    return Channel(db, peer, endpoint, ks[db.node_id], ring.public(peer), cfg, **kw)
 
 
 def fill(db: Database, n: int, seed: int, big_every: int = 10) -> None:
