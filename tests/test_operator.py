@@ -7,6 +7,7 @@ so every command is applied at a known node time.
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 import time
@@ -309,15 +310,8 @@ def test_blocking_client_against_a_node_ticking_on_its_own_thread(link):
 
     node, sm = link()
     stop = threading.Event()
-    clock = [0.0]
-
-    def loop():
-        while not stop.is_set():
-            node.wait(0.05)
-            clock[0] += 0.05
-            node.tick(clock[0])
-
-    th = threading.Thread(target=loop)
+    ticks = itertools.count(1)
+    th = threading.Thread(target=node.serve, args=(stop, lambda: 0.05 * next(ticks)))  # 0.05 s a tick
     th.start()
     try:
         with OperatorClient(node.endpoint, TOKEN, timeout_s=5.0) as c:

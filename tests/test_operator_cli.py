@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import selectors
 import signal
@@ -41,15 +42,8 @@ def robot(tmp_path):
     sm = StateMachine(300.0)
     node = OperatorNode("robot1", sm, None, OperatorConfig(token_file=str(tok)))
     stop = threading.Event()
-    clock = [0.0]
-
-    def loop():
-        while not stop.is_set():
-            node.wait(0.05)
-            clock[0] += 0.05
-            node.tick(clock[0])
-
-    th = threading.Thread(target=loop)
+    ticks = itertools.count(1)
+    th = threading.Thread(target=node.serve, args=(stop, lambda: 0.05 * next(ticks)))  # 0.05 s a tick
     th.start()
     yield node, sm, tok
     stop.set()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import signal
 import threading
-import time
 from pathlib import Path
 from typing import Annotated
 
@@ -79,10 +78,7 @@ def run(config: Config = None, set_: Sets = None) -> None:
             f"operator link on {node.endpoint}; logs in {manager.log_dir}",
             flush=True,
         )
-        period = 1.0 / cfg.operator.rate_hz
-        while not stop.is_set():
-            node.wait(period)
-            node.tick(time.monotonic())
+        node.serve(stop)
     finally:
         if node is not None:
             node.close()

@@ -18,6 +18,8 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -152,6 +154,13 @@ class OperatorNode(Node):
         got = self._arrived.wait(timeout)
         self._arrived.clear()
         return got
+
+    def serve(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+        """Tick on this thread until ``stop``, at the node's rate and at once when a command arrives: a
+        link with no executor of its own (the launch manager's)."""
+        while not stop.is_set():
+            self.wait(1.0 / self.rate_hz)
+            self.tick(clock())
 
     # ------------------------------------------------------------------ the node
     def tick(self, now: float) -> None:
