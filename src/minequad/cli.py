@@ -45,6 +45,15 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "stack": ("minequad.stack.cli", "One robot's stack as one process, on the simulator or the robot."),
 }
 
+def sim_progress(console):
+    """The progress bar of a simulated run: a description, the bar over simulated seconds, an ``info``
+    field and the wall time elapsed."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                    TimeElapsedColumn(), console=console)
+
+
 def _load(name: str):
     """Import a sub-command's module on first use, so `minequad db ...` does not load MuJoCo."""
     module, help_text = SUBCOMMANDS[name]

@@ -10,8 +10,8 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from minequad.cli import sim_progress
 from minequad.config import load_config, save_config
 from minequad.errors import UserError
 
@@ -62,13 +62,7 @@ def command(
     with console.status("loading the mine and the robot"):
         m = mi.build(Path(mine), time_limit, spec, fidelity, seed, cfg)
     rec = None if no_record else mi.Recorder(out / "recording.rrd")
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-        console=console,
-    ) as bar:
+    with sim_progress(console) as bar:
         task = bar.add_task("sim", total=duration, info="")
 
         def progress(t: float, m: mi.Mission) -> None:

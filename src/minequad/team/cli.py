@@ -10,8 +10,8 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from minequad.cli import sim_progress
 from minequad.config import load_config, parse_floats, save_config
 from minequad.errors import UserError
 
@@ -128,13 +128,7 @@ def command(
     with console.status(f"loading the mine and {n} robots"):
         team = tm.build(Path(mine), cfg, out, n, rec)
     try:
-        with Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(),
-            console=console,
-        ) as bar:
+        with sim_progress(console) as bar:
             task = bar.add_task("sim", total=duration, info="")
 
             def progress(t: float, team: tm.Team) -> None:
