@@ -1,4 +1,4 @@
-# One robot's mission (minequad.exploration.mission.MissionConfig). Every key is optional; these are the
+# One robot's mission (the `mission` section of minequad.runconfig.RunConfig). Every key is optional; these are the
 # defaults. Planner and mapper sections take the keys of configs for minequad.planning / minequad.mapping.
 exploration:
   rate_hz: 10.0                # one update per LiDAR sweep

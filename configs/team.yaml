@@ -1,31 +1,37 @@
-# Multi-robot mission (minequad.team.config.TeamConfig). Every key is optional; these are the defaults.
-# The single-robot stack of every robot takes the `mission:` keys of configs/exploration.yaml.
-robots:                      # deployed one by one from the staging area (paper Sec. III)
-  - {start_delay_s: 0.0, time_limit_s: 240.0, turns: [L, R]}
-  - {start_delay_s: 30.0, time_limit_s: 200.0, turns: [R, L]}
-  - {start_delay_s: 60.0, time_limit_s: 160.0, turns: []}
-# more robots than listed continue the pattern (same start gap, same time-limit decrease, no turns)
-fidelity: kinematic          # kinematic robots block each other; the start delays keep them apart
-seed: 0
-writers:
-  status_rate_hz: 1.0        # status + mission-state rows per robot
-  pose_graph_period_s: 5.0   # a changed pose graph at most this often (keyframes go as they finish)
-network:
-  sync_rate_hz: 1.0          # every channel samples its link and pulls this often
-  synchronous: NORMAL        # SQLite WAL + NORMAL: survives a crash of the process
-  robot_to_robot: true       # robots pull from each other too: they relay their teammates' rows
-  channel:
-    timeout_s: 5.0           # loopback in one process: late (busy machine), never lost
-  link:
-    kind: link_quality       # the simulator's radio model gates every channel
-    up_after: 3
-    down_after: 2
-    up_bandwidth_bps: 1.0e+6
-    down_bandwidth_bps: 2.0e+5
-    bandwidth_limit: true    # a sync round moves at most the radio's bandwidth x the simulated time since the last
+# Profile of `minequad team` (a multi-robot mission): a run tree (minequad.runconfig.RunConfig) laid
+# over the per-subsystem files (sensors.yaml, robot.yaml, planner.yaml, mapper.yaml, exploration.yaml,
+# artifacts.yaml); `--config` and `--set` go over it. Every key is optional; these are the defaults.
+team:
+  robots:                    # deployed one by one from the staging area (paper Sec. III)
+    - {start_delay_s: 0.0, time_limit_s: 240.0, turns: [L, R]}
+    - {start_delay_s: 30.0, time_limit_s: 200.0, turns: [R, L]}
+    - {start_delay_s: 60.0, time_limit_s: 160.0, turns: []}
+  # more robots than listed continue the pattern (same start gap, same time-limit decrease, no turns)
+sim:
+  fidelity: kinematic        # kinematic robots block each other; the start delays keep them apart
+  seed: 0
+database:
+  writers:
+    status_rate_hz: 1.0        # status + mission-state rows per robot
+    pose_graph_period_s: 5.0   # a changed pose graph at most this often (keyframes go as they finish)
+  network:
+    sync_rate_hz: 1.0          # every channel samples its link and pulls this often
+    synchronous: NORMAL        # SQLite WAL + NORMAL: survives a crash of the process
+    robot_to_robot: true       # robots pull from each other too: they relay their teammates' rows
+    channel:
+      timeout_s: 5.0           # loopback in one process: late (busy machine), never lost
+    link:
+      kind: link_quality       # the simulator's radio model gates every channel
+      up_after: 3
+      down_after: 2
+      up_bandwidth_bps: 1.0e+6
+      down_bandwidth_bps: 2.0e+5
+      bandwidth_limit: true    # a sync round moves at most the radio's bandwidth x the simulated time since the last
 basestation:
   refresh_s: 5.0             # operator view (and its acks) rebuilt this often
   score_radius_m: 5.0        # SubT: a report scores with a same-type artifact this near
   cloud_voxel_m: 0.25
-artifacts: false             # true: minequad.artifacts.ArtifactNode per robot (renders stereo + thermal)
-operator: false              # true: minequad.operator.OperatorNode per robot (TCP on loopback)
+artifacts:
+  enabled: false             # true (or `--set artifacts=true`): ArtifactNode per robot (stereo + thermal)
+operator:
+  enabled: false             # true: the operator link per robot (TCP on loopback, radio-gated)

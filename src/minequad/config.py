@@ -101,23 +101,41 @@ def parse_floats(text: str, n: int, flag: str, names: str = "") -> tuple[float, 
     return vals
 
 
-def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | None = None) -> C:
-    """Defaults, then the YAML file (if any), then ``key=value`` overrides.
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` laid over ``base``: mappings merge key by key, anything else is replaced."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _section_model(cls: type[pydantic.BaseModel], section: tuple[str, ...]) -> type[pydantic.BaseModel]:
+    for key in section:
+        cls = cls.model_fields[key].annotation  # type: ignore[assignment]
+    return cls
+
+
+def load_layers(cls: type[C], layers: list[tuple[Path, tuple[str, ...]]],
+                overrides: list[str] | None = None) -> C:
+    """Defaults, then each YAML file of ``layers`` laid into its section (``()``: the whole tree),
+    then ``key=value`` overrides.
 
     An error is blamed on what caused it: the file (with its line) or the ``--set`` item.
     """
     data: dict[str, Any] = {}
-    if path is not None:
+    for path, section in layers:
         raw, text = read_yaml(Path(path))
         if raw is None:
             raw = {}
         if not isinstance(raw, dict):
             raise UserError(f"{path}: expected a mapping of settings at top level")
         try:
-            cls.model_validate(raw)
+            _section_model(cls, section).model_validate(raw)
         except pydantic.ValidationError as e:
             raise validation_error(path, text, e) from None
-        data = raw
+        for key in reversed(section):
+            raw = {key: raw}
+        data = _merge(data, raw)
     items = list(overrides or [])
     for item in items:
         keys, value = parse_override(item)
@@ -135,6 +153,11 @@ def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | N
         err = validation_error("--set", None, e)
         raise UserError(f"--set {culprit!r}: {str(err).removeprefix('--set: ')}" if culprit else str(err)) \
             from None
+
+
+def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | None = None) -> C:
+    """Defaults, then the YAML file (if any), then ``key=value`` overrides (see :func:`load_layers`)."""
+    return load_layers(cls, [] if path is None else [(Path(path), ())], overrides)
 
 
 def save_config(cfg: pydantic.BaseModel, out_dir: Path, name: str = "config.yaml") -> Path:

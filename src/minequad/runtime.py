@@ -40,6 +40,10 @@ class Node(ABC):
 
     name: str = "node"
     rate_hz: float = 10.0
+    # Backend streams the node subscribes to (the composition root switches on what its nodes read),
+    # and when it first runs after the stack starts (nodes of one robot take turns in a fixed order).
+    streams: tuple[str, ...] = ()
+    start_offset_s: float = 0.0
 
     @abstractmethod
     def tick(self, now: float) -> None:

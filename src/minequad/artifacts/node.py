@@ -36,6 +36,8 @@ log = logging.getLogger(__name__)
 
 class ArtifactNode(Node):
     name = "artifacts"
+    streams = ("stereo", "thermal", "bluetooth", "lidar")
+    start_offset_s = 0.13
 
     def __init__(self, backend: Backend, robot: str, bus: Bus, config: ArtifactsConfig | None = None,
                  segmenter: Segmenter | None = None) -> None:

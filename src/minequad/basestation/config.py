@@ -5,12 +5,9 @@ from __future__ import annotations
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.sensors.lidar import LidarConfig
 
 
 class BasestationConfig(BaseConfig):
     refresh_s: float = pydantic.Field(5.0, gt=0, description="operator view rebuilt this often")
     score_radius_m: float = pydantic.Field(5.0, gt=0, description="SubT: a same-type artifact this near")
     cloud_voxel_m: float = pydantic.Field(0.25, gt=0, description="global cloud thinned to this voxel")
-    # the robots' LiDAR: its beam angles turn a keyframe's depth PNG back into points
-    lidar: LidarConfig = LidarConfig()

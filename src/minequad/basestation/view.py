@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -193,16 +194,26 @@ class Basestation:
         self.tr = Translators(DatabaseConfig().features)
         self.truth = truth_from_mine(mine_meta) if mine_meta else []
         self._depth: dict[bytes, np.ndarray] = {}
-        self._projection = None
+        self._projections: dict[bytes, Any] = {}
 
-    @property
-    def projection(self):
-        if self._projection is None:
-            from minequad.mapping.geometry import Projection
-            from minequad.sensors.lidar import beam_angles
+    def projection(self, kf: Keyframe) -> Any:
+        """The projection of the LiDAR image ``kf`` was cut from: its own beam angles, as the robot
+        measured them (a real OS-1's differ from the simulator's); rows written before keyframes carried
+        them get the OS-1 64 x 1024 geometry the robots had then."""
+        from minequad.mapping.geometry import Projection
 
-            self._projection = Projection(*beam_angles(self.cfg.lidar))
-        return self._projection
+        if kf.elevations is None or kf.azimuths is None:
+            key = b"legacy"
+            if key not in self._projections:
+                from minequad.sensors.lidar import LidarConfig, beam_angles
+
+                log.warning("keyframe rows without beam angles: placing them with the OS-1 64x1024 geometry")
+                self._projections[key] = Projection(*beam_angles(LidarConfig()))
+            return self._projections[key]
+        key = np.asarray(kf.elevations, np.float64).tobytes() + np.asarray(kf.azimuths, np.float64).tobytes()
+        if key not in self._projections:
+            self._projections[key] = Projection(kf.elevations, kf.azimuths)
+        return self._projections[key]
 
     def _decode(self, row):
         try:
@@ -282,11 +293,11 @@ class Basestation:
         ``cloud_voxel_m`` for display unless ``thin`` is False)."""
         from minequad.mapping.export import keyframe_cloud
 
-        proj = self.projection
         parts = []
         for i in sorted(view.keyframes):
             d = self.depth(view, i)
             try:
+                proj = self.projection(view.keyframes[i])
                 rs, cs = keyframe_steps(view.keyframes[i], proj.shape, d.shape)
             except ValueError as e:
                 log.warning("%s keyframe %d: %s", view.name, i, e)

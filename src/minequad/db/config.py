@@ -76,3 +76,24 @@ class DatabaseConfig(BaseConfig):
 
     def resolved_keys_dir(self) -> str:
         return self.keys_dir.format(node_id=self.node_id)
+
+
+class WriterConfig(BaseConfig):
+    """What a robot's writers put into its table, and how often."""
+
+    status_rate_hz: float = pydantic.Field(1.0, gt=0, description="robot status rows")
+    pose_graph_period_s: float = pydantic.Field(
+        5.0, gt=0, description="a changed pose graph at most this often"
+    )
+
+
+class NetworkConfig(BaseConfig):
+    """The distributed database of a simulated team: one node per robot and the basestation."""
+
+    sync_rate_hz: float = pydantic.Field(1.0, gt=0)
+    synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "NORMAL"  # WAL + NORMAL: durable across crashes
+    link: LinkConfig = LinkConfig(kind="link_quality")
+    # Every node is in this process on loopback: a reply is never lost, only late when the machine is
+    # busy, so wait longer than the db default before a round counts as cut (the link monitor decides).
+    channel: ChannelConfig = ChannelConfig(timeout_s=5.0)
+    robot_to_robot: bool = pydantic.Field(True, description="robots sync with each other (relaying)")

@@ -24,6 +24,8 @@ log = logging.getLogger(__name__)
 
 class DatabaseNode(Node):
     name = "database"
+    streams = ("link",)  # with link.kind: link_quality (the simulator's radio)
+    start_offset_s = 0.52
 
     def __init__(self, cfg: DatabaseConfig, keys: NodeKeys | None = None,
                  keyring: Keyring | None = None) -> None:

@@ -51,6 +51,11 @@ class Keyframe:
     png: bytes
     row_step: int = 0  # the LiDAR image's downsampling into the PNG (depth[::row_step, ::col_step]);
     col_step: int = 0  # 0: not recorded (rows written before steps were), infer them from the PNG shape
+    # The beam angles of the LiDAR image the PNG was cut from (rows, top first; columns), in radians, as
+    # the robot measured them: the basestation turns the depths back into points with these. None in
+    # rows written before they were kept.
+    elevations: np.ndarray | None = None
+    azimuths: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -237,15 +242,18 @@ class BluetoothTranslator(_JsonTranslator):
 
 
 class KeyframeTranslator(Translator):
-    """``u64 id | f64 stamp | 7 f64 pose (xyz, wxyz) | u16 row_step | u16 col_step | PNG bytes``.
+    """``u64 id | f64 stamp | 7 f64 pose (xyz, wxyz) | u16 row_step | u16 col_step | beams | PNG bytes``
+    with ``beams`` = ``b"BG" | u16 rows | u32 columns | u8 uniform | rows f64 elevations |`` then
+    ``f64 first, f64 step`` (uniform azimuths, as the mapper's keyframes have) or ``columns f64``.
 
-    Rows written before the steps were recorded have the PNG right after the pose; they still read
-    (steps 0: unknown). A PNG starts with 0x89 0x50, which no step below 256 encodes to.
+    Older rows still read: without ``beams`` (no beam geometry), and without the steps (the PNG right
+    after the pose; steps 0: unknown). A PNG starts with 0x89 0x50, which no step below 256 encodes to.
     """
 
     name, message, dtype = "keyframe", Keyframe, DataType.PNG
     _HEAD = struct.Struct("<Qd7d")
     _STEPS = struct.Struct("<HH")
+    _BEAMS = struct.Struct("<2sHIB")
     _PNG = b"\x89PNG\r\n\x1a\n"
 
     def key(self, msg: Keyframe) -> str:
@@ -257,18 +265,47 @@ class KeyframeTranslator(Translator):
         if not (0 <= m.row_step < 256 and 0 <= m.col_step < 256):
             raise ValueError(f"Keyframe steps must be 0..255, got {m.row_step}, {m.col_step}")
         head = self._HEAD.pack(m.id, m.stamp, *m.pose.position, *m.pose.quaternion)
-        return head + self._STEPS.pack(m.row_step, m.col_step) + m.png
+        return head + self._STEPS.pack(m.row_step, m.col_step) + self._beams(m) + m.png
+
+    def _beams(self, m: Keyframe) -> bytes:
+        if m.elevations is None and m.azimuths is None:
+            return b""
+        if m.elevations is None or m.azimuths is None:
+            raise ValueError("Keyframe: give both elevations and azimuths, or neither")
+        el = np.asarray(m.elevations, np.float64).ravel()
+        az = np.asarray(m.azimuths, np.float64).ravel()
+        if not (1 <= len(el) < 65536 and 2 <= len(az) < 2**32) or not np.all(np.isfinite(el)) \
+                or not np.all(np.isfinite(az)):
+            raise ValueError(f"Keyframe: bad beam geometry ({len(el)} elevations, {len(az)} azimuths)")
+        step = (az[-1] - az[0]) / (len(az) - 1)
+        uniform = bool(np.max(np.abs(az - (az[0] + step * np.arange(len(az)))), initial=0.0) <= 1e-12)
+        tail = struct.pack("<2d", az[0], step) if uniform else az.tobytes()
+        return self._BEAMS.pack(b"BG", len(el), len(az), uniform) + el.tobytes() + tail
 
     def _decode(self, data: bytes) -> Keyframe:
         i, stamp, *p = self._HEAD.unpack_from(data)
         o, steps = self._HEAD.size, (0, 0)
+        el = az = None
         if bytes(data[o:o + len(self._PNG)]) != self._PNG:  # the format with steps
             steps = self._STEPS.unpack_from(data, o)
             o += self._STEPS.size
+        if bytes(data[o:o + 2]) == b"BG":  # and beam geometry
+            try:
+                _, rows, cols, uniform = self._BEAMS.unpack_from(data, o)
+                o += self._BEAMS.size
+                el = np.frombuffer(data, np.float64, rows, o).copy()
+                o += 8 * rows
+                if uniform:
+                    a0, step = struct.unpack_from("<2d", data, o)
+                    az, o = a0 + step * np.arange(cols), o + 16
+                else:
+                    az, o = np.frombuffer(data, np.float64, cols, o).copy(), o + 8 * cols
+            except (struct.error, ValueError) as e:
+                raise DecodeError(f"keyframe: truncated beam geometry ({e})") from None
         png = bytes(data[o:])
         if not png.startswith(self._PNG):
             raise DecodeError("keyframe: data after the header is not a PNG")
-        return Keyframe(i, stamp, Pose(np.array(p[:3]), np.array(p[3:])), png, *steps)
+        return Keyframe(i, stamp, Pose(np.array(p[:3]), np.array(p[3:])), png, *steps, el, az)
 
 
 class PoseGraphTranslator(Translator):

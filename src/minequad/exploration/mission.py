@@ -1,12 +1,11 @@
-"""One robot's whole stack on the simulator, end to end: explore a mine and come back.
+"""``minequad explore``: one robot's stack on the simulator, end to end: explore a mine and come back.
 
-SimBackend (LiDAR, IMU, both ToF, T265 at their default rates; cameras, thermal, segmentation,
-Bluetooth and radio off: nothing in this single-robot stack reads them, and rendering them would take
-the run below real time on this machine) -> MappingNode (minequad.mapping, every sweep) and
-PlannerNode (10 Hz) +
-ControllerNode (50 Hz) -> ExplorationNode (every sweep): detection, tracks, behaviours, state machine.
-The operator's "go" comes at ``go_at_s``. Scoring against the mine's ground truth is in
-:mod:`minequad.exploration.groundtruth`.
+The robot is built by the composition root (:func:`minequad.stack.robot.build_robot`) without a
+database: planner + controller, mapper, exploration. The simulator streams only what those nodes read
+(LiDAR, IMU, both ToF, T265: cameras, thermal, Bluetooth and radio stay off, and rendering them would
+take the run below real time on this machine). The operator's "go" comes at ``mission.go_at_s``.
+Scoring against the mine's ground truth (:mod:`minequad.exploration.groundtruth`) takes the
+:class:`~minequad.worlds.Mine` explicitly: nothing the robot runs sees it.
 """
 
 from __future__ import annotations
@@ -15,208 +14,109 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any
 
 import numpy as np
-import pydantic
 
-from minequad.config import BaseConfig
 from minequad.exploration import groundtruth as gt
 from minequad.exploration import tunnels as tu
-from minequad.exploration.config import ExplorationConfig
-from minequad.exploration.node import ExplorationNode, GatedBackend, MapperLink
-from minequad.exploration.state_machine import State, StateMachine
-from minequad.mapping.config import MapperConfig
-from minequad.messages import Mode
-from minequad.planning.config import PlannerConfig
+from minequad.exploration.state_machine import State
+from minequad.runconfig import RunConfig
+from minequad.runtime import Bus, Executor
+from minequad.stack import loop
+from minequad.stack.robot import RobotNodes, build_robot, needed_streams
 
 log = logging.getLogger(__name__)
 
-STREAMS = ["lidar", "imu", "tof_left", "tof_right", "odom"]
-
-
-class MissionConfig(BaseConfig):
-    exploration: ExplorationConfig = ExplorationConfig()
-    planner: PlannerConfig = PlannerConfig()
-    mapper: MapperConfig = MapperConfig()
-    mapping: bool = pydantic.Field(True, description="run the atlas mapper every sweep")
-    go_at_s: float = pydantic.Field(1.0, ge=0, description="the operator's go, after standing up")
-    linger_s: float = pydantic.Field(1.0, ge=0, description="simulated on after arriving at base")
-    sample_s: float = pydantic.Field(0.5, gt=0, description="trace and progress interval")
-    record_scan_s: float = pydantic.Field(1.0, gt=0, description="scans, panorama, costmap into the .rrd")
-    explored_range_m: float = pydantic.Field(
-        30.0, gt=0, description="'explored': centreline this near, in sight"
-    )
-    success_radius_m: float = pydantic.Field(3.0, gt=0, description="returned to base: this near the start")
-
 
 @dataclass
-class MissionTrace:
-    t: list[float] = field(default_factory=list)
-    true: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, z, yaw
-    odom: list[tuple[float, float, float]] = field(default_factory=list)
-    state: list[str] = field(default_factory=list)
-    frontiers: list[list[float]] = field(default_factory=list)
-    raw: list[list[float]] = field(default_factory=list)  # per-sweep candidates: the untracked baseline
+class Explore:
+    """One robot on its own in a mine, and what a run measured."""
 
-
-@dataclass
-class Mission:
-    """The assembled stack (kept so tests can reach into it, e.g. to kill the mapper)."""
-
-    backend: object
-    executor: object
-    planner: object
-    controller: object
-    mapper: object | None  # minequad.mapping.node.MappingNode
-    mapper_link: MapperLink | None
-    mapper_gate: GatedBackend | None
-    node: ExplorationNode
-    sm: StateMachine
-    mine: object
-    cfg: MissionConfig
-    trace: MissionTrace = field(default_factory=MissionTrace)
-    falls: int = 0
+    robot: RobotNodes
+    mine: Any  # minequad.worlds.Mine: ground truth for the report only
+    cfg: RunConfig
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU time, every thread
     sim_s: float = 0.0
 
+    @property
+    def backend(self) -> Any:
+        return self.robot.backend
 
-def build(
-    mine_dir: Path,
-    time_limit_s: float,
-    turns: list[str],
-    fidelity: str = "kinematic",
-    seed: int = 0,
-    cfg: MissionConfig | None = None,
-) -> Mission:
+    @property
+    def executor(self) -> Executor:
+        return self.robot.executor
+
+    def close(self) -> None:
+        self.robot.close()
+        self.backend.close()
+
+
+def sim_backend(mine_dir: Path, cfg: RunConfig, n_robots: int = 1, radio: bool = False) -> Any:
+    """A SimBackend for ``cfg`` in the mine at ``mine_dir``, streaming what the robots' nodes read."""
+    from minequad.backends.sim import SimBackend
+
+    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    return SimBackend.from_mine(Path(mine_dir), n_robots=n_robots, fidelity=cfg.sim.fidelity,
+                                config=sensors, robot_config=cfg.robot)
+
+
+def build(mine_dir: Path, time_limit_s: float, turns: list[str], cfg: RunConfig | None = None) -> Explore:
     """The whole stack for one robot in a generated mine."""
-    from minequad.backends.sim import SimBackend, SimBackendConfig
     from minequad.worlds import load_mine
 
+    cfg = cfg or RunConfig()
     mine = load_mine(mine_dir)
-    be = SimBackend.from_mine(mine_dir, fidelity=fidelity, config=SimBackendConfig(seed=seed).only(STREAMS))
-    return assemble(be, time_limit_s, turns, cfg, mine)
+    be = sim_backend(mine_dir, cfg)
+    try:
+        return assemble(be, time_limit_s, turns, cfg, mine)
+    except BaseException:
+        be.close()
+        raise
 
 
-def assemble(
-    be, time_limit_s: float, turns: list[str], cfg: MissionConfig | None = None, mine=None,
-    robot_name: str | None = None, bus=None, executor=None,
-) -> Mission:
-    """Planner, controller, mapper and exploration nodes on one robot of a SimBackend (the first unless
-    ``robot_name``), on a new Bus and Executor unless given shared ones (a team in one process)."""
-    from minequad.planning.node import ControllerNode, PlannerNode, extrinsics_from_robot
-    from minequad.runtime import Bus, Executor
-
-    cfg = cfg or MissionConfig()
-    name = robot_name or be.robots()[0]
-    robot = be.world.robot(name)
-    ext = extrinsics_from_robot(robot, ("lidar", "tof_left", "tof_right", "t265"))
-    bus = Bus() if bus is None else bus
-    planner = PlannerNode(be, name, ext, cfg.planner, bus)
-    controller = ControllerNode(planner)
-    mapper = link = gate = None
-    if cfg.mapping:
-        from minequad.mapping.node import MappingNode
-
-        gate = GatedBackend(be)
-        mapper = MappingNode(gate, name, bus, cfg.mapper, robot.site_pose("lidar").matrix())
-        link = MapperLink(bus, name, be.clock)
-    sm = StateMachine(time_limit_s, turns, be.clock.now())
-    node = ExplorationNode(be, name, ext, sm, cfg.exploration, bus, link)
-    ex = Executor(be) if executor is None else executor
-    t0 = be.clock.now()
-    ex.add(planner, start=t0 + 0.105)
-    ex.add(controller, start=t0 + 0.11)
-    ex.add(node, start=t0 + 0.102)
-    be.set_mode(name, Mode.STAND)
-    return Mission(be, ex, planner, controller, mapper, link, gate, node, sm, mine, cfg)
+def assemble(be: Any, time_limit_s: float, turns: list[str], cfg: RunConfig | None = None,
+             mine: Any = None) -> Explore:
+    """The first robot of ``be`` on its own Bus and Executor, its go at ``mission.go_at_s``."""
+    cfg = cfg or RunConfig()
+    r = build_robot(be, be.robots()[0], cfg, Bus(), Executor(be), time_limit_s=time_limit_s, turns=turns,
+                    go_at=cfg.mission.go_at_s)
+    return Explore(r, mine, cfg)
 
 
-def kill_mapper(m: Mission, reason: str = "killed") -> None:
-    """Stop the mapping subsystem mid-run (as the launch manager would stop its process)."""
-    if m.mapper_gate is not None and m.mapper_gate.alive:
-        m.mapper_gate.alive = False
-        m.node.event(m.backend.clock.now(), f"mapper {reason}")
-
-
-def run(
-    m: Mission,
-    duration_s: float,
-    progress: Callable[[float, Mission], None] | None = None,
-    recorder: Recorder | None = None,
-    on_sample: Callable[[float, Mission], None] | None = None,
-    kill_mapper_at: float | None = None,
-) -> None:
-    """Simulate until ``duration_s`` or shortly after arriving at base (optionally killing the mapper)."""
-    be, cfg = m.backend, m.cfg
-    name = be.robots()[0]
-    t = be.clock.now()
-    end = t + duration_s
-    arrived_at = None
-    fallen = False
+def run(ex: Explore, duration_s: float, on_sample: Callable[[float, Explore], None] | None = None,
+        recorder: Recorder | None = None) -> None:
+    """Simulate until ``duration_s`` or shortly after arriving at base."""
+    m = ex.cfg.mission
     w0, c0 = time.perf_counter(), time.process_time()
     if recorder is not None:
-        recorder.start(m)
-    while t < end - 1e-9:
-        t = min(end, t + cfg.sample_s)
-        if m.sm.state is State.START and t >= cfg.go_at_s > t - cfg.sample_s - 1e-9:
-            m.executor.run_until(cfg.go_at_s)
-            m.sm.go(cfg.go_at_s)
-        if kill_mapper_at is not None and t - cfg.sample_s < kill_mapper_at <= t:
-            m.executor.run_until(kill_mapper_at)
-            kill_mapper(m)
-        m.executor.run_until(t)
-        st = be.state(name)
-        if st.fallen and not fallen:
-            m.falls += 1
-        fallen = st.fallen
-        trace_sample(m, t, st)
+        recorder.start(ex)
+
+    def sample(t: float) -> None:
         if on_sample is not None:
-            on_sample(t, m)
+            on_sample(t, ex)
         if recorder is not None:
-            recorder.sample(t, m)
-        if progress is not None:
-            progress(t, m)
-        if m.sm.state is State.ATBASE:
-            arrived_at = arrived_at if arrived_at is not None else t
-            if t - arrived_at >= cfg.linger_s:
-                break
-    m.wall_s += time.perf_counter() - w0
-    m.cpu_s += time.process_time() - c0
-    m.sim_s = t
+            recorder.sample(t, ex)
+
+    ex.sim_s = loop.run(ex.executor, [ex.robot], duration_s, m.sample_s, m.linger_s, sample)
+    ex.wall_s += time.perf_counter() - w0
+    ex.cpu_s += time.process_time() - c0
 
 
-def trace_sample(m: Mission, t: float, st) -> None:
-    """Append one sample of the robot's true and estimated pose, state and frontiers to its trace."""
-    body = m.node.body
-    tr = m.trace
-    tr.t.append(t)
-    tr.true.append((*map(float, st.pose.position), st.pose.yaw))
-    tr.odom.append(
-        (float(body.position[0]), float(body.position[1]), body.yaw)
-        if body is not None
-        else (np.nan, np.nan, np.nan)
-    )
-    tr.state.append(m.sm.state.value)
-    tr.frontiers.append(list(m.node.frontiers_now))
-    tr.raw.append(list(m.node.raw_now))
-
-
-def report(m: Mission) -> dict:
-    cfg = m.cfg
-    tr = m.trace
-    g = m.mine.graph()
+def report(r: RobotNodes, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float, cpu_s: float) -> dict:
+    """One robot's run scored against the mine's ground truth."""
+    m = cfg.mission
+    tr = r.trace
+    g = mine.graph()
     true = np.array(tr.true, float).reshape(-1, 4)
     t = np.array(tr.t)
-    start = np.asarray(m.mine.meta["start"]["position"], float)
+    start = np.asarray(mine.meta["start"]["position"], float)
     dist = float(np.sum(np.linalg.norm(np.diff(true[:, :2], axis=0), axis=1))) if len(true) > 1 else 0.0
-    explored = (
-        gt.explored_length(g, m.backend.caster.mesh, true[:, :3], cfg.explored_range_m) if len(true) else 0.0
-    )
-    turn_min = np.radians(cfg.exploration.behaviour.turn_min_deg)
+    explored = gt.explored_length(g, gt.rock_scene(mine), true[:, :3], m.explored_range_m) if len(true) else 0.0
+    turn_min = np.radians(m.exploration.behaviour.turn_min_deg)
     explore_end = next(
         (tt for tt, s in zip(t, tr.state, strict=True) if s not in ("START", "EXPLORE", "STOP", "ESTOP")),
         np.inf,
@@ -226,10 +126,10 @@ def report(m: Mission) -> dict:
     odom = np.array(tr.odom, float).reshape(-1, 3)
     tp, fp, fn = gt.branch_matches(g, out_passes, true[:, :2], true[:, 3], odom[:, 2], tr.frontiers)
     rtp, rfp, rfn = gt.branch_matches(g, out_passes, true[:, :2], true[:, 3], odom[:, 2], tr.raw)
-    ok, asked = gt.turn_compliance(out_passes, m.sm.turns, turn_min)
+    sm, node = r.sm, r.exploration
+    ok, asked = gt.turn_compliance(out_passes, sm.turns, turn_min)
     final = float(np.hypot(*(true[-1, :2] - start[:2]))) if len(true) else float("nan")
-    ex = m.node.explorer
-    mine_start = m.node.sm.started
+    ex = node.explorer
     detected = [
         {
             "t": round(j.stamp, 2),
@@ -240,38 +140,38 @@ def report(m: Mission) -> dict:
         for j in ex.junctions
     ]
     return {
-        "mine": str(m.mine.path),
-        "fidelity": getattr(m.backend.world.robot(m.backend.robots()[0]), "fidelity", ""),
-        "sim_s": round(m.sim_s, 2),
-        "wall_s": round(m.wall_s, 2),
-        "rtf": round(m.sim_s / m.wall_s, 3) if m.wall_s > 0 else None,
-        "cpu_s": round(m.cpu_s, 2),
-        "time_limit_s": m.sm.time_limit,
-        "explore_started_s": mine_start,
+        "mine": str(mine.path),
+        "fidelity": cfg.sim.fidelity,
+        "sim_s": round(sim_s, 2),
+        "wall_s": round(wall_s, 2),
+        "rtf": round(sim_s / wall_s, 3) if wall_s > 0 else None,
+        "cpu_s": round(cpu_s, 2),
+        "time_limit_s": sm.time_limit,
+        "explore_started_s": sm.started,
         "distance_m": round(dist, 2),
         "explored_length_m": round(explored, 1),
         "junctions": [{**p, "action_taken": p["action"]} for p in out_passes],
         "junctions_detected": detected,
-        "turns_requested": list(m.sm.turns),
+        "turns_requested": list(sm.turns),
         "turns_taken": list(ex.taken),
         "turn_compliance": {"followed": ok, "junctions": asked},
         "branch_detection": {"tp": tp, "fp": fp, "fn": fn},
         "branch_detection_raw": {"tp": rtp, "fp": rfp, "fn": rfn},
-        "returned_to_base": bool(m.sm.state is State.ATBASE and final <= cfg.success_radius_m),
+        "returned_to_base": bool(sm.state is State.ATBASE and final <= m.success_radius_m),
         "final_distance_to_start_m": round(final, 2),
-        "states": m.sm.history(),
-        "events": [{"t": round(a, 2), "event": b} for a, b in m.node.events],
-        "falls": m.falls,
+        "states": sm.history(),
+        "events": [{"t": round(a, 2), "event": b} for a, b in node.events],
+        "falls": r.falls,
         "mapper": None
-        if m.mapper is None
-        else {
-            "running": bool(m.mapper_gate.alive),
-            "poses": m.mapper_link.poses,
-            **{k: v for k, v in m.mapper.stats().items()},
-        },
-        "return_frame": m.node.nav_frame or None,
-        "backend_cpu_s": {k: round(v, 2) for k, v in m.backend.stats.items()},
+        if r.mapper is None
+        else {"poses": r.mapper_link.poses, **{k: v for k, v in r.mapper.stats().items()}},
+        "return_frame": node.nav_frame or None,
+        "backend_cpu_s": {k: round(v, 2) for k, v in getattr(r.backend, "stats", {}).items()},
     }
+
+
+def explore_report(ex: Explore) -> dict:
+    return report(ex.robot, ex.mine, ex.cfg, ex.sim_s, ex.wall_s, ex.cpu_s)
 
 
 class Recorder:
@@ -286,23 +186,24 @@ class Recorder:
         self._n_states = 0
         self.path: list[np.ndarray] = []
 
-    def start(self, m: Mission) -> None:
+    def start(self, ex: Explore) -> None:
         import rerun as rr
 
-        rec = self.rec
-        for u, v, e in m.mine.graph().edges(data=True):
+        rec, mine = self.rec, ex.mine
+        for u, v, e in mine.graph().edges(data=True):
             rec.log(
                 f"world/mine/drifts/{u}_{v}",
                 rr.LineStrips3D([np.asarray(e["polyline"])], colors=[(150, 150, 150)], radii=0.05),
                 static=True,
             )
-        pos = np.array([d["position"] for _, d in m.mine.graph().nodes(data=True)])
+        pos = np.array([d["position"] for _, d in mine.graph().nodes(data=True)])
         rec.log("world/mine/nodes", rr.Points3D(pos, radii=0.4, colors=[(200, 200, 80)]), static=True)
 
-    def sample(self, t: float, m: Mission) -> None:
+    def sample(self, t: float, ex: Explore) -> None:
         import rerun as rr
 
-        rec, tr = self.rec, m.trace
+        r = ex.robot
+        rec, tr = self.rec, r.trace
         rec.set_time("sim_time", duration=float(t))
         x, y, z, yaw = tr.true[-1]
         self.path.append(np.array([x, y, z]))
@@ -314,23 +215,23 @@ class Recorder:
         rec.log(
             "world/trajectory", rr.LineStrips3D([np.array(self.path)], colors=[(240, 120, 30)], radii=0.08)
         )
-        while self._n_states < len(m.sm.log):
-            s = m.sm.log[self._n_states]
+        while self._n_states < len(r.sm.log):
+            s = r.sm.log[self._n_states]
             rec.log("mission/states", rr.TextLog(f"{s.source.value} -> {s.target.value}: {s.reason}"))
             self._n_states += 1
-        rec.log("mission/state", rr.Scalars(float(list(State).index(m.sm.state))))
-        rec.log("mission/frontiers", rr.Scalars(float(len(m.node.frontiers_now))))
+        rec.log("mission/state", rr.Scalars(float(list(State).index(r.sm.state))))
+        rec.log("mission/frontiers", rr.Scalars(float(len(r.exploration.frontiers_now))))
         # Odometry -> world (truth), to draw odometry-frame things in the world.
         ox, oy, oyaw = tr.odom[-1]
         if t >= self._next_scan and np.isfinite(ox):
-            self._next_scan = t + m.cfg.record_scan_s
+            self._next_scan = t + ex.cfg.mission.record_scan_s
             c, s = np.cos(yaw - oyaw), np.sin(yaw - oyaw)
             R = np.array([[c, -s], [s, c]])
             off = np.array([x, y]) - R @ np.array([ox, oy])
-            self._scan(m, rec, yaw, oyaw, R, off, z)
-        if t >= self._next_graph and m.mapper_link is not None and m.mapper_link.graph.number_of_nodes():
+            self._scan(ex, rec, yaw, oyaw, R, off, (x, y, z))
+        if t >= self._next_graph and r.mapper_link is not None and r.mapper_link.graph.number_of_nodes():
             self._next_graph = t + 5.0
-            kg = m.mapper_link.graph
+            kg = r.mapper_link.graph
             p = np.array([kg.nodes[i]["position"] for i in kg.nodes])
             rec.log("world/keyframes/vertices", rr.Points3D(p, radii=0.25, colors=[(60, 160, 240)]))
             segs = [np.array([kg.nodes[a]["position"], kg.nodes[b]["position"]]) for a, b in kg.edges]
@@ -338,23 +239,28 @@ class Recorder:
                 rec.log("world/keyframes/edges", rr.LineStrips3D(segs, colors=[(60, 160, 240)], radii=0.05))
 
     def _scan(
-        self, m: Mission, rec, yaw: float, oyaw: float, R: np.ndarray, off: np.ndarray, z: float
+        self, ex: Explore, rec, yaw: float, oyaw: float, R: np.ndarray, off: np.ndarray,
+        body: tuple[float, float, float],
     ) -> None:
         import cv2
         import rerun as rr
 
-        node = m.node
-        robot = m.backend.world.robot(m.backend.robots()[0])
+        r = ex.robot
+        node = r.exploration
+        x, y, z = body
         scan = node.scan
         if scan is not None:
-            lp = robot.site_pose("lidar")
-            pts = scan.points()[::3] @ lp.rotation_matrix().T + lp.position
+            # the scan in the world at the robot's (true, level) pose: for the viewer only
+            c, s = np.cos(yaw), np.sin(yaw)
+            world_body = np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0, 0, 0, 1.0]])
+            lp = world_body @ r.extrinsics["lidar"].matrix()
+            pts = scan.points()[::3] @ lp[:3, :3].T + lp[:3, 3]
             rec.log("world/scan", rr.Points3D(pts, radii=0.03, colors=[(120, 200, 120)]))
         if node.panorama is not None and scan is not None:
             pano = np.where(np.isfinite(node.panorama), node.panorama, 60.0)
             img = np.clip(pano / 30.0 * 255, 0, 255).astype(np.uint8)
             img = cv2.applyColorMap(img, cv2.COLORMAP_VIRIDIS)[:, :, ::-1]
-            far = node.panorama > m.cfg.exploration.detection.threshold_m
+            far = node.panorama > ex.cfg.mission.exploration.detection.threshold_m
             img[far] = (0.6 * img[far] + 0.4 * np.array([255, 60, 60])).astype(np.uint8)
             rec.log("panorama/image", rr.Image(img))
             h = img.shape[0]
@@ -376,10 +282,10 @@ class Recorder:
                 "panorama/candidates",
                 rr.Points2D([[c, h / 2] for c in ccols], radii=4.0, colors=[(255, 200, 0)]),
             )
-        cyc = m.planner.cycle
+        cyc = r.planner.cycle
         if cyc is not None:
             G = np.nan_to_num(cyc.G, nan=-1.0)
-            img = np.where(G < 0, 0, np.clip(60 + 195 * G / max(m.cfg.planner.cost_threshold, 1e-6), 60, 255))
+            img = np.where(G < 0, 0, np.clip(60 + 195 * G / max(ex.cfg.mission.planner.cost_threshold, 1e-6), 60, 255))
             rec.log("costmap/G", rr.Image(img.astype(np.uint8)))
             wp = cyc.waypoints
             if len(wp):
@@ -395,7 +301,7 @@ class Recorder:
                 )
         if node.d_des is not None:
             b = node.d_des - oyaw + yaw
-            x0 = robot.body_pose().position
+            x0 = np.array([x, y, z])
             rec.log(
                 "world/d_des",
                 rr.Arrows3D(
@@ -410,5 +316,3 @@ def write_report(rep: dict, out: Path) -> Path:
     p.write_text(json.dumps(rep, indent=1, default=float))
     return p
 
-
-Fidelity = Literal["kinematic", "dynamic"]

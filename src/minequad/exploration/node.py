@@ -75,23 +75,10 @@ class MapperLink:
         return self.pose_at is not None and now - self.pose_at <= timeout_s
 
 
-class GatedBackend:
-    """A backend seen through a switch: while ``alive`` is False nothing is delivered. This is how a
-    subsystem is stopped in one process (the launch manager stops its process on the robot)."""
-
-    def __init__(self, backend: Backend) -> None:
-        self.backend = backend
-        self.alive = True
-
-    def subscribe(self, robot: str, stream: str, callback) -> None:
-        self.backend.subscribe(robot, stream, lambda m: callback(m) if self.alive else None)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.backend, name)
-
-
 class ExplorationNode(Node):
     name = "exploration"
+    streams = ("lidar", "odom")
+    start_offset_s = 0.102
 
     def __init__(
         self,

@@ -40,10 +40,13 @@ class KeyframeMessage:
     depth_png: bytes  # 16-bit PNG, export.DEPTH_UNIT_M per count
     row_step: int
     col_step: int
+    elevations: np.ndarray  # the keyframe image's beam angles (the LiDAR's: rows, then columns)
+    azimuths: np.ndarray
 
 
 class MappingNode(Node):
     name = "mapping"
+    streams = ("imu", "odom", "lidar")  # not odom with odometry: none
     rate_hz = 10.0  # bookkeeping only: the work happens on each sweep's arrival
 
     def __init__(
@@ -100,7 +103,8 @@ class MappingNode(Node):
         png = export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
         self.bus.publish(
             f"{self.robot}/map/keyframe",
-            KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step, cfg.png_col_step),
+            KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step, cfg.png_col_step,
+                            self.mapper.projection.elevations, self.mapper.projection.azimuths),
         )
         graph = export.pose_graph_to_bytes(self.mapper.graph, self.robot)
         self.bus.publish(f"{self.robot}/map/pose_graph", graph)

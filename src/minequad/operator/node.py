@@ -78,6 +78,8 @@ class OperatorNode(Node):
     """
 
     name = "operator"
+    streams = ("link",)  # with a LinkGate on the backend's radio
+    start_offset_s = 0.14
 
     def __init__(
         self,

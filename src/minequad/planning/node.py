@@ -84,6 +84,8 @@ class PoseHistory:
 
 class PlannerNode(Node):
     name = "planner"
+    streams = ("lidar", "tof_left", "tof_right", "odom")
+    start_offset_s = 0.105
 
     def __init__(self, backend: Backend, robot: str, extrinsics: dict[str, Pose],
                  cfg: PlannerConfig | None = None, bus: Bus | None = None, d_des: np.ndarray | None = None
@@ -154,6 +156,7 @@ class ControllerNode(Node):
     """P-controller toward tau(t) of the planner's latest trajectory; stops when there is none."""
 
     name = "controller"
+    start_offset_s = 0.11
 
     def __init__(self, planner: PlannerNode) -> None:
         self.planner = planner

@@ -1,13 +1,11 @@
-"""One robot's stack as one process: the on-robot entry point the launch manager runs (Sec. II-B).
+"""One robot's stack: the composition root and the on-robot process the launch manager runs (Sec. II-B).
 
-:class:`RobotStack` assembles a robot's nodes on any Backend: on the simulator the whole single-robot
-mission (mapping, planning, exploration), on the real robot perception only (no mainboard driver);
-artifact detection when available; the database writers into the stack's store, forwarded to the
-robot's database server; the operator link. :func:`minequad.stack.runner.run` runs it on the backend's
-clock until a duration or a stop; ``minequad stack run`` is the CLI.
+:func:`minequad.stack.robot.build_robot` wires one robot's nodes on any Backend (used by ``explore``,
+``team`` and ``stack run``); :func:`minequad.stack.loop.run` is the one run loop; :class:`RobotStack`
+adds the robot's store and the forwarder to its database server; ``minequad stack run`` is the CLI.
 """
 
-from minequad.stack.config import StackConfig, StoreConfig
+from minequad.stack.config import StoreConfig
 from minequad.stack.stack import RobotStack, sim_backend
 
-__all__ = ["RobotStack", "StackConfig", "StoreConfig", "sim_backend"]
+__all__ = ["RobotStack", "StoreConfig", "sim_backend"]

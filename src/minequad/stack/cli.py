@@ -10,7 +10,6 @@ from typing import Annotated, Literal
 
 import typer
 
-from minequad.config import load_config
 from minequad.errors import UserError
 
 app = typer.Typer(
@@ -19,7 +18,6 @@ app = typer.Typer(
     add_completion=False,
     help="One robot's stack (mapping, planning, exploration, artifacts, database writers, operator link).",
 )
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "stack.yaml"
 
 
 @app.callback()
@@ -41,22 +39,23 @@ def run(
     db_server: Annotated[str | None, typer.Option(help="Forward rows to this `db serve` endpoint.")] = None,
     operator_bind: Annotated[str | None, typer.Option(help="host:port of the operator link.")] = None,
     operator_token_file: Annotated[str | None, typer.Option(help="Shared operator token file.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", "-c", help="configs/stack.yaml.")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Run config YAML (any sections), over configs/stack.yaml.")
+    ] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")] = None,
     hw_set: Annotated[list[str] | None, typer.Option("--hw-set", help="Override a hardware setting.")] = None,
 ) -> None:
     """Run until --duration or SIGTERM/SIGINT; the store is flushed and closed either way."""
-    from minequad.stack import runner
-    from minequad.stack.config import StackConfig
-    from minequad.stack.stack import RobotStack, artifacts_will_run, sim_backend
+    from minequad.runconfig import load_run_config, save_run_config
+    from minequad.stack import loop
+    from minequad.stack.stack import RobotStack, sim_backend
 
-    path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
     overrides = list(set_ or [])
-    for key, val in (("robot", robot), ("operator.bind", operator_bind),
-                     ("operator.token_file", operator_token_file), ("store.server", db_server)):
+    for key, val in (("stack.robot", robot), ("operator.bind", operator_bind),
+                     ("operator.token_file", operator_token_file), ("database.store.server", db_server)):
         if val is not None:
             overrides.append(f"{key}={val}")
-    cfg = load_config(StackConfig, path, overrides)
+    cfg = load_run_config("stack", config, overrides)
     if backend == "sim" and (mine is None) == (terrain is None):
         raise UserError("--backend sim: give exactly one of --mine DIR or --terrain KIND")
     if backend == "hardware" and (mine is not None or terrain is not None or realtime):
@@ -65,26 +64,31 @@ def run(
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    extra: dict = {}
     if backend == "sim":
-        be, mine_obj = sim_backend(cfg, mine, terrain, artifacts=artifacts_will_run(cfg))
+        be, _ = sim_backend(cfg, mine, terrain)
     else:
         from minequad.backends.hardware import HardwareBackend
 
         # Perception-only nodes cope without the streams that have no driver (T265, pico flexx):
         # warn, do not stop (a later --hw-set missing_streams=error still wins).
-        hw = ["missing_streams=warn", f"robot={cfg.robot}", *(hw_set or [])]
-        be, mine_obj = HardwareBackend.from_config(hardware_config, hw), None
+        hw = ["missing_streams=warn", f"robot={cfg.stack.robot}", *(hw_set or [])]
+        be = HardwareBackend.from_config(hardware_config, hw)
+        extra["hardware"] = be.cfg
     try:
-        stack = RobotStack(be, cfg, mine_obj, db, keys)
+        stack = RobotStack(be, cfg, db, keys)
     except BaseException:
         be.close()
         raise
+    # the config it ran with, every section, next to its store
+    store = Path(db) if db is not None else Path(cfg.database.store.path.format(robot=cfg.stack.robot))
+    save_run_config(cfg, store.parent, extra, name=f"{store.stem}.config.yaml")
     s = stack.summary()
-    print(f"stack {cfg.robot} on {backend}: operator link on {stack.operator.endpoint}; "
+    print(f"stack {cfg.stack.robot} on {backend}: operator link on {stack.operator.endpoint}; "
           f"{'; '.join(s['notes'])}", flush=True)
     t = 0.0
     try:
-        t = runner.run(stack, duration, stop, realtime)
+        t = loop.run(stack.executor, [stack.nodes], duration, cfg.stack.step_s, stop=stop, realtime=realtime)
     finally:
         summary = stack.summary()
         stack.close()

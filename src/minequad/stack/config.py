@@ -1,16 +1,13 @@
-"""Configuration of one robot's on-robot stack (``configs/stack.yaml``)."""
+"""The on-robot stack's store (``database.store`` of the run config, :mod:`minequad.runconfig`)."""
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import pydantic
 
 from minequad.config import BaseConfig
 from minequad.db.config import ChannelConfig, DatabaseConfig, FeatureConfig
-from minequad.exploration.mission import MissionConfig
-from minequad.operator.config import OperatorConfig
-from minequad.team.config import WriterConfig
 
 
 class StoreConfig(BaseConfig):
@@ -32,27 +29,3 @@ class StoreConfig(BaseConfig):
     forward_batch_bytes: int = pydantic.Field(4 << 20, ge=1024, description="rows per PUT, by size")
     retry_after_s: float = pydantic.Field(2.0, gt=0, description="server unreachable: try again after")
     channel: ChannelConfig = ChannelConfig(timeout_s=0.5, retries=1)  # loopback: fail fast, retry later
-
-
-class SimConfig(BaseConfig):
-    seed: int = 0
-    fidelity: Literal["kinematic", "dynamic"] = "kinematic"
-
-
-class StackConfig(BaseConfig):
-    robot: str = pydantic.Field("robot1", description="the robot's name: its database table, topics")
-    mission: MissionConfig = MissionConfig()
-    time_limit_s: float = pydantic.Field(600.0, gt=0, description="exploration time before returning")
-    turns: list[Literal["L", "R"]] = []
-    auto_go_s: float | None = pydantic.Field(
-        None, ge=0, description="go by itself at this time (None: wait for the operator's go)"
-    )
-    artifacts: bool = pydantic.Field(True, description="run ArtifactNode if its package and checkpoint exist")
-    artifacts_config: dict[str, Any] = pydantic.Field(
-        default_factory=dict, description="minequad.artifacts ArtifactsConfig fields"
-    )
-    writers: WriterConfig = WriterConfig()
-    store: StoreConfig = StoreConfig()
-    operator: OperatorConfig = OperatorConfig()
-    sim: SimConfig = SimConfig()
-    step_s: float = pydantic.Field(0.1, gt=0, description="the run loop checks for a stop this often")

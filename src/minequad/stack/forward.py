@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 class Forwarder(Node):
     name = "db_forward"
+    start_offset_s = 0.52
 
     def __init__(self, db: Database, cfg: StoreConfig, keys_dir: Path) -> None:
         self.db, self.cfg = db, cfg

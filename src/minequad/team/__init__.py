@@ -1,5 +1,5 @@
-"""Multi-robot missions: N robot stacks and a basestation in one process on simulated time.
+"""Multi-robot missions: N robots and a basestation in one process on simulated time.
 
-``mission.build(mine_dir, TeamConfig, out)`` -> :class:`mission.Team`; ``mission.run(team, seconds)``;
+``mission.build(mine_dir, RunConfig, out)`` -> :class:`mission.Team`; ``mission.run(team, seconds)``;
 ``mission.report(team)``. ``minequad team`` runs it headless.
 """

@@ -12,11 +12,10 @@ import typer
 from rich.console import Console
 
 from minequad.cli import sim_progress
-from minequad.config import load_config, parse_floats, save_config
+from minequad.config import parse_floats
 from minequad.errors import UserError
 
 console = Console(stderr=True)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "team.yaml"
 
 
 def parse_team_turns(text: str, n: int) -> list[list[str]]:
@@ -58,7 +57,7 @@ def apply_cli(cfg, n: int, turns: str | None, time_limits: str | None, start_del
                 need = "positive" if attr == "time_limit_s" else "non-negative"
                 raise UserError(f"{flag}: robot {i + 1}: {v:g} must be {need}")
             setattr(d, attr, v)
-    return cfg.model_copy(update={"robots": deps})
+    return cfg.model_copy(update={"team": cfg.team.model_copy(update={"robots": deps})})
 
 
 def command(
@@ -83,8 +82,12 @@ def command(
         str | None, typer.Option("--start-delays", help="Per robot (s): 0,30,60.")
     ] = None,
     rrd: Annotated[Path | None, typer.Option("--rrd", help="Write the operator view to this .rrd.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="Team config YAML.")] = None,
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value.")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Run config YAML (any sections), over configs/team.yaml.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override, e.g. artifacts=true, sim.lidar.columns=512.")
+    ] = None,
 ) -> None:
     """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # its import-time INFO line is no news
@@ -101,12 +104,11 @@ def command(
     for sub in ("db", "keys"):
         if (out / sub).exists():
             raise UserError(f"--out: {out / sub} exists (an earlier run); choose a new run directory")
+    from minequad.runconfig import load_run_config, save_run_config
     from minequad.team import mission as tm
-    from minequad.team.config import TeamConfig
 
-    cfg_path = config if config is not None else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
-    cfg = load_config(TeamConfig, cfg_path, list(set_ or []))
-    n = robots or len(cfg.robots)
+    cfg = load_run_config("team", config, list(set_ or []))
+    n = robots or len(cfg.team.robots)
     cfg = apply_cli(cfg, n, turns, time_limits, start_delays)
     for name in (
         "minequad.robot",
@@ -115,10 +117,11 @@ def command(
         "minequad.exploration",
         "minequad.db",
         "minequad.mapping",
+        "minequad.stack",
     ):
         logging.getLogger(name).setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, out)
+    save_run_config(cfg, out)
     t0 = time.perf_counter()
     rec = None
     if rrd is not None:
@@ -134,7 +137,7 @@ def command(
             def progress(t: float, team: tm.Team) -> None:
                 snap = team.base.snapshot
                 kf = sum(len(v.keyframes) for v in snap.robots.values()) if snap else 0
-                states = " ".join(f"{r.name[-1]}:{r.mission.sm.state.value[:4]}" for r in team.robots)
+                states = " ".join(f"{r.name[-1]}:{r.nodes.sm.state.value[:4]}" for r in team.robots)
                 bar.update(
                     task,
                     completed=t,

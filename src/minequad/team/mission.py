@@ -1,10 +1,10 @@
 """A team mission: N robots and a basestation in one process, on simulated time (paper Sec. III).
 
 One SimBackend holds every robot in the mine and one Executor runs every node of every robot at its
-own rate. Each robot runs the single-robot stack of :mod:`minequad.exploration.mission` (planner,
-controller, mapper, exploration) on the shared Bus, plus its database node and the writers that put
-its keyframes, pose graph, status and reports into its own table. The basestation runs a database node
-and :class:`minequad.basestation.node.BasestationNode` (operator view, acks, scoring). Data moves only
+own rate. Each robot is built by the composition root (:func:`minequad.stack.robot.build_robot`) on the
+shared Bus, with its database node and its writers putting its keyframes, pose graph, status and
+reports into its own table. The basestation runs a database node and
+:class:`minequad.basestation.node.BasestationNode` (operator view, acks, scoring). Data moves only
 through the databases, over CurveZMQ on loopback, and only while the simulated radio link is up.
 
 Robots leave the staging area one by one (``start_delay_s``), with decreasing time limits and their own
@@ -14,35 +14,33 @@ each other (trunk and payload), and each one's LiDAR sees the others, so its pla
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from minequad.basestation.node import BasestationNode
 from minequad.db.node import DatabaseNode
-from minequad.db.translators import Translators
 from minequad.errors import UserError
 from minequad.exploration import groundtruth as gt
 from minequad.exploration import mission as mi
-from minequad.exploration.state_machine import State
-from minequad.team.config import RobotDeployment, TeamConfig
+from minequad.runconfig import RobotDeployment, RunConfig
+from minequad.runtime import Bus, Executor
+from minequad.stack import loop
+from minequad.stack.robot import RobotNodes, build_robot
 from minequad.team.network import BASESTATION, close_network, make_network, route_links
-from minequad.team.writers import MapWriter, ReportWriter, StatusWriter
 
 log = logging.getLogger(__name__)
 
-ARTIFACT_STREAMS = ["stereo", "thermal", "bluetooth"]
 
-
-def deployments(cfg: TeamConfig, n: int) -> list[RobotDeployment]:
+def deployments(cfg: RunConfig, n: int) -> list[RobotDeployment]:
     """The first ``n`` deployments; past the configured ones, continue the pattern (same gap between
     starts, same decrease of the time limit, at least 30 s) with no turns."""
-    out = list(cfg.robots[:n])
+    out = list(cfg.team.robots[:n])
     while len(out) < n:
         last = out[-1]
         prev = out[-2] if len(out) > 1 else None
@@ -60,32 +58,30 @@ def deployments(cfg: TeamConfig, n: int) -> list[RobotDeployment]:
 
 @dataclass
 class Member:
-    """One robot of the team: its deployment, its single-robot stack, its database node and writers."""
+    """One robot of the team: its deployment, its nodes and its database node."""
 
-    name: str
     deployment: RobotDeployment
-    mission: mi.Mission
+    nodes: RobotNodes
     db: DatabaseNode
-    map_writer: MapWriter
-    status_writer: StatusWriter
-    report_writer: ReportWriter
-    go_at: float
-    extras: dict[str, Any] = field(default_factory=dict)  # artifact / operator nodes when attached
-    fallen: bool = False
+
+    @property
+    def name(self) -> str:
+        return self.nodes.name
 
 
 @dataclass
 class Team:
     backend: Any
-    executor: Any
-    bus: Any
+    executor: Executor
+    bus: Bus
     robots: list[Member]
     nodes: dict[str, DatabaseNode]
-    base: Any  # minequad.basestation.node.BasestationNode
-    mine: Any
-    cfg: TeamConfig
+    base: BasestationNode
+    mine: Any  # minequad.worlds.Mine: ground truth for the report only
+    cfg: RunConfig
     out: Path
     wall_s: float = 0.0
+    cpu_s: float = 0.0
     sim_s: float = 0.0
     closed: bool = False
 
@@ -95,9 +91,7 @@ class Team:
     def close(self) -> None:
         if not self.closed:
             for r in self.robots:
-                for node in r.extras.values():
-                    if hasattr(node, "close"):
-                        node.close()
+                r.nodes.close()
             close_network(self.nodes)
             self.backend.close()
             if self.base.recorder is not None:
@@ -105,27 +99,15 @@ class Team:
             self.closed = True
 
 
-def _optional(module: str) -> Any | None:
-    try:
-        if importlib.util.find_spec(module) is None:
-            return None
-    except ModuleNotFoundError:
-        return None
-    return importlib.import_module(module)
-
-
-def build(
-    mine_dir: Path, cfg: TeamConfig, out: Path, n_robots: int | None = None, recorder: Any = None
-) -> Team:
+def build(mine_dir: Path, cfg: RunConfig, out: Path, n_robots: int | None = None, recorder: Any = None) -> Team:
     """The whole team in the mine at ``mine_dir``; databases and keys under ``out``."""
-    from minequad.backends.sim import SimBackend
     from minequad.worlds import load_mine
 
-    n = n_robots or len(cfg.robots)
+    n = n_robots or len(cfg.team.robots)
     if n < 1:
         raise UserError(f"--robots: need at least one robot, got {n}")
     mine = load_mine(Path(mine_dir))
-    be = SimBackend.from_mine(Path(mine_dir), n_robots=n, fidelity=cfg.fidelity, config=backend_config(cfg))
+    be = mi.sim_backend(Path(mine_dir), cfg, n_robots=n, radio=True)
     try:
         return assemble_team(be, cfg, out, mine, recorder)
     except BaseException:
@@ -133,132 +115,49 @@ def build(
         raise
 
 
-def backend_config(cfg: TeamConfig):
-    """The simulated sensors the team reads: the single-robot stack's, the radio (database sync) and,
-    with artifact detection, the cameras and Bluetooth."""
-    from minequad.backends.sim import SimBackendConfig
-
-    streams = [*mi.STREAMS, "link", *(ARTIFACT_STREAMS if cfg.artifacts else [])]
-    return SimBackendConfig(seed=cfg.seed).only(sorted(set(streams)))
-
-
-def assemble_team(be: Any, cfg: TeamConfig, out: Path, mine: Any = None, recorder: Any = None) -> Team:
-    """Every robot's stack, database node and writers plus the basestation on one SimBackend (made with
-    :func:`backend_config`) and one Executor; deployments from ``cfg.robots`` (see :func:`deployments`)."""
-    from minequad.basestation.node import BasestationNode
-    from minequad.runtime import Bus, Executor
-
+def assemble_team(be: Any, cfg: RunConfig, out: Path, mine: Any = None, recorder: Any = None) -> Team:
+    """Every robot's nodes, database node and writers plus the basestation on one SimBackend (streaming
+    :func:`minequad.stack.robot.needed_streams` with ``radio``) and one Executor; deployments from
+    ``cfg.team.robots`` (see :func:`deployments`)."""
     deps = deployments(cfg, len(be.robots()))
-    art = _optional("minequad.artifacts.node") if cfg.artifacts else None
-    if cfg.artifacts and (art is None or not hasattr(art, "ArtifactNode")):
-        raise UserError("artifacts: true, but minequad.artifacts.node.ArtifactNode is not available")
-    op = _optional("minequad.operator.node") if cfg.operator else None
-    if cfg.operator and (op is None or not hasattr(op, "OperatorNode")):
-        raise UserError("operator: true, but minequad.operator.node.OperatorNode is not available")
     bus, ex = Bus(), Executor(be)
-    nodes = make_network(be.robots(), Path(out), cfg.network)
+    nodes = make_network(be.robots(), Path(out), cfg.database.network)
     robots: list[Member] = []
     try:
         route_links(be, nodes)
         t0 = be.clock.now()
         for i, (name, dep) in enumerate(zip(be.robots(), deps, strict=True)):
-            m = mi.assemble(
-                be,
-                dep.time_limit_s,
-                list(dep.turns),
-                cfg.mission,
-                mine,
-                robot_name=name,
-                bus=bus,
-                executor=ex,
-            )
             db = nodes[name]
-            tr = Translators(db.cfg.features)
-            mw = MapWriter(bus, name, db.db, tr, cfg.writers.pose_graph_period_s)
-            sw = StatusWriter(m, name, db.db, tr, cfg.writers.status_rate_hz)
-            rw = ReportWriter(bus, name, db.db, tr)
-            stack = Member(name, dep, m, db, mw, sw, rw, cfg.mission.go_at_s + dep.start_delay_s)
-            robots.append(stack)
-            if art is not None:
-                from minequad.artifacts.config import ArtifactsConfig
-
-                node = stack.extras["artifacts"] = art.ArtifactNode(be, name, bus, ArtifactsConfig())
-                ex.add(node, start=t0 + 0.13)
-            if op is not None:
-                from minequad.operator.config import OperatorConfig
-
-                node = stack.extras["operator"] = op.OperatorNode(
-                    name,
-                    m.sm,
-                    bus,
-                    OperatorConfig(),
-                    backend=be,
-                    gate=op.LinkGate.from_backend(be, name),
-                    exploration=m.node,
-                )
-                ex.add(node, start=t0 + 0.14)
-            # staggered a little so that the robots' writers and syncs do not all fall on one instant
-            ex.add(sw, start=t0 + 0.5 + 0.01 * i)
-            ex.add(mw, start=t0 + 0.51 + 0.01 * i)
-            ex.add(db, start=t0 + 0.52 + 0.01 * i)
+            r = build_robot(be, name, cfg, bus, ex, time_limit_s=dep.time_limit_s, turns=list(dep.turns),
+                            db=db.db, go_at=cfg.mission.go_at_s + dep.start_delay_s, radio=True,
+                            stagger_s=0.01 * i)
+            robots.append(Member(dep, r, db))
+            # staggered a little so that the robots' syncs do not all fall on one instant
+            ex.add(db, start=t0 + db.start_offset_s + 0.01 * i)
         base = BasestationNode(nodes[BASESTATION].db, mine, cfg.basestation, recorder)
         ex.add(nodes[BASESTATION], start=t0 + 0.6)
         ex.add(base, start=t0 + cfg.basestation.refresh_s)
     except BaseException:
-        for r in robots:
-            for node in r.extras.values():
-                if hasattr(node, "close"):
-                    node.close()
+        for m in robots:
+            m.nodes.close()
         close_network(nodes)
         raise
     return Team(be, ex, bus, robots, nodes, base, mine, cfg, Path(out))
 
 
-def _sample(t: float, r: Member, be: Any) -> None:
-    """One row of the robot's mission trace (what :func:`minequad.exploration.mission.report` reads)."""
-    m = r.mission
-    st = be.state(r.name)
-    if st.fallen and not r.fallen:
-        m.falls += 1
-    r.fallen = st.fallen
-    mi.trace_sample(m, t, st)
-
-
 def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None) -> None:
     """Simulate until ``duration_s`` or until every robot has been back at base for ``linger_s``."""
-    be, cfg = team.backend, team.cfg.mission
-    t = be.clock.now()
-    end = t + duration_s
-    arrived: dict[str, float] = {}
+    m = team.cfg.mission
     w0, c0 = time.perf_counter(), time.process_time()
-    while t < end - 1e-9:
-        t_next = min(end, t + cfg.sample_s)
-        for r in sorted(team.robots, key=lambda r: r.go_at):
-            if r.mission.sm.state is State.START and t - 1e-9 < r.go_at <= t_next:
-                team.executor.run_until(r.go_at)
-                r.mission.sm.go(r.go_at)
-                r.mission.node.event(r.go_at, "operator: go")
-        team.executor.run_until(t_next)
-        t = t_next
-        for r in team.robots:
-            _sample(t, r, be)
-            if r.mission.sm.state is State.ATBASE:
-                arrived.setdefault(r.name, t)
-        if progress is not None:
-            progress(t, team)
-        if len(arrived) == len(team.robots) and all(t - a >= cfg.linger_s for a in arrived.values()):
-            break
+    t = loop.run(team.executor, [r.nodes for r in team.robots], duration_s, m.sample_s, m.linger_s,
+                 None if progress is None else (lambda t: progress(t, team)))
     # what the robots hold at the end goes out on the next syncs: flush the writers, refresh the view
     for r in team.robots:
-        r.map_writer.flush(t)
+        r.nodes.flush(t)
     team.base.refresh(t)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    team.wall_s += wall
+    team.wall_s += time.perf_counter() - w0
+    team.cpu_s += time.process_time() - c0
     team.sim_s = t
-    for r in team.robots:
-        r.mission.wall_s += wall
-        r.mission.cpu_s += cpu
-        r.mission.sim_s = t
 
 
 def union_explored(team: Team) -> float:
@@ -266,14 +165,13 @@ def union_explored(team: Team) -> float:
     the staging area, then the next robot's: no leap through rock between two robots' paths)."""
     parts = []
     for r in team.robots:
-        p = np.array(r.mission.trace.true, float).reshape(-1, 4)[:, :3]
+        p = np.array(r.nodes.trace.true, float).reshape(-1, 4)[:, :3]
         if len(p):
             parts += [p, p[::-1]]
     if not parts:
         return 0.0
-    return gt.explored_length(
-        team.mine.graph(), team.backend.caster.mesh, np.concatenate(parts), team.cfg.mission.explored_range_m
-    )
+    return gt.explored_length(team.mine.graph(), gt.rock_scene(team.mine), np.concatenate(parts),
+                              team.cfg.mission.explored_range_m)
 
 
 def walked(
@@ -324,24 +222,25 @@ def report(team: Team) -> dict:
     robots = {}
     explored_sum = 0.0
     for r in team.robots:
-        rep = mi.report(r.mission)
+        rep = mi.report(r.nodes, team.mine, team.cfg, team.sim_s, team.wall_s, team.cpu_s)
+        n = r.nodes
         explored_sum += rep["explored_length_m"]
         written = {
-            "keyframe": r.map_writer.keyframes,
-            "pose_graph": r.map_writer.pose_graphs,
-            "status": r.status_writer.rows,
-            "artifact": r.report_writer.artifacts,
-            "bluetooth": r.report_writer.bluetooth,
-            "bytes": r.map_writer.bytes + r.status_writer.bytes + r.report_writer.bytes,
+            "keyframe": n.map_writer.keyframes,
+            "pose_graph": n.map_writer.pose_graphs,
+            "status": n.status_writer.rows,
+            "artifact": n.report_writer.artifacts,
+            "bluetooth": n.report_writer.bluetooth,
+            "bytes": n.map_writer.bytes + n.status_writer.bytes + n.report_writer.bytes,
         }
         at_base = {}
         for feature in ("keyframe", "pose_graph", "status", "mission", "artifact", "bluetooth"):
             rows = base_db.list(table=r.name, feature=feature)
             at_base[feature] = {"rows": len(rows), "bytes": sum(len(x.data) for x in rows)}
-        kf = r.map_writer.keyframes
+        kf = n.map_writer.keyframes
         robots[r.name] = {
             "start_delay_s": r.deployment.start_delay_s,
-            "go_at_s": r.go_at,
+            "go_at_s": n.go_at,
             **{
                 k: rep[k]
                 for k in (
@@ -363,17 +262,17 @@ def report(team: Team) -> dict:
             "sync": _sync_bytes(r.db),
         }
     union = union_explored(team)
-    paths = [np.array(r.mission.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
+    paths = [np.array(r.nodes.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
     walked_union, walked_each = walked(team.mine.graph(), paths)
     for r, w in zip(team.robots, walked_each, strict=True):
         robots[r.name]["walked_m"] = round(w, 1)
-    kf_total = sum(r.map_writer.keyframes for r in team.robots)
+    kf_total = sum(r.nodes.map_writer.keyframes for r in team.robots)
     kf_base = sum(robots[r.name]["at_basestation"]["keyframe"]["rows"] for r in team.robots)
     sync = [_sync_bytes(n) for n in team.nodes.values()]
     return {
         "mine": str(team.mine.path),
         "robots_n": len(team.robots),
-        "fidelity": team.cfg.fidelity,
+        "fidelity": team.cfg.sim.fidelity,
         "sim_s": round(team.sim_s, 2),
         "wall_s": round(team.wall_s, 2),
         "rtf": round(team.sim_s / team.wall_s, 3) if team.wall_s > 0 else None,

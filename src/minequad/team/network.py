@@ -20,7 +20,7 @@ from minequad.db.keys import generate, load
 from minequad.db.node import DatabaseNode
 from minequad.errors import UserError
 from minequad.messages import LinkQuality
-from minequad.team.config import NetworkConfig
+from minequad.db.config import NetworkConfig
 
 BASESTATION = "basestation"
 

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -22,22 +23,20 @@ from minequad.db.translators import (
     ArtifactReport,
     BluetoothReport,
     Keyframe,
-    MissionStatus,
     PoseGraph,
     Translators,
 )
-from minequad.messages import Pose, RobotState
 from minequad.runtime import Bus, Node
 
-__all__ = ["MapWriter", "MissionStatus", "ReportWriter", "StatusWriter", "keyframe_row", "pose_graph_row"]
+__all__ = ["MapWriter", "ReportWriter", "StatusWriter", "keyframe_row", "pose_graph_row"]
 
 
 # ---------------------------------------------------------------- conversions (plain functions)
 def keyframe_row(msg: Any) -> Keyframe:
     """A mapper KeyframeMessage as the database's Keyframe (its PNG is the depth image itself, with the
-    LiDAR image's downsampling steps)."""
+    LiDAR image's downsampling steps and beam angles)."""
     return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png), int(msg.row_step),
-                    int(msg.col_step))
+                    int(msg.col_step), msg.elevations, msg.azimuths)
 
 
 def pose_graph_row(data: bytes, stamp: float) -> PoseGraph:
@@ -60,6 +59,7 @@ class MapWriter(Node):
     """Keyframes as they finish; the pose graph when it changed, at most every ``period_s``."""
 
     name = "map_writer"
+    start_offset_s = 0.51
 
     def __init__(self, bus: Bus, robot: str, db: Database, tr: Translators, period_s: float = 5.0) -> None:
         self.db, self.tr, self.robot = db, tr, robot
@@ -95,48 +95,25 @@ class MapWriter(Node):
 
 
 class StatusWriter(Node):
-    """The robot's status rows at ``rate_hz``: its RobotState (pose: the mapper's estimate, or the
-    odometry's while the mapper has none) and the mission state."""
+    """The robot's status rows at ``rate_hz``: each (message, feature) that ``status(now)`` returns (the
+    composition root's :meth:`minequad.stack.robot.RobotNodes.status`: a ``status`` and a ``mission``
+    row on a robot that moves, a ``mission`` row alone on a perception-only one)."""
 
     name = "status_writer"
+    start_offset_s = 0.5
 
-    def __init__(self, mission: Any, robot: str, db: Database, tr: Translators, rate_hz: float = 1.0) -> None:
-        self.m, self.robot, self.db, self.tr = mission, robot, db, tr
+    def __init__(self, status: Callable[[float], list[tuple[Any, str]]], db: Database, tr: Translators,
+                 rate_hz: float = 1.0) -> None:
+        self.status, self.db, self.tr = status, db, tr
         self.rate_hz = rate_hz
         self.rows = 0
         self.bytes = 0
 
-    def status(self, now: float) -> tuple[RobotState, MissionStatus]:
-        m = self.m
-        st = m.backend.state(self.robot)
-        link = m.mapper_link
-        if link is not None and link.pose is not None:
-            pose = link.pose
-        elif m.node.body is not None:
-            pose = m.node.body
-        else:
-            pose = Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
-        rs = RobotState(float(now), pose, st.mode, bool(st.fallen), st.twist)
-        sm = m.sm
-        kf = link.graph.number_of_nodes() if link is not None else 0
-        ms = MissionStatus(
-            float(now),
-            sm.state.value,
-            m.node.state_label,
-            float(sm.elapsed(now)),
-            float(sm.time_limit),
-            list(m.node.explorer.queue),
-            list(m.node.explorer.taken),
-            kf,
-        )
-        return rs, ms
-
     def tick(self, now: float) -> None:
-        rs, ms = self.status(now)
-        a = self.tr.write(self.db, rs, "status", stamp=now)
-        b = self.tr.write(self.db, ms, "mission", stamp=now)
-        self.rows += 2
-        self.bytes += len(a.data) + len(b.data)
+        for msg, feature in self.status(now):
+            row = self.tr.write(self.db, msg, feature, stamp=now)
+            self.rows += 1
+            self.bytes += len(row.data)
 
 
 class ReportWriter:

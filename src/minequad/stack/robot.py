@@ -1,0 +1,329 @@
+"""The composition root: one robot's nodes on any Backend, on a given Bus and Executor.
+
+:func:`build_robot` is the one place a robot is wired. What it builds follows the backend's
+:class:`~minequad.backend.Capabilities` and the run config (:class:`minequad.runconfig.RunConfig`):
+
+- mobility when the backend can actuate: the terrain planner (10 Hz) and controller (50 Hz), the
+  exploration node (every sweep) and its state machine; otherwise the robot runs perception only;
+- the atlas mapper (``mission.mapping``), started from the backend's initial pose where it has one;
+- artifact detection (``artifacts.enabled``, with its checkpoint);
+- the writers into the robot's own database table, when a store is given;
+- the operator link (``operator.enabled``), gated by the simulated radio when asked.
+
+Every node declares the backend streams it reads (``Node.streams``) and when it first runs
+(``Node.start_offset_s``); :func:`needed_streams` is what a simulator must switch on for them. The
+callers are thin: ``minequad explore`` is one robot without a database, ``minequad team`` N robots plus
+their database nodes and the basestation, ``minequad stack run`` one robot plus its store and the
+forwarder to the robot's database server. :func:`minequad.stack.loop.run` is the one run loop.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from minequad.backend import Backend, Capabilities
+from minequad.db.store import Database
+from minequad.db.translators import MissionStatus, Translators
+from minequad.db.writers import MapWriter, ReportWriter, StatusWriter
+from minequad.errors import UserError
+from minequad.exploration.state_machine import State, StateMachine
+from minequad.messages import Mode, Pose, RobotState
+from minequad.operator.node import LinkGate, OperatorNode
+from minequad.runconfig import RunConfig
+from minequad.runtime import Bus, Executor, Node
+
+log = logging.getLogger(__name__)
+
+PERCEPTION_ONLY = "PERCEPTION_ONLY"
+
+
+@dataclass
+class Trace:
+    """What a run samples of one robot every ``mission.sample_s``, for its report (the pose is the
+    backend's state: on the simulator the true pose; it never reaches the robot's nodes)."""
+
+    t: list[float] = field(default_factory=list)
+    true: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, z, yaw
+    odom: list[tuple[float, float, float]] = field(default_factory=list)
+    state: list[str] = field(default_factory=list)
+    frontiers: list[list[float]] = field(default_factory=list)
+    raw: list[list[float]] = field(default_factory=list)  # per-sweep candidates: the untracked baseline
+
+
+def artifact_node_class(cfg: RunConfig) -> tuple[Any | None, str]:
+    """(ArtifactNode, note): the node only when enabled, importable and its checkpoint exists."""
+    if not cfg.artifacts.enabled:
+        return None, "artifacts: off (artifacts.enabled: false)"
+    try:
+        cls = importlib.import_module("minequad.artifacts.node").ArtifactNode
+    except (ImportError, AttributeError) as e:
+        return None, f"artifacts: off (minequad.artifacts cannot be imported: {e})"
+    ckpt = Path(cfg.artifacts.segmenter.checkpoint)
+    if not ckpt.exists():
+        return None, f"artifacts: off (no segmentation checkpoint at {ckpt})"
+    return cls, f"artifacts: on ({ckpt.name})"
+
+
+def needed_streams(cfg: RunConfig, actuation: bool = True, radio: bool = False) -> list[str]:
+    """The backend streams the nodes :func:`build_robot` makes for ``cfg`` read (``radio``: the
+    database and operator link are gated by the simulated radio, so ``link`` too)."""
+    from minequad.exploration.node import ExplorationNode
+    from minequad.mapping.node import MappingNode
+    from minequad.planning.node import PlannerNode
+
+    out: set[str] = set()
+    if actuation:
+        out |= {*PlannerNode.streams, *ExplorationNode.streams}
+    if cfg.mission.mapping:
+        out |= {s for s in MappingNode.streams if s != "odom" or cfg.mission.mapper.odometry != "none"}
+    if cfg.artifacts.enabled:
+        cls, _ = artifact_node_class(cfg)
+        if cls is not None:
+            out |= set(cls.streams)
+    if radio:
+        out.add("link")
+    return sorted(out)
+
+
+@dataclass
+class RobotNodes:
+    """One robot's nodes and what the run loop keeps of it (its trace and falls)."""
+
+    name: str
+    backend: Backend
+    bus: Bus
+    executor: Executor
+    cfg: RunConfig
+    capabilities: Capabilities
+    extrinsics: dict[str, Pose]
+    t0: float
+    sm: StateMachine | None = None
+    planner: Any = None  # minequad.planning.node.PlannerNode
+    controller: Any = None
+    exploration: Any = None  # minequad.exploration.node.ExplorationNode
+    mapper: Any = None  # minequad.mapping.node.MappingNode
+    mapper_link: Any = None  # minequad.exploration.node.MapperLink
+    artifacts: Any = None  # minequad.artifacts.node.ArtifactNode
+    operator: OperatorNode | None = None
+    db: Database | None = None
+    translators: Translators | None = None
+    map_writer: MapWriter | None = None
+    status_writer: StatusWriter | None = None
+    report_writer: ReportWriter | None = None
+    go_at: float | None = None  # the run loop gives the operator's go then (None: wait for one)
+    notes: list[str] = field(default_factory=list)
+    trace: Trace = field(default_factory=Trace)
+    falls: int = 0
+    fallen: bool = False
+    closed: bool = False
+
+    @property
+    def actuation(self) -> bool:
+        return self.capabilities.actuation
+
+    def go(self, now: float, source: str = "operator") -> bool:
+        """The mission's go; False on a robot without a mission or not in START."""
+        if self.sm is None or not self.sm.go(now):
+            return False
+        self.exploration.event(now, f"{source}: go")
+        return True
+
+    def pose_estimate(self) -> Pose:
+        """The robot's own estimate of where it is: the mapper's, or odometry's while it has none."""
+        link, ex = self.mapper_link, self.exploration
+        if link is not None and link.pose is not None:
+            return link.pose
+        if ex is not None and ex.body is not None:
+            return ex.body
+        return Pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+
+    def status(self, now: float) -> list[tuple[Any, str]]:
+        """The status rows: RobotState + MissionStatus, or on a perception-only robot (no state machine,
+        the mainboard's mode unknown) a MissionStatus saying so."""
+        if not self.actuation:
+            kf = len(self.mapper.mapper.keyframes) if self.mapper is not None else 0
+            reason = self.capabilities.actuation_reason
+            ms = MissionStatus(float(now), PERCEPTION_ONLY, f"perception only: {reason}",
+                               float(now - self.t0), 0.0, [], [], kf)
+            return [(ms, "mission")]
+        st = self.backend.state(self.name)
+        rs = RobotState(float(now), self.pose_estimate(), st.mode, bool(st.fallen), st.twist)
+        sm, ex = self.sm, self.exploration
+        kf = self.mapper_link.graph.number_of_nodes() if self.mapper_link is not None else 0
+        ms = MissionStatus(float(now), sm.state.value, ex.state_label, float(sm.elapsed(now)),
+                           float(sm.time_limit), list(ex.explorer.queue), list(ex.explorer.taken), kf)
+        return [(rs, "status"), (ms, "mission")]
+
+    def sample(self, t: float) -> None:
+        """One sample of the trace (true pose, odometry pose, state, frontiers) and the fall count."""
+        if not self.actuation:
+            return
+        st = self.backend.state(self.name)
+        if st.fallen and not self.fallen:
+            self.falls += 1
+        self.fallen = bool(st.fallen)
+        ex, tr = self.exploration, self.trace
+        body = ex.body
+        tr.t.append(t)
+        tr.true.append((*map(float, st.pose.position), st.pose.yaw))
+        tr.odom.append((float(body.position[0]), float(body.position[1]), body.yaw) if body is not None
+                       else (np.nan, np.nan, np.nan))
+        tr.state.append(self.sm.state.value)
+        tr.frontiers.append(list(ex.frontiers_now))
+        tr.raw.append(list(ex.raw_now))
+
+    def at_base(self) -> bool:
+        return self.sm is not None and self.sm.state is State.ATBASE
+
+    def summary(self) -> dict:
+        """What runs and what it has written (operator telemetry, the stack CLI's last line)."""
+        out: dict[str, Any] = {
+            "actuation": {"available": self.actuation, "reason": self.capabilities.actuation_reason or None},
+            "mapping": self.mapper is not None,
+            "artifacts": self.artifacts is not None,
+            "notes": list(self.notes),
+        }
+        if self.mapper is not None:
+            out["keyframes"] = len(self.mapper.mapper.keyframes)
+        if self.db is not None and not self.closed:
+            out["rows"] = len(self.db)
+            mw, rw = self.map_writer, self.report_writer
+            out["written"] = {"keyframe": mw.keyframes, "pose_graph": mw.pose_graphs,
+                              "status": self.status_writer.rows, "artifact": rw.artifacts,
+                              "bluetooth": rw.bluetooth}
+        if self.sm is not None:
+            out["state"] = self.sm.state.value
+        return out
+
+    def flush(self, now: float) -> None:
+        """What the writers hold goes into the store."""
+        if self.map_writer is not None and not self.closed:
+            self.map_writer.flush(now)
+
+    def close(self) -> None:
+        """Stop the nodes that hold threads or sockets (the store and backend belong to the caller)."""
+        if self.closed:
+            return
+        self.closed = True
+        for n in (self.operator, self.artifacts):
+            if n is not None and hasattr(n, "close"):
+                n.close()
+
+
+class RobotOperatorNode(OperatorNode):
+    """The operator link, with what this robot runs in its telemetry, and on a robot that cannot move,
+    mission commands refused saying why."""
+
+    def __init__(self, robot: RobotNodes, **kw: Any) -> None:
+        super().__init__(robot.name, robot.sm, robot.bus, robot.cfg.operator, **kw)
+        self.robot_nodes = robot
+
+    def no_mission_reason(self) -> str:
+        r = self.robot_nodes
+        if not r.actuation:
+            return f"this robot runs perception only: {r.capabilities.actuation_reason}"
+        return super().no_mission_reason()
+
+    def telemetry(self, now: float) -> dict:
+        out = super().telemetry(now)
+        r = self.robot_nodes
+        if not r.actuation:
+            out.update(state=PERCEPTION_ONLY, label=f"perception only: {r.capabilities.actuation_reason}")
+        out["stack"] = r.summary()
+        return out
+
+
+def build_robot(
+    backend: Backend,
+    name: str,
+    cfg: RunConfig,
+    bus: Bus,
+    executor: Executor,
+    *,
+    time_limit_s: float,
+    turns: list[str],
+    db: Database | None = None,
+    go_at: float | None = None,
+    radio: bool = False,
+    strict: bool = True,
+    stagger_s: float = 0.0,
+) -> RobotNodes:
+    """Wire robot ``name`` of ``backend`` (see the module docstring) and add its nodes to ``executor``.
+
+    ``db``: the robot's store, filled by its writers (None: no writers). ``go_at``: when the run loop
+    gives the go (None: the operator's). ``radio``: the operator link is gated by the simulated radio.
+    ``strict``: artifact detection switched on but unavailable is a UserError (else a note and off).
+    ``stagger_s``: added to the writers' start offsets, so a team's writers do not all fall on one
+    instant.
+    """
+    if name not in backend.robots():
+        raise UserError(f"robot: {name!r} is not on the backend (robots: {', '.join(backend.robots())})")
+    caps = backend.capabilities(name)
+    r = RobotNodes(name, backend, bus, executor, cfg, caps, backend.extrinsics(name), backend.clock.now(),
+                   go_at=go_at)
+    t0, m = r.t0, cfg.mission
+    nodes: list[tuple[Node, float]] = []
+    # Made in this order so that each stream's callbacks run in the same order on every backend.
+    if caps.actuation:
+        from minequad.planning.node import ControllerNode, PlannerNode
+
+        r.planner = PlannerNode(backend, name, r.extrinsics, m.planner, bus)
+        r.controller = ControllerNode(r.planner)
+    if m.mapping:
+        from minequad.mapping.node import MappingNode
+
+        r.mapper = MappingNode(backend, name, bus, m.mapper, initial_lidar_pose(backend, name, r.extrinsics))
+        r.notes.append("mapping: on")
+    else:
+        r.notes.append("mapping: off (mission.mapping: false)")
+    if caps.actuation:
+        from minequad.exploration.node import ExplorationNode, MapperLink
+
+        if r.mapper is not None:
+            r.mapper_link = MapperLink(bus, name, backend.clock)
+        r.sm = StateMachine(time_limit_s, turns, t0)
+        r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link)
+        nodes += [(r.planner, 0.0), (r.controller, 0.0), (r.exploration, 0.0)]
+        r.notes.insert(0, "mobility: planner, controller, exploration")
+    else:
+        r.notes.insert(0, f"mobility: off, perception only ({caps.actuation_reason})")
+        log.warning("%s: perception only: %s", name, caps.actuation_reason)
+    cls, note = artifact_node_class(cfg)
+    if cfg.artifacts.enabled and cls is None and strict:
+        raise UserError(note.replace("artifacts: off (", "artifacts.enabled: true, but ").rstrip(")"))
+    r.notes.append(note)
+    log.info("%s: %s", name, note)
+    if cls is not None:
+        r.artifacts = cls(backend, name, bus, cfg.artifacts)
+        nodes.append((r.artifacts, 0.0))
+    if db is not None:
+        w = cfg.database.writers
+        r.db, r.translators = db, Translators(cfg.database.store.features)
+        r.map_writer = MapWriter(bus, name, db, r.translators, w.pose_graph_period_s)
+        r.status_writer = StatusWriter(r.status, db, r.translators, w.status_rate_hz)
+        r.report_writer = ReportWriter(bus, name, db, r.translators)
+        nodes += [(r.status_writer, stagger_s), (r.map_writer, stagger_s)]
+    if cfg.operator.enabled:
+        gate = LinkGate.from_backend(backend, name, cfg.operator.link_peer) if radio else None
+        r.operator = RobotOperatorNode(r, backend=backend if caps.actuation else None, gate=gate,
+                                       exploration=r.exploration)
+        nodes.append((r.operator, 0.0))
+    for node, extra in sorted(nodes, key=lambda ne: ne[0].start_offset_s + ne[1]):
+        executor.add(node, start=t0 + node.start_offset_s + extra)
+    if caps.actuation:
+        backend.set_mode(name, Mode.STAND)
+    return r
+
+
+def initial_lidar_pose(backend: Backend, name: str, extrinsics: dict[str, Pose]) -> np.ndarray:
+    """World from LiDAR at the start: the platform's initial body pose (the simulator's staging-area
+    pose, a calibrated pose on the robot) with the LiDAR's extrinsic; the body frame where it has none."""
+    body = backend.initial_pose(name)
+    lidar = extrinsics["lidar"].matrix()
+    return lidar if body is None else body.matrix() @ lidar
