@@ -6,11 +6,11 @@ import numpy as np
 import pydantic
 import pytest
 
-from minequad.backend import Backend
+from minequad.backend import Backend, Capabilities
 from minequad.clock import SimClock
 from minequad.config import BaseConfig, load_config, parse_floats, save_config
 from minequad.errors import UserError
-from minequad.messages import LidarScan, Mode, Pose, RobotState, Twist
+from minequad.messages import BeamGeometry, LidarScan, Mode, Pose, RobotState, Twist
 from minequad.runtime import Bus, Executor, Node
 
 
@@ -114,6 +114,18 @@ class _FakeBackend(Backend):
 
     def state(self, robot):
         return RobotState(self.clock.now(), Pose(np.zeros(3)), Mode.SIT, False)
+
+    def capabilities(self, robot):
+        return Capabilities(True, "", frozenset())
+
+    def extrinsics(self, robot):
+        return {}
+
+    def beam_geometry(self, robot):
+        return BeamGeometry(np.zeros(1), np.zeros(1))
+
+    def initial_pose(self, robot):
+        return None
 
     def advance(self, t):
         assert t >= self.clock.now(), "time must never run backwards"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import socket
 import threading
 import time
@@ -117,6 +118,8 @@ def test_backend_publishes_every_device(tmp_path, metadata_server):  # noqa: F81
         sensor.start()
         be.wait_ready()
         assert sorted(be.available_streams()) == ["bluetooth", "imu", "lidar", "stereo"]
+        assert be.capabilities("robot1").streams == {"bluetooth", "imu", "lidar", "stereo"}
+        geo = be.beam_geometry("robot1")
         got: dict[str, list] = {"lidar": [], "bluetooth": [], "stereo": []}
         for s, msgs in got.items():
             be.subscribe("robot1", s, msgs.append)
@@ -128,6 +131,8 @@ def test_backend_publishes_every_device(tmp_path, metadata_server):  # noqa: F81
         hc.close()
     scan = got["lidar"][0]
     assert scan.ranges.shape == (64, 1024) and scan.frame == "lidar"
+    np.testing.assert_array_equal(geo.elevations, scan.elevations)  # the geometry the scans carry
+    np.testing.assert_array_equal(geo.azimuths, scan.azimuths)
     np.testing.assert_allclose(scan.ranges, random_scan(os1_meta(), np.random.default_rng(7), 0.0).ranges,
                                atol=2e-5)
     assert scan.stamp <= be.clock.now()
@@ -137,6 +142,43 @@ def test_backend_publishes_every_device(tmp_path, metadata_server):  # noqa: F81
     st = got["stereo"][0]
     d = st.depth[20:-20, 100:-20]
     assert np.median(d[d > 0]) == pytest.approx(expected_depth(), rel=0.01)
+
+
+def test_beam_geometry_of_a_non_default_os1_comes_through(tmp_path):
+    import json
+
+    from minequad.backends.hardware import ouster
+    from minequad.backends.hardware.replay import metadata_doc
+
+    # 512 columns at 20 Hz, beams listed out of elevation order, each with its own azimuth offset.
+    rng = np.random.default_rng(5)
+    alt = rng.permutation(np.linspace(20.0, -12.0, 64) + rng.uniform(-0.1, 0.1, 64))
+    az = rng.uniform(-4.0, 4.0, 64)
+    doc = metadata_doc(np.deg2rad(alt), 512, 20, az, 10.0)
+    (tmp_path / "os1.json").write_text(json.dumps(doc))
+    cfg = only(ouster=dict(host="127.0.0.1", metadata=tmp_path / "os1.json", bind="127.0.0.1", lidar_port=0,
+                           imu_port=0, timeout_s=3.0))
+    cfg.initial_pose = cfg.extrinsics.t265.model_copy(update={"position": (3.0, -2.0, 0.5)})
+    meta = ouster.parse_metadata(doc, "test")
+    be = HardwareBackend(cfg, wait=False)
+    sensor = OusterSensor(meta, be.drivers["ouster"].lidar_port)
+    try:
+        geo = be.beam_geometry("robot1")
+        np.testing.assert_allclose(geo.elevations, np.deg2rad(np.sort(alt)[::-1]), atol=1e-9)
+        assert geo.shape == (64, 512) and geo.azimuths[0] == pytest.approx(np.pi)
+        np.testing.assert_allclose(np.diff(geo.azimuths)[1:], -2 * np.pi / 512, atol=1e-9)
+        np.testing.assert_allclose(be.initial_pose("robot1").position, [3.0, -2.0, 0.5])
+        scans: list = []
+        be.subscribe("robot1", "lidar", scans.append)
+        sensor.start()
+        be.wait_ready()
+        wait_for(be, lambda: len(scans) >= 1, 10.0)
+    finally:
+        sensor.halt.set()
+        be.close()
+    np.testing.assert_array_equal(scans[0].elevations, geo.elevations)
+    np.testing.assert_array_equal(scans[0].azimuths, geo.azimuths)
+    assert scans[0].ranges.shape == geo.shape
 
 
 def test_silent_lidar_is_a_clear_error(tmp_path):
@@ -186,9 +228,19 @@ def test_streams_and_actuation_without_a_driver_are_refused():
     be = HardwareBackend(only())
     try:
         assert be.robots() == ["robot1"] and be.available_streams() == []
-        ext = be.extrinsics()
+        ext = be.extrinsics("robot1")
         assert set(ext) == {"lidar", "imu", "tof_left", "tof_right", "t265", "zed_left", "zed_right", "boson"}
         np.testing.assert_allclose(ext["lidar"].position, [0.05, 0.0, 0.2115])
+        caps = be.capabilities("robot1")
+        assert not caps.actuation and not caps.ground_truth and caps.streams == frozenset()
+        assert caps.actuation_reason.startswith("Vision 60 mainboard: no driver")
+        with pytest.raises(DriverMissing, match="state: " + re.escape(caps.actuation_reason)):
+            be.state("robot1")
+        assert be.initial_pose("robot1") is None
+        with pytest.raises(UserError, match=r"no lidar beam geometry: the ouster is switched off"):
+            be.beam_geometry("robot1")
+        with pytest.raises(KeyError, match="no robot 'robot2'"):
+            be.extrinsics("robot2")
         with pytest.raises(DriverMissing, match="send_twist: Vision 60 mainboard: no driver"):
             be.send_twist("robot1", Twist(0.5, 0, 0))
         with pytest.raises(DriverMissing, match="set_mode: Vision 60 mainboard"):

@@ -146,6 +146,37 @@ class LidarScan:
 
 
 @dataclass(frozen=True)
+class BeamGeometry:
+    """A LiDAR's beam angles, in :class:`LidarScan`'s convention: ``elevations`` per row (top first)
+    and ``azimuths`` per column, radians, sensor frame. What a consumer needs to turn a range image
+    into points without a scan at hand (e.g. keyframe depth images at the basestation)."""
+
+    elevations: np.ndarray
+    azimuths: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("elevations", "azimuths"):
+            value = getattr(self, name)
+            _check_array(f"BeamGeometry.{name}", value, 1, "f")
+            if value.dtype != np.float64:
+                raise ValueError(f"BeamGeometry.{name}: dtype {value.dtype} must be float64")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"BeamGeometry.{name}: NaN or infinite angle")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of the range images this geometry describes."""
+        return len(self.elevations), len(self.azimuths)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"elevations": self.elevations.tolist(), "azimuths": self.azimuths.tolist()}
+
+    @staticmethod
+    def from_dict(d: dict[str, list[float]]) -> BeamGeometry:
+        return BeamGeometry(np.asarray(d["elevations"], np.float64), np.asarray(d["azimuths"], np.float64))
+
+
+@dataclass(frozen=True)
 class Imu:
     stamp: float
     frame: str

@@ -2,8 +2,10 @@
 
 It owns a :class:`minequad.robot.world.World` (the mine or a test terrain
 plus N Vision 60 robots of either fidelity) and produces every stream of
-:data:`minequad.backend.STREAMS` for every robot on simulated time, each at
-its own rate, delivering messages to subscribers in time order.
+:data:`minequad.backend.SENSORS` for every robot on simulated time, each at
+its own rate, delivering messages to subscribers in time order: the registry
+gives each stream's config section, when it is measured and the function
+that measures it (:mod:`minequad.backends.simsensors`).
 
 Every sensor tick steps the world to the tick's time and measures there. In a
 dynamic world time moves in whole physics steps, so a tick measures at the
@@ -29,51 +31,59 @@ import time
 from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import pydantic
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from minequad.backend import STREAMS, Backend, check_stream  # noqa: E402
+from minequad.backend import (  # noqa: E402
+    SENSOR_SITES,
+    SENSORS,
+    STREAMS,
+    Backend,
+    Capabilities,
+    check_stream,
+)
 from minequad.backends.tiles import tile_render_meshes  # noqa: E402
 from minequad.clock import SimClock  # noqa: E402
 from minequad.config import BaseConfig  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
-from minequad.messages import LinkQuality, Mode, RobotState, Twist  # noqa: E402
-from minequad.sensors import bluetooth, radio  # noqa: E402
+from minequad.messages import BeamGeometry, Mode, Pose, RobotState, Twist  # noqa: E402
 from minequad.sensors.bluetooth import BluetoothConfig  # noqa: E402
-from minequad.sensors.camera import CameraRig, camera_intrinsics  # noqa: E402
-from minequad.sensors.imu import ImuConfig, ImuModel  # noqa: E402
-from minequad.sensors.lidar import LidarConfig, column_stamps, lidar_scan  # noqa: E402
+from minequad.sensors.camera import CameraRig  # noqa: E402
+from minequad.sensors.imu import ImuConfig  # noqa: E402
+from minequad.sensors.lidar import LidarConfig, beam_angles  # noqa: E402
 from minequad.sensors.materials import (  # noqa: E402
     Material,
     default_materials,
     geom_temperatures,
     reflectivity_table,
 )
-from minequad.sensors.motion import PoseHistory, body_rates, specific_force  # noqa: E402
-from minequad.sensors.propagation import TunnelNetwork, propagation_path  # noqa: E402
+from minequad.sensors.motion import PoseHistory  # noqa: E402
+from minequad.sensors.propagation import TunnelNetwork  # noqa: E402
 from minequad.sensors.radio import RadioConfig  # noqa: E402
 from minequad.sensors.raycast import BodyCaster, RayCaster, static_scene  # noqa: E402
-from minequad.sensors.segmentation import class_id, geom_labels, segmentation_image  # noqa: E402
-from minequad.sensors.stereo import StereoConfig, stereo_frame  # noqa: E402
-from minequad.sensors.t265 import T265Config, T265Model  # noqa: E402
-from minequad.sensors.thermal import ThermalConfig, thermal_image  # noqa: E402
-from minequad.sensors.tof import TofConfig, tof_depth  # noqa: E402
+from minequad.sensors.segmentation import SegmentationConfig, class_id, geom_labels  # noqa: E402
+from minequad.sensors.stereo import StereoConfig  # noqa: E402
+from minequad.sensors.t265 import T265Config  # noqa: E402
+from minequad.sensors.thermal import ThermalConfig  # noqa: E402
+from minequad.sensors.tof import TofConfig  # noqa: E402
 
 log = logging.getLogger(__name__)
 
+__all__ = ["SegmentationConfig", "SimBackend", "SimBackendConfig"]
 
-class SegmentationConfig(BaseConfig):
-    enabled: bool = True
-    rate_hz: float = pydantic.Field(5.0, gt=0, le=100)
-    camera: Literal["zed_left", "boson"] = "zed_left"  # rendered at that camera's resolution
+_MOTION = [s.name for s in SENSORS.values() if s.tick == "motion"]
+if len(_MOTION) != 1:  # the motion tick runs at that sensor's rate
+    raise RuntimeError(f"minequad.backend.SENSORS: exactly one sensor on the motion tick, not {_MOTION}")
+MOTION_SENSOR = _MOTION[0]
 
 
 class SimBackendConfig(BaseConfig):
-    """Every simulated sensor; defaults are the paper's robot at its usual rates."""
+    """Every simulated sensor; defaults are the paper's robot at its usual rates. Each section is the
+    config of the streams of :data:`minequad.backend.SENSORS` that name it."""
 
     seed: int = 0
     lidar: LidarConfig = LidarConfig()
@@ -91,26 +101,28 @@ class SimBackendConfig(BaseConfig):
     render_tile_m: float = pydantic.Field(20.0, ge=0)  # tile size the mine's render mesh is cut into; 0 = off
 
     def stream_config(self, stream: str) -> Any:
-        return {"lidar": self.lidar, "imu": self.imu, "tof_left": self.tof, "tof_right": self.tof,
-                "odom": self.odom, "stereo": self.stereo, "thermal": self.thermal,
-                "segmentation": self.segmentation, "bluetooth": self.bluetooth, "link": self.radio}[stream]
+        check_stream(stream)
+        return getattr(self, SENSORS[stream].section)
 
     def only(self, streams: list[str]) -> SimBackendConfig:
-        """A copy with every stream but ``streams`` switched off."""
+        """A copy with every stream but ``streams`` switched off (a section shared by several streams,
+        the two ToF cameras', stays on if any of them is named)."""
         for s in streams:
             check_stream(s)
         cfg = self.model_copy(deep=True)
-        for s in STREAMS:
-            sc = cfg.stream_config(s)
-            if s in ("tof_left", "tof_right"):
-                sc.enabled = "tof_left" in streams or "tof_right" in streams
-            else:
-                sc.enabled = s in streams
+        for sensor in SENSORS.values():
+            getattr(cfg, sensor.section).enabled = False
+        for s in streams:
+            cfg.stream_config(s).enabled = True
         return cfg
 
+    def enabled_streams(self) -> list[str]:
+        """The streams whose section is switched on, in :data:`~minequad.backend.STREAMS` order."""
+        return [s for s in STREAMS if self.stream_config(s).enabled]
 
-class _RobotSensors:
-    """Per-robot sensor state: pose histories, noise models, random streams."""
+
+class RobotSensors:
+    """Per-robot sensor state: pose histories, the stateful noise models, one random stream per sensor."""
 
     def __init__(self, index: int, robot: Any, cfg: SimBackendConfig) -> None:
         self.index, self.robot = index, robot
@@ -119,8 +131,14 @@ class _RobotSensors:
         self.rng = {s: np.random.default_rng(c) for s, c in zip(STREAMS, children, strict=True)}
         self.lidar_hist = PoseHistory()
         self.imu_hist = PoseHistory()
-        self.imu = ImuModel(cfg.imu, self.rng["imu"])
-        self.t265 = T265Model(cfg.odom, self.rng["odom"])
+        self.models: dict[str, Any] = {}
+
+    def model(self, name: str, make: Callable[[], Any]) -> Any:
+        """The robot's ``name`` model (an IMU's biases, the T265's drift), made on first use; a model
+        draws only from its own stream, so making it late draws what making it early would."""
+        if name not in self.models:
+            self.models[name] = make()
+        return self.models[name]
 
 
 class SimBackend(Backend):
@@ -166,24 +184,37 @@ class SimBackend(Backend):
         self._rig: CameraRig | None = None
         self.stats: Counter[str] = Counter()  # CPU seconds (all threads) per sensor kind and in world steps
 
-        self._sensors = [_RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
+        self._sensors = [RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
         self._subs: dict[tuple[str, str], list[Callable[[Any], None]]] = defaultdict(list)
-        # Event queue: (due, order, tick index, start, rate, kind, robot index)
+        self._measure = {name: s.sim_model() for name, s in SENSORS.items()}
+        # What the platform knows before the start: the mounts and the staging pose (the gate's
+        # calibration). Sites sit on the trunk, so body-from-site does not change as the robot moves.
+        self._extrinsics: dict[str, dict[str, Pose]] = {}
+        self._initial: dict[str, Pose] = {}
+        for n in self._names:
+            robot = world.robots[n]
+            body = robot.body_pose()
+            inv_body = np.linalg.inv(body.matrix())
+            self._extrinsics[n] = {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix())
+                                   for s in SENSOR_SITES}
+            self._initial[n] = body
+        # Event queue: (due, order, tick index, start, rate, kind, robot index). Per robot: the motion
+        # tick (from the start), then each own-tick sensor (one period in); then the network sensors.
         self._queue: list[tuple[float, int, int, float, float, str, int]] = []
         t0 = world.time
         order = 0
-        kinds = ["motion", *[s for s in STREAMS if s != "link"]]
+        on = cfg.enabled_streams()
         for r in range(len(self._names)):
+            kinds = ["motion", *[s for s in on if SENSORS[s].tick == "own"]]
             for kind in kinds:
-                rate = cfg.imu.rate_hz if kind in ("motion", "imu") else cfg.stream_config(kind).rate_hz
-                if kind == "imu" or (kind != "motion" and not cfg.stream_config(kind).enabled):
-                    continue  # the IMU is read on the motion tick
+                rate = cfg.stream_config(MOTION_SENSOR if kind == "motion" else kind).rate_hz
                 start_k = 0 if kind == "motion" else 1
                 heapq.heappush(self._queue, (t0 + start_k / rate, order, start_k, t0, rate, kind, r))
                 order += 1
-        if cfg.radio.enabled:
-            rate = cfg.radio.rate_hz
-            heapq.heappush(self._queue, (t0 + 1 / rate, order, 1, t0, rate, "link", -1))
+        for kind in (s for s in on if SENSORS[s].tick == "network"):
+            rate = cfg.stream_config(kind).rate_hz
+            heapq.heappush(self._queue, (t0 + 1 / rate, order, 1, t0, rate, kind, -1))
+            order += 1
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -219,6 +250,24 @@ class SimBackend(Backend):
             return self._names.index(robot)
         except ValueError:
             raise KeyError(f"no robot {robot!r}; robots: {', '.join(self._names)}") from None
+
+    def capabilities(self, robot: str) -> Capabilities:
+        self._index(robot)
+        return Capabilities(True, "", frozenset(self.cfg.enabled_streams()), ground_truth=True)
+
+    def extrinsics(self, robot: str) -> dict[str, Pose]:
+        """Body-from-site poses of the robot's MJCF sensor sites."""
+        self._index(robot)
+        return dict(self._extrinsics[robot])
+
+    def beam_geometry(self, robot: str) -> BeamGeometry:
+        self._index(robot)
+        return BeamGeometry(*beam_angles(self.cfg.lidar))
+
+    def initial_pose(self, robot: str) -> Pose | None:
+        """The robot's body pose when the backend was made: at the staging area of a mine."""
+        self._index(robot)
+        return self._initial[robot]
 
     def subscribe(self, robot: str, stream: str, callback: Callable[[Any], None]) -> None:
         check_stream(stream)
@@ -266,7 +315,8 @@ class SimBackend(Backend):
         elif dt > 1e-12:
             self.world.step(dt)
 
-    def _wanted(self, r: int, stream: str) -> bool:
+    def wanted(self, r: int, stream: str) -> bool:
+        """Whether anyone subscribed to robot ``r``'s ``stream`` (nothing is computed otherwise)."""
         return bool(self._subs.get((self._names[r], stream)))
 
     def _publish(self, r: int, stream: str, msg: Any) -> None:
@@ -280,86 +330,34 @@ class SimBackend(Backend):
         return self._rig
 
     def _fire(self, kind: str, r: int, t: float) -> None:
-        if kind == "link":
-            self._links(t)
+        if kind == "motion":
+            self._motion(r, t)
+            return
+        measure = self._measure[kind]
+        if SENSORS[kind].tick == "network":  # robot 0's stream: one draw per pair, whoever listens
+            for i, msg in measure(self, t, self._sensors[0].rng[kind]):
+                self._publish(i, kind, msg)
+            return
+        if not self.wanted(r, kind):
             return
         s = self._sensors[r]
-        robot = s.robot
-        cfg = self.cfg
-        if kind == "motion":
-            lp, ip = robot.site_pose("lidar"), robot.site_pose("imu")
-            s.lidar_hist.add(t, lp.position, lp.quaternion)
-            s.imu_hist.add(t, ip.position, ip.quaternion)
-            if cfg.imu.enabled and len(s.imu_hist) >= 3 and self._wanted(r, "imu"):
-                ts, ps, qs = s.imu_hist.last(3)
-                gyro = body_rates(qs[1], qs[2], ts[2] - ts[1])
-                self._publish(r, "imu", s.imu.measure(t, gyro, specific_force(ts, ps, qs[2]), frame="imu"))
-            return
-        if not self._wanted(r, kind):
-            return
-        rng = s.rng[kind]
-        if kind == "lidar":
-            lp = robot.site_pose("lidar")
-            s.lidar_hist.add(t, lp.position, lp.quaternion)
-            if cfg.lidar.distortion:
-                pos, rot = s.lidar_hist.interpolate(column_stamps(t, cfg.lidar))
-            else:
-                pos = np.repeat(lp.position[None], cfg.lidar.columns, 0)
-                rot = np.repeat(lp.rotation_matrix()[None], cfg.lidar.columns, 0)
-            msg = lidar_scan(self.caster, pos, rot, t, cfg.lidar, self.reflectivity, rng, "lidar", r)
-        elif kind in ("tof_left", "tof_right"):
-            p = robot.site_pose(kind)
-            msg = tof_depth(self.caster, p.position, p.rotation_matrix(), t, cfg.tof, self.reflectivity, rng,
-                            kind, r)
-        elif kind == "odom":
-            msg = s.t265.update(t, robot.site_pose("t265"))
-        elif kind == "stereo":
-            w, h = cfg.stereo.size
-            cam_l, cam_r = robot.camera_name("zed_left"), robot.camera_name("zed_right")
-            k = camera_intrinsics(self.world.model, cam_l, w, h)
-            base = float(np.linalg.norm(robot.site_pose("zed_left").position
-                                        - robot.site_pose("zed_right").position))
-            msg = stereo_frame(t, self.rig.rgb(cam_l, w, h), self.rig.rgb(cam_r, w, h), k, base, cfg.stereo,
-                               rng, "zed_left")
-        elif kind == "segmentation":
-            w, h = cfg.stereo.size if cfg.segmentation.camera == "zed_left" else cfg.thermal.size
-            ids = self.rig.segmentation(robot.camera_name(cfg.segmentation.camera), w, h)
-            msg = segmentation_image(t, ids, self.geom_class, self.geom_instance, cfg.segmentation.camera)
-        elif kind == "thermal":
-            w, h = cfg.thermal.size
-            cam = robot.camera_name("boson")
-            ids = self.rig.segmentation(cam, w, h)
-            msg = thermal_image(t, ids, self.geom_temperature, camera_intrinsics(self.world.model, cam, w, h),
-                                cfg.thermal, rng, "boson")
-        elif kind == "bluetooth":
-            here = robot.site_pose("imu").position
-            phones = []
-            for i, pos in self.phones:
-                dist, bends, _ = propagation_path(self.network, self.caster.mesh, here, pos, margin_m=0.5)
-                phones.append((i, dist, bends))
-            msg = bluetooth.inquiry(t, phones, cfg.bluetooth, rng, "bluetooth")
-        else:
-            raise ValueError(f"unknown sensor event {kind!r}")
-        self._publish(r, kind, msg)
+        msg = measure(self, s, t, s.rng[kind])
+        if msg is not None:
+            self._publish(r, kind, msg)
+
+    def _motion(self, r: int, t: float) -> None:
+        """Record the LiDAR and IMU site poses (de-skew, differentiation), then measure the IMU."""
+        s = self._sensors[r]
+        lp, ip = s.robot.site_pose("lidar"), s.robot.site_pose("imu")
+        s.lidar_hist.add(t, lp.position, lp.quaternion)
+        s.imu_hist.add(t, ip.position, ip.quaternion)
+        if self.cfg.stream_config(MOTION_SENSOR).enabled and self.wanted(r, MOTION_SENSOR):
+            msg = self._measure[MOTION_SENSOR](self, s, t, s.rng[MOTION_SENSOR])
+            if msg is not None:
+                self._publish(r, MOTION_SENSOR, msg)
 
     def node_position(self, name: str) -> np.ndarray:
         """Antenna position of a radio node: a robot (its IMU site) or ``basestation``."""
         if name == "basestation":
             return self.basestation
         return self.world.robot(name).site_pose("imu").position
-
-    def _links(self, t: float) -> None:
-        nodes = [*self._names, "basestation"]
-        rng = self._sensors[0].rng["link"]
-        for i, a in enumerate(nodes):
-            for b in nodes[i + 1:]:
-                ia = self._names.index(a)
-                ib = self._names.index(b) if b in self._names else -1
-                if not (self._wanted(ia, "link") or (ib >= 0 and self._wanted(ib, "link"))):
-                    continue
-                dist, bends, _ = propagation_path(self.network, self.caster.mesh, self.node_position(a),
-                                                  self.node_position(b))
-                q = radio.link_quality(t, b, dist, bends, self.cfg.radio, rng)
-                self._publish(ia, "link", q)
-                if ib >= 0:
-                    self._publish(ib, "link", LinkQuality(t, a, q.connected, q.rssi_dbm, q.bandwidth_bps))

@@ -8,12 +8,21 @@ artifacts), whose type gives the class id of :data:`ARTIFACT_CLASSES`.
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
+import pydantic
 
+from minequad.config import BaseConfig
 from minequad.messages import ARTIFACT_CLASSES, SegmentationImage
+
+
+class SegmentationConfig(BaseConfig):
+    enabled: bool = True
+    rate_hz: float = pydantic.Field(5.0, gt=0, le=100)
+    camera: Literal["zed_left", "boson"] = "zed_left"  # rendered at that camera's resolution
+
 
 _ARTIFACT_BODY = re.compile(r"(?:^|/)artifact_(\d+)$")
 

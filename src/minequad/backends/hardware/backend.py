@@ -6,7 +6,8 @@ messages on one queue, stamped on the backend's ``WallClock``; ``advance(t)`` wa
 nodes see the same single-threaded callbacks as in simulation. A device that does not answer within
 its timeout at start-up, or stops, is a ``UserError`` naming it and its address.
 
-Streams with no driver here are refused by name at ``subscribe`` (:data:`NO_DRIVER`), and so is
+Streams with no driver here are refused by name at ``subscribe`` (:data:`NO_DRIVER`, from the
+sensor registry :data:`minequad.backend.SENSORS`), and so is
 actuation: the Vision 60 mainboard's UDP twist/mode protocol is not public, so ``send_twist``,
 ``set_mode`` and ``state`` raise :class:`DriverMissing` instead of dropping commands.
 """
@@ -23,14 +24,14 @@ from typing import Any, Literal
 import numpy as np
 import pydantic
 
-from minequad.backend import Backend, check_stream
+from minequad.backend import SENSOR_SITES, SENSORS, Backend, Capabilities, NoDriver, check_stream
 from minequad.backends.hardware.hc05 import Hc05Driver
 from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, fetch_metadata_tcp, load_metadata
 from minequad.backends.hardware.zed import RESOLUTIONS, ZedDriver, load_zed_calibration
 from minequad.clock import WallClock
 from minequad.config import BaseConfig, load_config
 from minequad.errors import UserError
-from minequad.messages import Mode, Pose, RobotState, Twist
+from minequad.messages import BeamGeometry, Mode, Pose, RobotState, Twist
 from minequad.sensors.stereo import StereoConfig
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,8 @@ Quat = tuple[float, float, float, float]
 
 
 class Extrinsic(BaseConfig):
-    """A sensor's pose in the body frame (x forward along its look direction, y left, z up)."""
+    """A pose: a sensor's in the body frame (x forward along its look direction, y left, z up), or the
+    body's in the world (``initial_pose``)."""
 
     position: Vec3
     quaternion: Quat = (1.0, 0.0, 0.0, 0.0)  # w, x, y, z
@@ -116,22 +118,17 @@ class HardwareConfig(BaseConfig):
     hc05: Hc05Config = Hc05Config()
     zed: ZedConfig = ZedConfig()
     extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
+    # World-from-body at the start where one is known (e.g. DARPA's gate calibration); None: unknown.
+    initial_pose: Extrinsic | None = None
 
 
-_PICO = "pmd pico flexx: no driver (its Royale SDK is not on PyPI and its USB protocol is not public)"
-NO_DRIVER: dict[str, str] = {
-    "tof_left": _PICO,
-    "tof_right": _PICO,
-    "odom": "RealSense T265: no driver (pyrealsense2 could not be exercised without the device; "
-            "librealsense dropped the T265 after v2.53)",
-    "thermal": "FLIR Boson: no driver (its radiometric Y16 output could not be exercised without the camera)",
-    "segmentation": "ground-truth segmentation exists only in simulation",
-    "link": "Rajant radios: no driver (the BreadCrumb API is not public); on hardware the database's "
-            "HeartbeatMonitor (minequad.db.link) measures each link",
-}
+NO_DRIVER: dict[str, str] = {n: s.hardware.reason for n, s in SENSORS.items()
+                             if isinstance(s.hardware, NoDriver)}
+"""Streams the hardware backend has no driver for, and why (from :data:`minequad.backend.SENSORS`)."""
+STREAM_DEVICE: dict[str, str] = {n: s.hardware for n, s in SENSORS.items() if isinstance(s.hardware, str)}
+"""The device delivering each stream that has a driver."""
 MAINBOARD = ("Vision 60 mainboard: no driver; Ghost Robotics' UDP twist/mode protocol is not public, so "
              "actuation and the mainboard's state are not available on the hardware backend")
-STREAM_DEVICE = {"lidar": "ouster", "imu": "ouster", "bluetooth": "hc05", "stereo": "zed"}
 
 
 def device_enabled(cfg: HardwareConfig, device: str) -> bool:
@@ -215,9 +212,28 @@ class HardwareBackend(Backend):
         """Body-from-sensor pose of ``sensor`` (a site name of the simulated robot)."""
         return getattr(self.cfg.extrinsics, sensor).pose()
 
-    def extrinsics(self) -> dict[str, Pose]:
-        """Every sensor's body-from-sensor pose: what ``planning.node.extrinsics_from_robot`` gives in sim."""
-        return {name: self.extrinsic(name) for name in ExtrinsicsConfig.model_fields}
+    def capabilities(self, robot: str) -> Capabilities:
+        self._check_robot(robot)
+        return Capabilities(False, MAINBOARD, frozenset(self.available_streams()))
+
+    def extrinsics(self, robot: str) -> dict[str, Pose]:
+        """Every sensor's body-from-sensor pose, from the config (``extrinsics``)."""
+        self._check_robot(robot)
+        return {name: self.extrinsic(name) for name in SENSOR_SITES}
+
+    def beam_geometry(self, robot: str) -> BeamGeometry:
+        """The OS-1's beams from its metadata, as its LidarScans carry them."""
+        self._check_robot(robot)
+        o = self.drivers.get("ouster")
+        if o is None:
+            raise UserError("hardware backend: no lidar beam geometry: the ouster is switched off in the "
+                            "config (ouster.enabled: false)")
+        geo = o.meta.geometry
+        return BeamGeometry(geo.elevations.astype(np.float64), geo.azimuths.astype(np.float64))
+
+    def initial_pose(self, robot: str) -> Pose | None:
+        self._check_robot(robot)
+        return None if self.cfg.initial_pose is None else self.cfg.initial_pose.pose()
 
     def subscribe(self, robot: str, stream: str, callback: Callable[[Any], None]) -> None:
         check_stream(stream)

@@ -1,0 +1,112 @@
+"""The sensor registry and what a backend says about itself: capabilities, extrinsics, beams, start pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from minequad.backend import SENSOR_SITES, SENSORS, STREAMS, Backend, NoDriver
+from minequad.backends.sim import SimBackend, SimBackendConfig
+from minequad.messages import BeamGeometry, Mode, Twist
+
+
+def test_registry_order_is_the_random_stream_order():
+    # Each robot's random streams are spawned in this order: reordering changes every simulated stream.
+    assert list(STREAMS) == ["lidar", "imu", "tof_left", "tof_right", "odom", "stereo", "thermal",
+                             "segmentation", "bluetooth", "link"]
+    assert all(STREAMS[n] is s.message for n, s in SENSORS.items())
+
+
+def test_every_sensor_resolves_and_its_section_holds_its_config():
+    fields = SimBackendConfig.model_fields
+    for name, s in SENSORS.items():
+        model = s.config_model()
+        assert fields[s.section].annotation is model, name
+        assert isinstance(SimBackendConfig().stream_config(name), model)
+        assert callable(s.sim_model()), name
+        assert s.default_rate_hz == model().rate_hz > 0
+        assert isinstance(s.hardware, str | NoDriver)
+    assert [n for n, s in SENSORS.items() if s.ground_truth] == ["segmentation"]
+    assert [n for n, s in SENSORS.items() if s.tick != "own"] == ["imu", "link"]
+
+
+def test_hardware_tables_come_from_the_registry():
+    from minequad.backends.hardware.backend import NO_DRIVER, STREAM_DEVICE, ExtrinsicsConfig
+
+    assert set(NO_DRIVER) | set(STREAM_DEVICE) == set(STREAMS) and not set(NO_DRIVER) & set(STREAM_DEVICE)
+    assert STREAM_DEVICE == {"lidar": "ouster", "imu": "ouster", "stereo": "zed", "bluetooth": "hc05"}
+    assert NO_DRIVER["tof_left"] == NO_DRIVER["tof_right"] == SENSORS["tof_left"].hardware.reason
+    assert tuple(ExtrinsicsConfig.model_fields) == SENSOR_SITES
+
+
+def test_only_switches_sections_and_refuses_unknown_streams():
+    cfg = SimBackendConfig().only(["tof_right", "imu"])
+    assert cfg.enabled_streams() == ["imu", "tof_left", "tof_right"]  # one section for both ToF cameras
+    assert SimBackendConfig().enabled_streams() == list(STREAMS)
+    assert SimBackendConfig().only([]).enabled_streams() == []
+    with pytest.raises(ValueError, match="unknown stream 'sonar'"):
+        SimBackendConfig().only(["sonar"])
+    with pytest.raises(ValueError, match="unknown stream 'sonar'"):
+        SimBackendConfig().stream_config("sonar")
+
+
+def test_beam_geometry_message():
+    g = BeamGeometry(np.linspace(0.3, -0.3, 4), np.array([np.pi, 0.0, -np.pi / 2]))
+    assert g.shape == (4, 3)
+    back = BeamGeometry.from_dict(g.to_dict())
+    np.testing.assert_array_equal(back.elevations, g.elevations)
+    np.testing.assert_array_equal(back.azimuths, g.azimuths)
+    assert all(isinstance(v, list) for v in g.to_dict().values())
+    with pytest.raises(ValueError, match="BeamGeometry.elevations: expected 1-D"):
+        BeamGeometry(np.zeros((2, 2)), np.zeros(3))
+    with pytest.raises(ValueError, match="BeamGeometry.azimuths: dtype float32 must be float64"):
+        BeamGeometry(np.zeros(2), np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="BeamGeometry.azimuths: NaN"):
+        BeamGeometry(np.zeros(2), np.array([0.0, np.nan]))
+    with pytest.raises(TypeError, match="BeamGeometry.elevations: expected a numpy array"):
+        BeamGeometry([0.0], np.zeros(1))
+
+
+def test_sim_backend_says_what_it_is():
+    from minequad.backends.hardware.backend import ExtrinsicsConfig
+    from minequad.planning.node import extrinsics_from_robot
+
+    cfg = SimBackendConfig().only(["lidar", "imu", "link"])
+    cfg.lidar = cfg.lidar.model_copy(update={"columns": 512, "beams": 32, "vertical_fov_deg": 45.0})
+    b = SimBackend.from_terrain("flat", n_robots=2, fidelity="kinematic", config=cfg)
+    assert isinstance(b, Backend)
+    caps = b.capabilities("robot2")
+    assert caps.actuation and caps.actuation_reason == "" and caps.ground_truth
+    assert caps.streams == {"lidar", "imu", "link"}
+    robot = b.world.robot("robot2")
+    start = robot.body_pose()
+    ext = b.extrinsics("robot2")
+    assert tuple(ext) == SENSOR_SITES
+    ref = extrinsics_from_robot(robot, SENSOR_SITES)
+    hw = ExtrinsicsConfig()
+    for s in SENSOR_SITES:
+        np.testing.assert_allclose(ext[s].matrix(), ref[s].matrix(), atol=1e-12, err_msg=s)
+        # the hardware config's defaults are these sites (its quaternions to 4 decimals)
+        np.testing.assert_allclose(ext[s].matrix(), getattr(hw, s).pose().matrix(), atol=2e-4, err_msg=s)
+    scans: list = []
+    b.subscribe("robot2", "lidar", scans.append)
+    b.set_mode("robot2", Mode.WALK)
+    b.send_twist("robot2", Twist(0.8, 0.0, 0.6))
+    b.advance(1.0)
+    # The mounts stay put as the robot walks; the start pose is where it stood when the backend was made.
+    body = b.world.robot("robot2").body_pose()
+    assert np.linalg.norm(body.position - start.position) > 0.3
+    for s in SENSOR_SITES:
+        np.testing.assert_allclose(body.matrix() @ ext[s].matrix(), robot.site_pose(s).matrix(), atol=1e-9)
+    np.testing.assert_array_equal(b.initial_pose("robot2").matrix(), start.matrix())
+    assert not np.allclose(b.initial_pose("robot1").position, start.position)  # each robot its own
+    geo = b.beam_geometry("robot2")
+    assert geo.shape == (32, 512) == scans[0].shape
+    np.testing.assert_array_equal(geo.elevations, scans[0].elevations)
+    np.testing.assert_array_equal(geo.azimuths, scans[0].azimuths)
+    ext["lidar"] = None  # a copy: the backend's own stays
+    assert b.extrinsics("robot2")["lidar"] is not None
+    for call in (b.capabilities, b.extrinsics, b.beam_geometry, b.initial_pose):
+        with pytest.raises(KeyError, match="no robot 'robot9'"):
+            call("robot9")
+    b.close()
