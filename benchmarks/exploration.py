@@ -67,16 +67,20 @@ def mission(job: dict) -> dict:
     logging.basicConfig(level=logging.ERROR)
     import numpy as np
 
+    from minequad.exploration import groundtruth as gt
     from minequad.exploration import mission as mi
+    from minequad.runconfig import RunConfig
 
-    m = mi.build(Path(job["mine"]), job["time_limit"], job["turns"], "kinematic", job["seed"])
+    cfg = RunConfig.model_validate({"sim": {"seed": job["seed"], "fidelity": "kinematic"}})
+    m = mi.build(Path(job["mine"]), job["time_limit"], job["turns"], cfg)
     mi.run(m, job["duration"])
-    rep = mi.report(m)
+    rep = mi.explore_report(m)
+    m.close()
     rep["name"] = job["name"]
     # Diagnostic: is there rock under the staging area in the ray-cast mesh (what LiDAR and ToF see)?
     start = np.asarray(m.mine.meta["start"]["position"], float)
     o = np.array([start + [dx, 0.0, 1.0] for dx in (1.0, 3.0, 5.0)])
-    down, _ = m.backend.caster.mesh.cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
+    down, _ = gt.rock_scene(m.mine).cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
     rep["floor_in_ray_mesh_at_start"] = bool(np.isfinite(down).all())
     return rep
 
@@ -270,7 +274,7 @@ def main() -> None:
     ap.add_argument(
         "--approaches", type=int, default=2, help="open-loop approaches per junction (random mines)"
     )
-    ap.add_argument("--go-at", type=float, default=1.0, help="the operator's go (MissionConfig.go_at_s)")
+    ap.add_argument("--go-at", type=float, default=1.0, help="the operator's go (mission.go_at_s)")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/minequad_bench/exploration"))
     ap.add_argument("--out", type=Path, default=None, help="write every mission's report here")
     args = ap.parse_args()

@@ -28,9 +28,10 @@ from minequad.backends.hardware.ouster import parse_metadata
 from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets, send_paced
 from minequad.mapping import synthetic as sy
 from minequad.mapping.node import MappingNode
+from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.sensors.lidar import LidarConfig
-from minequad.stack import RobotStack, StackConfig
+from minequad.stack.stack import RobotStack
 
 
 def feed(tmp: Path, beams: int, columns: int, duration_s: float, speed_mps: float = 1.5):
@@ -74,11 +75,11 @@ def run(mode: str, tmp: Path, events, duration_s: float) -> dict:
     be = hardware(tmp)
     stack = None
     if mode == "stack":
-        stack = RobotStack(be, StackConfig(artifacts=False), db_path=tmp / f"{mode}.sqlite")
-        ex, mapper = stack.executor, stack.mapper
+        stack = RobotStack(be, RunConfig(), db_path=tmp / f"{mode}.sqlite")
+        ex, mapper = stack.executor, stack.nodes.mapper
     else:
         ex = Executor(be)
-        mapper = MappingNode(be, "robot1", Bus(), None, be.extrinsic("lidar").matrix())
+        mapper = MappingNode(be, "robot1", Bus(), None, be.extrinsics("robot1")["lidar"].matrix())
         ex.add(mapper)
     lat: list[float] = []
 

@@ -466,7 +466,7 @@ def test_configs_exploration_yaml_is_the_defaults():
     from pathlib import Path
 
     from minequad.config import load_config
-    from minequad.exploration.mission import MissionConfig
+    from minequad.runconfig import MissionConfig
 
     yaml = Path(__file__).resolve().parents[1] / "configs" / "exploration.yaml"
     assert load_config(MissionConfig, yaml).model_dump() == MissionConfig().model_dump()

@@ -42,9 +42,9 @@ def test_missing_mine_and_bad_config_name_file_and_field(tmp_path):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "mine.json").write_text("{}")
     cfg = tmp_path / "bad.yaml"
-    cfg.write_text("exploration:\n  detection:\n    threshold_m: -1\n")
+    cfg.write_text("mission:\n  exploration:\n    detection:\n      threshold_m: -1\n")
     r = explore("--mine", str(tmp_path / "mine"), "--out", str(tmp_path / "run"), "--config", str(cfg))
-    assert r.returncode == 2 and f"{cfg}:3: exploration.detection.threshold_m" in r.stderr
+    assert r.returncode == 2 and f"{cfg}:4: mission.exploration.detection.threshold_m" in r.stderr
 
 
 @pytest.mark.slow

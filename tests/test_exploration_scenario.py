@@ -14,8 +14,10 @@ mjcf = pytest.importorskip("dm_control.mjcf")
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.exploration import mission as mi  # noqa: E402
 from minequad.exploration.state_machine import State  # noqa: E402
+from minequad.mapping.node import MappingNode  # noqa: E402
 from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
+from minequad.runconfig import RunConfig  # noqa: E402
 
 WALLS = {  # name: (centre, half sizes)
     "wall_left": ((6.5, 2.2, 1.5), (9.5, 0.2, 1.6)),
@@ -40,15 +42,33 @@ def tee_arena() -> Arena:
     return Arena(name="tee", mjcf_root=root, start_xy_yaw=(0.0, 0.0, 0.0))
 
 
+@pytest.fixture
+def killable_mapper(monkeypatch):
+    """Mappers whose ids are put in the returned set stop taking sensor messages from then on: the
+    mapping subsystem dies, as when the launch manager loses its process on the robot."""
+    dead: set[int] = set()
+    for name in ("_on_lidar", "_on_imu", "_on_odom"):
+        orig = getattr(MappingNode, name)
+        monkeypatch.setattr(MappingNode, name,
+                            lambda self, msg, orig=orig: None if id(self) in dead else orig(self, msg))
+    return dead
+
+
+def kill(ex, dead: set[int]) -> None:
+    dead.add(id(ex.robot.mapper))
+    ex.robot.exploration.event(ex.backend.clock.now(), "mapper killed")
+
+
 def mission(time_limit: float, turns):
     world = World(tee_arena(), [RobotSpec("robot1", "kinematic", seed=1)])
-    be = SimBackend(world, SimBackendConfig(seed=3).only(mi.STREAMS))
-    return mi.assemble(be, time_limit, turns)
+    cfg = RunConfig()
+    be = SimBackend(world, SimBackendConfig(seed=3).only(mi.needed_streams(cfg)))
+    return mi.assemble(be, time_limit, turns, cfg)
 
 
 def clearance_probe(m):
     be = m.backend
-    world = be.world
+    world = be.world  # the test looks below the Backend at the simulated world
     robot = world.robot("robot1")
     mdl, d = world.model, world.data
     trunk = [g for g in robot.geom_ids if mdl.geom_contype[g] != 0]
@@ -63,31 +83,37 @@ def clearance_probe(m):
     return worst, on_sample
 
 
-def test_mapper_killed_mid_run_the_robot_keeps_exploring_without_touching_a_wall():
+def test_mapper_killed_mid_run_the_robot_keeps_exploring_without_touching_a_wall(killable_mapper):
     m = mission(60.0, ["L"])
+    r = m.robot
     worst, probe = clearance_probe(m)
     mi.run(m, 4.0, on_sample=probe)
-    assert m.mapper_link.healthy(m.backend.clock.now(), 2.0)  # the mapper was running ...
-    x_kill = m.trace.true[-1][0]
-    mi.run(m, 9.0, on_sample=probe, kill_mapper_at=4.5)
+    assert r.mapper_link.healthy(m.backend.clock.now(), 2.0)  # the mapper was running ...
+    x_kill = r.trace.true[-1][0]
+    mi.run(m, 0.5, on_sample=probe)
+    kill(m, killable_mapper)
+    mi.run(m, 8.5, on_sample=probe)
     t = m.backend.clock.now()
-    assert not m.mapper_link.healthy(t, 2.0)  # ... and is dead now
-    assert "[mapper failed]" in m.node.state_label and m.sm.state is State.EXPLORE
-    x_end = m.trace.true[-1][0]
+    assert not r.mapper_link.healthy(t, 2.0)  # ... and is dead now
+    assert "[mapper failed]" in r.exploration.state_label and r.sm.state is State.EXPLORE
+    x_end = r.trace.true[-1][0]
     assert x_end - x_kill > 2.0  # kept going down the drift on the local planner and tunnel tracks
     assert worst[0] > 0.05
-    assert not any(s == "MOVEBASE" for s in m.trace.state)
+    assert not any(s == "MOVEBASE" for s in r.trace.state)
 
 
 @pytest.mark.slow
-def test_mapper_killed_the_robot_takes_the_left_branch_and_comes_home_on_breadcrumbs():
+def test_mapper_killed_the_robot_takes_the_left_branch_and_comes_home_on_breadcrumbs(killable_mapper):
     m = mission(45.0, ["L"])
+    r = m.robot
     worst, probe = clearance_probe(m)
-    mi.run(m, 120.0, on_sample=probe, kill_mapper_at=8.0)
-    assert m.node.explorer.taken == ["L"]
-    ys = np.array([p[1] for p in m.trace.true])
+    mi.run(m, 8.0, on_sample=probe)
+    kill(m, killable_mapper)
+    mi.run(m, 112.0, on_sample=probe)
+    assert r.exploration.explorer.taken == ["L"]
+    ys = np.array([p[1] for p in r.trace.true])
     assert ys.max() > 3.0  # went into the left arm of the T
-    assert m.node.nav_frame == "odom"  # returned over the breadcrumb trail
-    assert m.sm.state is State.ATBASE
-    assert np.hypot(*m.trace.true[-1][:2]) < 3.0
+    assert r.exploration.nav_frame == "odom"  # returned over the breadcrumb trail
+    assert r.sm.state is State.ATBASE
+    assert np.hypot(*r.trace.true[-1][:2]) < 3.0
     assert worst[0] > 0.05

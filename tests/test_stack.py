@@ -22,11 +22,13 @@ from minequad.db.keys import generate, load  # noqa: E402
 from minequad.db.node import DatabaseNode  # noqa: E402
 from minequad.db.store import Database  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
-from minequad.exploration import mission as mi  # noqa: E402
 from minequad.exploration.state_machine import State  # noqa: E402
 from minequad.operator import OperatorClient  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
-from minequad.stack import RobotStack, StackConfig, runner  # noqa: E402
+from minequad.runconfig import RunConfig  # noqa: E402
+from minequad.stack import loop  # noqa: E402
+from minequad.stack.robot import artifact_node_class, needed_streams  # noqa: E402
+from minequad.stack.stack import RobotStack  # noqa: E402
 from test_operator_scenario import drift  # noqa: E402
 
 
@@ -38,7 +40,7 @@ def features(db: Database, table: str = "robot1") -> dict[str, int]:
 
 
 def run_for(stack: RobotStack, seconds: float) -> None:
-    runner.run(stack, seconds, threading.Event())
+    loop.run(stack.executor, [stack.nodes], seconds, stack.cfg.stack.step_s, stop=threading.Event())
 
 
 def ask(stack: RobotStack, client: OperatorClient, cmd: str, **args) -> dict:
@@ -55,17 +57,16 @@ def test_sim_stack_writes_rows_forwards_them_and_goes_on_the_operators_command(t
     generate(["robot1", "basestation"], tmp_path / "keys")
     server = DatabaseNode(DatabaseConfig(node_id="robot1", path=str(tmp_path / "server" / "robot1.sqlite"),
                                          keys_dir=str(tmp_path / "keys" / "robot1"))).start()
-    cfg = StackConfig.model_validate({
-        "artifacts": False,
-        "store": {"server": server.server.endpoint, "forward_rate_hz": 2.0},
+    cfg = RunConfig.model_validate({
+        "database": {"store": {"server": server.server.endpoint, "forward_rate_hz": 2.0}},
     })
     be = SimBackend(World(drift(), [RobotSpec("robot1", "kinematic", seed=2)]),
-                    SimBackendConfig(seed=5).only(mi.STREAMS))
+                    SimBackendConfig(seed=5).only(needed_streams(cfg)))
     stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite", keys_dir=tmp_path / "keys" / "robot1")
     try:
-        assert stack.actuation and stack.mission is not None
+        assert stack.nodes.actuation and stack.nodes.sm is not None
         run_for(stack, 1.0)
-        assert stack.mission.sm.state is State.START  # no go of its own: it waits for the operator
+        assert stack.nodes.sm.state is State.START  # no go of its own: it waits for the operator
         with OperatorClient(stack.operator.endpoint, None, timeout_s=10.0) as c:
             rep = ask(stack, c, "go", time_limit_s=120)
             assert rep["ok"] and rep["result"]["state"] == "EXPLORE", rep
@@ -104,10 +105,10 @@ def test_rows_wait_in_the_store_while_the_server_is_down(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = StackConfig.model_validate({"artifacts": False, "mission": {"mapping": False},
-                                      "store": {"server": f"tcp://127.0.0.1:{port}", "retry_after_s": 0.5}})
+    cfg = RunConfig.model_validate({"mission": {"mapping": False}, "database": {
+        "store": {"server": f"tcp://127.0.0.1:{port}", "retry_after_s": 0.5}}})
     be = SimBackend(World(drift(), [RobotSpec("robot1", "kinematic", seed=2)]),
-                    SimBackendConfig(seed=5).only(mi.STREAMS))
+                    SimBackendConfig(seed=5).only(needed_streams(cfg)))
     stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite", keys_dir=tmp_path / "keys" / "robot1")
     server = None
     try:
@@ -171,15 +172,15 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
 
     hw, events = ouster_feed(tmp_path)
     be = HardwareBackend(hw, wait=False)
-    cfg = StackConfig.model_validate({"artifacts": False})
-    stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite")
+    stack = RobotStack(be, RunConfig(), db_path=tmp_path / "stack.sqlite")
     poses = []
     stack.bus.subscribe("robot1/map/pose", poses.append)
     halt = threading.Event()
     th = play(events, be.drivers["ouster"], halt)
     try:
-        assert not stack.actuation and stack.mission is None and stack.mapper is not None
-        assert "mainboard" in stack.actuation_reason
+        r = stack.nodes
+        assert not r.actuation and r.sm is None and r.mapper is not None
+        assert "mainboard" in r.capabilities.actuation_reason
         be.wait_ready()
         with OperatorClient(stack.operator.endpoint, None, timeout_s=5.0) as c:
             deadline = time.monotonic() + 20.0
@@ -189,7 +190,7 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
             assert not rep["ok"] and "perception only" in rep["error"]["message"], rep
             tel = ask(stack, c, "status")["result"]
         assert tel["state"] == "PERCEPTION_ONLY" and "mainboard" in tel["label"]
-        assert tel["stack"]["actuation"] == {"available": False, "reason": stack.actuation_reason}
+        assert tel["stack"]["actuation"] == {"available": False, "reason": r.capabilities.actuation_reason}
         assert "mode" not in tel and tel["pose"]["position"][0] > 1.0  # the mapper's pose: moved along
     finally:
         halt.set()
@@ -202,7 +203,7 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
     try:
         rows = features(db)
         assert rows.get("keyframe", 0) >= 2 and rows["mission"] >= 2 and "status" not in rows, rows
-        ms = stack.translators.read(db.latest("robot1", "mission"))
+        ms = stack.nodes.translators.read(db.latest("robot1", "mission"))
         assert ms.state == "PERCEPTION_ONLY" and "mainboard" in ms.label and ms.keyframes >= 2
     finally:
         db.close()
@@ -210,22 +211,22 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
 
 
 def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path, monkeypatch):
-    from minequad.stack.stack import artifact_module
+    import sys
 
-    assert artifact_module(StackConfig(artifacts=False))[2] == "artifacts: off (artifacts: false)"
-    cfg = StackConfig(artifacts_config={"segmenter": {"checkpoint": str(tmp_path / "none.pt")}})
-    node, _, note = artifact_module(cfg)
+    from minequad.runconfig import load_run_config
+
+    assert artifact_node_class(RunConfig())[1] == "artifacts: off (artifacts.enabled: false)"
+    cfg = RunConfig.model_validate({"artifacts": {"enabled": True,
+                                                  "segmenter": {"checkpoint": str(tmp_path / "none.pt")}}})
+    node, note = artifact_node_class(cfg)
     assert node is None and note == f"artifacts: off (no segmentation checkpoint at {tmp_path / 'none.pt'})"
-    with pytest.raises(UserError, match=r"artifacts_config.segmenter.nonsense: Extra inputs"):
-        artifact_module(StackConfig(artifacts_config={"segmenter": {"nonsense": 1}}))
-
-    import importlib.util
-
-    real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name.startswith("minequad.artifacts") else real(name, *a))
-    node, _, note = artifact_module(StackConfig())
-    assert node is None and note == "artifacts: off (minequad.artifacts.node is not installed)"
+    with pytest.raises(UserError, match=r"artifacts.segmenter.nonsense: Extra inputs"):
+        load_run_config("stack", None, ["artifacts.segmenter.nonsense=1"])
+    node, note = artifact_node_class(RunConfig(artifacts=True))
+    assert node is not None and note.startswith("artifacts: on")
+    monkeypatch.setitem(sys.modules, "minequad.artifacts.node", None)  # the package cannot be imported
+    node, note = artifact_node_class(RunConfig(artifacts=True))
+    assert node is None and note.startswith("artifacts: off (minequad.artifacts cannot be imported")
 
 
 def test_the_robots_launch_config_runs_a_valid_stack_command():
@@ -247,11 +248,3 @@ def test_the_robots_launch_config_runs_a_valid_stack_command():
     assert db_bind.rsplit(":", 1)[1] == argv[argv.index("--db-server") + 1].rsplit(":", 1)[1]
     r = CliRunner().invoke(app, [*argv[2:], "--help"])
     assert r.exit_code == 0, r.output
-
-
-def test_stack_yaml_equals_the_defaults():
-    from pathlib import Path
-
-    from minequad.config import load_config
-
-    assert load_config(StackConfig, Path(__file__).parents[1] / "configs" / "stack.yaml") == StackConfig()

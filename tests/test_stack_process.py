@@ -204,8 +204,8 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
 
 @pytest.mark.parametrize("args, match", [
     (["--backend", "sim"], "give exactly one of --mine DIR or --terrain KIND"),
-    (["--backend", "sim", "--terrain", "flat", "--set", "store.forward_rate_hz=0"],
-     "store.forward_rate_hz: Input should be greater than 0"),
+    (["--backend", "sim", "--terrain", "flat", "--set", "database.store.forward_rate_hz=0"],
+     "database.store.forward_rate_hz: Input should be greater than 0"),
     (["--backend", "hardware", "--terrain", "flat"], "--mine, --terrain and --realtime are for the simulat"),
 ])
 def test_user_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, match):

@@ -12,15 +12,15 @@ import pytest
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
 from minequad.db.translators import ArtifactReport, BluetoothReport, MissionStatus, Translators
+from minequad.db.writers import MapWriter, ReportWriter
 from minequad.mapping import export
 from minequad.mapping.geometry import pose_to_matrix
 from minequad.mapping.node import KeyframeMessage
 from minequad.mapping.posegraph import PoseGraph
 from minequad.messages import Pose
+from minequad.runconfig import RobotDeployment, RunConfig, TeamSection
 from minequad.runtime import Bus
 from minequad.team import mission as tm
-from minequad.team.config import RobotDeployment, TeamConfig
-from minequad.team.writers import MapWriter, ReportWriter
 
 RNG = np.random.default_rng(7)
 
@@ -38,7 +38,9 @@ def test_map_and_report_writers_rows_decode_back():
     depth = RNG.uniform(0.5, 40.0, (64, 1024))
     depth[RNG.random(depth.shape) < 0.1] = 0.0
     png = export.depth_to_png(depth, 1, 2)
-    bus.publish("robot1/map/keyframe", KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2))
+    el, az = np.linspace(0.29, -0.29, 64), np.pi - 2 * np.pi * np.arange(1024) / 1024
+    bus.publish("robot1/map/keyframe", KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2,
+                                                       el, az))
     g = PoseGraph()
     for i in range(3):
         g.add_node(
@@ -61,6 +63,7 @@ def test_map_and_report_writers_rows_decode_back():
     kf = tr.read(db.latest("robot1", "keyframe", "3"))
     assert kf.id == 3 and kf.stamp == 12.5 and np.allclose(kf.pose.position, [1.0, 2.0, 0.0])
     assert (kf.row_step, kf.col_step) == (1, 2)
+    assert np.array_equal(kf.elevations, el) and np.allclose(kf.azimuths, az, atol=1e-12, rtol=0)
     assert np.array_equal(export.png_to_raw(kf.png), export.png_to_raw(png))  # the depth, losslessly
     assert np.allclose(
         export.png_to_depth(kf.png),
@@ -102,39 +105,36 @@ def test_walked_counts_each_drift_once_for_robots_that_follow_each_other():
 
 
 def test_deployments_continue_the_pattern():
-    cfg = TeamConfig(
-        robots=[
-            RobotDeployment(start_delay_s=0, time_limit_s=200, turns=["L"]),
-            RobotDeployment(start_delay_s=20, time_limit_s=170, turns=["R"]),
-        ]
-    )
+    cfg = RunConfig(team=TeamSection(robots=[
+        RobotDeployment(start_delay_s=0, time_limit_s=200, turns=["L"]),
+        RobotDeployment(start_delay_s=20, time_limit_s=170, turns=["R"]),
+    ]))
     d = tm.deployments(cfg, 4)
     assert [x.start_delay_s for x in d] == [0, 20, 40, 60]
     assert [x.time_limit_s for x in d] == [200, 170, 140, 110]
     assert d[2].turns == [] and d[1].turns == ["R"]
-    assert len(tm.deployments(TeamConfig(), 1)) == 1
+    assert len(tm.deployments(RunConfig(), 1)) == 1
 
 
 def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tmp_path):
     from minequad.backends.sim import SimBackend
+    from minequad.stack.robot import needed_streams
 
-    cfg = TeamConfig(
-        robots=[
-            RobotDeployment(time_limit_s=30, turns=["L"]),
-            RobotDeployment(start_delay_s=1.0, time_limit_s=20),
-        ],
-        seed=3,
-        operator=True,
-    )
-    cfg.basestation.refresh_s = 2.0
-    be = SimBackend.from_terrain("flat", n_robots=2, config=tm.backend_config(cfg))
+    cfg = RunConfig.model_validate({
+        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]},
+                            {"start_delay_s": 1.0, "time_limit_s": 20}]},
+        "sim": {"seed": 3},
+        "operator": True,
+        "basestation": {"refresh_s": 2.0},
+    })
+    be = SimBackend.from_terrain("flat", n_robots=2, config=cfg.sim.only(needed_streams(cfg, radio=True)))
     team = tm.assemble_team(be, cfg, tmp_path)
     try:
         tm.run(team, 3.0)
         rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1)
         team.bus.publish("robot1/artifacts/report", rep)
         tm.run(team, 3.0)
-        assert team.robots[1].mission.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
+        assert team.robots[1].nodes.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
         base = team.nodes["basestation"].db
         snap = team.base.snapshot
         for r in team.robots:
@@ -154,7 +154,7 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
         # the operator link of each robot is served (TCP, loopback) and reaches its state machine
         from minequad.operator.client import OperatorClient
 
-        with OperatorClient(team.robot("robot2").extras["operator"].endpoint, timeout_s=10.0) as c:
+        with OperatorClient(team.robot("robot2").nodes.operator.endpoint, timeout_s=10.0) as c:
             fut = c.submit("set_time_limit", time_limit_s=15.0)
             for _ in range(20):
                 if fut.done():
@@ -162,7 +162,7 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
                 tm.run(team, 0.5)
             rep = fut.result(timeout=1.0)
             assert rep["ok"] and rep["result"]["applied"] and rep["result"]["state"] == "EXPLORE"
-        assert team.robot("robot2").mission.sm.time_limit == 15.0
+        assert team.robot("robot2").nodes.sm.time_limit == 15.0
     finally:
         team.close()
 
@@ -188,7 +188,7 @@ def _cli(*args, timeout=120):
             "--time-limits '100': expected 2 comma-separated numbers",
         ),
         (["--robots", "2", "--time-limits", "100,0"], "--time-limits: robot 2: 0 must be positive"),
-        (["--set", "network.sync_rate_hz=-1"], "network.sync_rate_hz"),
+        (["--set", "database.network.sync_rate_hz=-1"], "database.network.sync_rate_hz"),
     ],
 )
 def test_team_cli_bad_input_is_one_line(tmp_path, extra, message):
@@ -263,18 +263,21 @@ def test_two_robots_in_the_small_mine_deliver_keyframes_and_status(small_mine, t
     )
 
 
-def test_configs_team_yaml_is_the_defaults():
-    from pathlib import Path
+def test_shipped_configs_are_the_defaults():
+    """configs/team.yaml, stack.yaml and the section files it is laid over change nothing but what the
+    stack profile switches on."""
+    from minequad.runconfig import load_run_config
 
-    from minequad.config import load_config
-
-    path = Path(__file__).resolve().parents[1] / "configs" / "team.yaml"
-    assert load_config(TeamConfig, path) == TeamConfig()
+    assert load_run_config("team") == RunConfig()
+    assert load_run_config("explore") == RunConfig()
+    stack = load_run_config("stack")
+    assert stack.artifacts.enabled
+    assert stack.model_copy(update={"artifacts": RunConfig().artifacts}) == RunConfig()
 
 
 def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_path):
+    from minequad.db.config import NetworkConfig
     from minequad.messages import LinkQuality
-    from minequad.team.config import NetworkConfig
     from minequad.team.network import close_network, make_network
 
     nodes = make_network(["robot1", "robot2"], tmp_path, NetworkConfig())
@@ -304,3 +307,39 @@ def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_pa
         assert base.db.peer_since("robot1") == 0
     finally:
         close_network(nodes)
+
+
+def test_a_set_sensor_key_reaches_the_simulation_and_the_basestation_places_points_with_it(tmp_path):
+    """`--set sim.lidar.*` changes what the robots' LiDAR measures; the keyframes carry those beam angles
+    through the databases and the basestation's cloud is built from them, not from a default OS-1."""
+    from minequad.backends.sim import SimBackend
+    from minequad.runconfig import load_run_config
+    from minequad.stack.robot import needed_streams
+
+    cfg = load_run_config("team", None, [
+        "sim.lidar.columns=512", "sim.lidar.beams=48", "sim.lidar.vertical_fov_deg=40",
+        "team.robots=[{time_limit_s: 30}]", "basestation.refresh_s=2.0", "mission.go_at_s=0.5",
+    ])
+    be = SimBackend.from_terrain("flat", n_robots=1, config=cfg.sim.only(needed_streams(cfg, radio=True)),
+                                 robot_config=cfg.robot)
+    scans = []
+    be.subscribe("robot1", "lidar", scans.append)
+    team = tm.assemble_team(be, cfg, tmp_path)
+    try:
+        for _ in range(30):  # a keyframe finishes ~3 m on, and reaches the basestation a sync later
+            tm.run(team, 1.0)
+            snap = team.base.snapshot
+            if snap is not None and snap.robots.get("robot1") and snap.robots["robot1"].keyframes:
+                break
+        assert scans[-1].ranges.shape == (48, 512)
+        view = team.base.snapshot.robots["robot1"]
+        kf = next(iter(view.keyframes.values()))
+        assert kf.elevations is not None and len(kf.elevations) == 48 and len(kf.azimuths) == 512
+        assert np.allclose(kf.elevations, scans[-1].elevations)
+        assert np.allclose(kf.azimuths, scans[-1].azimuths)
+        pts = team.base.base.cloud(view, thin=False)
+        assert len(pts) > 1000
+        # flat ground: every return lies on z = 0 (with the OS-1 64 x 1024 angles they would not)
+        assert np.percentile(np.abs(pts[:, 2]), 95) < 0.1, np.percentile(np.abs(pts[:, 2]), [50, 95])
+    finally:
+        team.close()

@@ -93,6 +93,9 @@ app.info.cls = _LazyGroup
 def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging.")) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
+    if not verbose:  # PyOpenGL's and absl's import-time INFO lines (MuJoCo's renderer) are no news
+        for name in ("OpenGL", "absl"):
+            logging.getLogger(name).setLevel(logging.WARNING)
 
 
 def main() -> None:

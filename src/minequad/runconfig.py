@@ -26,17 +26,16 @@ import pydantic
 import yaml
 
 from minequad.artifacts.config import ArtifactsConfig
-from minequad.backends.sim import SimBackendConfig
+from minequad.backends.simconfig import SimBackendConfig
 from minequad.basestation.config import BasestationConfig
 from minequad.config import BaseConfig, load_layers
-from minequad.db.config import NetworkConfig, WriterConfig
+from minequad.db.config import NetworkConfig, StoreConfig, WriterConfig
 from minequad.errors import UserError
 from minequad.exploration.config import ExplorationConfig
 from minequad.mapping.config import MapperConfig
 from minequad.operator.config import OperatorConfig
 from minequad.planning.config import PlannerConfig
 from minequad.robot.config import RobotConfig
-from minequad.stack.config import StoreConfig
 
 Fidelity = Literal["kinematic", "dynamic"]
 

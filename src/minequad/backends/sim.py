@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pydantic
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -46,30 +45,22 @@ from minequad.backend import (  # noqa: E402
     Capabilities,
     check_stream,
 )
+from minequad.backends.simconfig import SimBackendConfig  # noqa: E402
 from minequad.backends.tiles import tile_render_meshes  # noqa: E402
 from minequad.clock import SimClock  # noqa: E402
-from minequad.config import BaseConfig  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
 from minequad.messages import BeamGeometry, Mode, Pose, RobotState, Twist  # noqa: E402
-from minequad.sensors.bluetooth import BluetoothConfig  # noqa: E402
 from minequad.sensors.camera import CameraRig  # noqa: E402
-from minequad.sensors.imu import ImuConfig  # noqa: E402
-from minequad.sensors.lidar import LidarConfig, beam_angles  # noqa: E402
+from minequad.sensors.lidar import beam_angles  # noqa: E402
 from minequad.sensors.materials import (  # noqa: E402
-    Material,
     default_materials,
     geom_temperatures,
     reflectivity_table,
 )
 from minequad.sensors.motion import PoseHistory  # noqa: E402
 from minequad.sensors.propagation import TunnelNetwork  # noqa: E402
-from minequad.sensors.radio import RadioConfig  # noqa: E402
 from minequad.sensors.raycast import BodyCaster, RayCaster, static_scene  # noqa: E402
 from minequad.sensors.segmentation import SegmentationConfig, class_id, geom_labels  # noqa: E402
-from minequad.sensors.stereo import StereoConfig  # noqa: E402
-from minequad.sensors.t265 import T265Config  # noqa: E402
-from minequad.sensors.thermal import ThermalConfig  # noqa: E402
-from minequad.sensors.tof import TofConfig  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -79,46 +70,6 @@ _MOTION = [s.name for s in SENSORS.values() if s.tick == "motion"]
 if len(_MOTION) != 1:  # the motion tick runs at that sensor's rate
     raise RuntimeError(f"minequad.backend.SENSORS: exactly one sensor on the motion tick, not {_MOTION}")
 MOTION_SENSOR = _MOTION[0]
-
-
-class SimBackendConfig(BaseConfig):
-    """Every simulated sensor; defaults are the paper's robot at its usual rates. Each section is the
-    config of the streams of :data:`minequad.backend.SENSORS` that name it."""
-
-    seed: int = 0
-    lidar: LidarConfig = LidarConfig()
-    imu: ImuConfig = ImuConfig()
-    tof: TofConfig = TofConfig()  # both pico flexx
-    odom: T265Config = T265Config()
-    stereo: StereoConfig = StereoConfig()
-    thermal: ThermalConfig = ThermalConfig()
-    segmentation: SegmentationConfig = SegmentationConfig()
-    bluetooth: BluetoothConfig = BluetoothConfig()
-    radio: RadioConfig = RadioConfig()
-    materials: dict[str, Material] = {}  # overrides/additions to the built-in material table
-    # Cameras draw only mine tiles within this range (the headlight's reach); 0 draws everything.
-    render_range_m: float = pydantic.Field(40.0, ge=0)
-    render_tile_m: float = pydantic.Field(20.0, ge=0)  # tile size the mine's render mesh is cut into; 0 = off
-
-    def stream_config(self, stream: str) -> Any:
-        check_stream(stream)
-        return getattr(self, SENSORS[stream].section)
-
-    def only(self, streams: list[str]) -> SimBackendConfig:
-        """A copy with every stream but ``streams`` switched off (a section shared by several streams,
-        the two ToF cameras', stays on if any of them is named)."""
-        for s in streams:
-            check_stream(s)
-        cfg = self.model_copy(deep=True)
-        for sensor in SENSORS.values():
-            getattr(cfg, sensor.section).enabled = False
-        for s in streams:
-            cfg.stream_config(s).enabled = True
-        return cfg
-
-    def enabled_streams(self) -> list[str]:
-        """The streams whose section is switched on, in :data:`~minequad.backend.STREAMS` order."""
-        return [s for s in STREAMS if self.stream_config(s).enabled]
 
 
 class RobotSensors:

@@ -70,7 +70,8 @@ class PoseGraph:
     kinds: tuple[str, ...] = ()
 
 
-EDGE_KINDS = ("icp", "odom", "loop")  # the mapper's edge kinds (minequad.mapping.export), stored by index
+# the mapper's edge kinds (minequad.mapping.export), stored by index: append only
+EDGE_KINDS = ("icp", "odom", "loop", "motion")
 
 
 @dataclass(frozen=True)

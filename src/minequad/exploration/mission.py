@@ -26,7 +26,7 @@ from minequad.exploration.state_machine import State
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.stack import loop
-from minequad.stack.robot import RobotNodes, build_robot, needed_streams
+from minequad.stack.robot import RobotNodes, build_robot, needed_streams  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +115,8 @@ def report(r: RobotNodes, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float
     t = np.array(tr.t)
     start = np.asarray(mine.meta["start"]["position"], float)
     dist = float(np.sum(np.linalg.norm(np.diff(true[:, :2], axis=0), axis=1))) if len(true) > 1 else 0.0
-    explored = gt.explored_length(g, gt.rock_scene(mine), true[:, :3], m.explored_range_m) if len(true) else 0.0
+    explored = (gt.explored_length(g, gt.rock_scene(mine), true[:, :3], m.explored_range_m)
+                if len(true) else 0.0)
     turn_min = np.radians(m.exploration.behaviour.turn_min_deg)
     explore_end = next(
         (tt for tt, s in zip(t, tr.state, strict=True) if s not in ("START", "EXPLORE", "STOP", "ESTOP")),
@@ -285,7 +286,8 @@ class Recorder:
         cyc = r.planner.cycle
         if cyc is not None:
             G = np.nan_to_num(cyc.G, nan=-1.0)
-            img = np.where(G < 0, 0, np.clip(60 + 195 * G / max(ex.cfg.mission.planner.cost_threshold, 1e-6), 60, 255))
+            top = max(ex.cfg.mission.planner.cost_threshold, 1e-6)
+            img = np.where(G < 0, 0, np.clip(60 + 195 * G / top, 60, 255))
             rec.log("costmap/G", rr.Image(img.astype(np.uint8)))
             wp = cyc.waypoints
             if len(wp):

@@ -51,12 +51,22 @@ Settings: :class:`RobotConfig` (``configs/robot.yaml``). Command line:
 ``minequad walk`` (:mod:`.cli`); benchmark: ``benchmarks/locomotion.py``.
 """
 
+import importlib
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless by default: dm_control must not reach for a display
 
-from minequad.robot.base import CAMERAS, SITES, CommandError, SimRobot
-from minequad.robot.config import RobotConfig
-from minequad.robot.world import FIDELITIES, RobotSpec, World
+# Loaded on first use, so that reading a robot's config (minequad.robot.config) does not import
+# dm_control and MuJoCo.
+_EXPORTS = {
+    **dict.fromkeys(("CAMERAS", "SITES", "CommandError", "SimRobot"), "minequad.robot.base"),
+    "RobotConfig": "minequad.robot.config",
+    **dict.fromkeys(("FIDELITIES", "RobotSpec", "World"), "minequad.robot.world"),
+}
+__all__ = sorted(_EXPORTS)
 
-__all__ = ["CAMERAS", "FIDELITIES", "SITES", "CommandError", "RobotConfig", "RobotSpec", "SimRobot", "World"]
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -40,7 +40,8 @@ def run(
     operator_bind: Annotated[str | None, typer.Option(help="host:port of the operator link.")] = None,
     operator_token_file: Annotated[str | None, typer.Option(help="Shared operator token file.")] = None,
     config: Annotated[
-        Path | None, typer.Option("--config", "-c", help="Run config YAML (any sections), over configs/stack.yaml.")
+        Path | None,
+        typer.Option("--config", "-c", help="Run config YAML (any sections), over configs/stack.yaml."),
     ] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")] = None,
     hw_set: Annotated[list[str] | None, typer.Option("--hw-set", help="Override a hardware setting.")] = None,

@@ -14,10 +14,10 @@ from pathlib import Path
 
 from minequad.db import protocol as P
 from minequad.db.channel import Channel, LinkDown
+from minequad.db.config import StoreConfig
 from minequad.db.keys import load
 from minequad.db.store import Database, Rejected
 from minequad.runtime import Node
-from minequad.stack.config import StoreConfig
 
 log = logging.getLogger(__name__)
 

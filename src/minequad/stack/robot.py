@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,6 +119,8 @@ class RobotNodes:
     report_writer: ReportWriter | None = None
     go_at: float | None = None  # the run loop gives the operator's go then (None: wait for one)
     notes: list[str] = field(default_factory=list)
+    # what the caller adds around the nodes reports itself here too (the stack's forwarder)
+    reporters: list[Callable[[], dict]] = field(default_factory=list)
     trace: Trace = field(default_factory=Trace)
     falls: int = 0
     fallen: bool = False
@@ -199,6 +202,8 @@ class RobotNodes:
                               "bluetooth": rw.bluetooth}
         if self.sm is not None:
             out["state"] = self.sm.state.value
+        for report in self.reporters:
+            out.update(report())
         return out
 
     def flush(self, now: float) -> None:

@@ -41,10 +41,10 @@ class RobotStack:
             path = Path(db_path) if db_path is not None else Path(st.path.format(robot=name))
             if name in be.robots():
                 self.db = Database(path, name, st.basestation, st.synchronous)
+            on = cfg.model_copy(update={"operator": cfg.operator.model_copy(update={"enabled": True})})
             self.nodes = build_robot(
-                be, name, cfg.model_copy(update={"operator": cfg.operator.model_copy(update={"enabled": True})}),
-                self.bus, self.executor, time_limit_s=cfg.stack.time_limit_s, turns=list(cfg.stack.turns),
-                db=self.db, strict=False,
+                be, name, on, self.bus, self.executor, time_limit_s=cfg.stack.time_limit_s,
+                turns=list(cfg.stack.turns), db=self.db, strict=False,
                 go_at=None if cfg.stack.auto_go_s is None else be.clock.now() + cfg.stack.auto_go_s)
             if st.server is not None:
                 from minequad.stack.forward import Forwarder
@@ -52,6 +52,7 @@ class RobotStack:
                 keys = Path(keys_dir) if keys_dir is not None else Path(st.keys_dir.format(robot=name))
                 self.forwarder = Forwarder(self.db, st, keys)
                 self.executor.add(self.forwarder, start=self.nodes.t0 + self.forwarder.start_offset_s)
+                self.nodes.reporters.append(self._forwarded)
                 self.nodes.notes.append(f"database: {path} -> {st.server}")
             else:
                 self.nodes.notes.append(f"database: {path} (local only: store.server not set)")
@@ -72,14 +73,14 @@ class RobotStack:
         now = self.backend.clock.now() if now is None else now
         return self.nodes.go(now, "stack")
 
+    def _forwarded(self) -> dict:
+        f = self.forwarder
+        return {"forwarded": {"server": self.cfg.database.store.server, "up": f.up, "rows_sent": f.rows_sent,
+                              "acked_seq": f.acked_seq}}
+
     def summary(self) -> dict:
         """What runs and what it has written (telemetry, the CLI's last line)."""
-        out = self.nodes.summary() if self.nodes is not None else {}
-        if self.forwarder is not None:
-            f = self.forwarder
-            out["forwarded"] = {"server": self.cfg.database.store.server, "up": f.up,
-                                "rows_sent": f.rows_sent, "acked_seq": f.acked_seq}
-        return out
+        return self.nodes.summary() if self.nodes is not None else {}
 
     def flush(self) -> None:
         """What the writers hold goes into the store, and the store to the server."""

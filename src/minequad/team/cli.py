@@ -90,7 +90,6 @@ def command(
     ] = None,
 ) -> None:
     """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
-    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # its import-time INFO line is no news
     if not duration > 0:
         raise UserError(f"--duration: must be positive, got {duration}")
     if robots is not None and not 1 <= robots <= 8:

@@ -99,7 +99,8 @@ class Team:
             self.closed = True
 
 
-def build(mine_dir: Path, cfg: RunConfig, out: Path, n_robots: int | None = None, recorder: Any = None) -> Team:
+def build(mine_dir: Path, cfg: RunConfig, out: Path, n_robots: int | None = None,
+          recorder: Any = None) -> Team:
     """The whole team in the mine at ``mine_dir``; databases and keys under ``out``."""
     from minequad.worlds import load_mine
 

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from minequad.db.config import DatabaseConfig
+from minequad.db.config import DatabaseConfig, NetworkConfig
 from minequad.db.keys import generate, load
 from minequad.db.node import DatabaseNode
 from minequad.errors import UserError
 from minequad.messages import LinkQuality
-from minequad.db.config import NetworkConfig
 
 BASESTATION = "basestation"
 
