@@ -7,8 +7,9 @@ from pathlib import Path
 import pydantic
 
 from minequad.config import BaseConfig
+from minequad.resources import model_path
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[3] / "assets" / "models" / "erfnet_artifacts.pt"
+DEFAULT_CHECKPOINT = model_path("erfnet_artifacts.pt")
 
 
 class SegmenterConfig(BaseConfig):

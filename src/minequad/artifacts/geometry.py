@@ -15,10 +15,11 @@ import cv2
 import numpy as np
 
 from minequad.messages import CameraIntrinsics, quat_to_matrix
+from minequad.resources import robot_model_dir
 
 # p_site = SITE_FROM_OPTICAL @ p_optical
 SITE_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-VISION60_XML = Path(__file__).resolve().parents[3] / "sim" / "vision60" / "vision60.xml"
+VISION60_XML = robot_model_dir("vision60") / "vision60.xml"
 
 
 def scaled(k: CameraIntrinsics, width: int, height: int) -> CameraIntrinsics:

@@ -14,9 +14,10 @@ from rich.console import Console
 from minequad.cli import sim_progress
 from minequad.config import load_config, save_config
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 console = Console(stderr=True)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "exploration.yaml"
+DEFAULT_CONFIG = config_path("exploration.yaml")
 
 
 def command(

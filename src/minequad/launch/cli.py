@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from minequad.config import load_config
+from minequad.resources import config_path
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -20,7 +21,7 @@ app = typer.Typer(
     help="The launch manager: start, watch and stop the robot's subsystems.",
 )
 console = Console(stderr=True)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "launch.yaml"
+DEFAULT_CONFIG = config_path("launch.yaml")
 
 Config = Annotated[Path | None, typer.Option("--config", "-c", help="configs/launch.yaml or a copy of it.")]
 Sets = Annotated[list[str] | None, typer.Option("--set", help="Override a setting, e.g. robot=robot2.")]

@@ -28,9 +28,10 @@ from rich.table import Table
 
 from minequad.config import parse_floats
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 console = Console()
-_DEFAULT_CONFIG = Path("configs/mapper.yaml")
+_DEFAULT_CONFIG = config_path("mapper.yaml")
 
 
 def _interp_truth(stamps: np.ndarray, t: np.ndarray, poses: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from rich.table import Table
 
 from minequad.config import load_config
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -23,7 +24,7 @@ app = typer.Typer(
     help="Command robots and watch their telemetry over the operator link (TCP).",
 )
 out = Console()
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "operator.yaml"
+DEFAULT_CONFIG = config_path("operator.yaml")
 
 
 class _Ctx:

@@ -12,9 +12,10 @@ from rich.console import Console
 
 from minequad.config import load_config, parse_floats
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 console = Console(stderr=True)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "planner.yaml"
+DEFAULT_CONFIG = config_path("planner.yaml")
 
 
 def command(

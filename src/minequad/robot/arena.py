@@ -15,9 +15,9 @@ import numpy as np
 from dm_control import mjcf
 
 from minequad.errors import UserError
-from minequad.robot.config import REPO_ROOT
+from minequad.resources import resource
 
-ARENA_XML = REPO_ROOT / "sim" / "terrains" / "arena.xml"
+ARENA_XML = resource("sim", "terrains", "arena.xml")
 TERRAINS = ("flat", "slope", "gravel", "rails", "ruts", "mud")
 ROUGH_TERRAINS = ("slope", "gravel", "rails", "ruts", "mud")
 

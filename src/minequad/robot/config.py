@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pydantic
 
 from minequad.config import BaseConfig
+from minequad.resources import config_path, robot_model_dir
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
-MODEL_XML = REPO_ROOT / "sim" / "vision60" / "vision60.xml"
-CONFIG_YAML = REPO_ROOT / "configs" / "robot.yaml"
+MODEL_XML = robot_model_dir("vision60") / "vision60.xml"
+CONFIG_YAML = config_path("robot.yaml")
 
 
 class LimitsConfig(BaseConfig):

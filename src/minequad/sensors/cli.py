@@ -20,8 +20,9 @@ from rich.progress import Progress  # noqa: E402
 from minequad.config import load_config, parse_floats, save_config  # noqa: E402
 from minequad.errors import UserError  # noqa: E402
 from minequad.messages import ARTIFACT_CLASSES, Mode, Twist  # noqa: E402
+from minequad.resources import config_path  # noqa: E402
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "sensors.yaml"
+DEFAULT_CONFIG = config_path("sensors.yaml")
 
 
 class Recorder:

@@ -12,6 +12,7 @@ import typer
 
 from minequad.config import load_config
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -19,7 +20,7 @@ app = typer.Typer(
     add_completion=False,
     help="One robot's stack (mapping, planning, exploration, artifacts, database writers, operator link).",
 )
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "stack.yaml"
+DEFAULT_CONFIG = config_path("stack.yaml")
 
 
 @app.callback()

@@ -13,10 +13,11 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from minequad.config import load_config, save_config
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 console = Console(stderr=True)
-DEFAULT_CONFIG = Path(__file__).resolve().parents[3] / "configs" / "mine.yaml"
+DEFAULT_CONFIG = config_path("mine.yaml")
 
 
 @app.command()

@@ -14,6 +14,7 @@ import pydantic
 
 from minequad.config import BaseConfig
 from minequad.errors import UserError
+from minequad.resources import presets_dir, resource
 from minequad.worlds import artifacts as art
 from minequad.worlds.geometry import (
     RAIL_GAUGE_HALF,
@@ -40,12 +41,11 @@ from minequad.worlds.topology import ARTIFACT_TYPES, FLOOR_TYPES, read_artifacts
 
 MATERIALS: tuple[str, ...] = ("rock", *FLOOR_TYPES, "track", *ARTIFACT_TYPES)
 ROCK, TRACK = 0, MATERIALS.index("track")
-REPO = Path(__file__).resolve().parents[3]
-PRESET_DIR = REPO / "assets" / "mines" / "presets"
+PRESET_DIR = presets_dir()
 
 
 class Preset(BaseConfig):
-    """``assets/mines/presets/<name>.yaml``: inputs (paths from the repository root), config overrides."""
+    """``assets/mines/presets/<name>.yaml``: inputs (packaged files, by repository path), config overrides."""
 
     topology: str | None = None
     artifacts: str | None = None
@@ -68,8 +68,8 @@ def load_preset(name: str) -> tuple[Path | None, Path | None, dict]:
         pre = Preset.model_validate(raw or {})
     except pydantic.ValidationError as e:
         raise validation_error(path, text, e) from None
-    return (REPO / pre.topology if pre.topology else None, REPO / pre.artifacts if pre.artifacts else None,
-            dict(pre.config))
+    topology = resource(pre.topology) if pre.topology else None
+    return topology, resource(pre.artifacts) if pre.artifacts else None, dict(pre.config)
 
 
 class MineConfig(BaseConfig):

@@ -23,11 +23,12 @@ from minequad.backends.hardware.backend import (
     load_hardware_config,
 )
 from minequad.errors import UserError
+from minequad.resources import config_path
 
 app = typer.Typer(help="The real robot: probe devices, record them, replay recordings.", no_args_is_help=True,
                   pretty_exceptions_enable=False, add_completion=False)
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[4] / "configs" / "hardware.yaml"
+DEFAULT_CONFIG = config_path("hardware.yaml")
 DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)"}
 ConfigOpt = Annotated[Path | None, typer.Option("--config", show_default=False,
                                                  help="Hardware YAML (default: configs/hardware.yaml).")]
