@@ -1,7 +1,9 @@
 # Launch manager (paper Sec. II-B): the robot's subsystems, each a supervised process that the
 # operator can stop, start and watch over the operator link. `minequad launch run --config
 # configs/launch.yaml --set robot=robot1` (under hardware/systemd/minequad-launch.service on the robot).
-# Every field has a working default (minequad.launch.config.LaunchConfig). Per subsystem:
+# Every field has a working default (minequad.launch.config.LaunchConfig). Relative paths (log_dir,
+# cwd, configs/... in commands) are from the manager's working directory, the deployment with the
+# robot's own config copies (WorkingDirectory=/opt/minequad in the unit). Per subsystem:
 #   command: argv; a bare program is looked up in the venv's bin, then PATH; '{python}' is the
 #            launch manager's interpreter; '{robot}' is replaced by the robot's name (also in env, cwd)
 #   restart: always | on-failure | never       backoff: initial_s * factor^n, at most max_s
