@@ -35,6 +35,7 @@ from minequad.exploration.config import ExplorationConfig
 from minequad.mapping.config import MapperConfig
 from minequad.operator.config import OperatorConfig
 from minequad.planning.config import PlannerConfig
+from minequad.resources import config_path
 from minequad.robot.config import RobotConfig
 
 Fidelity = Literal["kinematic", "dynamic"]
@@ -157,19 +158,14 @@ SECTION_FILES: tuple[tuple[str, tuple[str, ...]], ...] = (
 PROFILES = {"explore": None, "team": "team.yaml", "stack": "stack.yaml"}
 
 
-def config_path(name: str, missing_ok: bool = False) -> Path | None:
-    p = Path(__file__).resolve().parents[2] / "configs" / name
-    return p if p.is_file() or not missing_ok else None
-
-
 def run_layers(profile: str | None, path: Path | None) -> list[tuple[Path, tuple[str, ...]]]:
     """The YAML layers of a run of ``profile`` (a key of PROFILES) with the user's file ``path``."""
     if profile is not None and profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}")
-    layers = [(p, sec) for name, sec in SECTION_FILES if (p := config_path(name, missing_ok=True))]
+    layers = [(config_path(name), sec) for name, sec in SECTION_FILES]
     prof = PROFILES.get(profile) if profile else None
-    if prof is not None and (p := config_path(prof, missing_ok=True)) is not None:
-        layers.append((p, ()))
+    if prof is not None:
+        layers.append((config_path(prof), ()))
     if path is not None:
         if not Path(path).is_file():
             raise UserError(f"--config: {path}: no such file")
