@@ -94,10 +94,8 @@ class RouteDriver:
 
     OFFSETS = (0.0, 0.15, -0.15, 0.3, -0.3, 0.45, -0.45, 0.6, -0.6, 0.8, -0.8, 1.0, -1.0)
 
-    def __init__(self, ground, polyline: np.ndarray, speed: float, lookahead_m: float = 1.5) -> None:
-        from minequad.robot.kinematic import _HIPS_LIST
-
-        self.ground, self.hips = ground, _HIPS_LIST
+    def __init__(self, ground, polyline: np.ndarray, speed: float, hips, lookahead_m: float = 1.5) -> None:
+        self.ground, self.hips = ground, hips  # the kinematic robot's hip xy (KinematicRobot.hips)
         self.poly = np.asarray(polyline, float)
         self.speed = speed
         self.look = max(int(round(lookahead_m / 0.25)), 1)
@@ -202,7 +200,7 @@ def main() -> None:
                                    config=SimBackendConfig(seed=args.seed).only(["lidar", "imu", "odom"]))
     robot = backend.robots()[0]
     body = backend.world.robot(robot)
-    driver = RouteDriver(backend.world.ground, route, args.speed)
+    driver = RouteDriver(backend.world.ground, route, args.speed, body.hips)
     route_m = float(np.sum(np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)))
     print(f"route {nodes}: {route_m:.0f} m" + (f", stopping after {max_m:.0f} m" if max_m > 0 else ""),
           file=sys.stderr)

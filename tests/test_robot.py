@@ -10,11 +10,13 @@ import pytest
 
 from minequad.errors import UserError
 from minequad.messages import Mode, Twist
-from minequad.robot import CAMERAS, SITES, CommandError, RobotConfig, RobotSpec, World
+from minequad.robot import VISION60, CommandError, RobotConfig, RobotSpec, World
 from minequad.robot import kinematics as K
 from minequad.robot.arena import make_terrain
 from minequad.robot.balance import BalanceQP
-from minequad.robot.config import CONFIG_YAML, MODEL_XML
+from minequad.robot.config import CONFIG_YAML
+
+MODEL_XML, LEGS = VISION60.mjcf, VISION60.legs
 
 
 def tilt_deg(pose) -> float:
@@ -44,15 +46,15 @@ def test_model_matches_the_public_figures():
     m = mujoco.MjModel.from_xml_path(str(MODEL_XML))
     assert m.njnt == 12 and m.nu == 12
     assert [m.joint(i).name for i in range(3)] == ["FL_abduction", "FL_hip", "FL_knee"]
-    assert [m.joint(3 * i).name[:2] for i in range(4)] == list(K.LEGS)
+    assert [m.joint(3 * i).name[:2] for i in range(4)] == list(VISION60.leg_names)
     assert abs(m.body_subtreemass[1] - 51.0) < 1.0
     assert np.allclose(m.actuator_forcerange, [[-87.5, 87.5]] * 12)
-    for leg, pos in zip(K.LEGS, K.ABDUCTION_POS, strict=True):
+    for leg, pos in zip(VISION60.leg_names, LEGS.abduction_pos, strict=True):
         assert np.allclose(m.body(f"{leg}_hip").pos, pos)
         assert np.allclose(m.geom(f"{leg}_toe").size[0], 0.035)
-    for site in SITES:
+    for site in VISION60.sites:
         m.site(site)
-    for cam in CAMERAS:
+    for cam in VISION60.cameras:
         m.camera(cam)
     assert m.light("headlight").type == mujoco.mjtLightType.mjLIGHT_SPOT
     baseline = np.linalg.norm(m.camera("zed_left").pos - m.camera("zed_right").pos)
@@ -64,7 +66,7 @@ def test_model_matches_the_public_figures():
     # cameras look along their site's x axis (MuJoCo cameras look along -z)
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    for cam in CAMERAS:
+    for cam in VISION60.cameras:
         look = -d.cam_xmat[m.camera(cam).id].reshape(3, 3)[:, 2]
         assert np.allclose(look, d.site_xmat[m.site(cam).id].reshape(3, 3)[:, 0], atol=1e-6)
 
@@ -76,22 +78,22 @@ def test_kinematics_agree_with_mujoco():
     q = np.stack([rng.uniform(-0.4, 0.4, 4), rng.uniform(-0.5, 1.5, 4), rng.uniform(-2.5, -0.3, 4)], 1)
     d.qpos[:] = q.ravel()
     mujoco.mj_kinematics(m, d)
-    toes = np.array([d.site(f"{leg}_foot").xpos for leg in K.LEGS])
-    assert np.allclose(K.forward(q), toes, atol=1e-9)
-    assert np.allclose(K.inverse(toes), q, atol=1e-9)
-    J = K.jacobian(q)
+    toes = np.array([d.site(foot).xpos for foot in VISION60.feet])
+    assert np.allclose(K.forward(LEGS, q), toes, atol=1e-9)
+    assert np.allclose(K.inverse(LEGS, toes), q, atol=1e-9)
+    J = K.jacobian(LEGS, q)
     for j in range(3):
         dq = np.zeros((4, 3))
         dq[:, j] = 1e-6
-        assert np.allclose((K.forward(q + dq) - toes) / 1e-6, J[:, :, j], atol=1e-5)
-    assert np.all(np.isfinite(K.inverse(np.full((4, 3), 5.0))))  # out of reach: clamped, not NaN
+        assert np.allclose((K.forward(LEGS, q + dq) - toes) / 1e-6, J[:, :, j], atol=1e-5)
+    assert np.all(np.isfinite(K.inverse(LEGS, np.full((4, 3), 5.0))))  # out of reach: clamped, not NaN
 
 
 def test_balance_qp_respects_friction_torque_and_contacts():
     qp = BalanceQP(mu=0.6, fz_max=800, tau_max=87.5)
-    q = K.inverse(K.nominal_feet(0.47))
-    tmap = -K.jacobian(q).transpose(0, 2, 1)  # trunk level: R = I
-    r = K.nominal_feet(0.47)
+    q = K.inverse(LEGS, K.nominal_feet(LEGS, 0.47))
+    tmap = -K.jacobian(LEGS, q).transpose(0, 2, 1)  # trunk level: R = I
+    r = K.nominal_feet(LEGS, 0.47)
     weight = np.array([0, 0, 51 * 9.81, 0, 0, 0])
     f = qp.solve(r, weight, np.ones(4, dtype=bool), tmap)
     assert np.allclose(f.sum(0), [0, 0, 51 * 9.81], atol=2.0)

@@ -15,7 +15,8 @@
   Geom groups: 2 visual (no collision), 3 collision. Sensor sites use x along the
   sensor's look direction, y left, z up; MuJoCo cameras sit at the same poses,
   rotated so that their -z looks along the site's x.
-  The robot carries no free joint: the world adds it to the attachment frame.
+  The robot carries no free joint: the world adds it to the attachment frame. Standalone viewing:
+  scene.xml (floor and light around this file). The spec the code uses: minequad.robot.model.VISION60.
 -->
 <mujoco model="vision60">
   <compiler angle="radian" autolimits="true"/>
@@ -197,4 +198,12 @@
     <general name="RR_hip" joint="RR_hip" class="vision60"/>
     <general name="RR_knee" joint="RR_knee" class="vision60"/>
   </actuator>
+
+  <!-- home: standing with the trunk 0.47 m above the ground (RobotConfig's gait.stand_height), toes under
+       the hips. No free-joint values: scene.xml shows it on a floor; the World drops model keyframes when it
+       attaches robots and sets the same pose from the spec's inverse kinematics. -->
+  <keyframe>
+    <key name="home" qpos="0 0.876681 -1.753362 0 0.876681 -1.753362 0 0.876681 -1.753362 0 0.876681 -1.753362"
+         ctrl="0 0.876681 -1.753362 0 0.876681 -1.753362 0 0.876681 -1.753362 0 0.876681 -1.753362"/>
+  </keyframe>
 </mujoco>

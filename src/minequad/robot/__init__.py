@@ -1,9 +1,12 @@
 """The Vision 60 in MuJoCo, walking on the commands the real mainboard takes.
 
-Model: ``sim/vision60/vision60.xml`` (12 joints, leg order FL, RL, FR, RR; sensor
-sites ``lidar imu tof_left tof_right t265 zed_left zed_right boson``, cameras
+Robot models (:mod:`.model`): a :class:`RobotModel` per quadruped in ``MODELS``,
+picked by ``RobotConfig.model`` (or ``RobotSpec.model`` per robot). ``vision60``:
+``sim/vision60/vision60.xml`` (12 joints, leg order FL, RL, FR, RR; sensor sites
+``lidar imu tof_left tof_right t265 zed_left zed_right boson``, cameras
 ``zed_left zed_right boson``, spotlight ``headlight``; geom group 2 visual,
-3 collision). Test terrains: :mod:`minequad.robot.arena`.
+3 collision; ``scene.xml`` beside it for standalone viewing). Test terrains:
+:mod:`minequad.robot.arena`.
 
 API (what SimBackend and the CLI use)::
 
@@ -22,6 +25,7 @@ API (what SimBackend and the CLI use)::
     robot.site_pose("lidar")               # world Pose of a sensor site (x = look direction)
     robot.site_velocity("imu")             # (linear, angular) world-frame velocity of a trunk site
     robot.camera_name("zed_left")          # "robot1/zed_left" for mujoco.Renderer
+    robot.robot_model                      # its RobotModel: sites, cameras, leg geometry, limits
     world.model, world.data                # the MjModel/MjData with every robot (names prefixed)
     world.ground.height(x, y, z_from)      # ground z under a point (static scene only), NaN = hole
     world.time                             # seconds of simulated time
@@ -55,8 +59,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless by default: dm_control must not reach for a display
 
-from minequad.robot.base import CAMERAS, SITES, CommandError, SimRobot
+from minequad.robot.base import CommandError, SimRobot
 from minequad.robot.config import RobotConfig
+from minequad.robot.model import MODELS, VISION60, RobotModel, robot_model
 from minequad.robot.world import FIDELITIES, RobotSpec, World
 
-__all__ = ["CAMERAS", "FIDELITIES", "SITES", "CommandError", "RobotConfig", "RobotSpec", "SimRobot", "World"]
+__all__ = ["FIDELITIES", "MODELS", "VISION60", "CommandError", "RobotConfig", "RobotModel", "RobotSpec",
+           "SimRobot", "World", "robot_model"]

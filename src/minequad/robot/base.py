@@ -14,17 +14,13 @@ import mujoco
 import numpy as np
 
 from minequad.messages import Mode, Pose, RobotState, Twist, matrix_to_quat, quat_to_matrix
-from minequad.robot import kinematics as K
 from minequad.robot.config import RobotConfig
+from minequad.robot.model import RobotModel
 
 if TYPE_CHECKING:
     from minequad.robot.world import World
 
 log = logging.getLogger(__name__)
-
-SITES = ("lidar", "imu", "tof_left", "tof_right", "t265", "zed_left", "zed_right", "boson")
-CAMERAS = ("zed_left", "zed_right", "boson")
-FEET = tuple(f"{leg}_foot" for leg in K.LEGS)
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -41,28 +37,33 @@ class CommandError(ValueError):
 
 
 class SimRobot:
-    """One Vision 60 in a :class:`~minequad.robot.world.World`."""
+    """One quadruped of a ``RobotModel`` in a :class:`~minequad.robot.world.World`."""
 
     fidelity = "base"
 
-    def __init__(self, world: World, name: str, cfg: RobotConfig, seed: int):
+    def __init__(self, world: World, name: str, cfg: RobotConfig, seed: int, model: RobotModel):
         self.world, self.name, self.cfg = world, name, cfg
+        self.robot_model, self.legs = model, model.legs
+        self.q_sit = np.tile(model.q_sit, 4)
         m = world.model
+        model.check(m, prefix=f"{name}/")
         self.rng = np.random.default_rng(seed)
         frame = m.body(f"{name}/").id
         self.frame_body = frame
-        self.trunk_body = m.body(f"{name}/trunk").id
+        self.trunk_body = m.body(f"{name}/{model.trunk}").id
         jnt = m.body_jntadr[frame]
         self.qadr = int(m.jnt_qposadr[jnt])  # free joint: qpos[qadr:qadr+7], qvel[vadr:vadr+6]
         self.vadr = int(m.jnt_dofadr[jnt])
-        jq = [m.jnt_qposadr[m.joint(f"{name}/{leg}_{j}").id] for leg in K.LEGS for j in K.JOINTS]
+        jq = [m.jnt_qposadr[m.joint(f"{name}/{j}").id] for j in model.joint_names]
         if jq != list(range(self.qadr + 7, self.qadr + 19)):
             raise RuntimeError(f"{name}: unexpected joint layout")
         self.jq = slice(self.qadr + 7, self.qadr + 19)
         self.jv = slice(self.vadr + 6, self.vadr + 18)
-        a0 = m.actuator(f"{name}/FL_abduction").id
-        self.act = slice(a0, a0 + 12)
-        self.site_ids = {s: m.site(f"{name}/{s}").id for s in SITES + FEET}
+        act = [m.actuator(f"{name}/{j}").id for j in model.joint_names]
+        if act != list(range(act[0], act[0] + 12)):
+            raise RuntimeError(f"{name}: actuators not in joint order")
+        self.act = slice(act[0], act[0] + 12)
+        self.site_ids = {s: m.site(f"{name}/{s}").id for s in model.sites + model.feet}
         self.geom_ids = np.array([g for g in range(m.ngeom) if self._in_robot(m, m.geom_bodyid[g])])
         self.mass = float(m.body_subtreemass[frame])
         self.mode = Mode.STAND
@@ -146,8 +147,9 @@ class SimRobot:
 
     def camera_name(self, camera: str) -> str:
         """Full MuJoCo camera name, e.g. ``robot1/zed_left``."""
-        if camera not in CAMERAS:
-            raise KeyError(f"unknown camera {camera!r}; known: {', '.join(CAMERAS)}")
+        cameras = self.robot_model.cameras
+        if camera not in cameras:
+            raise KeyError(f"unknown camera {camera!r}; known: {', '.join(cameras)}")
         return f"{self.name}/{camera}"
 
     def _site(self, site: str) -> int:

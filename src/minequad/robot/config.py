@@ -9,7 +9,6 @@ import pydantic
 from minequad.config import BaseConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-MODEL_XML = REPO_ROOT / "sim" / "vision60" / "vision60.xml"
 CONFIG_YAML = REPO_ROOT / "configs" / "robot.yaml"
 
 
@@ -52,8 +51,8 @@ class DynamicConfig(BaseConfig):
     kd_rot: list[float] = [30.0, 30.0, 30.0]
     mu: float = pydantic.Field(0.4, gt=0, description="friction the QP assumes (wet rock, mud: keep it low)")
     fz_max: float = pydantic.Field(800.0, gt=0, description="N per foot")
-    tau_ff_max: float = pydantic.Field(87.5, gt=0, le=87.5, description="N m of feed-forward per joint "
-                                       "(the rest of the 87.5 N m is left to the joint PD)")
+    tau_ff_max: float = pydantic.Field(87.5, gt=0, description="N m of feed-forward per joint, at most the "
+                                       "model's torque limit (the rest is left to the joint PD)")
     twist_ki: float = pydantic.Field(1.0, ge=0, description="outer loop: integral gain on twist error")
     open_loop: bool = pydantic.Field(False, description="baseline: no outer twist loop, no Raibert feedback")
 
@@ -79,8 +78,18 @@ class FallConfig(BaseConfig):
 
 
 class RobotConfig(BaseConfig):
+    model: str = pydantic.Field("vision60", description="robot model (minequad.robot.model.MODELS)")
     limits: LimitsConfig = LimitsConfig()
     gait: GaitConfig = GaitConfig()
     dynamic: DynamicConfig = DynamicConfig()
     kinematic: KinematicConfig = KinematicConfig()
     fall: FallConfig = FallConfig()
+
+    @pydantic.field_validator("model")
+    @classmethod
+    def _known_model(cls, name: str) -> str:
+        from minequad.robot.model import MODELS  # the registry imports this module
+
+        if name not in MODELS:
+            raise ValueError(f"unknown robot model {name!r} (known: {', '.join(MODELS)})")
+        return name

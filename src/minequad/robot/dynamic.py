@@ -24,7 +24,6 @@ from minequad.robot.base import SimRobot, rpy_matrix
 
 log = logging.getLogger(__name__)
 
-Q_SIT = np.tile([0.0, 1.35, -2.7], 4)
 ROLL_FOLLOW = 0.0  # fraction of the ground's side slope the trunk follows (0: keep it level sideways)
 
 
@@ -42,12 +41,12 @@ def _rot_error(R_des: np.ndarray, R: np.ndarray) -> np.ndarray:
 class DynamicRobot(SimRobot):
     fidelity = "dynamic"
 
-    def __init__(self, world, name, cfg, seed):
-        super().__init__(world, name, cfg, seed)
+    def __init__(self, world, name, cfg, seed, model):
+        super().__init__(world, name, cfg, seed, model)
         dc = cfg.dynamic
         self.qp = BalanceQP(dc.mu, dc.fz_max, dc.tau_ff_max)
         m = world.model
-        self.inertia = np.diag(m.body_inertia[self.trunk_body]) + np.diag([0.2, 0.3, 0.4])  # legs
+        self.inertia = np.diag(m.body_inertia[self.trunk_body]) + np.diag(model.leg_inertia)  # legs
         self.kp_pos, self.kd_vel = np.array(dc.kp_pos), np.array(dc.kd_vel)
         self.kp_rot, self.kd_rot = np.array(dc.kp_rot), np.array(dc.kd_rot)
         self.forces = np.zeros((4, 3))
@@ -61,7 +60,7 @@ class DynamicRobot(SimRobot):
         self.feet = self._feet_world(p, R)  # stance anchors / swing state, world
         self.lift = self.feet.copy()
         self.foothold = self.feet.copy()
-        self.ground_z = self.feet[:, 2] - K.TOE_RADIUS
+        self.ground_z = self.feet[:, 2] - self.legs.toe_radius
         self.foothold_ground = self.ground_z.copy()
         self.stance = np.ones(4, dtype=bool)
         self.gait_t = 0.0
@@ -82,7 +81,7 @@ class DynamicRobot(SimRobot):
 
     def _feet_world(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         q = self.world.data.qpos[self.jq].reshape(4, 3)
-        return p + K.forward(q) @ R.T
+        return p + K.forward(self.legs, q) @ R.T
 
     def _on_mode(self, mode: Mode) -> None:
         if self.fallen:
@@ -124,10 +123,10 @@ class DynamicRobot(SimRobot):
         if self.recovery > 0:  # fold legs under the trunk, then stand from there
             self.recovery -= dt
             dc = cfg.dynamic
-            self._joint_targets(Q_SIT, np.zeros(12), dc.kp_sit, dc.kd_sit, np.zeros(12), dt)
+            self._joint_targets(self.q_sit, np.zeros(12), dc.kp_sit, dc.kd_sit, np.zeros(12), dt)
             if self.recovery <= 0:
                 self.feet = self._feet_world(p, R)
-                self.ground_z = self.feet[:, 2] - K.TOE_RADIUS
+                self.ground_z = self.feet[:, 2] - self.legs.toe_radius
                 self.foothold_ground = self.ground_z.copy()
                 self.plane_filt = np.array([self.ground_z.mean(), 0.0, 0.0])
                 self.height_des = max(height, 0.15)
@@ -177,8 +176,8 @@ class DynamicRobot(SimRobot):
         front, rear = gz[[0, 2]].mean(), gz[[1, 3]].mean()
         left, right = gz[[0, 1]].mean(), gz[[2, 3]].mean()
         # low-passed (~0.3 s): single footholds on ties or stones must not jerk the trunk about
-        plane = np.array([gz.mean(), -np.arctan2(front - rear, 2 * K.ABDUCTION_POS[0, 0]),
-                          ROLL_FOLLOW * np.arctan2(left - right, 2 * K.HIP_POS[0, 1])])
+        plane = np.array([gz.mean(), -np.arctan2(front - rear, 2 * self.legs.abduction_pos[0, 0]),
+                          ROLL_FOLLOW * np.arctan2(left - right, 2 * self.legs.hip_pos[0, 1])])
         self.plane_filt += min(1.0, dt / 0.3) * (plane - self.plane_filt)
         pitch_des = float(np.clip(self.plane_filt[1], -0.35, 0.35))
         roll_des = float(np.clip(self.plane_filt[2], -0.2, 0.2))
@@ -198,20 +197,20 @@ class DynamicRobot(SimRobot):
             s = np.zeros(4)
         feet_now = self._feet_world(p, R)
         if not self.walking:  # all toes down: they are the ground estimate
-            self.ground_z = feet_now[:, 2] - K.TOE_RADIUS
+            self.ground_z = feet_now[:, 2] - self.legs.toe_radius
         lifted = self.stance & ~stance
         landed = ~self.stance & stance
         if np.any(lifted):
             self.lift[lifted] = feet_now[lifted]
         if np.any(landed):  # proprioceptive terrain estimate: where the toes touched down
             self.feet[landed] = feet_now[landed]
-            self.ground_z[landed] = feet_now[landed, 2] - K.TOE_RADIUS
+            self.ground_z[landed] = feet_now[landed, 2] - self.legs.toe_radius
         self.stance = stance
         swing = ~stance
         t_stance = gc.period * gc.duty
         if np.any(swing):
             t_rem = (1.0 - s[swing]) * gc.period * (1 - gc.duty)
-            hips_b = K.HIP_POS[swing]
+            hips_b = self.legs.hip_pos[swing]
             ang = wz_des * (t_rem + 0.5 * t_stance)
             ca, sa = np.cos(ang), np.sin(ang)
             hb = Rz @ hips_b.T  # hip offsets in world, yawed
@@ -226,7 +225,7 @@ class DynamicRobot(SimRobot):
                 xy[k], z[k] = G.choose_foothold(self.world.ground.height, xy[k], heading, p[2] + 0.3)
             z = np.where(np.isfinite(z), z, self.ground_z[swing])
             self.foothold_ground[swing] = z
-            self.foothold[swing] = np.column_stack([xy, z + K.TOE_RADIUS - 0.01])
+            self.foothold[swing] = np.column_stack([xy, z + self.legs.toe_radius - 0.01])
             path = G.swing_point(self.lift[swing], self.foothold[swing], s[swing], gc.swing_height)
             self.feet[swing] = path
 
@@ -234,10 +233,10 @@ class DynamicRobot(SimRobot):
         targets_b = np.empty((4, 3))
         targets_b[stance] = (self.feet[stance] - p_des) @ R_des
         targets_b[swing] = (self.feet[swing] - p) @ R
-        q_des = K.inverse(targets_b).ravel()
+        q_des = K.inverse(self.legs, targets_b).ravel()
         qd_des = np.zeros((4, 3))
         if np.any(stance):  # toes fixed in the world while the trunk moves at the desired twist
-            J = K.jacobian(q.reshape(4, 3))
+            J = K.jacobian(self.legs, q.reshape(4, 3))
             w_des_b = R.T @ np.array([0.0, 0.0, wz_des])
             rel = -(R.T @ v_des) - np.cross(w_des_b, targets_b[stance])
             qd_des[stance] = np.linalg.solve(J[stance], rel[..., None])[..., 0]
@@ -251,7 +250,7 @@ class DynamicRobot(SimRobot):
             alpha = self.kp_rot * e_b + self.kd_rot * (np.array([0.0, 0.0, wz_des]) @ R - w_b)
             torque = R @ (self.inertia @ alpha)
             com = d.subtree_com[self.frame_body]
-            J = K.jacobian(q.reshape(4, 3))
+            J = K.jacobian(self.legs, q.reshape(4, 3))
             tmap = -np.einsum("lji,kj->lik", J, R)  # tau_i = -J_i^T R^T f_i
             self.forces = self.qp.solve(feet_now - com, np.concatenate([force, torque]), stance, tmap)
             self.tau_ff = np.einsum("lij,lj->li", tmap, self.forces).ravel()

@@ -21,19 +21,21 @@ from minequad.messages import Mode, quat_to_matrix
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
 from minequad.robot.base import SimRobot, rpy_matrix
-from minequad.robot.dynamic import Q_SIT
 
 log = logging.getLogger(__name__)
 
 PENETRATION = 0.005  # m of trunk-in-rock tolerated (contact solver margin)
-_HIPS_XY = K.HIP_POS[:, :2].copy()
-_HIPS_LIST = [tuple(map(float, h)) for h in _HIPS_XY]
-_HIPS_H = np.column_stack([_HIPS_XY, np.zeros(4)])
-_PLANE_FIT = np.linalg.pinv(np.column_stack([np.ones(4), _HIPS_XY]))  # least squares through 4 hips
 
 
 class KinematicRobot(SimRobot):
     fidelity = "kinematic"
+
+    def __init__(self, world, name, cfg, seed, model):
+        super().__init__(world, name, cfg, seed, model)
+        self._hips_xy = self.legs.hip_pos[:, :2].copy()
+        self.hips = [tuple(map(float, h)) for h in self._hips_xy]  # hip xy, trunk frame: where it stands
+        self._hips_h = np.column_stack([self._hips_xy, np.zeros(4)])
+        self._plane_fit = np.linalg.pinv(np.column_stack([np.ones(4), self._hips_xy]))  # least squares, hips
 
     def reset(self) -> None:
         m, d = self.world.model, self.world.data
@@ -167,7 +169,7 @@ class KinematicRobot(SimRobot):
         c, s = math.cos(yaw), math.sin(yaw)
         ground, z_from = self.world.ground, self.z + 0.3
         x0, y0 = float(xy[0]), float(xy[1])
-        feet = [(x0 + c * hx - s * hy, y0 + s * hx + c * hy) for hx, hy in _HIPS_LIST]
+        feet = [(x0 + c * hx - s * hy, y0 + s * hx + c * hy) for hx, hy in self.hips]
         z = [ground.height(fx, fy, z_from) for fx, fy in feet]
         self._last_feet, self._last_z = np.array(feet), z
         if any(math.isnan(v) for v in z):
@@ -178,7 +180,7 @@ class KinematicRobot(SimRobot):
             return self.plane, "blocked"
         if med - lo > kc.max_step:
             return self.plane, f"a foot dropped {med - lo:.2f} m"
-        plane = _PLANE_FIT @ np.array(z)
+        plane = self._plane_fit @ np.array(z)
         slope = np.degrees(np.arctan(np.hypot(plane[1], plane[2])))
         if slope > kc.max_slope_deg:
             return plane, f"ground too steep ({slope:.0f} deg)"
@@ -201,7 +203,7 @@ class KinematicRobot(SimRobot):
         p = np.array([xy[0], xy[1], z])
         # toes in the heading frame: stance toes sweep back under the hip at the trunk's velocity,
         # swing toes return along an arc (same trot schedule and IK as the dynamic controller)
-        feet = _HIPS_H.copy()
+        feet = self._hips_h.copy()
         if walking:
             t_st = gc.period * gc.duty
             phase = G.leg_phases(self.gait_t, gc.period)
@@ -209,15 +211,15 @@ class KinematicRobot(SimRobot):
             sp = G.swing_progress(phase, gc.duty)
             u = np.where(stance, 0.5 - phase / gc.duty, G.smoothstep(sp) - 0.5)
             # toe velocity relative to the trunk: v + w x hip
-            rel_x = v_act[0] - v_act[2] * _HIPS_XY[:, 1]
-            rel_y = v_act[1] + v_act[2] * _HIPS_XY[:, 0]
+            rel_x = v_act[0] - v_act[2] * self._hips_xy[:, 1]
+            rel_y = v_act[1] + v_act[2] * self._hips_xy[:, 0]
             feet[:, 0] += u * rel_x * t_st
             feet[:, 1] += u * rel_y * t_st
             lift = np.where(stance, 0.0, gc.swing_height * np.sin(np.pi * sp))
         else:
             lift = 0.0
-        feet[:, 2] = feet[:, 0] * gx + feet[:, 1] * gy + (plane[0] + K.TOE_RADIUS - z) + lift
-        q = K.inverse(feet @ Rrp).ravel()  # heading frame -> trunk frame: undo roll and pitch only
+        feet[:, 2] = feet[:, 0] * gx + feet[:, 1] * gy + (plane[0] + self.legs.toe_radius - z) + lift
+        q = K.inverse(self.legs, feet @ Rrp).ravel()  # heading frame -> trunk frame: undo roll and pitch only
         return p, R, q
 
     def _penetration(self) -> np.ndarray | None:
@@ -266,13 +268,13 @@ class KinematicRobot(SimRobot):
         ground = self.world.ground.height(xy[0], xy[1], self.z + 0.3)
         if not np.isfinite(ground):  # nothing below within reach of a ray: a shaft
             ground = float(np.nanmin(z)) if np.isfinite(z).any() else self.z - self.height - 1.0
-        p = np.array([xy[0], xy[1], ground + K.HIP_OFFSET + 0.05])
+        p = np.array([xy[0], xy[1], ground + self.legs.hip_offset + 0.05])
         R = rpy_matrix(1.45, 0.0, yaw)
         self.xy, self.yaw = xy.copy(), yaw
         self._fallen_pose = (p, R)
-        self._write(p, R, Q_SIT.copy(), np.zeros(3), np.zeros(3))
+        self._write(p, R, self.q_sit.copy(), np.zeros(3), np.zeros(3))
 
     def _lie(self) -> None:
         if self._fallen_pose is not None:
             p, R = self._fallen_pose
-            self._write(p, R, Q_SIT.copy(), np.zeros(3), np.zeros(3))
+            self._write(p, R, self.q_sit.copy(), np.zeros(3), np.zeros(3))

@@ -1,74 +1,110 @@
-"""Leg kinematics of the Vision 60, vectorised over the four legs.
+"""Leg kinematics of a three-joint quadruped, vectorised over the four legs.
 
-Leg order FL, RL, FR, RR (rows). Joint order per leg: abduction (about x),
-hip (about y, positive swings the thigh back), knee (about y, negative bends
-the knee backwards). Positions are toe-sphere centres in the trunk frame.
+Leg order front-left, rear-left, front-right, rear-right (rows). Joint order per
+leg: abduction (about x), hip (about y, positive swings the thigh back), knee
+(about y, negative bends the knee backwards). Positions are toe-sphere centres in
+the trunk frame. The geometry (:class:`LegGeometry`) comes from the robot model
+(:mod:`minequad.robot.model`); every function takes it as its first argument.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
-LEGS = ("FL", "RL", "FR", "RR")
-JOINTS = ("abduction", "hip", "knee")
-ABDUCTION_POS = np.array([[0.3075, 0.1, 0.0], [-0.3075, 0.1, 0.0], [0.3075, -0.1, 0.0], [-0.3075, -0.1, 0.0]])
-SIDE = np.array([1.0, 1.0, -1.0, -1.0])  # +1 left, -1 right
-HIP_OFFSET = 0.12  # abduction joint to hip joint, sideways
-L_THIGH = 0.34
-L_SHANK = 0.34
-TOE_RADIUS = 0.035
-# Nominal toe positions under the hips, trunk frame, at a given hip height.
-HIP_POS = ABDUCTION_POS + np.stack([np.zeros(4), SIDE * HIP_OFFSET, np.zeros(4)], axis=1)
-_SIDE_OFFSET = SIDE * HIP_OFFSET
+# (sign of x, sign of y) of each leg's abduction joint: the order the gait and controllers assume
+_QUADRANTS = ((1, 1), (-1, 1), (1, -1), (-1, -1))
 
 
-def nominal_feet(height: float) -> np.ndarray:
+@dataclass(frozen=True)
+class LegGeometry:
+    """Where the legs attach and how long they are (m); the arrays below are derived once."""
+
+    abduction: tuple[tuple[float, float, float], ...]  # abduction joints in the trunk frame, leg order
+    hip_offset: float  # abduction joint to hip joint, sideways
+    thigh: float
+    shank: float
+    toe_radius: float
+    min_reach: float  # hip to toe: the IK never folds the knee tighter than this
+    abduction_pos: np.ndarray = field(init=False, repr=False, compare=False)  # (4, 3)
+    side: np.ndarray = field(init=False, repr=False, compare=False)  # +1 left, -1 right
+    hip_pos: np.ndarray = field(init=False, repr=False, compare=False)  # hip joints, trunk frame (4, 3)
+    side_offset: np.ndarray = field(init=False, repr=False, compare=False)  # side * hip_offset
+
+    def __post_init__(self) -> None:
+        pos = np.array(self.abduction, dtype=float)
+        if pos.shape != (4, 3):
+            raise ValueError(f"leg geometry: four abduction positions (x, y, z) expected, got {pos.shape}")
+        if not np.array_equal(np.sign(pos[:, :2]), np.array(_QUADRANTS, dtype=float)):
+            raise ValueError("leg geometry: abduction joints must be ordered front-left, rear-left, "
+                             f"front-right, rear-right, got {self.abduction}")
+        if not 0 < self.min_reach < self.thigh + self.shank:
+            raise ValueError(f"leg geometry: min_reach {self.min_reach} not within (0, thigh + shank)")
+        side = np.array([float(sy) for _, sy in _QUADRANTS])
+        object.__setattr__(self, "abduction_pos", pos)
+        object.__setattr__(self, "side", side)
+        object.__setattr__(self, "hip_pos", pos + np.stack([np.zeros(4), side * self.hip_offset, np.zeros(4)],
+                                                            axis=1))
+        object.__setattr__(self, "side_offset", side * self.hip_offset)
+        for a in (self.abduction_pos, self.side, self.hip_pos, self.side_offset):
+            a.flags.writeable = False  # shared by every robot of the model
+
+    @property
+    def reach(self) -> float:
+        """Longest hip-to-toe distance the IK uses (knee never quite straight)."""
+        return self.thigh + self.shank - 1e-3
+
+
+def nominal_feet(legs: LegGeometry, height: float) -> np.ndarray:
     """Toe centres under the hips for a trunk ``height`` above the ground (trunk frame)."""
-    p = HIP_POS.copy()
-    p[:, 2] = -(height - TOE_RADIUS)
+    p = legs.hip_pos.copy()
+    p[:, 2] = -(height - legs.toe_radius)
     return p
 
 
-def forward(q: np.ndarray) -> np.ndarray:
+def forward(legs: LegGeometry, q: np.ndarray) -> np.ndarray:
     """Toe centres (4, 3) in the trunk frame for joint angles ``q`` (4, 3)."""
     a, h, k = q[:, 0], q[:, 1], q[:, 2]
-    xf = -L_THIGH * np.sin(h) - L_SHANK * np.sin(h + k)
-    zf = -L_THIGH * np.cos(h) - L_SHANK * np.cos(h + k)
-    yf = SIDE * HIP_OFFSET
+    xf = -legs.thigh * np.sin(h) - legs.shank * np.sin(h + k)
+    zf = -legs.thigh * np.cos(h) - legs.shank * np.cos(h + k)
+    yf = legs.side_offset
     ca, sa = np.cos(a), np.sin(a)
-    return ABDUCTION_POS + np.stack([xf, ca * yf - sa * zf, sa * yf + ca * zf], axis=1)
+    return legs.abduction_pos + np.stack([xf, ca * yf - sa * zf, sa * yf + ca * zf], axis=1)
 
 
-def inverse(p: np.ndarray) -> np.ndarray:
+def inverse(legs: LegGeometry, p: np.ndarray) -> np.ndarray:
     """Joint angles (4, 3) putting the toe centres at ``p`` (4, 3, trunk frame).
 
     Out-of-reach targets are pulled in to the workspace boundary (knee never
     straight, never folded past the limit) instead of producing NaN.
     """
-    r = (p - ABDUCTION_POS).T
+    l1, l2, off = legs.thigh, legs.shank, legs.hip_offset
+    r = (p - legs.abduction_pos).T
     x, y, z = r[0], r[1], r[2]
-    zf = -np.sqrt(np.maximum(y * y + z * z, HIP_OFFSET**2 + 0.01) - HIP_OFFSET**2)
-    a = np.arctan2(z, y) - np.arctan2(zf, _SIDE_OFFSET)
+    zf = -np.sqrt(np.maximum(y * y + z * z, off**2 + 0.01) - off**2)
+    a = np.arctan2(z, y) - np.arctan2(zf, legs.side_offset)
     a = (a + np.pi) % (2 * np.pi) - np.pi
-    reach2 = np.minimum(np.maximum(x * x + zf * zf, 0.12**2), (L_THIGH + L_SHANK - 1e-3) ** 2)
-    cos_k = (reach2 - L_THIGH**2 - L_SHANK**2) / (2 * L_THIGH * L_SHANK)  # within [-1, 1] by the clamp
+    reach2 = np.minimum(np.maximum(x * x + zf * zf, legs.min_reach**2), legs.reach**2)
+    cos_k = (reach2 - l1**2 - l2**2) / (2 * l1 * l2)  # within [-1, 1] by the clamp
     k = -np.arccos(cos_k)
-    h = np.arctan2(-x, -zf) - np.arctan2(L_SHANK * np.sin(k), L_THIGH + L_SHANK * cos_k)
+    h = np.arctan2(-x, -zf) - np.arctan2(l2 * np.sin(k), l1 + l2 * cos_k)
     out = np.empty((4, 3))
     out[:, 0], out[:, 1], out[:, 2] = a, h, k
     return out
 
 
-def jacobian(q: np.ndarray) -> np.ndarray:
+def jacobian(legs: LegGeometry, q: np.ndarray) -> np.ndarray:
     """d toe / d q per leg, (4, 3, 3) in the trunk frame (columns: abduction, hip, knee)."""
+    l1, l2 = legs.thigh, legs.shank
     a, h, k = q[:, 0], q[:, 1], q[:, 2]
     s1, c1 = np.sin(h), np.cos(h)
     s12, c12 = np.sin(h + k), np.cos(h + k)
-    zf = -L_THIGH * c1 - L_SHANK * c12
-    yf = SIDE * HIP_OFFSET
+    zf = -l1 * c1 - l2 * c12
+    yf = legs.side_offset
     ca, sa = np.cos(a), np.sin(a)
-    dxf = np.stack([-L_THIGH * c1 - L_SHANK * c12, -L_SHANK * c12], axis=1)  # d xf / d(h, k)
-    dzf = np.stack([L_THIGH * s1 + L_SHANK * s12, L_SHANK * s12], axis=1)
+    dxf = np.stack([-l1 * c1 - l2 * c12, -l2 * c12], axis=1)  # d xf / d(h, k)
+    dzf = np.stack([l1 * s1 + l2 * s12, l2 * s12], axis=1)
     J = np.zeros((4, 3, 3))
     J[:, 1, 0] = -sa * yf - ca * zf
     J[:, 2, 0] = ca * yf - sa * zf

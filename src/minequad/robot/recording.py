@@ -6,12 +6,9 @@ import mujoco
 import numpy as np
 import rerun as rr
 
-from minequad.robot import kinematics as K
-from minequad.robot.base import FEET
 from minequad.robot.world import World
 
-TRUNK_HALF = (0.415, 0.125, 0.095)
-LEG_COLORS = {"FL": (230, 80, 60), "RL": (230, 160, 60), "FR": (60, 140, 230), "RR": (60, 200, 200)}
+LEG_COLORS = ((230, 80, 60), (230, 160, 60), (60, 140, 230), (60, 200, 200))  # FL, RL, FR, RR (leg order)
 
 
 def log_ground(rec: rr.RecordingStream, world: World, stride: int = 4) -> None:
@@ -58,6 +55,13 @@ def _xyzw(mat: np.ndarray) -> rr.Quaternion:
     return rr.Quaternion(xyzw=[q[1], q[2], q[3], q[0]])
 
 
+def _trunk_half(m: mujoco.MjModel, robot) -> np.ndarray:
+    """Half sizes of the trunk's first box (the trunk itself; the payload box comes after it)."""
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    g = next(g for g in robot.geom_ids if m.geom_bodyid[g] == robot.trunk_body and m.geom_type[g] == box)
+    return m.geom_size[g]
+
+
 def log_robots(rec: rr.RecordingStream, world: World) -> None:
     """One time point: trunk box, leg segments, toes and body frames of every robot."""
     rec.set_time("sim_time", duration=world.time)
@@ -67,19 +71,20 @@ def log_robots(rec: rr.RecordingStream, world: World) -> None:
         w, x, y, z = pose.quaternion
         rec.log(f"world/{name}/trunk", rr.Transform3D(translation=pose.position,
                                                       quaternion=rr.Quaternion(xyzw=[x, y, z, w])))
-        rec.log(f"world/{name}/trunk/box", rr.Boxes3D(half_sizes=[TRUNK_HALF], colors=[(90, 95, 110)],
+        half = _trunk_half(m, robot)
+        rec.log(f"world/{name}/trunk/box", rr.Boxes3D(half_sizes=[half], colors=[(90, 95, 110)],
                                                       fill_mode="solid"))
-        strips, colors, bodies = [], [], []
-        for leg in K.LEGS:
-            pts = [d.xpos[m.body(f"{name}/{leg}_{part}").id] for part in ("hip", "thigh", "shank")]
-            pts.append(d.site_xpos[robot.site_ids[f"{leg}_foot"]])
+        spec = robot.robot_model
+        strips, bodies = [], []
+        for leg, foot in zip(spec.leg_names, spec.feet, strict=True):
+            pts = [d.xpos[m.body(f"{name}/{leg}_{part}").id] for part in spec.leg_bodies]
+            pts.append(d.site_xpos[robot.site_ids[foot]])
             strips.append(np.array(pts))
-            colors.append(LEG_COLORS[leg])
             bodies.extend(pts[:3])
-        rec.log(f"world/{name}/legs", rr.LineStrips3D(strips, radii=0.02, colors=colors))
+        rec.log(f"world/{name}/legs", rr.LineStrips3D(strips, radii=0.02, colors=list(LEG_COLORS)))
         rec.log(f"world/{name}/joints", rr.Points3D(np.array(bodies), radii=0.03, colors=(40, 40, 40)))
-        feet = np.array([d.site_xpos[robot.site_ids[f]] for f in FEET])
-        rec.log(f"world/{name}/feet", rr.Points3D(feet, radii=0.035, colors=list(LEG_COLORS.values())))
+        feet = np.array([d.site_xpos[robot.site_ids[f]] for f in spec.feet])
+        rec.log(f"world/{name}/feet", rr.Points3D(feet, radii=spec.legs.toe_radius, colors=list(LEG_COLORS)))
         rec.log(f"world/{name}/fallen", rr.Scalars(float(robot.fallen)))
         st = robot.state().twist
         rec.log(f"world/{name}/twist/vx", rr.Scalars(st.vx))

@@ -1,8 +1,9 @@
-"""A static scene (test terrain or mine) plus N Vision 60 robots of either fidelity.
+"""A static scene (test terrain or mine) plus N quadrupeds of either fidelity.
 
-The world owns one MjModel/MjData with every robot attached under its name
-(``robot1/trunk``, ``robot1/zed_left``, ...), and a second, robot-free model of
-the static scene used for ground-height rays (so that a ray never hits a leg).
+The world owns one MjModel/MjData with every robot's model (:mod:`minequad.robot.model`)
+attached under its name (``robot1/trunk``, ``robot1/zed_left``, ...), and a second,
+robot-free model of the static scene used for ground-height rays (so that a ray never
+hits a leg).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from minequad.messages import matrix_to_quat
 from minequad.robot import kinematics as K
 from minequad.robot.arena import Arena, load_mine_arena, make_terrain
 from minequad.robot.base import SimRobot, rpy_matrix
-from minequad.robot.config import MODEL_XML, RobotConfig
+from minequad.robot.config import RobotConfig
+from minequad.robot.model import RobotModel, robot_model
 
 FIDELITIES = ("dynamic", "kinematic")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -33,6 +35,7 @@ class RobotSpec:
     fidelity: str = "dynamic"
     pose: tuple[float, float, float] | None = None  # x, y, yaw; None = next staging slot
     seed: int = 0
+    model: str | None = None  # robot model (minequad.robot.model.MODELS); None = the config's ``model``
 
 
 class Ground:
@@ -68,6 +71,10 @@ class World:
         self.arena = arena
         self.config = config or RobotConfig()
         self._check_specs(robots)
+        self.models: dict[str, RobotModel] = {s.name: robot_model(s.model or self.config.model)
+                                              for s in robots}
+        for model in set(self.models.values()):
+            self._check_config(model)
         root = arena.mjcf_root
         root.option.timestep = self.config.dynamic.physics_dt
         # MuJoCo's native CCD lets small spheres sink through height-field prisms (toes fall through
@@ -87,8 +94,10 @@ class World:
             if not np.isfinite(gz):
                 raise UserError(f"robot {spec.name}: no ground under start ({x:.2f}, {y:.2f})")
             poses.append((x, y, yaw, gz))
-            r = mjcf.from_path(str(MODEL_XML))
+            r = mjcf.from_path(str(self.models[spec.name].mjcf))
             r.model = spec.name
+            for key in r.keyframe.all_children():  # a model's own keyframes lack the free joint's qpos
+                key.remove()
             frame = root.attach(r)
             frame.add("freejoint")
             h = self.config.gait.stand_height
@@ -105,10 +114,11 @@ class World:
         from minequad.robot.kinematic import KinematicRobot
 
         self.robots: dict[str, SimRobot] = {}
-        q_stand = K.inverse(K.nominal_feet(self.config.gait.stand_height)).ravel()
         for spec in robots:
+            model = self.models[spec.name]
+            q_stand = K.inverse(model.legs, K.nominal_feet(model.legs, self.config.gait.stand_height)).ravel()
             cls = DynamicRobot if spec.fidelity == "dynamic" else KinematicRobot
-            robot = cls(self, spec.name, self.config, spec.seed)
+            robot = cls(self, spec.name, self.config, spec.seed, model)
             self.data.qpos[robot.jq] = q_stand
             self.data.ctrl[robot.act] = q_stand
             self.robots[spec.name] = robot
@@ -148,6 +158,16 @@ class World:
         if len(set(names)) != len(names):
             raise UserError(f"robot names must be unique, got {names}")
 
+    def _check_config(self, model: RobotModel) -> None:
+        """Settings the model's legs and motors cannot deliver."""
+        gc, legs = self.config.gait, model.legs
+        if gc.stand_height - legs.toe_radius > legs.reach:
+            raise UserError(f"robot.gait.stand_height {gc.stand_height} m: out of reach of the "
+                            f"{model.name}'s legs (at most {legs.reach + legs.toe_radius:.3f} m)")
+        if self.config.dynamic.tau_ff_max > model.torque_limit:
+            raise UserError(f"robot.dynamic.tau_ff_max {self.config.dynamic.tau_ff_max} N m: more than the "
+                            f"{model.name}'s joint torque limit {model.torque_limit} N m")
+
     def _scene_contacts(self) -> None:
         """The scene owns the friction (mud is slippery), the toes own the contact softness.
 
@@ -155,7 +175,8 @@ class World:
         MuJoCo's default softness get the toes' stiffer solref/solimp (a few mm of give).
         """
         m = self.model
-        toe = m.geom(f"{next(iter(self.robots_specs))}/FL_toe").id
+        first = next(iter(self.robots_specs))
+        toe = m.geom(f"{first}/{self.models[first].toes[0]}").id
         frame_bodies = {m.body(f"{name}/").id for name in self.robots_specs}
         in_robot = np.zeros(m.ngeom, dtype=bool)
         for g in range(m.ngeom):
