@@ -1,5 +1,6 @@
 # Vision 60 simulation (minequad.robot.config.RobotConfig). Every key is optional:
 # the defaults below are what the code uses when this file is absent.
+model: vision60    # robot model: sim/<model>/, spec in minequad.robot.model.MODELS
 limits:            # what the mainboard accepts; larger commands are clamped
   vx: 1.5          # m/s
   vy: 0.5          # m/s
