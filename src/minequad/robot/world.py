@@ -73,7 +73,7 @@ class World:
         self._check_specs(robots)
         self.models: dict[str, RobotModel] = {s.name: robot_model(s.model or self.config.model)
                                               for s in robots}
-        for model in set(self.models.values()):
+        for model in dict.fromkeys(self.models.values()):  # each model once, in robot order
             self._check_config(model)
         root = arena.mjcf_root
         root.option.timestep = self.config.dynamic.physics_dt
