@@ -1,9 +1,12 @@
 """The Vision 60 in MuJoCo, walking on the commands the real mainboard takes.
 
-Model: ``sim/vision60/vision60.xml`` (12 joints, leg order FL, RL, FR, RR; sensor
-sites ``lidar imu tof_left tof_right t265 zed_left zed_right boson``, cameras
+Robot models (:mod:`.model`): a :class:`RobotModel` per quadruped in ``MODELS``,
+picked by ``RobotConfig.model`` (or ``RobotSpec.model`` per robot). ``vision60``:
+``sim/vision60/vision60.xml`` (12 joints, leg order FL, RL, FR, RR; sensor sites
+``lidar imu tof_left tof_right t265 zed_left zed_right boson``, cameras
 ``zed_left zed_right boson``, spotlight ``headlight``; geom group 2 visual,
-3 collision). Test terrains: :mod:`minequad.robot.arena`.
+3 collision; ``scene.xml`` beside it for standalone viewing). Test terrains:
+:mod:`minequad.robot.arena`.
 
 API (what SimBackend and the CLI use)::
 
@@ -22,6 +25,7 @@ API (what SimBackend and the CLI use)::
     robot.site_pose("lidar")               # world Pose of a sensor site (x = look direction)
     robot.site_velocity("imu")             # (linear, angular) world-frame velocity of a trunk site
     robot.camera_name("zed_left")          # "robot1/zed_left" for mujoco.Renderer
+    robot.robot_model                      # its RobotModel: sites, cameras, leg geometry, limits
     world.model, world.data                # the MjModel/MjData with every robot (names prefixed)
     world.ground.height(x, y, z_from)      # ground z under a point (static scene only), NaN = hole
     world.time                             # seconds of simulated time
@@ -59,8 +63,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless by default: dm_control mus
 # Loaded on first use, so that reading a robot's config (minequad.robot.config) does not import
 # dm_control and MuJoCo.
 _EXPORTS = {
-    **dict.fromkeys(("CAMERAS", "SITES", "CommandError", "SimRobot"), "minequad.robot.base"),
+    **dict.fromkeys(("CommandError", "SimRobot"), "minequad.robot.base"),
     "RobotConfig": "minequad.robot.config",
+    **dict.fromkeys(("MODELS", "VISION60", "RobotModel", "robot_model"), "minequad.robot.model"),
     **dict.fromkeys(("FIDELITIES", "RobotSpec", "World"), "minequad.robot.world"),
 }
 __all__ = sorted(_EXPORTS)
