@@ -96,6 +96,7 @@ def approach_scores(
     from minequad.exploration import tunnels as tu
     from minequad.exploration.behaviour import Explorer
     from minequad.exploration.ekf import BearingTracker
+    from minequad.geometry import wrap_angle
     from minequad.mapping.synthetic import caster_for, follow_floor
     from minequad.sensors.lidar import LidarConfig, lidar_scan
     from minequad.worlds import load_mine
@@ -151,7 +152,7 @@ def approach_scores(
                 _, cands = tu.detect_scan(
                     scan, d.threshold_m, d.min_area_px, np.radians(d.min_width_deg), (lo, hi)
                 )
-                b = tu.wrap(np.array([q.azimuth for q in cands]) + yaw)
+                b = wrap_angle(np.array([q.azimuth for q in cands]) + yaw)
                 back = tu.backtrack_bearings(
                     np.array(hist).reshape(-1, 2), p[:2], bt.min_dist_m, bt.max_dist_m
                 )
@@ -192,12 +193,12 @@ def approach_scores(
                 totals[key] += v
             totals["approaches"] += 1
             # Turn selection: the branch followed at the junction centre against the real ones.
-            into = float(tu.wrap(gt.leaving_bearing(g, n, came) + np.pi))
+            into = float(wrap_angle(gt.leaving_bearing(g, n, came) + np.pi))
             side = [
                 int(o)
                 for o in g.neighbors(n)
                 if o != came
-                and gt.classify(float(tu.wrap(gt.leaving_bearing(g, n, o) - into)), turn_min) == turn
+                and gt.classify(float(wrap_angle(gt.leaving_bearing(g, n, o) - into)), turn_min) == turn
             ]
             if side:
                 totals["turn_asked"] += 1
@@ -216,7 +217,8 @@ def approach_scores(
                     verdict = "not popped"
                 else:
                     o, err = min(
-                        ((o, abs(float(tu.wrap(w - e.bearing)))) for o, w in want.items()), key=lambda v: v[1]
+                        ((o, abs(float(wrap_angle(w - e.bearing)))) for o, w in want.items()),
+                        key=lambda v: v[1],
                     )
                     good = err <= np.radians(25.0) and o in side
                     verdict = "ok" if good else f"took {o} ({np.degrees(err):.0f} deg off), not {side}"

@@ -36,6 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+from minequad.geometry import wrap_angle  # noqa: E402
 from minequad.messages import Mode, Twist  # noqa: E402
 from minequad.robot import RobotConfig, World  # noqa: E402
 from minequad.robot.arena import ROUGH_TERRAINS, TERRAINS  # noqa: E402
@@ -79,7 +80,7 @@ def run_command(terrain: str, variant: str, segments: list[tuple[float, Twist]],
             if (i + 1) * DT > skip:
                 c, s = math.cos(prev.yaw), math.sin(prev.yaw)
                 acc += [c * d[0] + s * d[1], -s * d[0] + c * d[1],
-                        (pose.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi]
+                        wrap_angle(pose.yaw - prev.yaw)]
                 t_meas += DT
             prev = pose
             if r.fallen and not was_fallen:

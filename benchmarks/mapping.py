@@ -44,6 +44,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_
 
 import numpy as np  # noqa: E402
 
+from minequad.geometry import wrap_angle  # noqa: E402
 from minequad.mapping import metrics  # noqa: E402
 from minequad.mapping.config import MapperConfig  # noqa: E402
 from minequad.mapping.mapper import Mapper, _interp_pose  # noqa: E402
@@ -137,7 +138,7 @@ class RouteDriver:
         d = self.poly[min(self.prog + self.look, len(self.poly) - 1), :2] - p[:2]
         want = math.atan2(d[1], d[0])
         chosen = next((want + o for o in self.OFFSETS if self._clear(p, p[2] - 0.47, want + o)), want)
-        err = (chosen - state.pose.yaw + math.pi) % (2 * math.pi) - math.pi
+        err = wrap_angle(chosen - state.pose.yaw)
         return Twist(self.speed * max(0.25, 1.0 - abs(err) / 0.8), 0.0, float(np.clip(2.0 * err, -1.0, 1.0)))
 
 

@@ -14,10 +14,11 @@ from minequad.basestation.scoring import score
 from minequad.basestation.view import Basestation, downsample_steps, place
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
-from minequad.db.translators import ArtifactReport, BluetoothReport, Keyframe, PoseGraph, Translators
+from minequad.db.translators import Translators
+from minequad.geometry import pose_to_matrix
 from minequad.mapping import export
-from minequad.mapping.geometry import Projection, pose_to_matrix
-from minequad.messages import Pose
+from minequad.mapping.geometry import Projection
+from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, Pose, PoseGraph
 from minequad.sensors.lidar import LidarConfig, beam_angles
 
 RNG = np.random.default_rng(11)

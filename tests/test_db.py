@@ -26,19 +26,20 @@ from minequad.db import (
 )
 from minequad.db import keys as dbkeys
 from minequad.db.config import DatabaseConfig
-from minequad.db.translators import (
+from minequad.db.translators import DecodeError, Translators, pack_arrays, unpack_arrays
+from minequad.errors import UserError
+from minequad.messages import (
     ArtifactReport,
     BluetoothReport,
-    DecodeError,
     Keyframe,
+    LinkQuality,
     MissionStatus,
+    Mode,
+    Pose,
     PoseGraph,
-    Translators,
-    pack_arrays,
-    unpack_arrays,
+    RobotState,
+    Twist,
 )
-from minequad.errors import UserError
-from minequad.messages import LinkQuality, Mode, Pose, RobotState, Twist
 
 
 def test_row_roundtrip_and_every_flipped_byte_is_caught():

@@ -14,6 +14,7 @@ from minequad.exploration.behaviour import BehaviourParams, Explorer, parse_turn
 from minequad.exploration.ekf import BearingTracker, Track, TrackerParams
 from minequad.exploration.return_to_base import Breadcrumbs, GoToNode, bfs_path, nearest_vertex
 from minequad.exploration.state_machine import State, StateMachine
+from minequad.geometry import wrap_angle
 
 TH, AREA, WIDTH = 7.0, 150, np.radians(4.0)
 
@@ -25,13 +26,13 @@ def _sweep(layout: str, x: float, y: float = 0.0, yaw: float = 0.0):
 
 def bearings(layout, x, y=0.0, yaw=0.0):
     _, cands = tu.detect_scan(_sweep(layout, x, y, yaw), TH, AREA, WIDTH)
-    return sorted(float(np.degrees(tu.wrap(c.azimuth + yaw))) for c in cands)
+    return sorted(float(np.degrees(wrap_angle(c.azimuth + yaw))) for c in cands)
 
 
 def near(got, want, tol=6.0):
     assert len(got) == len(want), (got, want)
     for w in want:  # each wanted bearing has a detection within tol (angles compared across the seam)
-        assert min(abs(tu.wrap(np.radians(g - w))) for g in got) < np.radians(tol), (got, want)
+        assert min(abs(wrap_angle(np.radians(g - w))) for g in got) < np.radians(tol), (got, want)
 
 
 def test_straight_drift_gives_ahead_and_behind_with_the_seam_merged():
@@ -68,7 +69,7 @@ def test_tracks_survive_a_turn_and_become_frontiers():
     new_total = 0
     for k, yaw in enumerate(np.radians(np.linspace(0, 90, 10))):
         _, cands = tu.detect_scan(sy.sweep(sy.tee(), 20.0, 0.0, float(yaw)), TH, AREA, WIDTH)
-        up = tr.update(0.1 * k, np.array([tu.wrap(c.azimuth + yaw) for c in cands]))
+        up = tr.update(0.1 * k, np.array([wrap_angle(c.azimuth + yaw) for c in cands]))
         new_total += len(up.new_frontiers)
         if ids is None:
             ids = set(tr.tracks)
@@ -90,7 +91,7 @@ def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
     assert len(tr.tracks) == 1
     up = tr.update(0.1, np.radians([-179.0]))  # 2 deg away across the seam: same track
     assert up.associated == {0: 0} and len(tr.tracks) == 1
-    assert abs(tu.wrap(tr.tracks[0].bearing - np.pi)) < np.radians(2)
+    assert abs(wrap_angle(tr.tracks[0].bearing - np.pi)) < np.radians(2)
     up = tr.update(0.2, np.radians([120.0]))  # far outside the gate: a new track
     assert up.associated[0] == 1 and len(tr.tracks) == 2
     # Frontier: published once, on the update that takes the variance below the threshold.
@@ -130,7 +131,7 @@ def test_ekf_gate_is_the_bearing_uncertainty():
 def test_backtrack_suppression_removes_the_way_back_only():
     history = np.column_stack([np.linspace(0, 19.5, 40), np.zeros(40)])  # walked along +x to (20, 0)
     back = tu.backtrack_bearings(history, np.array([20.0, 0.0]), 2.0, 20.0)
-    assert len(back) and np.all(np.abs(tu.wrap(back - np.pi)) < 1e-6)
+    assert len(back) and np.all(np.abs(wrap_angle(back - np.pi)) < 1e-6)
     b = np.radians([-180.0, -90.0, 90.0])
     keep = tu.suppress_backtrack(b, back, np.radians(25.0))
     assert keep.tolist() == [False, True, True]
@@ -413,14 +414,14 @@ def test_ekf_motion_model_keeps_a_side_branch_one_track_while_walking_past():
         tr.update(0.1 * k, np.array([z]), depths=np.array([np.hypot(*d)]), motion=motion)
         prev = here
     assert len(tr.tracks) == 1 and tr.tracks[0].hits == 60 and tr.tracks[0].frontier
-    assert abs(tu.wrap(tr.tracks[0].bearing - z)) < np.radians(1.0)
+    assert abs(wrap_angle(tr.tracks[0].bearing - z)) < np.radians(1.0)
     # Without the motion model the estimate lags behind the sweeping bearing.
     tr2 = BearingTracker(p)
     for k, x in enumerate(np.arange(0.0, 12.0, 0.2)):
         d = target - np.array([x, 0.0])
         tr2.update(0.1 * k, np.array([np.arctan2(d[1], d[0])]), depths=np.array([np.hypot(*d)]))
-    lag = abs(tu.wrap(tr2.tracks[0].bearing - z)) if 0 in tr2.tracks else np.pi
-    assert lag > 3 * abs(tu.wrap(tr.tracks[0].bearing - z))
+    lag = abs(wrap_angle(tr2.tracks[0].bearing - z)) if 0 in tr2.tracks else np.pi
+    assert lag > 3 * abs(wrap_angle(tr.tracks[0].bearing - z))
 
 
 def _tee_topology():

@@ -22,19 +22,7 @@ def test_pose_matrix_and_yaw():
     assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))
 
 
-def test_quaternion_matrix_round_trip_matches_scipy():
-    from scipy.spatial.transform import Rotation
-
-    from minequad.messages import matrix_to_quat, quat_to_matrix
-
-    rots = Rotation.random(200, random_state=np.random.default_rng(0))
-    rots = Rotation.concatenate([rots, Rotation.from_rotvec([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi]])])
-    for r in rots:
-        x, y, z, w = r.as_quat()
-        q = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
-        assert np.allclose(quat_to_matrix(q), r.as_matrix(), atol=1e-12)
-        got = matrix_to_quat(r.as_matrix())
-        assert got[0] >= 0 and (np.allclose(got, q, atol=1e-9) or np.allclose(got, -q, atol=1e-9))
+def test_pose_matrix_round_trip():
     m = Pose.from_xy_yaw(1.0, -2.0, 2.5, z=0.3).matrix()
     assert np.allclose(Pose.from_matrix(m).matrix(), m)
 
@@ -159,6 +147,23 @@ def test_bus_delivers_in_subscription_order():
     bus.publish("t", 1)
     bus.publish("other", 2)
     assert got == [("a", 1), ("b", 1)]
+
+
+def test_topics_are_namespaced_and_the_bus_checks_their_types():
+    from minequad import topics
+    from minequad.planning.node import PlannerStatus
+
+    assert topics.MAP_POSE.of("robot2") == "robot2/map/pose"
+    assert len({t.name for t in topics.TOPICS.values()}) == len(topics.TOPICS)
+    assert topics.PLANNER_STATUS.message_type is PlannerStatus  # a subsystem's type, resolved lazily
+    bus, got = Bus(), []
+    bus.subscribe(topics.MAP_POSE.of("robot1"), got.append)
+    pose = Pose.from_xy_yaw(1.0, 2.0, 0.3)
+    bus.publish(topics.MAP_POSE.of("robot1"), pose)
+    with pytest.raises(TypeError, match="robot1/map/pose: expected Pose, got bytes"):
+        bus.publish(topics.MAP_POSE.of("robot1"), b"not a pose")
+    bus.publish("robot1/undeclared", b"anything")
+    assert got == [pose]
 
 
 def test_config_error_from_set_is_not_blamed_on_the_file(tmp_path):

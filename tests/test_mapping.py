@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from minequad.geometry import exp_se3, log_se3, se3_inverse, transform_points
 from minequad.mapping import degeneracy, export
 from minequad.mapping import synthetic as sy
 from minequad.mapping.deskew import check_scan, deskew
-from minequad.mapping.geometry import Projection, exp_se3, inv, log_se3, transform
+from minequad.mapping.geometry import Projection
 from minequad.mapping.icp import IcpParams, register
 from minequad.mapping.keyframe import FusionParams, Keyframe
 from minequad.mapping.posegraph import PoseGraph
@@ -52,8 +53,8 @@ def test_icp_recovers_known_rigid_transform(tunnel, projection):
     src = cast_points(caster, projection, t0 @ true_rel)
     guess = exp_se3(np.array([-0.01, 0.01, -0.03, 0.2, 0.1, -0.05])) @ true_rel
     res = register(kf, src[::2], guess, IcpParams(max_iterations=15))
-    err = log_se3(inv(true_rel) @ res.transform)
-    before = log_se3(inv(true_rel) @ guess)
+    err = log_se3(se3_inverse(true_rel) @ res.transform)
+    before = log_se3(se3_inverse(true_rel) @ guess)
     assert res.ok and res.converged
     assert np.linalg.norm(err[:3]) < 1.5e-3 and np.linalg.norm(err[3:]) < 0.01
     assert np.linalg.norm(before[3:]) > 0.2  # it really had to move
@@ -163,12 +164,12 @@ def test_loop_closure_pulls_drifted_graph_back():
         est = truth[0]
         g.add_node(0, est, fixed=True)
         for k in range(1, len(truth)):
-            rel = inv(truth[k - 1]) @ truth[k] @ bias
+            rel = se3_inverse(truth[k - 1]) @ truth[k] @ bias
             est = est @ rel
             g.add_node(k, est)
             g.add_edge(k - 1, k, rel, cov)
         if with_loop:
-            rel = inv(truth[0]) @ truth[-1]
+            rel = se3_inverse(truth[0]) @ truth[-1]
             # Kernel width: the drift the chain may have (6 m) over the closure's 1 cm sigma.
             g.add_edge(0, len(truth) - 1, rel, np.diag([1e-5] * 3 + [1e-4] * 3), "loop", robust_scale=scale)
         g.optimise(extra_iterations=3)
@@ -191,12 +192,12 @@ def test_pose_graph_serialisation_and_topology():
     g.add_node(0, poses[0], 0.0, fixed=True)
     for k in range(1, len(poses)):
         g.add_node(k, poses[k], float(k))
-        g.add_edge(k - 1, k, inv(poses[k - 1]) @ poses[k], np.eye(6) * 1e-4)
-    g.add_edge(0, len(poses) - 1, inv(poses[0]) @ poses[-1], np.eye(6) * 1e-4, "loop")
+        g.add_edge(k - 1, k, se3_inverse(poses[k - 1]) @ poses[k], np.eye(6) * 1e-4)
+    g.add_edge(0, len(poses) - 1, se3_inverse(poses[0]) @ poses[-1], np.eye(6) * 1e-4, "loop")
     g.optimise()
     data = export.pose_graph_to_bytes(g, "robot2")
     robot, nodes, edges = export.read_pose_graph(data)
-    assert robot == "robot2" and export.pose_graph_from_bytes(data)[1] == edges
+    assert robot == "robot2"
     assert len(data) < 80 * len(poses)  # ~60 bytes per keyframe: shared often
     for k, (stamp, p) in nodes.items():
         assert stamp == float(k) and np.allclose(p, g.pose(k), atol=1e-6)
@@ -204,7 +205,7 @@ def test_pose_graph_serialisation_and_topology():
     topo = export.topological_graph(g)
     assert topo.number_of_nodes() == len(poses) and topo.number_of_edges() == len(poses)
     with pytest.raises(ValueError, match="pose graph"):
-        export.pose_graph_from_bytes(data[:-3])
+        export.read_pose_graph(data[:-3])
     # Version 1 (no robot name) still reads.
     head = 14 + 2 + len("robot2")  # header, name length, name
     v1 = b"MQPG" + (1).to_bytes(2, "little") + data[6:14] + data[head:]
@@ -212,6 +213,13 @@ def test_pose_graph_serialisation_and_topology():
     assert r1 == "" and e1 == edges and all(np.array_equal(n1[k][1], nodes[k][1]) for k in nodes)
     with pytest.raises(ValueError, match="robot"):
         export.pose_graph_to_bytes(g, "robot/2")
+    # The Bus message: the same graph, typed, poses in full precision.
+    msg = export.pose_graph_message(g, "robot2", 7.5)
+    assert (msg.robot, msg.stamp, msg.node_ids.tolist()) == ("robot2", 7.5, sorted(nodes))
+    assert all(np.allclose(m, g.pose(k), atol=1e-12) for k, m in msg.matrices().items())
+    assert sorted(zip(map(tuple, msg.edges.tolist()), msg.kinds, strict=True)) == sorted(
+        ((i, j), k) for i, j, k in edges
+    )
     with pytest.raises(ValueError, match="robot"):
         export.keyframe_uid("", 3)
 
@@ -246,7 +254,7 @@ def test_bad_scans_get_clear_errors(projection):
         kf = Keyframe(0, 0.0, projection, np.eye(4))
         register(kf, np.full((10, 3), np.nan), np.eye(4), IcpParams())
     check_scan(scan(good), projection)
-    assert transform(np.eye(4), np.ones((2, 3))).shape == (2, 3)
+    assert transform_points(np.eye(4), np.ones((2, 3))).shape == (2, 3)
 
 
 def test_attitude_factors_keep_a_biased_chain_level():
@@ -258,7 +266,7 @@ def test_attitude_factors_keep_a_biased_chain_level():
         est = truth[0]
         g.add_node(0, est, fixed=True)
         for k in range(1, len(truth)):
-            rel = inv(truth[k - 1]) @ truth[k] @ bias
+            rel = se3_inverse(truth[k - 1]) @ truth[k] @ bias
             est = est @ rel
             g.add_node(k, est)
             g.add_edge(k - 1, k, rel, np.diag([1e-6] * 3 + [1e-4] * 3))

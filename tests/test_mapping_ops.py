@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from minequad.geometry import exp_se3
 from minequad.mapping import synthetic as sy
 from minequad.mapping.config import MapperConfig
-from minequad.mapping.geometry import Projection, exp_se3
+from minequad.mapping.geometry import Projection
 from minequad.mapping.icp import IcpParams, register
 from minequad.mapping.keyframe import Keyframe
 from minequad.mapping.mapper import Mapper

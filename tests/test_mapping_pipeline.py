@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from minequad import topics
 from minequad.mapping import metrics
 from minequad.mapping import synthetic as sy
 from minequad.mapping.config import MapperConfig
@@ -110,18 +111,19 @@ def test_featureless_corridor_is_degenerate_and_pose_does_not_jump():
 
 
 def test_loop_verification_corrects_a_drifted_guess_and_rejects_a_wrong_one(rough_frames):
+    from minequad.geometry import exp_se3, log_se3, se3_inverse
     from minequad.mapping import loopclosure
-    from minequad.mapping.geometry import exp_se3, inv, log_se3
 
     m = Mapper(small_config(max_distance_m=2.0))
     run(m, rough_frames[:45])
     a, b = m.keyframes[0], m.keyframes[2]
-    truth = inv(a.pose) @ b.pose  # the map's own consistent relative pose (tracking is tested elsewhere)
+    # the map's own consistent relative pose (tracking is tested elsewhere)
+    truth = se3_inverse(a.pose) @ b.pose
     p = loopclosure.LoopParams()
     drifted = exp_se3(np.array([0.0, 0.0, 0.03, 0.25, -0.2, 0.05])) @ truth
     lc = loopclosure.verify(a, b, drifted, 40.0, p)
     assert lc is not None
-    err = log_se3(inv(truth) @ lc.transform)
+    err = log_se3(se3_inverse(truth) @ lc.transform)
     assert np.linalg.norm(err[3:]) < 0.03 and np.linalg.norm(err[:3]) < 0.005
     assert lc.correction_m > 0.25
     wrong = exp_se3(np.array([0.0, 0.0, 0.0, 6.0, 0.0, 0.0])) @ truth  # a different stretch of tunnel
@@ -249,7 +251,7 @@ def test_mapping_node_on_the_sim_backend():
     robot = backend.robots()[0]
     bus = Bus()
     poses: list[Pose] = []
-    bus.subscribe(f"{robot}/map/pose", poses.append)
+    bus.subscribe(topics.MAP_POSE.of(robot), poses.append)
     node = MappingNode(backend, robot, bus)
     backend.set_mode(robot, Mode.WALK)
     backend.send_twist(robot, Twist(0.5, 0.0, 0.0))
@@ -268,10 +270,10 @@ def test_mapping_node_on_the_sim_backend():
     from minequad.mapping import export
 
     graphs, kfs = [], []
-    bus.subscribe(f"{robot}/map/pose_graph", graphs.append)
-    bus.subscribe(f"{robot}/map/keyframe", kfs.append)
-    node._publish_finished(0)
-    assert kfs[-1].robot == robot and export.read_pose_graph(graphs[-1])[0] == robot
+    bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), graphs.append)
+    bus.subscribe(topics.MAP_KEYFRAME.of(robot), kfs.append)
+    node._publish_finished(0, 98.0)
+    assert kfs[-1].robot == robot and graphs[-1].robot == robot and graphs[-1].stamp == 98.0
     assert export.keyframe_uid(robot, kfs[-1].index) == f"{robot}/k0"
     backend.close()
 
@@ -404,8 +406,8 @@ def test_mapping_node_survives_a_failed_graph_update_and_maps_without_odometry()
     robot = backend.robots()[0]
     bus = Bus()
     poses, graphs = [], []
-    bus.subscribe(f"{robot}/map/pose", poses.append)
-    bus.subscribe(f"{robot}/map/pose_graph", graphs.append)
+    bus.subscribe(topics.MAP_POSE.of(robot), poses.append)
+    bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), graphs.append)
     cfg = MapperConfig()
     cfg.odometry = "none"
     cfg.keyframe.max_distance_m = 0.4

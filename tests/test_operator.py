@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from minequad import topics
 from minequad.errors import UserError
 from minequad.exploration.state_machine import State, StateMachine
 from minequad.messages import LinkQuality, Pose
@@ -106,13 +107,13 @@ def test_every_command_is_applied_to_the_state_machine_at_node_time(link):
 def test_go_sets_limit_and_turns_and_return_to_base_recalls(link):
     bus = Bus()
     seen = []
-    bus.subscribe("robot1/operator/command", seen.append)
+    bus.subscribe(topics.OPERATOR_COMMAND.of("robot1"), seen.append)
     node, sm = link(bus=bus)
     with OperatorClient(node.endpoint, TOKEN) as c:
         res = ok(call(node, c, 2.0, "go", time_limit_s=45, turns=["R", "right"]))
         assert res["telemetry"]["time_limit_s"] == 45 and res["telemetry"]["turns_left"] == ["R", "R"]
         assert sm.state is State.EXPLORE and sm.time_limit == 45 and sm.turns == ["R", "R"]
-        bus.publish("robot1/map/pose", Pose.from_xy_yaw(3.0, -1.0, 0.5))
+        bus.publish(topics.MAP_POSE.of("robot1"), Pose.from_xy_yaw(3.0, -1.0, 0.5))
         tel = ok(call(node, c, 2.5, "status"))
         assert tel["pose"]["position"][:2] == [3.0, -1.0] and tel["pose"]["yaw"] == pytest.approx(0.5)
         assert tel["elapsed_s"] == 0.5 and tel["remaining_s"] == 44.5

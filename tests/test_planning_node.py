@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from minequad.geometry import transform_points
 from minequad.messages import Pose
 from minequad.planning import cloud
 from minequad.planning import synthetic as syn
@@ -27,9 +28,9 @@ def test_levelled_frame_removes_roll_and_pitch_but_keeps_yaw():
     body = rpy_pose(3.0, -1.0, 0.5, 0.2, -0.15, 0.9)
     floor_pt_world = np.array([4.0, -0.5, 0.0])
     sensor = Pose(np.array([0.2, 0.0, 0.1]))
-    in_sensor = cloud.transform(floor_pt_world[None], np.linalg.inv(body.matrix() @ sensor.matrix()))
+    in_sensor = transform_points(np.linalg.inv(body.matrix() @ sensor.matrix()), floor_pt_world[None])
     (pts, T), = cloud.fused_parts(body, [(in_sensor, sensor)])
-    p = cloud.transform(pts, T)[0]
+    p = transform_points(T, pts)[0]
     c, s = np.cos(0.9), np.sin(0.9)
     d = floor_pt_world - body.position
     assert p == pytest.approx([c * d[0] + s * d[1], -s * d[0] + c * d[1], -0.5], abs=1e-9)
@@ -39,11 +40,11 @@ def test_a_cloud_measured_earlier_lands_where_it_belongs_now():
     world_pt = np.array([[5.0, 0.3, 0.0]])
     sensor = Pose(np.array([0.1, 0.0, 0.2]))
     then, now = Pose.from_xy_yaw(0.0, 0.0, 0.0, z=0.5), Pose.from_xy_yaw(0.4, 0.1, 0.2, z=0.5)
-    seen_then = cloud.transform(world_pt, np.linalg.inv(then.matrix() @ sensor.matrix()))
-    seen_now = cloud.transform(world_pt, np.linalg.inv(now.matrix() @ sensor.matrix()))
+    seen_then = transform_points(np.linalg.inv(then.matrix() @ sensor.matrix()), world_pt)
+    seen_now = transform_points(np.linalg.inv(now.matrix() @ sensor.matrix()), world_pt)
     (p1, T1), = cloud.fused_parts(now, [(seen_then, sensor)], [then])
     (p2, T2), = cloud.fused_parts(now, [(seen_now, sensor)])
-    assert cloud.transform(p1, T1) == pytest.approx(cloud.transform(p2, T2), abs=1e-9)
+    assert transform_points(T1, p1) == pytest.approx(transform_points(T2, p2), abs=1e-9)
 
 
 def test_pose_history_returns_the_nearest_stamp_and_forgets_old_ones():
@@ -63,7 +64,7 @@ def test_tof_points_follow_the_site_frame_convention():
     ext = {"tof": Pose(np.array([0.0, 0.0, 0.0]), np.array([np.cos(np.pi / 8), 0.0, np.sin(np.pi / 8), 0.0]))}
     world = syn.BoxDrift(width=20.0, height=10.0)
     depth = syn.tof_depth(world, syn.compose(body, ext["tof"]), "tof")
-    pts = cloud.transform(cloud.tof_points(depth, 10.0), body.matrix() @ ext["tof"].matrix())
+    pts = transform_points(body.matrix() @ ext["tof"].matrix(), cloud.tof_points(depth, 10.0))
     assert len(pts) > 1000
     assert np.allclose(pts[:, 2], 0.0, atol=1e-5)
     assert pts[:, 0].min() > 0.0  # all ahead of the camera

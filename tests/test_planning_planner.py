@@ -5,6 +5,7 @@ import pytest
 import scipy.sparse
 import scipy.sparse.csgraph
 
+from minequad.geometry import wrap_angle
 from minequad.planning.config import PlannerConfig
 from minequad.planning.cspace import configuration_space
 from minequad.planning.planner import MOVE_CELLS, MOVES, PlanStatus, line_angle, plan, step_cost
@@ -83,7 +84,7 @@ def test_prefers_turning_and_walking_forward_over_sidestepping_or_reversing(d_de
     assert np.sum(dist[fwd < 0]) == 0.0  # never walks backwards
     assert np.sum(dist[side > 0.5]) == 0.0  # never sidesteps by more than ~30 deg
     goal_heading = np.arctan2(d_des[1], d_des[0])
-    assert abs((p.path[-1, 2] - goal_heading + np.pi) % (2 * np.pi) - np.pi) < 0.2
+    assert abs(wrap_angle(p.path[-1, 2] - goal_heading)) < 0.2
 
 
 def test_reports_no_path_when_boxed_in():

@@ -12,6 +12,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 mjcf = pytest.importorskip("dm_control.mjcf")
 
+from minequad import topics  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.messages import Mode  # noqa: E402
 from minequad.planning.config import PlannerConfig  # noqa: E402
@@ -62,7 +63,7 @@ def walk(arena: Arena, distance: float, t_max: float):
     robot = world.robot("robot1")
     bus = Bus()
     statuses = []
-    bus.subscribe("robot1/planner/status", statuses.append)
+    bus.subscribe(topics.PLANNER_STATUS.of("robot1"), statuses.append)
     planner = PlannerNode(be, "robot1", extrinsics_from_robot(robot), PlannerConfig(), bus,
                           d_des=np.array([1.0, 0.0]))
     ex = Executor(be)

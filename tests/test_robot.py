@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from minequad.errors import UserError
+from minequad.geometry import wrap_angle
 from minequad.messages import Mode, Twist
 from minequad.robot import CAMERAS, SITES, CommandError, RobotConfig, RobotSpec, World
 from minequad.robot import kinematics as K
@@ -31,7 +32,7 @@ def body_twist_over(world, robot, seconds: float, dt: float = 0.05) -> np.ndarra
         pose = robot.state().pose
         d = pose.position - prev.position
         c, s = math.cos(prev.yaw), math.sin(prev.yaw)
-        dyaw = (pose.yaw - prev.yaw + math.pi) % (2 * math.pi) - math.pi
+        dyaw = wrap_angle(pose.yaw - prev.yaw)
         acc += [c * d[0] + s * d[1], -s * d[0] + c * d[1], dyaw]
         prev = pose
     return acc / (n * dt)

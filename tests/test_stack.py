@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from minequad import topics
 from minequad.backends.hardware.replay import send_paced  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.db.channel import Channel  # noqa: E402
@@ -174,7 +175,7 @@ def test_hardware_stack_runs_perception_only(tmp_path, caplog):
     cfg = StackConfig.model_validate({"artifacts": False})
     stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite")
     poses = []
-    stack.bus.subscribe("robot1/map/pose", poses.append)
+    stack.bus.subscribe(topics.MAP_POSE.of("robot1"), poses.append)
     halt = threading.Event()
     th = play(events, be.drivers["ouster"], halt)
     try:

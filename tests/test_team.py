@@ -9,14 +9,15 @@ import sys
 import numpy as np
 import pytest
 
+from minequad import topics
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
-from minequad.db.translators import ArtifactReport, BluetoothReport, MissionStatus, Translators
+from minequad.db.translators import Translators
+from minequad.geometry import pose_to_matrix
 from minequad.mapping import export
-from minequad.mapping.geometry import pose_to_matrix
 from minequad.mapping.node import KeyframeMessage
 from minequad.mapping.posegraph import PoseGraph
-from minequad.messages import Pose
+from minequad.messages import ArtifactReport, BluetoothReport, MissionStatus, Pose
 from minequad.runtime import Bus
 from minequad.team import mission as tm
 from minequad.team.config import RobotDeployment, TeamConfig
@@ -38,7 +39,8 @@ def test_map_and_report_writers_rows_decode_back():
     depth = RNG.uniform(0.5, 40.0, (64, 1024))
     depth[RNG.random(depth.shape) < 0.1] = 0.0
     png = export.depth_to_png(depth, 1, 2)
-    bus.publish("robot1/map/keyframe", KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2))
+    kf_msg = KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2)
+    bus.publish(topics.MAP_KEYFRAME.of("robot1"), kf_msg)
     g = PoseGraph()
     for i in range(3):
         g.add_node(
@@ -49,14 +51,16 @@ def test_map_and_report_writers_rows_decode_back():
         )
     g.add_edge(0, 1, np.eye(4), np.eye(6) * 1e-2, "icp")
     g.add_edge(1, 2, np.eye(4), np.eye(6) * 1e-2, "odom")
-    graph_bytes = export.pose_graph_to_bytes(g, "robot1")
-    bus.publish("robot1/map/pose_graph", graph_bytes)
+    graph = export.pose_graph_message(g, "robot1", 19.0)
+    with pytest.raises(TypeError, match="PoseGraph"):  # the wire bytes are no Bus message
+        bus.publish(topics.MAP_POSE_GRAPH.of("robot1"), export.pose_graph_to_bytes(g, "robot1"))
+    bus.publish(topics.MAP_POSE_GRAPH.of("robot1"), graph)
     mw.tick(20.0)
     mw.tick(25.0)  # unchanged graph: no second row
     rep = ArtifactReport("robot1/a1", "backpack", np.array([1.0, -0.5, 0.2]), 13.0, 0.8, keyframe=3)
     bt = BluetoothReport(14.0, "00:11:22:33:44:55", -61.0, _pose(4.0, 1.0, 0.0), "phone")
-    bus.publish("robot1/artifacts/report", rep)
-    bus.publish("robot1/artifacts/bluetooth", bt)
+    bus.publish(topics.ARTIFACT_REPORT.of("robot1"), rep)
+    bus.publish(topics.ARTIFACT_BLUETOOTH.of("robot1"), bt)
 
     kf = tr.read(db.latest("robot1", "keyframe", "3"))
     assert kf.id == 3 and kf.stamp == 12.5 and np.allclose(kf.pose.position, [1.0, 2.0, 0.0])
@@ -69,8 +73,8 @@ def test_map_and_report_writers_rows_decode_back():
     )
     assert db.head("robot1", "pose_graph") == 1 and mw.pose_graphs == 1
     pg = tr.read(db.latest("robot1", "pose_graph"))
-    nodes, edges = export.pose_graph_from_bytes(graph_bytes)
-    assert list(pg.node_ids) == sorted(nodes)
+    _, nodes, edges = export.read_pose_graph(export.pose_graph_to_bytes(g, "robot1"))
+    assert list(pg.node_ids) == sorted(nodes) and pg.stamp == 20.0  # stamped when written
     for i, p in zip(pg.node_ids, pg.poses, strict=True):
         assert np.allclose(pose_to_matrix(p[:3], p[3:]), nodes[int(i)][1], atol=1e-6)
     assert sorted(map(tuple, pg.edges.tolist())) == sorted((i, j) for i, j, _ in edges)
@@ -132,7 +136,7 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
     try:
         tm.run(team, 3.0)
         rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1)
-        team.bus.publish("robot1/artifacts/report", rep)
+        team.bus.publish(topics.ARTIFACT_REPORT.of("robot1"), rep)
         tm.run(team, 3.0)
         assert team.robots[1].mission.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
         base = team.nodes["basestation"].db

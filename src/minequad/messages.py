@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minequad.geometry import matrix_to_quat, pose_to_matrix, quat_to_matrix, quat_yaw, yaw_quat
+
 
 def _check_array(name: str, value: np.ndarray, ndim: int, dtype_kind: str | None = None,
                  shape: tuple[int | None, ...] | None = None) -> np.ndarray:
@@ -30,36 +32,6 @@ def _check_array(name: str, value: np.ndarray, ndim: int, dtype_kind: str | None
     if dtype_kind is not None and value.dtype.kind not in dtype_kind:
         raise ValueError(f"{name}: dtype {value.dtype} not allowed (kinds {dtype_kind!r})")
     return value
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def matrix_to_quat(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(r, dtype=float)
-    trace = r00 + r11 + r22
-    if trace > 0:  # pick the largest of w, x, y, z to divide by: numerically safe everywhere
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = np.array([0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s])
-    elif r00 > r11 and r00 > r22:
-        s = 2.0 * np.sqrt(1.0 + r00 - r11 - r22)
-        q = np.array([(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s])
-    elif r11 > r22:
-        s = 2.0 * np.sqrt(1.0 + r11 - r00 - r22)
-        q = np.array([(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + r22 - r00 - r11)
-        q = np.array([(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
 
 
 @dataclass(frozen=True)
@@ -80,18 +52,14 @@ class Pose:
 
     @property
     def yaw(self) -> float:
-        w, x, y, z = self.quaternion
-        return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+        return quat_yaw(self.quaternion)
 
     def rotation_matrix(self) -> np.ndarray:
         return quat_to_matrix(self.quaternion)
 
     def matrix(self) -> np.ndarray:
         """4x4 homogeneous transform."""
-        t = np.eye(4)
-        t[:3, :3] = self.rotation_matrix()
-        t[:3, 3] = self.position
-        return t
+        return pose_to_matrix(self.position, self.quaternion)
 
     @staticmethod
     def from_matrix(m: np.ndarray) -> Pose:
@@ -101,7 +69,7 @@ class Pose:
 
     @staticmethod
     def from_xy_yaw(x: float, y: float, yaw: float, z: float = 0.0) -> Pose:
-        return Pose(np.array([x, y, z]), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        return Pose(np.array([x, y, z]), yaw_quat(yaw))
 
 
 @dataclass(frozen=True)
@@ -313,6 +281,86 @@ class RobotState:
     mode: Mode
     fallen: bool
     twist: Twist = Twist()  # measured body twist
+
+
+# ---------------------------------------------------------------- what robots report and share
+# Bus messages above the sensors that the distributed database also carries (its translators,
+# minequad.db.translators, encode them as rows).
+@dataclass(frozen=True)
+class ArtifactReport:
+    """An artifact detection as reported to the operator (position in the robot's map frame)."""
+
+    id: str
+    type: str
+    position: np.ndarray
+    stamp: float
+    confidence: float = 1.0
+    keyframe: int = -1  # the keyframe the position is relative to; -1 = map frame
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """A keyframe: its id, pose and an encoded image (PNG) of its point cloud / camera view."""
+
+    id: int
+    stamp: float
+    pose: Pose
+    png: bytes
+    row_step: int = 0  # the LiDAR image's downsampling into the PNG (depth[::row_step, ::col_step]);
+    col_step: int = 0  # 0: not recorded (rows written before steps were), infer them from the PNG shape
+
+
+EDGE_KINDS: tuple[str, ...] = ("icp", "odom", "loop", "motion")
+"""The mapper's pose-graph edge kinds; stored by index, so append only."""
+
+
+@dataclass(frozen=True)
+class PoseGraph:
+    """A robot's optimised keyframe pose graph: keyframe ids (N,), poses (N, 7: xyz + quaternion wxyz),
+    edges (M, 2) between keyframe ids and each edge's kind (:data:`EDGE_KINDS`; empty for database
+    rows written before kinds were kept). ``robot`` names whose keyframes they are (ids restart at 0
+    on every robot); "" where the database table names the robot."""
+
+    stamp: float
+    node_ids: np.ndarray
+    poses: np.ndarray
+    edges: np.ndarray
+    kinds: tuple[str, ...] = ()
+    robot: str = ""
+
+    def __post_init__(self) -> None:
+        _check_array("PoseGraph.node_ids", self.node_ids, 1, "iu")
+        _check_array("PoseGraph.poses", self.poses, 2, "f", (len(self.node_ids), 7))
+        _check_array("PoseGraph.edges", self.edges, 2, "iu", (None, 2))
+
+    def matrices(self) -> dict[int, np.ndarray]:
+        """Keyframe id -> 4x4 pose."""
+        return {int(i): pose_to_matrix(p[:3], p[3:]) for i, p in zip(self.node_ids, self.poses, strict=True)}
+
+
+@dataclass(frozen=True)
+class MissionStatus:
+    """What the operator's status monitor shows besides the RobotState (paper Fig. 4)."""
+
+    stamp: float
+    state: str  # the state machine's state
+    label: str  # the state with its qualifiers, e.g. "MOVEBASE (fallback: breadcrumbs)"
+    elapsed_s: float
+    time_limit_s: float
+    turns_left: list[str] = field(default_factory=list)
+    turns_taken: list[str] = field(default_factory=list)
+    keyframes: int = 0
+
+
+@dataclass(frozen=True)
+class BluetoothReport:
+    """The strongest signal heard so far from one phone, tagged with the robot pose (paper Sec. VII)."""
+
+    stamp: float
+    mac: str
+    rssi_dbm: float
+    pose: Pose
+    name: str = ""
 
 
 ARTIFACT_CLASSES: tuple[str, ...] = (

@@ -16,13 +16,15 @@ from collections import defaultdict
 from collections.abc import Callable
 from typing import Any
 
+from minequad import topics
 from minequad.backend import Backend
 
 log = logging.getLogger(__name__)
 
 
 class Bus:
-    """Synchronous topic-based publish/subscribe inside one process."""
+    """Synchronous topic-based publish/subscribe inside one process; a message of the wrong type on a
+    topic declared in :mod:`minequad.topics` is refused at the publisher (TypeError)."""
 
     def __init__(self) -> None:
         self._subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
@@ -31,6 +33,7 @@ class Bus:
         self._subs[topic].append(callback)
 
     def publish(self, topic: str, message: Any) -> None:
+        topics.check(topic, message)
         for cb in self._subs.get(topic, ()):
             cb(message)
 

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from minequad.db.translators import BluetoothReport
-from minequad.messages import BluetoothScan, Pose
+from minequad.messages import BluetoothReport, BluetoothScan, Pose
 
 
 class StrongestSignal:

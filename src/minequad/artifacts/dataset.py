@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from minequad.artifacts.geometry import register_thermal, scaled, vision60_rig
+from minequad.geometry import yaw_quat
 from minequad.messages import Pose, SegmentationImage, StereoFrame, ThermalImage
 
 log = logging.getLogger(__name__)
@@ -123,7 +124,7 @@ class Placer:
         q = w.data.qpos
         a = self.sim.qadr
         q[a:a + 3] = (x, y, floor + self.sim.cfg.gait.stand_height)
-        q[a + 3:a + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        q[a + 3:a + 7] = yaw_quat(yaw)
         mujoco.mj_forward(w.model, w.data)
         self.sim.fallen = False  # a teleport: whatever happened at the last pose is over
         self.sim._fallen_pose = None

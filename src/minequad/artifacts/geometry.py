@@ -14,7 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from minequad.messages import CameraIntrinsics, quat_to_matrix
+from minequad.geometry import pose_to_matrix, se3_inverse, transform_points
+from minequad.messages import CameraIntrinsics
 
 # p_site = SITE_FROM_OPTICAL @ p_optical
 SITE_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -41,11 +42,6 @@ def project(p: np.ndarray, k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray,
     return k.fx * p[..., 0] / zs + k.cx, k.fy * p[..., 1] / zs + k.cy, z
 
 
-def transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 rigid transform to (..., 3) points."""
-    return p @ t[:3, :3].T + t[:3, 3]
-
-
 def optical_to_site(p: np.ndarray) -> np.ndarray:
     return p @ SITE_FROM_OPTICAL.T
 
@@ -63,14 +59,12 @@ class Rig:
 
     @property
     def boson_from_zed(self) -> np.ndarray:
-        return np.linalg.inv(self.zed_from_boson)
+        return se3_inverse(self.zed_from_boson)
 
 
 def _site_matrix(model, name: str) -> np.ndarray:
     s = model.site(name)
-    t = np.eye(4)
-    t[:3, :3], t[:3, 3] = quat_to_matrix(np.asarray(s.quat, float)), np.asarray(s.pos, float)
-    return t
+    return pose_to_matrix(np.asarray(s.pos, float), s.quat)
 
 
 @functools.lru_cache(maxsize=4)
@@ -80,7 +74,7 @@ def vision60_rig(xml: Path = VISION60_XML) -> Rig:
 
     model = mujoco.MjModel.from_xml_path(str(xml))
     lidar, zed, boson = (_site_matrix(model, n) for n in ("lidar", "zed_left", "boson"))
-    return Rig(lidar_from_zed=np.linalg.inv(lidar) @ zed, zed_from_boson=np.linalg.inv(zed) @ boson)
+    return Rig(lidar_from_zed=se3_inverse(lidar) @ zed, zed_from_boson=se3_inverse(zed) @ boson)
 
 
 def register_thermal(depth: np.ndarray, k_left: CameraIntrinsics, temperature: np.ndarray,
@@ -103,7 +97,7 @@ def register_thermal(depth: np.ndarray, k_left: CameraIntrinsics, temperature: n
     z = np.where(np.isfinite(depth) & (depth > 0), depth, fallback_m).astype(np.float32)
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
     p = backproject(uu, vv, z, k_left)
-    q = site_to_optical(transform(boson_from_zed, optical_to_site(p)))
+    q = site_to_optical(transform_points(boson_from_zed, optical_to_site(p)))
     u, v, zb = project(q, k_boson)
     inside = (zb > 1e-6) & (u > -0.5) & (u < k_boson.width - 0.5) & (v > -0.5) & (v < k_boson.height - 0.5)
     fill = float(np.median(temperature)) if outside_c is None else float(outside_c)

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from minequad.artifacts.config import LocalizeConfig
-from minequad.artifacts.geometry import backproject, optical_to_site, transform
+from minequad.artifacts.geometry import backproject, optical_to_site
+from minequad.geometry import interpolate_pose, se3_inverse, transform_points
 from minequad.messages import CameraIntrinsics, Pose
 
 
@@ -60,12 +60,13 @@ def components(mask: np.ndarray, depth: np.ndarray, k: CameraIntrinsics,
 def camera_to_map(point_optical: np.ndarray, map_from_lidar: np.ndarray,
                   lidar_from_zed: np.ndarray) -> np.ndarray:
     """A left-camera optical-frame point in the map frame."""
-    return transform(map_from_lidar @ lidar_from_zed, optical_to_site(np.asarray(point_optical, float)))
+    p_site = optical_to_site(np.asarray(point_optical, float))
+    return transform_points(map_from_lidar @ lidar_from_zed, p_site)
 
 
 def relative_to(keyframe_pose: np.ndarray, point_map: np.ndarray) -> np.ndarray:
     """``point_map`` in the keyframe's frame (the map point is ``keyframe_pose * result``)."""
-    return transform(np.linalg.inv(keyframe_pose), point_map)
+    return transform_points(se3_inverse(keyframe_pose), point_map)
 
 
 def nearest_keyframe(keyframes: dict[int, np.ndarray], point_map: np.ndarray) -> int:
@@ -121,11 +122,6 @@ class PoseBuffer:
         j = int(np.searchsorted(s, t))
         if 0 < j < len(s):
             a, b = self.poses[j - 1], self.poses[j]
-            f = (t - s[j - 1]) / (s[j] - s[j - 1])
-            ends = Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]]))
-            rot = Slerp([0.0, 1.0], ends)([f]).as_matrix()[0]
-            out = np.eye(4)
-            out[:3, :3], out[:3, 3] = rot, (1 - f) * a[:3, 3] + f * b[:3, 3]
-            return out
+            return interpolate_pose(a, b, (t - s[j - 1]) / (s[j] - s[j - 1]))
         i = 0 if j == 0 else len(s) - 1
         return self.poses[i].copy() if abs(s[i] - t) <= max_age_s else None

@@ -5,9 +5,9 @@ LiDAR only for its sweep stamps: the mapper's ``{robot}/map/pose`` is that sweep
 the mapper's ``{robot}/map/pose``, ``{robot}/map/keyframe`` and ``{robot}/map/pose_graph``.
 Each tick (the stereo rate) it segments the newest stereo frame with the thermal image nearest
 in time, localises the components, clusters them and publishes
-:class:`~minequad.db.translators.ArtifactReport` on ``{robot}/artifacts/report`` (position
+:class:`~minequad.messages.ArtifactReport` on ``{robot}/artifacts/report`` (position
 relative to ``.keyframe``; id ``{robot}/a<k>``, re-published with the same id when it changes)
-and :class:`~minequad.db.translators.BluetoothReport` on ``{robot}/artifacts/bluetooth``.
+and :class:`~minequad.messages.BluetoothReport` on ``{robot}/artifacts/bluetooth``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from minequad import topics
 from minequad.artifacts import localize
 from minequad.artifacts.bluetooth import StrongestSignal
 from minequad.artifacts.cluster import ClusterFilter, Detection
@@ -26,9 +27,17 @@ from minequad.artifacts.dataset import network_inputs
 from minequad.artifacts.geometry import scaled, vision60_rig
 from minequad.artifacts.segment import Segmenter
 from minequad.backend import Backend
-from minequad.db.translators import ArtifactReport, BluetoothReport
-from minequad.mapping.export import pose_graph_from_bytes
-from minequad.messages import ARTIFACT_CLASSES, BluetoothScan, LidarScan, Pose, StereoFrame, ThermalImage
+from minequad.messages import (
+    ARTIFACT_CLASSES,
+    ArtifactReport,
+    BluetoothReport,
+    BluetoothScan,
+    LidarScan,
+    Pose,
+    PoseGraph,
+    StereoFrame,
+    ThermalImage,
+)
 from minequad.runtime import Bus, Node
 
 log = logging.getLogger(__name__)
@@ -59,9 +68,9 @@ class ArtifactNode(Node):
         backend.subscribe(robot, "thermal", self._on_thermal)
         backend.subscribe(robot, "bluetooth", self._on_bluetooth)
         backend.subscribe(robot, "lidar", self._on_lidar)
-        bus.subscribe(f"{robot}/map/pose", self.poses.add_pose)
-        bus.subscribe(f"{robot}/map/keyframe", self._on_keyframe)
-        bus.subscribe(f"{robot}/map/pose_graph", self._on_pose_graph)
+        bus.subscribe(topics.MAP_POSE.of(robot), self.poses.add_pose)
+        bus.subscribe(topics.MAP_KEYFRAME.of(robot), self._on_keyframe)
+        bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), self._on_pose_graph)
 
     # ------------------------------------------------------------------ inputs
     def _on_stereo(self, msg: StereoFrame) -> None:
@@ -76,13 +85,8 @@ class ArtifactNode(Node):
     def _on_keyframe(self, msg: Any) -> None:
         self.keyframes.setdefault(int(msg.index), msg.pose.matrix())
 
-    def _on_pose_graph(self, data: bytes) -> None:
-        try:
-            nodes, _ = pose_graph_from_bytes(data)
-        except ValueError as e:
-            log.warning("%s: pose graph ignored: %s", self.robot, e)
-            return
-        self.keyframes.update({i: m for i, (_, m) in nodes.items()})
+    def _on_pose_graph(self, msg: PoseGraph) -> None:
+        self.keyframes.update(msg.matrices())
         self.clusters.refresh(self.keyframes)
 
     def _pose(self, stamp: float) -> np.ndarray | None:
@@ -91,7 +95,7 @@ class ArtifactNode(Node):
     def _on_bluetooth(self, scan: BluetoothScan) -> None:
         m = self._pose(scan.stamp)
         for rep in self.phones.update(scan, None if m is None else Pose.from_matrix(m)):
-            self.bus.publish(f"{self.robot}/artifacts/bluetooth", rep)
+            self.bus.publish(topics.ARTIFACT_BLUETOOTH.of(self.robot), rep)
 
     # ------------------------------------------------------------------ work
     def tick(self, now: float) -> None:
@@ -129,7 +133,7 @@ class ArtifactNode(Node):
                                  position=np.asarray(rel, float), stamp=float(stereo.stamp),
                                  confidence=float(c.confidence), keyframe=int(kf))
             self.reports[rep.id] = rep
-            self.bus.publish(f"{self.robot}/artifacts/report", rep)
+            self.bus.publish(topics.ARTIFACT_REPORT.of(self.robot), rep)
             out.append(rep)
         return out
 

@@ -21,34 +21,21 @@ from minequad.basestation.config import BasestationConfig
 from minequad.basestation.scoring import Match, score, truth_from_mine
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
-from minequad.db.translators import (
-    ArtifactReport,
-    BluetoothReport,
-    DecodeError,
-    Keyframe,
-    MissionStatus,
-    PoseGraph,
-    Translators,
-)
-from minequad.messages import RobotState
+from minequad.db.translators import DecodeError, Translators
+from minequad.geometry import pose_to_matrix
+from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, MissionStatus, PoseGraph, RobotState
 
 log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------- plain functions
-def pose_matrix(position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
-    from minequad.mapping.geometry import pose_to_matrix
-
-    return pose_to_matrix(np.asarray(position, float), np.asarray(quaternion, float))
-
-
 def keyframe_poses(keyframes: dict[int, Keyframe], graph: PoseGraph | None) -> dict[int, np.ndarray]:
     """Keyframe id -> 4x4 map pose: the newest pose graph's where it has the keyframe, else the pose the
     keyframe was sent with."""
     poses = {i: k.pose.matrix() for i, k in keyframes.items()}
     if graph is not None:
         for i, p in zip(graph.node_ids, graph.poses, strict=True):
-            poses[int(i)] = pose_matrix(p[:3], p[3:])
+            poses[int(i)] = pose_to_matrix(p[:3], p[3:])
     return poses
 
 

@@ -209,11 +209,6 @@ class Channel:
             return None
         return time.perf_counter() - t
 
-    def server_stats(self) -> dict:
-        import json
-
-        return json.loads(bytes(self.request([P.STAT])[0]))
-
     def put(self, rows: list[Row]) -> int:
         """Push rows of our own table to the peer (the server checks they are ours)."""
         reply = self.request([P.PUT, *(encode(r) for r in rows)])

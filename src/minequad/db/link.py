@@ -62,7 +62,20 @@ class AlwaysUp(LinkMonitor):
         return None  # a wired link has no state to reset: the next sync simply tries again
 
 
-class HeartbeatMonitor(LinkMonitor):
+class _HysteresisMonitor(LinkMonitor):
+    """A monitor whose samples feed ``self.state``; a failed request forces it down."""
+
+    state: Hysteresis
+
+    @property
+    def good(self) -> bool:
+        return self.state.good
+
+    def report_failure(self) -> None:
+        self.state.force_down()
+
+
+class HeartbeatMonitor(_HysteresisMonitor):
     """Good while PINGs come back faster than ``max_rtt_s``.
 
     ``probe`` is a callable returning the round-trip time in seconds or None
@@ -79,15 +92,8 @@ class HeartbeatMonitor(LinkMonitor):
         self.last_rtt_s = self.probe()
         return self.state.update(self.last_rtt_s is not None and self.last_rtt_s <= self.max_rtt_s)
 
-    @property
-    def good(self) -> bool:
-        return self.state.good
 
-    def report_failure(self) -> None:
-        self.state.force_down()
-
-
-class LinkQualityMonitor(LinkMonitor):
+class LinkQualityMonitor(_HysteresisMonitor):
     """Fed ``LinkQuality`` messages for one peer; good above ``up_bps``, bad below ``down_bps``."""
 
     def __init__(self, peer: str, up_bps: float = 1e6, down_bps: float = 2e5, up_after: int = 3,
@@ -108,10 +114,3 @@ class LinkQualityMonitor(LinkMonitor):
             self.state.update(True)
         else:  # inside the band: keep the state, restart the count
             self.state.update(self.state.good)
-
-    @property
-    def good(self) -> bool:
-        return self.state.good
-
-    def report_failure(self) -> None:
-        self.state.force_down()

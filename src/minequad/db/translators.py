@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import struct
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -21,76 +20,22 @@ from minequad.db.config import FeatureConfig
 from minequad.db.row import DataType, Row
 from minequad.db.store import Database
 from minequad.errors import UserError
-from minequad.messages import Mode, Pose, RobotState, Twist
+from minequad.messages import (
+    EDGE_KINDS,
+    ArtifactReport,
+    BluetoothReport,
+    Keyframe,
+    MissionStatus,
+    Mode,
+    Pose,
+    PoseGraph,
+    RobotState,
+    Twist,
+)
 
 
 class DecodeError(ValueError):
     """Row data that does not decode into its feature's message."""
-
-
-# ---------------------------------------------------------------- messages the database carries
-@dataclass(frozen=True)
-class ArtifactReport:
-    """An artifact detection as reported to the operator (position in the robot's map frame)."""
-
-    id: str
-    type: str
-    position: np.ndarray
-    stamp: float
-    confidence: float = 1.0
-    keyframe: int = -1  # the keyframe the position is relative to; -1 = map frame
-
-
-@dataclass(frozen=True)
-class Keyframe:
-    """A keyframe: its id, pose and an encoded image (PNG) of its point cloud / camera view."""
-
-    id: int
-    stamp: float
-    pose: Pose
-    png: bytes
-    row_step: int = 0  # the LiDAR image's downsampling into the PNG (depth[::row_step, ::col_step]);
-    col_step: int = 0  # 0: not recorded (rows written before steps were), infer them from the PNG shape
-
-
-@dataclass(frozen=True)
-class PoseGraph:
-    """The robot's keyframe pose graph: poses (N,7: xyz + quaternion wxyz), edges (M,2) and each edge's
-    kind (:data:`EDGE_KINDS`; empty for rows written before kinds were kept)."""
-
-    stamp: float
-    node_ids: np.ndarray
-    poses: np.ndarray
-    edges: np.ndarray
-    kinds: tuple[str, ...] = ()
-
-
-EDGE_KINDS = ("icp", "odom", "loop")  # the mapper's edge kinds (minequad.mapping.export), stored by index
-
-
-@dataclass(frozen=True)
-class MissionStatus:
-    """What the operator's status monitor shows besides the RobotState (paper Fig. 4)."""
-
-    stamp: float
-    state: str  # the state machine's state
-    label: str  # the state with its qualifiers, e.g. "MOVEBASE (fallback: breadcrumbs)"
-    elapsed_s: float
-    time_limit_s: float
-    turns_left: list[str] = field(default_factory=list)
-    turns_taken: list[str] = field(default_factory=list)
-    keyframes: int = 0
-
-
-@dataclass(frozen=True)
-class BluetoothReport:
-    """The strongest signal heard so far from one phone, tagged with the robot pose (paper Sec. VII)."""
-
-    stamp: float
-    mac: str
-    rssi_dbm: float
-    pose: Pose
-    name: str = ""
 
 
 # ---------------------------------------------------------------- typed-array container

@@ -23,7 +23,7 @@ import numpy as np
 
 from minequad.errors import UserError
 from minequad.exploration.ekf import Track
-from minequad.exploration.tunnels import wrap
+from minequad.geometry import wrap_angle
 
 TURNS = {"L": 1.0, "R": -1.0}
 
@@ -110,7 +110,7 @@ class Explorer:
         return self._persists(tr, now) and any(
             o.id != tr.id
             and self._persists(o, now)
-            and abs(float(wrap(o.bearing - tr.bearing))) > self.params.junction_sep
+            and abs(float(wrap_angle(o.bearing - tr.bearing))) > self.params.junction_sep
             for o in cands
         )
 
@@ -119,7 +119,7 @@ class Explorer:
             return True
         p = self.params
         return any(
-            abs(wrap(tr.bearing - b)) < p.untraversable_gate
+            abs(wrap_angle(tr.bearing - b)) < p.untraversable_gate
             and np.hypot(*(xy - at)) < p.untraversable_radius_m
             for b, at in self.blocked
         )
@@ -134,13 +134,13 @@ class Explorer:
 
     def _queued_side(self, tr: Track, ref: float, turn: str, cands: list[Track], now: float) -> bool:
         """``tr`` is the branch to take for ``turn``: on that side, or (a fork) the outer of two branches."""
-        s, rel = TURNS[turn], float(wrap(tr.bearing - ref))
+        s, rel = TURNS[turn], float(wrap_angle(tr.bearing - ref))
         if self._side(rel, turn):
             return True
         return self.params.fork_min <= s * rel <= self.params.turn_max and any(
             o.id != tr.id
             and self._persists(o, now)
-            and s * float(wrap(tr.bearing - o.bearing)) > self.params.junction_sep
+            and s * float(wrap_angle(tr.bearing - o.bearing)) > self.params.junction_sep
             for o in cands
         )
 
@@ -168,7 +168,8 @@ class Explorer:
             pk = self._pick
             if (
                 pk is not None
-                and (self.current == pk[0] or abs(float(wrap(self.bearing - pk[1]))) < p.untraversable_gate)
+                and (self.current == pk[0]
+                     or abs(float(wrap_angle(self.bearing - pk[1]))) < p.untraversable_gate)
                 and np.hypot(*(xy - pk[3])) < p.junction_merge_m
             ):
                 # The branch the queued turn chose cannot be walked: the turn waits for the next junction.
@@ -208,32 +209,33 @@ class Explorer:
             ]
             if side:
                 self._turned = xy.copy()
-                pick = min(side, key=lambda t: abs(abs(float(wrap(t.bearing - ref))) - np.pi / 2))
+                pick = min(side, key=lambda t: abs(abs(float(wrap_angle(t.bearing - ref))) - np.pi / 2))
                 turn = self.queue.popleft()
                 self.taken.append(turn)
                 self.current = pick.id
                 self._pick = (pick.id, pick.bearing, turn, xy.copy())
-                reason = f"turn {turn}: tunnel at {np.degrees(wrap(pick.bearing - ref)):+.0f} deg"
+                reason = f"turn {turn}: tunnel at {np.degrees(wrap_angle(pick.bearing - ref)):+.0f} deg"
                 self.events.append((now, reason))
                 if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < p.junction_merge_m:
                     j = self.junctions[-1]
-                    j.chosen, j.action = float(wrap(pick.bearing - j.heading)), turn
+                    j.chosen, j.action = float(wrap_angle(pick.bearing - j.heading)), turn
         pk = self._pick
         if pk is not None and pk[0] not in ids:
             # The branch the turn chose lost its track while still at the junction (seen early through
             # the opening, re-tracked nearer): its successor is the tunnel on the turn's side nearest it.
             sgn = TURNS[pk[2]]
-            side = [t for t in cands if p.fork_min <= sgn * float(wrap(t.bearing - ref)) <= p.turn_max]
+            side = [t for t in cands if p.fork_min <= sgn * float(wrap_angle(t.bearing - ref)) <= p.turn_max]
             if side:
-                nxt = min(side, key=lambda t: abs(float(wrap(t.bearing - pk[1]))))
+                nxt = min(side, key=lambda t: abs(float(wrap_angle(t.bearing - pk[1]))))
                 self.current = nxt.id
                 self._pick = (nxt.id, nxt.bearing, pk[2], pk[3])
         if self.current not in ids:
             if cands:
-                pick = min(cands, key=lambda t: abs(float(wrap(t.bearing - ref))))
+                pick = min(cands, key=lambda t: abs(float(wrap_angle(t.bearing - ref))))
                 self.current = pick.id
                 reason = (
-                    reason or f"following the tunnel at {np.degrees(wrap(pick.bearing - heading)):+.0f} deg"
+                    reason
+                    or f"following the tunnel at {np.degrees(wrap_angle(pick.bearing - heading)):+.0f} deg"
                 )
             else:
                 self.current = None
@@ -248,10 +250,10 @@ class Explorer:
         return Decision(self.bearing, False, reason)
 
     def _junction(self, now: float, xy: np.ndarray, ref: float, cands: list[Track]) -> None:
-        rel = sorted(float(wrap(t.bearing - ref)) for t in cands)
+        rel = sorted(float(wrap_angle(t.bearing - ref)) for t in cands)
         if self.junctions and np.hypot(*(self.junctions[-1].xy - xy)) < self.params.junction_merge_m:
             j = self.junctions[-1]
             j.branches = sorted(set(np.round(j.branches, 3)) | set(np.round(rel, 3)))
             return
         cur = next(t for t in cands if t.id == self.current)
-        self.junctions.append(Junction(now, xy.copy(), ref, rel, float(wrap(cur.bearing - ref)), "S"))
+        self.junctions.append(Junction(now, xy.copy(), ref, rel, float(wrap_angle(cur.bearing - ref)), "S"))

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from minequad.exploration.tunnels import wrap
+from minequad.geometry import wrap_angle
 
 
 @dataclass
@@ -98,7 +98,7 @@ class BearingTracker:
         pairs = []
         for i, zi in enumerate(z):
             for tr in self.tracks.values():
-                nu = float(wrap(zi - tr.bearing))
+                nu = float(wrap_angle(zi - tr.bearing))
                 s = tr.var + p.meas_var
                 if abs(nu) <= p.gate * np.sqrt(s):
                     pairs.append((nu * nu / s, i, tr.id))
@@ -109,9 +109,9 @@ class BearingTracker:
             used_z.add(i)
             used_t.add(tid)
             tr = self.tracks[tid]
-            nu = float(wrap(z[i] - tr.bearing))
+            nu = float(wrap_angle(z[i] - tr.bearing))
             k = tr.var / (tr.var + p.meas_var)
-            tr.bearing = float(wrap(tr.bearing + k * nu))
+            tr.bearing = float(wrap_angle(tr.bearing + k * nu))
             tr.var = (1.0 - k) * tr.var
             tr.last_seen, tr.hits = now, tr.hits + 1
             if widths is not None:
@@ -127,7 +127,7 @@ class BearingTracker:
                 continue
             tr = Track(
                 self._next,
-                float(wrap(zi)),
+                float(wrap_angle(zi)),
                 p.init_var,
                 now,
                 now,

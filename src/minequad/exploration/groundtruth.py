@@ -10,7 +10,7 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 
-from minequad.exploration.tunnels import wrap
+from minequad.geometry import wrap_angle
 
 
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:
@@ -71,26 +71,28 @@ def nearest_edges(graph: nx.Graph, xy: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
+def _drift_from(graph: nx.Graph, node: int, other: int) -> np.ndarray:
+    """The polyline of drift (node, other), starting at ``node``."""
+    p = np.asarray(graph.edges[node, other]["polyline"], float)
+    here = graph.nodes[node]["position"][:2]
+    return p[::-1] if np.linalg.norm(p[0, :2] - here) > np.linalg.norm(p[-1, :2] - here) else p
+
+
+def _point_along(p: np.ndarray, along_m: float) -> np.ndarray:
+    """The point ``along_m`` along a polyline (its end if shorter), on a 0.5 m resampling."""
+    r = _resample(p, 0.5)
+    return r[min(len(r) - 1, int(along_m / 0.5))]
+
+
 def leaving_bearing(graph: nx.Graph, node: int, other: int, along_m: float = 8.0) -> float:
     """Direction of drift (node, other) leaving ``node``: toward its point ``along_m`` out."""
-    p = np.asarray(graph.edges[node, other]["polyline"], float)
-    if np.linalg.norm(p[0, :2] - graph.nodes[node]["position"][:2]) > np.linalg.norm(
-        p[-1, :2] - graph.nodes[node]["position"][:2]
-    ):
-        p = p[::-1]
-    r = _resample(p, 0.5)
-    q = r[min(len(r) - 1, int(along_m / 0.5))]
+    p = _drift_from(graph, node, other)
+    q = _point_along(p, along_m)
     return float(np.arctan2(q[1] - p[0, 1], q[0] - p[0, 0]))
 
 
 def point_along(graph: nx.Graph, node: int, other: int, along_m: float) -> np.ndarray:
-    p = np.asarray(graph.edges[node, other]["polyline"], float)
-    if np.linalg.norm(p[0, :2] - graph.nodes[node]["position"][:2]) > np.linalg.norm(
-        p[-1, :2] - graph.nodes[node]["position"][:2]
-    ):
-        p = p[::-1]
-    r = _resample(p, 0.5)
-    return r[min(len(r) - 1, int(along_m / 0.5)), :2]
+    return _point_along(_drift_from(graph, node, other), along_m)[:2]
 
 
 def classify(rel: float, turn_min: float) -> str:
@@ -135,9 +137,11 @@ def junction_passes(
             continue
         came = a[0] if a[1] == n else a[1]
         went = b[0] if b[1] == n else b[1]
-        into = float(wrap(leaving_bearing(graph, n, came) + np.pi))
+        into = float(wrap_angle(leaving_bearing(graph, n, came) + np.pi))
         branches = {
-            int(o): float(wrap(leaving_bearing(graph, n, o) - into)) for o in graph.neighbors(n) if o != came
+            int(o): float(wrap_angle(leaving_bearing(graph, n, o) - into))
+            for o in graph.neighbors(n)
+            if o != came
         }
         d = np.hypot(*(xy[ia : ib + hold, :2] - graph.nodes[n]["position"][:2]).T)
         k = ia + int(np.argmin(d))
@@ -207,10 +211,10 @@ def branch_matches(
                 continue
             q = point_along(graph, n, o, along_m)
             want.append(float(np.arctan2(q[1] - here[1], q[0] - here[0])))
-        got = [float(wrap(b - yaw_odom[k] + yaw_true[k])) for b in frontiers[k]]
+        got = [float(wrap_angle(b - yaw_odom[k] + yaw_true[k])) for b in frontiers[k]]
         used = set()
         for w in want:
-            best = [(abs(float(wrap(g - w))), j) for j, g in enumerate(got) if j not in used]
+            best = [(abs(float(wrap_angle(g - w))), j) for j, g in enumerate(got) if j not in used]
             best = [bj for bj in best if bj[0] <= tol]
             if best:
                 used.add(min(best)[1])

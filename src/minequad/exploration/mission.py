@@ -17,17 +17,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import pydantic
 
 from minequad.config import BaseConfig
 from minequad.exploration import groundtruth as gt
-from minequad.exploration import tunnels as tu
 from minequad.exploration.config import ExplorationConfig
 from minequad.exploration.node import ExplorationNode, GatedBackend, MapperLink
 from minequad.exploration.state_machine import State, StateMachine
+from minequad.geometry import wrap_angle
 from minequad.mapping.config import MapperConfig
 from minequad.messages import Mode
 from minequad.planning.config import PlannerConfig
@@ -359,7 +358,7 @@ class Recorder:
             rec.log("panorama/image", rr.Image(img))
             h = img.shape[0]
             cols = [
-                int(np.argmin(np.abs(tu.wrap(scan.azimuths - (b - oyaw - node.lidar_yaw)))))
+                int(np.argmin(np.abs(wrap_angle(scan.azimuths - (b - oyaw - node.lidar_yaw)))))
                 for b in node.frontiers_now
             ]
             rec.log(
@@ -368,10 +367,10 @@ class Recorder:
                     [[[c, 0], [c, h]] for c in cols],
                     colors=[(255, 255, 255)],
                     radii=2.0,
-                    labels=[f"{np.degrees(tu.wrap(b - oyaw)):+.0f}" for b in node.frontiers_now],
+                    labels=[f"{np.degrees(wrap_angle(b - oyaw)):+.0f}" for b in node.frontiers_now],
                 ),
             )
-            ccols = [int(np.argmin(np.abs(tu.wrap(scan.azimuths - c.azimuth)))) for c in node.candidates]
+            ccols = [int(np.argmin(np.abs(wrap_angle(scan.azimuths - c.azimuth)))) for c in node.candidates]
             rec.log(
                 "panorama/candidates",
                 rr.Points2D([[c, h / 2] for c in ccols], radii=4.0, colors=[(255, 200, 0)]),
@@ -409,6 +408,3 @@ def write_report(rep: dict, out: Path) -> Path:
     p = out / "report.json"
     p.write_text(json.dumps(rep, indent=1, default=float))
     return p
-
-
-Fidelity = Literal["kinematic", "dynamic"]

@@ -17,6 +17,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from minequad import topics
 from minequad.backend import Backend
 from minequad.exploration import tunnels as tu
 from minequad.exploration.behaviour import Explorer
@@ -24,7 +25,8 @@ from minequad.exploration.config import ExplorationConfig
 from minequad.exploration.ekf import BearingTracker
 from minequad.exploration.return_to_base import Breadcrumbs, GoToNode, nearest_vertex
 from minequad.exploration.state_machine import State, StateMachine
-from minequad.messages import LidarScan, Mode, OdomPose, Pose
+from minequad.geometry import wrap_angle
+from minequad.messages import LidarScan, Mode, OdomPose, Pose, PoseGraph
 from minequad.planning import cloud
 from minequad.planning.planner import PlanStatus
 from minequad.runtime import Bus, Node
@@ -52,21 +54,18 @@ class MapperLink:
         self.pose_at: float | None = None
         self.graph = nx.Graph()
         self.poses = 0
-        bus.subscribe(f"{robot}/map/pose", self._on_pose)
-        bus.subscribe(f"{robot}/map/pose_graph", self._on_graph)
+        bus.subscribe(topics.MAP_POSE.of(robot), self._on_pose)
+        bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), self._on_graph)
 
     def _on_pose(self, pose: Pose) -> None:
         self.pose, self.pose_at = pose, self.clock.now()
         self.poses += 1
 
-    def _on_graph(self, data: bytes) -> None:
-        from minequad.mapping.export import pose_graph_from_bytes
-
-        nodes, edges = pose_graph_from_bytes(data)
+    def _on_graph(self, msg: PoseGraph) -> None:
         g = nx.Graph()
-        for i, (stamp, T) in nodes.items():
-            g.add_node(i, position=T[:3, 3].copy(), stamp=stamp)
-        for i, j, kind in edges:
+        for i, p in zip(msg.node_ids.tolist(), msg.poses, strict=True):
+            g.add_node(i, position=p[:3].copy())
+        for (i, j), kind in zip(msg.edges.tolist(), msg.kinds, strict=True):
             if i in g and j in g:
                 g.add_edge(i, j, kind=kind)
         self.graph = g
@@ -131,7 +130,7 @@ class ExplorationNode(Node):
         backend.subscribe(robot, "odom", self._on_odom)
         backend.subscribe(robot, "lidar", lambda m: setattr(self, "scan", m))
         if bus is not None:
-            bus.subscribe(f"{robot}/planner/status", self._on_status)
+            bus.subscribe(topics.PLANNER_STATUS.of(robot), self._on_status)
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: OdomPose) -> None:
@@ -223,7 +222,7 @@ class ExplorationNode(Node):
             scan, d.threshold_m, d.min_area_px, np.radians(d.min_width_deg), (lo, hi)
         )
         self.candidates = cands
-        b = tu.wrap(np.array([c.azimuth for c in cands]) + yaw + self.lidar_yaw)
+        b = wrap_angle(np.array([c.azimuth for c in cands]) + yaw + self.lidar_yaw)
         self.raw_now = [float(v) for v in b]
         keep = tu.suppress_backtrack(b, back, np.radians(self.cfg.backtrack.gate_deg))
         here = self.body.position[:2].copy()
@@ -239,13 +238,13 @@ class ExplorationNode(Node):
         self._new.extend(up.new_frontiers)
 
     def _direct(self, bearing: float) -> None:
-        b = float(tu.wrap(bearing))
-        if self.d_des is None or abs(tu.wrap(b - self.d_des)) > np.radians(20.0):
+        b = float(wrap_angle(bearing))
+        if self.d_des is None or abs(wrap_angle(b - self.d_des)) > np.radians(20.0):
             self._direction_since = self.backend.clock.now()
         self.d_des = b
         if self.bus is not None:
             self.bus.publish(
-                f"{self.robot}/planner/d_des", np.array([np.cos(self.d_des), np.sin(self.d_des)])
+                topics.PLANNER_D_DES.of(self.robot), np.array([np.cos(self.d_des), np.sin(self.d_des)])
             )
 
     def _apply_mode(self) -> None:
@@ -297,11 +296,11 @@ class ExplorationNode(Node):
         tunnels = np.array([t.bearing for t in self.tracker.tracks.values() if t.frontier])
         if self.nav_frame == "map":
             pose = self.mapper.pose
-            offset = float(tu.wrap(yaw + self.lidar_yaw - pose.yaw))  # odometry minus map heading
+            offset = float(wrap_angle(yaw + self.lidar_yaw - pose.yaw))  # odometry minus map heading
             here = pose.position[:2]
         else:
             offset, here = 0.0, xy
-        s = self.nav.step(here, tu.wrap(tunnels - offset), np.radians(rc.follow_tunnel_deg))
+        s = self.nav.step(here, wrap_angle(tunnels - offset), np.radians(rc.follow_tunnel_deg))
         self._direct(s.bearing + offset)
         if s.arrived:
             dist = float(np.hypot(*(self.nav.pos[-1] - here)))

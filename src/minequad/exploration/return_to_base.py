@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
-from minequad.exploration.tunnels import wrap
+from minequad.geometry import wrap_angle
 
 
 def bfs_path(graph: nx.Graph, source: int, target: int) -> list[int]:
@@ -78,7 +78,7 @@ class GoToNode:
         t = np.asarray(tunnels, float).reshape(-1)
         follow = False
         if len(t):
-            diff = np.abs(wrap(t - bearing))
+            diff = np.abs(wrap_angle(t - bearing))
             k = int(np.argmin(diff))
             if diff[k] <= angle_threshold:
                 bearing, follow = float(t[k]), True

@@ -14,12 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from minequad.geometry import wrap_angle
 from minequad.messages import LidarScan
-
-
-def wrap(a):
-    """Angle(s) into [-pi, pi)."""
-    return np.mod(np.asarray(a, float) + np.pi, 2 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -127,5 +123,5 @@ def suppress_backtrack(bearings: np.ndarray, back: np.ndarray, gate: float) -> n
     b = np.asarray(bearings, float)
     if len(back) == 0 or len(b) == 0:
         return np.ones(len(b), bool)
-    diff = np.abs(wrap(b[:, None] - np.asarray(back, float)[None, :]))
+    diff = np.abs(wrap_angle(b[:, None] - np.asarray(back, float)[None, :]))
     return diff.min(axis=1) > gate

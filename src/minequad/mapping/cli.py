@@ -26,6 +26,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from minequad import topics
 from minequad.config import parse_floats
 from minequad.errors import UserError
 
@@ -50,7 +51,7 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
     With ``twist`` None the terrain planner (paper Sec. V) walks it, toward its starting heading.
     """
     from minequad.backends.sim import SimBackend, SimBackendConfig
-    from minequad.mapping.geometry import pose_to_matrix
+    from minequad.geometry import pose_to_matrix
     from minequad.mapping.node import MappingNode
     from minequad.messages import Mode, Twist
     from minequad.planning.node import PLANNER_STREAMS, add_planner
@@ -76,7 +77,7 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
         backend.subscribe(robot, "odom", recorder.odom.append)
         backend.subscribe(robot, "lidar", recorder.scans.append)
     sent: list = []  # what the node would transmit: finished keyframes as 16-bit PNGs
-    bus.subscribe(f"{robot}/map/keyframe", sent.append)
+    bus.subscribe(topics.MAP_KEYFRAME.of(robot), sent.append)
     backend.set_mode(robot, Mode.WALK)
     executor = Executor(backend)
     if twist is None:

@@ -3,11 +3,12 @@
 - Finished keyframe depth, downsampled and losslessly compressed as a 16-bit
   PNG (OpenCV): ranges are quantised to ``DEPTH_UNIT_M`` (2 mm, below the
   OS-1's 1.2 cm resolution, reach 131 m); the PNG itself round-trips exactly.
-- The optimised pose graph, compactly: the robot's name (keyframe indices are
-  per robot), keyframe ids, stamps and poses, and the edges, as little-endian
-  binary (~60 bytes per keyframe), shared often because it is small. In the
-  database the robot's own table names the robot (rows are identified by
-  table, feature and key), so keyframe ids need no prefix there;
+- The optimised pose graph as the Bus message :class:`minequad.messages.PoseGraph`
+  (:func:`pose_graph_message`), shared often because it is small; and, for files,
+  compactly: the robot's name (keyframe indices are per robot), keyframe ids,
+  stamps and poses, and the edges, as little-endian binary (~60 bytes per
+  keyframe). In the database the robot's own table names the robot (rows are
+  identified by table, feature and key), so keyframe ids need no prefix there;
   :func:`keyframe_uid` names a keyframe anywhere else.
 - The topological keyframe graph (networkx) for return-to-base searches.
 - A global point cloud assembled from keyframe depths and their latest poses,
@@ -22,11 +23,13 @@ import cv2
 import networkx as nx
 import numpy as np
 
-from minequad.mapping.geometry import Projection, matrix_to_pose, pose_to_matrix, transform
+from minequad import messages
+from minequad.geometry import matrix_to_pose, pose_to_matrix, transform_points
+from minequad.mapping.geometry import Projection
 from minequad.mapping.posegraph import PoseGraph
+from minequad.messages import EDGE_KINDS as _EDGE_KINDS  # append only: the wire format stores indices
 
 DEPTH_UNIT_M = 0.002
-_EDGE_KINDS = ("icp", "odom", "loop", "motion")  # append only: the wire format
 
 
 def depth_to_png(depth: np.ndarray, row_step: int = 1, col_step: int = 2) -> bytes:
@@ -73,6 +76,18 @@ def keyframe_uid(robot: str, index: int) -> str:
     if not robot or "/" in robot:
         raise ValueError(f"robot: expected a non-empty name without '/', got {robot!r}")
     return f"{robot}/k{int(index)}"
+
+
+def pose_graph_message(graph: PoseGraph, robot: str, stamp: float) -> messages.PoseGraph:
+    """The current optimised graph of ``robot``'s keyframes as the Bus message: ids in order, poses
+    (xyz, wxyz), edges with their kinds."""
+    poses = graph.poses()
+    ids = np.array(sorted(poses), np.int64)
+    arr = np.zeros((len(ids), 7))
+    for k, i in enumerate(ids):
+        arr[k, :3], arr[k, 3:] = matrix_to_pose(poses[int(i)])
+    edges = np.array([(e.i, e.j) for e in graph.edges], np.int64).reshape(-1, 2)
+    return messages.PoseGraph(float(stamp), ids, arr, edges, tuple(e.kind for e in graph.edges), robot)
 
 
 def pose_graph_to_bytes(graph: PoseGraph, robot: str = "") -> bytes:
@@ -127,14 +142,6 @@ def read_pose_graph(
     return robot, out, [(int(e["i"]), int(e["j"]), _EDGE_KINDS[int(e["kind"])]) for e in edges]
 
 
-def pose_graph_from_bytes(
-    data: bytes,
-) -> tuple[dict[int, tuple[float, np.ndarray]], list[tuple[int, int, str]]]:
-    """``{id: (stamp, 4x4 pose)}`` and ``[(i, j, kind)]`` (see :func:`read_pose_graph` for the robot)."""
-    _, nodes, edges = read_pose_graph(data)
-    return nodes, edges
-
-
 def topological_graph(graph: PoseGraph) -> nx.Graph:
     """Keyframes as vertices (``position``), consecutive and loop-closure links as edges (``length_m``)."""
     g = nx.Graph()
@@ -159,7 +166,7 @@ def keyframe_cloud(
             f"depth: shape {depth.shape} does not match the projection downsampled ({dirs.shape[:2]})"
         )
     m = depth > 0
-    return transform(pose, dirs[m] * depth[m][:, None].astype(float))
+    return transform_points(pose, dirs[m] * depth[m][:, None].astype(float))
 
 
 def global_cloud(

@@ -1,71 +1,10 @@
-"""Rigid transforms and the LiDAR's spherical projection, over numpy arrays.
-
-Transforms are 4x4 homogeneous matrices. Twists are ordered (rotation,
-translation) as GTSAM's Pose3 tangent space, and applied on the left:
-``T <- exp(xi) @ T`` so a point moves as ``q + w x q + t`` to first order.
-"""
+"""The LiDAR's spherical projection, over numpy arrays (rigid transforms: :mod:`minequad.geometry`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
-from minequad.messages import matrix_to_quat, quat_to_matrix
-
-
-def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """4x4 transform of the twist ``xi = (w, t)`` (rotation vector, then translation)."""
-    t = np.eye(4)
-    t[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
-    t[:3, 3] = xi[3:]
-    return t
-
-
-def log_se3(t: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`exp_se3`: (rotation vector, translation)."""
-    return np.concatenate([Rotation.from_matrix(t[:3, :3]).as_rotvec(), t[:3, 3]])
-
-
-def inv(t: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    r = t[:3, :3]
-    out[:3, :3] = r.T
-    out[:3, 3] = -r.T @ t[:3, 3]
-    return out
-
-
-def transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to points (..., 3), in the points' precision."""
-    return p @ t[:3, :3].T.astype(p.dtype) + t[:3, 3].astype(p.dtype)
-
-
-def adjoint(t: np.ndarray) -> np.ndarray:
-    """6x6 adjoint for (rotation, translation) twists: exp(Ad_T xi) T = T exp(xi)."""
-    r, p = t[:3, :3], t[:3, 3]
-    px = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
-    a = np.zeros((6, 6))
-    a[:3, :3] = r
-    a[3:, 3:] = r
-    a[3:, :3] = px @ r
-    return a
-
-
-def rotation_angle(t: np.ndarray) -> float:
-    return float(np.linalg.norm(Rotation.from_matrix(t[:3, :3]).as_rotvec()))
-
-
-def pose_to_matrix(position: np.ndarray, quaternion_wxyz: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = quat_to_matrix(np.asarray(quaternion_wxyz, dtype=float))
-    t[:3, 3] = position
-    return t
-
-
-def matrix_to_pose(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position, quaternion wxyz) of a 4x4 transform."""
-    return t[:3, 3].copy(), matrix_to_quat(t[:3, :3])
 
 
 @dataclass(frozen=True)

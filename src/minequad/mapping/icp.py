@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minequad.geometry import exp_se3
 from minequad.mapping import degeneracy
-from minequad.mapping.geometry import exp_se3
 from minequad.mapping.keyframe import Keyframe
 
 

@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from minequad.mapping.geometry import Projection, inv
+from minequad.geometry import se3_inverse
+from minequad.mapping.geometry import Projection
 from minequad.mapping.ops import make_ops, surface_at
 
 if TYPE_CHECKING:
@@ -105,11 +106,6 @@ class Keyframe:
         """(H, W, 3) surface points in the keyframe frame (origin where unknown)."""
         return self.projection.points(self.depth).astype(np.float32)
 
-    @property
-    def normals(self) -> np.ndarray:
-        """(H, W, 3) unit normals facing the origin (zero where none can be made)."""
-        return surface_normals(self.vertices, self.depth, self.params.edge_rel)
-
     def surface_at(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Vertices and normals (N, 3, float64) at pixels only: ICP needs a few thousand, not the
         panorama. A zero normal where none can be made (unknown neighbour, depth edge)."""
@@ -126,40 +122,4 @@ class Keyframe:
         initialised from the previous one): per pixel the nearest inherited surface, its range
         taken along the new pixel's ray through its plane, at half its confidence.
         ``other_from_self`` maps this frame into ``other``'s."""
-        self.ops.reproject(self, other, inv(other_from_self))
-
-
-def surface_normals(vertices: np.ndarray, depth: np.ndarray, edge_rel: float = 0.05) -> np.ndarray:
-    """Unit normals (H, W, 3) from central differences of neighbouring pixels, facing the sensor.
-
-    Columns wrap around (a full panorama); a pixel next to a depth discontinuity or an unknown
-    neighbour gets a zero normal and is not used for point-to-plane residuals.
-    """
-    v = vertices
-    left, right = np.roll(v, 1, axis=1), np.roll(v, -1, axis=1)
-    dl, dr = np.roll(depth, 1, axis=1), np.roll(depth, -1, axis=1)
-    up, down = np.empty_like(v), np.empty_like(v)
-    up[1:], up[0] = v[:-1], v[0]
-    down[:-1], down[-1] = v[1:], v[-1]
-    du, dd = np.empty_like(depth), np.empty_like(depth)
-    du[1:], du[0] = depth[:-1], 0
-    dd[:-1], dd[-1] = depth[1:], 0
-    n = np.cross(right - left, down - up)
-    norm = np.linalg.norm(n, axis=-1)
-    lim = edge_rel * depth + 0.05
-    ok = (
-        (depth > 0)
-        & (dl > 0)
-        & (dr > 0)
-        & (du > 0)
-        & (dd > 0)
-        & (norm > 1e-12)
-        & (np.abs(dl - depth) < lim)
-        & (np.abs(dr - depth) < lim)
-        & (np.abs(du - depth) < lim)
-        & (np.abs(dd - depth) < lim)
-    )
-    n = np.where(ok[..., None], n / np.maximum(norm, 1e-12)[..., None], 0.0)
-    flip = np.einsum("hwi,hwi->hw", n, v) > 0
-    n[flip] *= -1
-    return n.astype(np.float32)
+        self.ops.reproject(self, other, se3_inverse(other_from_self))

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from minequad.mapping.geometry import inv, rotation_angle, transform
+from minequad.geometry import rotation_angle, se3_inverse, transform_points
 from minequad.mapping.icp import IcpParams, IcpResult, register
 from minequad.mapping.keyframe import Keyframe
 
@@ -66,7 +66,7 @@ def seen(target: Keyframe, points: np.ndarray, target_from_source: np.ndarray) -
     """Mask of source points the target panorama sees at about the same range (coarse: 0.5 m + 5 %)."""
     if len(points) == 0:
         return np.zeros(0, bool)
-    rows, cols, rng, ok = target.projection.pixels(transform(target_from_source, points))
+    rows, cols, rng, ok = target.projection.pixels(transform_points(target_from_source, points))
     d = target.depth[rows, cols]
     return ok & (d > 0) & (np.abs(rng - d) < 0.5 + 0.05 * d)
 
@@ -95,7 +95,7 @@ def verify(
         return None
     if res.degeneracy is not None and res.degeneracy.is_degenerate:
         return None  # a closure in a featureless corridor cannot say where along it we are
-    corr = inv(guess) @ res.transform
+    corr = se3_inverse(guess) @ res.transform
     shift = float(np.linalg.norm(corr[:3, 3]))
     if shift > p.drift_floor_m + p.drift_fraction * path_between_m or rotation_angle(corr) > p.max_angle_rad:
         return None

@@ -21,12 +21,12 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from minequad.geometry import interpolate_pose, pose_to_matrix, rotation_angle, se3_inverse
 from minequad.mapping import loopclosure
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.deskew import check_scan, deskew, gyro_rotations
-from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle
+from minequad.mapping.geometry import Projection
 from minequad.mapping.icp import IcpParams, IcpResult, register
 from minequad.mapping.keyframe import FusionParams, Keyframe
 from minequad.mapping.ops import make_ops
@@ -56,11 +56,7 @@ class _Track:
 
 def _interp_pose(ta: float, a: np.ndarray, tb: float, b: np.ndarray, t: float) -> np.ndarray:
     s = 0.0 if tb <= ta else float(np.clip((t - ta) / (tb - ta), 0.0, 1.0))
-    out = np.eye(4)
-    out[:3, 3] = (1 - s) * a[:3, 3] + s * b[:3, 3]
-    rel = Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).as_rotvec()
-    out[:3, :3] = a[:3, :3] @ Rotation.from_rotvec(s * rel).as_matrix()
-    return out
+    return interpolate_pose(a, b, s)
 
 
 class Mapper:
@@ -211,7 +207,7 @@ class Mapper:
         kf = self.active
         prev_local = self.track.local[-1]
         if o0 is not None and self._last_odom is not None:
-            delta = inv(self._last_odom) @ o0
+            delta = se3_inverse(self._last_odom) @ o0
         else:
             delta = self._motion_prior(t0)
         guess = prev_local @ delta
@@ -240,7 +236,7 @@ class Mapper:
         self._first_raw = None
         self._last_result = res
         cov = kf.coverage(sub, local)
-        self._last_delta = inv(prev_local) @ local
+        self._last_delta = se3_inverse(prev_local) @ local
         self._last_dt, self._last_t0 = t0 - self._last_t0, t0
         self._smooth_velocity()
         self._last_odom = o0
@@ -362,7 +358,7 @@ class Mapper:
                 cov_l = res.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3, d_sigma)
                 self.graph.add_edge(prev.index, i, prev_from_new, left_to_right(cov_l, prev_from_new), "icp")
             if odom_edge:
-                rel = inv(o_prev) @ odom
+                rel = se3_inverse(o_prev) @ odom
                 d = float(np.linalg.norm(rel[:3, 3]))
                 sr = g.odom_sigma_rad + g.odom_sigma_rad_per_m * d
                 st = g.odom_sigma_m + g.odom_sigma_per_m * d
@@ -387,7 +383,7 @@ class Mapper:
             : self.cfg.loop.max_candidates
         ]:
             target = self.keyframes[j]
-            guess = inv(target.pose) @ finished.pose
+            guess = se3_inverse(target.pose) @ finished.pose
             between = abs(self.path_m[finished.index] - self.path_m[j])
             lc = loopclosure.verify(target, finished, guess, between, self._loop)
             if lc is None:
@@ -428,8 +424,3 @@ class Mapper:
             "path_m": self._path,
             "edges": len(self.graph.edges),
         }
-
-
-def twist_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(rotation, translation) of a^-1 b."""
-    return log_se3(inv(a) @ b)

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from minequad.mapping.geometry import inv
+from minequad.geometry import se3_inverse
 
 
 def relative_to_start(poses: np.ndarray) -> np.ndarray:
     """Poses (N, 4, 4) re-expressed in the frame of the first one."""
-    p0 = inv(poses[0])
+    p0 = se3_inverse(poses[0])
     return np.einsum("ij,njk->nik", p0, poses)
 
 

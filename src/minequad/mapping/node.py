@@ -8,7 +8,8 @@ the mapper keeps its last good state and the robot carries on. Publishes on the 
 ``<robot>/map/pose`` (:class:`minequad.messages.Pose`, world from LiDAR at the
 sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe:
 index, stamp, pose, 16-bit PNG depth) and ``<robot>/map/pose_graph`` (the
-compact optimised graph, after every new keyframe).
+optimised graph, a :class:`minequad.messages.PoseGraph`, after every new keyframe); the topics
+are declared in :mod:`minequad.topics`.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from minequad import topics
 from minequad.backend import Backend
 from minequad.mapping import export
 from minequad.mapping.config import MapperConfig
-from minequad.mapping.geometry import matrix_to_pose
 from minequad.mapping.mapper import Mapper, SweepResult
 from minequad.mapping.posegraph import GraphError
 from minequad.messages import Imu, LidarScan, OdomPose, Pose
@@ -88,22 +89,21 @@ class MappingNode(Node):
             log.error("%s: sweep at %.3f dropped: %s", self.robot, scan.stamp, e)
             return
         self.last = res
-        p, q = matrix_to_pose(res.pose)
-        self.bus.publish(f"{self.robot}/map/pose", Pose(p, q))
+        self.bus.publish(topics.MAP_POSE.of(self.robot), Pose.from_matrix(res.pose))
         if res.new_keyframe and res.keyframe > 0:
-            self._publish_finished(res.keyframe - 1)
+            self._publish_finished(res.keyframe - 1, scan.stamp)
 
-    def _publish_finished(self, index: int) -> None:
+    def _publish_finished(self, index: int, stamp: float) -> None:
         kf = self.mapper.keyframes[index]
         cfg = self.mapper.cfg
-        p, q = matrix_to_pose(kf.pose)
+        pose = Pose.from_matrix(kf.pose)
         png = export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
         self.bus.publish(
-            f"{self.robot}/map/keyframe",
-            KeyframeMessage(self.robot, index, kf.stamp, Pose(p, q), png, cfg.png_row_step, cfg.png_col_step),
+            topics.MAP_KEYFRAME.of(self.robot),
+            KeyframeMessage(self.robot, index, kf.stamp, pose, png, cfg.png_row_step, cfg.png_col_step),
         )
-        graph = export.pose_graph_to_bytes(self.mapper.graph, self.robot)
-        self.bus.publish(f"{self.robot}/map/pose_graph", graph)
+        graph = export.pose_graph_message(self.mapper.graph, self.robot, stamp)
+        self.bus.publish(topics.MAP_POSE_GRAPH.of(self.robot), graph)
 
     def tick(self, now: float) -> None:
         return None

@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from minequad.mapping.geometry import Projection, transform
+from minequad.geometry import transform_points
+from minequad.mapping.geometry import Projection
 
 if TYPE_CHECKING:
     from minequad.mapping.keyframe import FusionParams, Keyframe
@@ -167,7 +168,7 @@ class NumpyOps:
 
     def normal_equations(self, ctx, t, gate, huber):
         kf, src = ctx
-        q = transform(t, src)
+        q = transform_points(t, src)
         rows, cols, _, ok = kf.projection.pixels(q)
         v, n = kf.surface_at(rows, cols)
         diff = q - v
@@ -182,7 +183,7 @@ class NumpyOps:
 
     def integrate(self, kf, points, t):
         pr, pj = kf.params, kf.projection
-        q = transform(t, np.asarray(points, np.float64))
+        q = transform_points(t, np.asarray(points, np.float64))
         rows, cols, rng, ok, off = pj.pixels_offset(q)
         w = kf.depth.shape[1]
         lin = (rows * w + cols)[ok]
@@ -223,7 +224,7 @@ class NumpyOps:
         }
 
     def coverage(self, kf, points, t):
-        rows, cols, rng, ok = kf.projection.pixels(transform(t, np.asarray(points, np.float64)))
+        rows, cols, rng, ok = kf.projection.pixels(transform_points(t, np.asarray(points, np.float64)))
         d = kf.depth[rows, cols].astype(np.float64)
         good = ok & (d > 0) & (np.abs(rng - d) <= 3.0 * _tolerance(kf.params, d))
         return float(good.mean())
@@ -233,7 +234,7 @@ class NumpyOps:
         v, n = other.surface_at(rows_o, cols_o)
         conf = other.confidence[rows_o, cols_o]
         t = np.asarray(self_from_other, float)
-        pts = transform(t, v)
+        pts = transform_points(t, v)
         nrm = n @ t[:3, :3].T
         pj = kf.projection
         rows, cols, rng, ok = pj.pixels(pts)

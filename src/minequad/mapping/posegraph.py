@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from minequad.mapping.geometry import adjoint, inv
+from minequad.geometry import adjoint, se3_inverse
 
 
 class GraphError(RuntimeError):
@@ -42,7 +42,7 @@ class Edge:
 
 def left_to_right(cov_left: np.ndarray, t_ij: np.ndarray) -> np.ndarray:
     """Covariance of a left perturbation (exp(xi) T) as GTSAM's right one (T exp(xi))."""
-    a = adjoint(inv(t_ij))
+    a = adjoint(se3_inverse(t_ij))
     return a @ cov_left @ a.T
 
 

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+from minequad import topics
 from minequad.messages import LinkQuality, Pose
 from minequad.operator import protocol as pr
 from minequad.operator.config import OperatorConfig
@@ -104,7 +105,7 @@ class OperatorNode(Node):
         self._arrived = threading.Event()
         self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix=f"operator-launch-{robot}")
         if bus is not None:
-            bus.subscribe(f"{robot}/map/pose", self._on_pose)
+            bus.subscribe(topics.MAP_POSE.of(robot), self._on_pose)
         token = pr.load_token(cfg.token, cfg.token_file)
         host = cfg.bind.rpartition(":")[0].strip("[]")
         if token is None and host not in ("127.0.0.1", "localhost", "::1"):
@@ -228,7 +229,7 @@ class OperatorNode(Node):
                 self.backend.set_mode(self.robot, MODES[sm.state])
             self.counters["applied"] += 1
             if self.bus is not None:
-                self.bus.publish(f"{self.robot}/operator/command", {"t": now, "cmd": cmd, "args": a})
+                self.bus.publish(topics.OPERATOR_COMMAND.of(self.robot), {"t": now, "cmd": cmd, "args": a})
             log.info(
                 "%s t=%.2f operator %s %s: %s -> %s",
                 self.robot,

@@ -76,9 +76,10 @@ def command(
     assert cyc is not None
     rec = open_recording("minequad_plan", rrd, spawn=rrd is None)
     lidar = planner.latest["lidar"]
+    from minequad.geometry import transform_points
     from minequad.planning import cloud
 
-    pts = cloud.transform(cloud.lidar_points(lidar, 30.0), body.matrix() @ planner.ext["lidar"].matrix())
+    pts = transform_points(body.matrix() @ planner.ext["lidar"].matrix(), cloud.lidar_points(lidar, 30.0))
     import rerun as rr
 
     rec.log("world/lidar", rr.Points3D(pts, colors=[[180, 180, 180]], radii=0.01))

@@ -9,27 +9,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from minequad.geometry import quat_conjugate, quat_multiply, se3_inverse, transform_points
 from minequad.messages import LidarScan, Pose, TofDepth
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (w, x, y, z) quaternions."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
 
 
 def compose(a: Pose, b: Pose) -> Pose:
     """The pose a * b."""
-    q = quat_mul(a.quaternion, b.quaternion)
+    q = quat_multiply(a.quaternion, b.quaternion)
     return Pose(a.position + a.rotation_matrix() @ b.position, q / np.linalg.norm(q))
 
 
 def inverse(a: Pose) -> Pose:
-    w, x, y, z = a.quaternion
-    qi = np.array([w, -x, -y, -z])
-    return Pose(-(a.rotation_matrix().T @ a.position), qi)
+    return Pose(-(a.rotation_matrix().T @ a.position), quat_conjugate(a.quaternion))
 
 
 def levelling(body_in_odom: Pose) -> np.ndarray:
@@ -40,10 +31,6 @@ def levelling(body_in_odom: Pose) -> np.ndarray:
     t = np.eye(4)
     t[:3, :3] = rz.T @ body_in_odom.rotation_matrix()
     return t
-
-
-def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    return points @ T[:3, :3].T.astype(points.dtype) + T[:3, 3].astype(points.dtype)
 
 
 _DIRS: dict[bytes, np.ndarray] = {}
@@ -99,7 +86,7 @@ def fused_parts(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]],
 
     ``body_at_stamp``: the body pose when each cloud was measured (default: now), so that a cloud
     measured a few centimetres ago lands where it belongs in the current frame."""
-    inv_now = np.linalg.inv(levelled_frame(body_in_odom))
+    inv_now = se3_inverse(levelled_frame(body_in_odom))
     poses = body_at_stamp if body_at_stamp is not None else [body_in_odom] * len(sensors)
     return [(p, inv_now @ b.matrix() @ ext.matrix()) for (p, ext), b in zip(sensors, poses, strict=True)
             if len(p)]
@@ -107,5 +94,5 @@ def fused_parts(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]],
 
 def fused_cloud(body_in_odom: Pose, sensors: list[tuple[np.ndarray, Pose]]) -> np.ndarray:
     """The fused cloud P as one (N, 3) array in the levelled robot frame."""
-    out = [transform(p, T) for p, T in fused_parts(body_in_odom, sensors)]
+    out = [transform_points(T, p) for p, T in fused_parts(body_in_odom, sensors)]
     return np.concatenate(out) if out else np.empty((0, 3), np.float32)

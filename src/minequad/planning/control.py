@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minequad.geometry import wrap_angle
 from minequad.messages import Twist
 from minequad.planning.config import PlannerConfig
-from minequad.planning.prune import wrap
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class Trajectory:
         s = (t - self.times[m]) / max(self.times[m + 1] - self.times[m], 1e-12)
         a, b = self.poses[m], self.poses[m + 1]
         return np.array([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]),
-                         float(wrap(a[2] + s * wrap(b[2] - a[2])))])
+                         float(wrap_angle(a[2] + s * wrap_angle(b[2] - a[2])))])
 
 
 def time_parametrise(waypoints: np.ndarray, cfg: PlannerConfig) -> Trajectory:
@@ -46,7 +46,7 @@ def time_parametrise(waypoints: np.ndarray, cfg: PlannerConfig) -> Trajectory:
     if len(w) == 0:
         raise ValueError("time_parametrise: no waypoints")
     d = np.diff(w, axis=0)
-    dt = np.maximum(np.hypot(d[:, 0], d[:, 1]) / cfg.v_lin, np.abs(wrap(d[:, 2])) / cfg.v_ang)
+    dt = np.maximum(np.hypot(d[:, 0], d[:, 1]) / cfg.v_lin, np.abs(wrap_angle(d[:, 2])) / cfg.v_ang)
     return Trajectory(np.concatenate([[0.0], np.cumsum(dt)]), w.copy())
 
 
@@ -55,7 +55,7 @@ def p_control(ref: np.ndarray, x: np.ndarray, cfg: PlannerConfig) -> Twist:
     ex, ey = ref[0] - x[0], ref[1] - x[1]
     c, s = np.cos(x[2]), np.sin(x[2])
     bx, by = c * ex + s * ey, -s * ex + c * ey
-    eth = float(wrap(ref[2] - x[2]))
+    eth = float(wrap_angle(ref[2] - x[2]))
     return Twist(vx=float(np.clip(cfg.K_xy * bx, cfg.vx_min, cfg.vx_max)),
                  vy=float(np.clip(cfg.K_xy * by, -cfg.vy_max, cfg.vy_max)),
                  wz=float(np.clip(cfg.K_theta * eth, -cfg.wz_max, cfg.wz_max)))

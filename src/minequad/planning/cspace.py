@@ -26,10 +26,6 @@ import numpy as np
 from minequad.planning.config import PlannerConfig
 
 
-def heading_angles(cfg: PlannerConfig) -> np.ndarray:
-    return 2.0 * np.pi * np.arange(cfg.headings) / cfg.headings
-
-
 @functools.lru_cache(maxsize=8)
 def _footprints(cell: float, length: float, width: float, headings: int) -> tuple[np.ndarray, ...]:
     r = int(math.ceil(math.hypot(length, width) / 2 / cell))

@@ -18,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from minequad import topics
 from minequad.backend import Backend
+from minequad.geometry import se3_inverse
 from minequad.messages import LidarScan, OdomPose, Pose, TofDepth, Twist
 from minequad.planning import cloud
 from minequad.planning.config import PlannerConfig
@@ -48,7 +50,7 @@ class PlannerStatus:
 
 def extrinsics_from_robot(robot: Any, sites: tuple[str, ...] = (*SENSORS, "t265")) -> dict[str, Pose]:
     """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``)."""
-    inv_body = np.linalg.inv(robot.body_pose().matrix())
+    inv_body = se3_inverse(robot.body_pose().matrix())
     return {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
 
 
@@ -107,7 +109,7 @@ class PlannerNode(Node):
             backend.subscribe(robot, s, lambda m, s=s: self.latest.__setitem__(s, m))
         backend.subscribe(robot, "odom", self._on_odom)
         if bus is not None:
-            bus.subscribe(f"{robot}/planner/d_des", self.set_direction)
+            bus.subscribe(topics.PLANNER_D_DES.of(robot), self.set_direction)
 
     def set_direction(self, d_des: np.ndarray) -> None:
         self.d_des = np.asarray(d_des, dtype=float)[:2]
@@ -137,7 +139,7 @@ class PlannerNode(Node):
             T = se2(*cyc.pose)
             wp = cyc.waypoints
             xy = (T[:2, :2] @ wp[:, :2].T).T + T[:2, 2] if len(wp) else np.empty((0, 2))
-            self.bus.publish(f"{self.robot}/planner/status", PlannerStatus(
+            self.bus.publish(topics.PLANNER_STATUS.of(self.robot), PlannerStatus(
                 now, cyc.plan.status, cyc.plan.cost, cyc.plan.direction_cost, tuple(self.d_des),
                 np.column_stack([xy, wp[:, 2] + cyc.pose[2]]) if len(wp) else np.empty((0, 3))))
 

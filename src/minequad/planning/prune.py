@@ -18,12 +18,9 @@ import math
 
 import numpy as np
 
+from minequad.geometry import wrap_angle
 from minequad.planning.config import PlannerConfig
 from minequad.planning.planner import MAX_STEP_CELLS, step_cost
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def lookup(C: np.ndarray, poses: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
@@ -41,12 +38,12 @@ def lookup(C: np.ndarray, poses: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
 
 def interpolate(a: np.ndarray, b: np.ndarray, max_len: float, max_dtheta: float) -> np.ndarray:
     """Poses from a to b (inclusive), linear in x, y and in the shorter turn of theta."""
-    dth = float(wrap(b[2] - a[2]))
+    dth = float(wrap_angle(b[2] - a[2]))
     n = max(1, math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / max_len - 1e-9),
             math.ceil(abs(dth) / max_dtheta - 1e-9))
     s = np.linspace(0.0, 1.0, n + 1)[:, None]
     out = a[None, :] + s * np.array([b[0] - a[0], b[1] - a[1], dth])[None, :]
-    out[:, 2] = wrap(out[:, 2])
+    out[:, 2] = wrap_angle(out[:, 2])
     return out
 
 
@@ -56,7 +53,7 @@ def step_costs(poses: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> np.ndarr
         return np.zeros(0)
     d = np.diff(poses, axis=0)
     c = lookup(C, poses[:-1], cfg)
-    return step_cost(d[:, 0], d[:, 1], wrap(d[:, 2]), poses[:-1, 2], c, cfg)
+    return step_cost(d[:, 0], d[:, 1], wrap_angle(d[:, 2]), poses[:-1, 2], c, cfg)
 
 
 def poses_cost(poses: np.ndarray, C: np.ndarray, cfg: PlannerConfig) -> float:

@@ -82,17 +82,3 @@ def tof_depth(world: BoxDrift, sensor_in_odom: Pose, frame: str, stamp: float = 
     r = world.cast(sensor_in_odom.position, unit @ sensor_in_odom.rotation_matrix().T, max_range=max_range)
     depth = r * unit[..., 0]  # range -> depth along the optical axis
     return TofDepth(stamp=stamp, frame=frame, depth=depth.astype(np.float32), intrinsics=k)
-
-
-def default_extrinsics() -> dict[str, Pose]:
-    """Vision 60-like sensor sites in the body frame: lidar on top, two ToF looking down-forward."""
-    def rot(yaw: float, pitch: float) -> np.ndarray:
-        import scipy.spatial.transform as st
-        x, y, z, w = st.Rotation.from_euler("ZY", [yaw, pitch]).as_quat()
-        return np.array([w, x, y, z])
-
-    return {
-        "lidar": Pose(np.array([0.0, 0.0, 0.2])),
-        "tof_left": Pose(np.array([0.45, 0.08, 0.0]), rot(0.35, 0.6)),
-        "tof_right": Pose(np.array([0.45, -0.08, 0.0]), rot(-0.35, 0.6)),
-    }

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from minequad.messages import Mode, Pose, RobotState, Twist, matrix_to_quat, quat_to_matrix
+from minequad.geometry import matrix_to_quat, quat_to_matrix
+from minequad.messages import Mode, Pose, RobotState, Twist
 from minequad.robot import kinematics as K
 from minequad.robot.config import RobotConfig
 

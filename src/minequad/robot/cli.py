@@ -13,8 +13,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from minequad import topics
 from minequad.config import parse_floats
 from minequad.errors import UserError
+from minequad.geometry import wrap_angle
 
 console = Console()
 _MINE_HELP = "Mine directory from `minequad mine generate`."
@@ -151,7 +153,7 @@ def _planner_stack(world, d_des, seed: int):
     backend = SimBackend(world, SimBackendConfig(seed=seed).only(list(PLANNER_STREAMS)))
     executor, bus, statuses = Executor(backend), Bus(), []
     for name, robot in world.robots.items():
-        bus.subscribe(f"{name}/planner/status", statuses.append)
+        bus.subscribe(topics.PLANNER_STATUS.of(name), statuses.append)
         add_planner(executor, backend, name, robot, bus, d_des)
     return executor, statuses
 
@@ -174,7 +176,7 @@ class _Stats:
         self.distance += math.hypot(dx, dy)
         if steady:
             c, s = math.cos(self.prev.yaw), math.sin(self.prev.yaw)
-            dyaw = (pose.yaw - self.prev.yaw + math.pi) % (2 * math.pi) - math.pi
+            dyaw = wrap_angle(pose.yaw - self.prev.yaw)
             for i, v in enumerate((c * dx + s * dy, -s * dx + c * dy, dyaw)):
                 self.acc[i] += v
             self.t += dt

@@ -16,7 +16,8 @@ import logging
 
 import numpy as np
 
-from minequad.messages import Mode, quat_to_matrix
+from minequad.geometry import quat_to_matrix, wrap_angle
+from minequad.messages import Mode
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
 from minequad.robot.balance import GRAVITY, BalanceQP
@@ -170,7 +171,7 @@ class DynamicRobot(SimRobot):
         self._cmd_prev = cmd.copy()
         wz_des = float(v_cmd[2])
         self.yaw_des += wz_des * dt
-        self.yaw_des = yaw + float(np.clip((self.yaw_des - yaw + np.pi) % (2 * np.pi) - np.pi, -0.3, 0.3))
+        self.yaw_des = yaw + float(np.clip(wrap_angle(self.yaw_des - yaw), -0.3, 0.3))
 
         # --- ground plane from the footholds: trunk height and pitch follow the terrain
         gz = self.ground_z

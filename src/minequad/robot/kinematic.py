@@ -17,7 +17,8 @@ import math
 import mujoco
 import numpy as np
 
-from minequad.messages import Mode, quat_to_matrix
+from minequad.geometry import quat_to_matrix
+from minequad.messages import Mode
 from minequad.robot import gait as G
 from minequad.robot import kinematics as K
 from minequad.robot.base import SimRobot, rpy_matrix

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from minequad.geometry import wrap_angle
+
 LEGS = ("FL", "RL", "FR", "RR")
 JOINTS = ("abduction", "hip", "knee")
 ABDUCTION_POS = np.array([[0.3075, 0.1, 0.0], [-0.3075, 0.1, 0.0], [0.3075, -0.1, 0.0], [-0.3075, -0.1, 0.0]])
@@ -49,7 +51,7 @@ def inverse(p: np.ndarray) -> np.ndarray:
     x, y, z = r[0], r[1], r[2]
     zf = -np.sqrt(np.maximum(y * y + z * z, HIP_OFFSET**2 + 0.01) - HIP_OFFSET**2)
     a = np.arctan2(z, y) - np.arctan2(zf, _SIDE_OFFSET)
-    a = (a + np.pi) % (2 * np.pi) - np.pi
+    a = wrap_angle(a)
     reach2 = np.minimum(np.maximum(x * x + zf * zf, 0.12**2), (L_THIGH + L_SHANK - 1e-3) ** 2)
     cos_k = (reach2 - L_THIGH**2 - L_SHANK**2) / (2 * L_THIGH * L_SHANK)  # within [-1, 1] by the clamp
     k = -np.arccos(cos_k)

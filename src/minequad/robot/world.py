@@ -17,7 +17,7 @@ import numpy as np
 from dm_control import mjcf
 
 from minequad.errors import UserError
-from minequad.messages import matrix_to_quat
+from minequad.geometry import matrix_to_quat
 from minequad.robot import kinematics as K
 from minequad.robot.arena import Arena, load_mine_arena, make_terrain
 from minequad.robot.base import SimRobot, rpy_matrix

@@ -13,6 +13,7 @@ import pydantic
 
 from minequad.config import BaseConfig
 from minequad.messages import BluetoothDevice, BluetoothScan
+from minequad.sensors.propagation import rssi_dbm
 
 
 class BluetoothConfig(BaseConfig):
@@ -30,17 +31,6 @@ class BluetoothConfig(BaseConfig):
 def phone_mac(index: int) -> str:
     """A stable locally administered MAC per artifact index."""
     return "02:00:00:00:" + f"{(index >> 8) & 0xFF:02x}:{index & 0xFF:02x}"
-
-
-def rssi_dbm(distance_m: float, bends: float, cfg: BluetoothConfig, rng: np.random.Generator | None) -> float:
-    if not np.isfinite(distance_m):
-        return -np.inf
-    d = max(float(distance_m), 1.0)
-    rssi = cfg.tx_power_dbm - cfg.reference_loss_db - 10 * cfg.path_loss_exponent * np.log10(d)
-    rssi -= cfg.bend_loss_db * bends
-    if rng is not None:
-        rssi += rng.normal() * cfg.shadowing_std_db
-    return float(rssi)
 
 
 def inquiry(stamp: float, phones: list[tuple[int, float, float]], cfg: BluetoothConfig,

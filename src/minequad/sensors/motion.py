@@ -14,7 +14,7 @@ from collections import deque
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from minequad.messages import quat_to_matrix
+from minequad.geometry import quat_to_matrix
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -22,11 +22,6 @@ GRAVITY = np.array([0.0, 0.0, -9.81])
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, float)
     return q[..., [1, 2, 3, 0]]
-
-
-def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, float)
-    return q[..., [3, 0, 1, 2]]
 
 
 class PoseHistory:

@@ -16,7 +16,22 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from minequad.geometry import wrap_angle
 from minequad.sensors.raycast import MeshScene
+
+
+def rssi_dbm(distance_m: float, bends: float, cfg: Any, rng: np.random.Generator | None) -> float:
+    """Received power along a tunnel path: log-distance path loss from 1 m, a loss per bend, and
+    Gaussian shadowing when ``rng`` is given. ``cfg``: a radio's or Bluetooth's config (transmit
+    power, reference loss, exponent, bend loss, shadowing). -inf for no path."""
+    if not np.isfinite(distance_m):
+        return -np.inf
+    d = max(float(distance_m), 1.0)
+    rssi = cfg.tx_power_dbm - cfg.reference_loss_db - 10 * cfg.path_loss_exponent * np.log10(d)
+    rssi -= cfg.bend_loss_db * bends
+    if rng is not None:
+        rssi += rng.normal() * cfg.shadowing_std_db
+    return float(rssi)
 
 
 @dataclass(frozen=True)
@@ -47,7 +62,7 @@ def count_bends(polyline: np.ndarray, spacing_m: float = 4.0, bend_rad: float = 
     heading = np.arctan2(d[keep, 1], d[keep, 0])
     if len(heading) < 2:
         return 0.0
-    turn = np.angle(np.exp(1j * np.diff(heading)))
+    turn = wrap_angle(np.diff(heading))
     return float(np.abs(turn).sum() / bend_rad)
 
 

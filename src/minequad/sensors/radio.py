@@ -14,6 +14,7 @@ import pydantic
 
 from minequad.config import BaseConfig
 from minequad.messages import LinkQuality
+from minequad.sensors.propagation import rssi_dbm
 
 
 class RadioConfig(BaseConfig):
@@ -30,17 +31,6 @@ class RadioConfig(BaseConfig):
     spectral_efficiency: float = pydantic.Field(0.5, gt=0, le=1)
     bandwidth_cap_bps: float = pydantic.Field(20e6, gt=0)
     basestation: list[float] | None = None  # xyz; default: the mine's start position
-
-
-def rssi_dbm(distance_m: float, bends: float, cfg: RadioConfig, rng: np.random.Generator | None) -> float:
-    d = max(float(distance_m), 1.0)
-    if not np.isfinite(d):
-        return -np.inf
-    rssi = cfg.tx_power_dbm - cfg.reference_loss_db - 10 * cfg.path_loss_exponent * np.log10(d)
-    rssi -= cfg.bend_loss_db * bends
-    if rng is not None:
-        rssi += rng.normal() * cfg.shadowing_std_db
-    return float(rssi)
 
 
 def link_quality(stamp: float, peer: str, distance_m: float, bends: float, cfg: RadioConfig,

@@ -13,7 +13,8 @@ import numpy as np
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.messages import OdomPose, Pose, matrix_to_quat, quat_to_matrix
+from minequad.geometry import matrix_to_quat, quat_to_matrix
+from minequad.messages import OdomPose, Pose
 from minequad.sensors.motion import log_so3
 
 

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from minequad.db.store import Database
-from minequad.db.translators import MissionStatus, Translators
+from minequad.db.translators import Translators
 from minequad.exploration import mission as mi
-from minequad.messages import Pose
+from minequad.messages import MissionStatus, Pose
 from minequad.operator.node import OperatorNode
 from minequad.runtime import Bus, Executor, Node
 from minequad.stack.config import StackConfig

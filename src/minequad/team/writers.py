@@ -2,8 +2,9 @@
 
 - finished keyframes (``{robot}/map/keyframe``, a :class:`KeyframeMessage`) -> ``keyframe`` rows with
   the 16-bit depth PNG, one identity per keyframe index;
-- the mapper's optimised pose graph (``{robot}/map/pose_graph`` bytes) -> a ``pose_graph`` row when it
-  changed, at most every ``pose_graph_period_s`` (it is re-optimised on every keyframe);
+- the mapper's optimised pose graph (``{robot}/map/pose_graph``, a :class:`PoseGraph`) -> a ``pose_graph``
+  row stamped when written, when it changed, at most every ``pose_graph_period_s`` (it is re-optimised
+  on every keyframe);
 - the robot's status at ``status_rate_hz``: a ``status`` row (:class:`RobotState` with the robot's own
   map-frame pose estimate) and a ``mission`` row (:class:`MissionStatus`: state machine state, elapsed,
   time limit, turns);
@@ -13,23 +14,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 
+from minequad import topics
 from minequad.db.store import Database
-from minequad.db.translators import (
+from minequad.db.translators import Translators
+from minequad.messages import (
     ArtifactReport,
     BluetoothReport,
     Keyframe,
     MissionStatus,
+    Pose,
     PoseGraph,
-    Translators,
+    RobotState,
 )
-from minequad.messages import Pose, RobotState
 from minequad.runtime import Bus, Node
 
-__all__ = ["MapWriter", "MissionStatus", "ReportWriter", "StatusWriter", "keyframe_row", "pose_graph_row"]
+__all__ = ["MapWriter", "MissionStatus", "ReportWriter", "StatusWriter", "keyframe_row"]
 
 
 # ---------------------------------------------------------------- conversions (plain functions)
@@ -38,21 +42,6 @@ def keyframe_row(msg: Any) -> Keyframe:
     LiDAR image's downsampling steps)."""
     return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png), int(msg.row_step),
                     int(msg.col_step))
-
-
-def pose_graph_row(data: bytes, stamp: float) -> PoseGraph:
-    """The mapper's compact pose graph bytes as the database's PoseGraph (poses xyz + wxyz, edge kinds)."""
-    from minequad.mapping.export import read_pose_graph
-    from minequad.mapping.geometry import matrix_to_pose
-
-    _, nodes, edges = read_pose_graph(data)
-    ids = np.array(sorted(nodes), np.int64)
-    poses = np.zeros((len(ids), 7))
-    for k, i in enumerate(ids):
-        p, q = matrix_to_pose(nodes[int(i)][1])
-        poses[k, :3], poses[k, 3:] = p, q
-    e = np.array([(i, j) for i, j, _ in edges], np.int64).reshape(-1, 2)
-    return PoseGraph(float(stamp), ids, poses, e, tuple(k for _, _, k in edges))
 
 
 # ---------------------------------------------------------------- thin nodes
@@ -64,31 +53,30 @@ class MapWriter(Node):
     def __init__(self, bus: Bus, robot: str, db: Database, tr: Translators, period_s: float = 5.0) -> None:
         self.db, self.tr, self.robot = db, tr, robot
         self.rate_hz = 1.0 / period_s
-        self._graph: bytes | None = None
-        self._graph_at = 0.0
-        self._written: bytes | None = None
+        self._graph: PoseGraph | None = None
+        self._written: PoseGraph | None = None
         self.keyframes = 0
         self.pose_graphs = 0
         self.bytes = 0
         self.clock_now = 0.0
-        bus.subscribe(f"{robot}/map/keyframe", self._on_keyframe)
-        bus.subscribe(f"{robot}/map/pose_graph", self._on_graph)
+        bus.subscribe(topics.MAP_KEYFRAME.of(robot), self._on_keyframe)
+        bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), self._on_graph)
 
     def _on_keyframe(self, msg: Any) -> None:
         row = self.tr.write(self.db, keyframe_row(msg), "keyframe")
         self.keyframes += 1
         self.bytes += len(row.data)
 
-    def _on_graph(self, data: bytes) -> None:
-        self._graph = bytes(data)
+    def _on_graph(self, msg: PoseGraph) -> None:
+        self._graph = msg
 
     def tick(self, now: float) -> None:
         self.flush(now)
 
     def flush(self, now: float) -> None:
-        if self._graph is None or self._graph == self._written:
+        if self._graph is None or self._graph is self._written:  # the mapper publishes a new one per change
             return
-        row = self.tr.write(self.db, pose_graph_row(self._graph, now), "pose_graph")
+        row = self.tr.write(self.db, dataclasses.replace(self._graph, stamp=float(now)), "pose_graph")
         self._written = self._graph
         self.pose_graphs += 1
         self.bytes += len(row.data)
@@ -147,8 +135,8 @@ class ReportWriter:
         self.artifacts = 0
         self.bluetooth = 0
         self.bytes = 0
-        bus.subscribe(f"{robot}/artifacts/report", self._on_artifact)
-        bus.subscribe(f"{robot}/artifacts/bluetooth", self._on_bluetooth)
+        bus.subscribe(topics.ARTIFACT_REPORT.of(robot), self._on_artifact)
+        bus.subscribe(topics.ARTIFACT_BLUETOOTH.of(robot), self._on_bluetooth)
 
     def _on_artifact(self, msg: ArtifactReport) -> None:
         row = self.tr.write(self.db, msg, "artifact")

@@ -120,11 +120,6 @@ def artifact_mesh(kind: str, pos: np.ndarray, yaw: float) -> trimesh.Trimesh:
     return m
 
 
-def model_extent(kind: str) -> float:
-    """Largest dimension of a model (m)."""
-    return float(artifact_mesh(kind, np.zeros(3), 0.0).extents.max())
-
-
 @dataclass
 class Placement:
     type: str

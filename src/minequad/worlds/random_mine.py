@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from minequad.geometry import wrap_angle
 from minequad.worlds.layout import wavy
 from minequad.worlds.network import Drift, Network, SegmentSet, pair_conflict
 
@@ -39,7 +40,7 @@ def _dirs(drifts: list[Drift], v: int) -> list[float]:
 
 
 def _angle_ok(dirs: list[float], h: float) -> bool:
-    return all(abs((h - x + np.pi) % (2 * np.pi) - np.pi) >= MIN_ANGLE for x in dirs)
+    return all(abs(wrap_angle(h - x)) >= MIN_ANGLE for x in dirs)
 
 
 def grow_mine(length_m: float, rng: np.random.Generator, width_of, wall_m: float,

@@ -63,6 +63,7 @@ from typing import Any
 import numpy as np
 
 from minequad.errors import UserError
+from minequad.geometry import wrap_angle
 from minequad.messages import Imu, LidarScan
 
 log = logging.getLogger(__name__)
@@ -332,7 +333,7 @@ class SweepGeometry:
         shift = np.rint(meta.azimuth_deg * w / 360.0).astype(np.int64)
         offset = math.atan2(meta.lidar_to_sensor[1, 0], meta.lidar_to_sensor[0, 0])  # pi on the OS-1
         az = offset + 2 * np.pi * (1.0 - np.arange(w) / w)
-        az = (az + np.pi) % (2 * np.pi) - np.pi
+        az = wrap_angle(az)
         az[np.isclose(az, -np.pi)] = np.pi  # keep the simulator's +pi for column 0
         el = np.deg2rad(meta.altitude_deg[order])
         cos_o = np.cos(np.deg2rad(meta.altitude_deg)) * np.cos(np.deg2rad(meta.azimuth_deg))
