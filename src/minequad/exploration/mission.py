@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from minequad.exploration import groundtruth as gt
-from minequad.exploration import tunnels as tu
 from minequad.exploration.state_machine import State
+from minequad.geometry import wrap_angle
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.stack import loop
@@ -266,7 +266,7 @@ class Recorder:
             rec.log("panorama/image", rr.Image(img))
             h = img.shape[0]
             cols = [
-                int(np.argmin(np.abs(tu.wrap(scan.azimuths - (b - oyaw - node.lidar_yaw)))))
+                int(np.argmin(np.abs(wrap_angle(scan.azimuths - (b - oyaw - node.lidar_yaw)))))
                 for b in node.frontiers_now
             ]
             rec.log(
@@ -275,10 +275,10 @@ class Recorder:
                     [[[c, 0], [c, h]] for c in cols],
                     colors=[(255, 255, 255)],
                     radii=2.0,
-                    labels=[f"{np.degrees(tu.wrap(b - oyaw)):+.0f}" for b in node.frontiers_now],
+                    labels=[f"{np.degrees(wrap_angle(b - oyaw)):+.0f}" for b in node.frontiers_now],
                 ),
             )
-            ccols = [int(np.argmin(np.abs(tu.wrap(scan.azimuths - c.azimuth)))) for c in node.candidates]
+            ccols = [int(np.argmin(np.abs(wrap_angle(scan.azimuths - c.azimuth)))) for c in node.candidates]
             rec.log(
                 "panorama/candidates",
                 rr.Points2D([[c, h / 2] for c in ccols], radii=4.0, colors=[(255, 200, 0)]),

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minequad.geometry import wrap_angle
+
 # (sign of x, sign of y) of each leg's abduction joint: the order the gait and controllers assume
 _QUADRANTS = ((1, 1), (-1, 1), (1, -1), (-1, -1))
 
@@ -84,7 +86,7 @@ def inverse(legs: LegGeometry, p: np.ndarray) -> np.ndarray:
     x, y, z = r[0], r[1], r[2]
     zf = -np.sqrt(np.maximum(y * y + z * z, off**2 + 0.01) - off**2)
     a = np.arctan2(z, y) - np.arctan2(zf, legs.side_offset)
-    a = (a + np.pi) % (2 * np.pi) - np.pi
+    a = wrap_angle(a)
     reach2 = np.minimum(np.maximum(x * x + zf * zf, legs.min_reach**2), legs.reach**2)
     cos_k = (reach2 - l1**2 - l2**2) / (2 * l1 * l2)  # within [-1, 1] by the clamp
     k = -np.arccos(cos_k)
