@@ -346,3 +346,17 @@ def test_a_set_sensor_key_reaches_the_simulation_and_the_basestation_places_poin
         assert np.percentile(np.abs(pts[:, 2]), 95) < 0.1, np.percentile(np.abs(pts[:, 2]), [50, 95])
     finally:
         team.close()
+
+
+@pytest.mark.slow
+def test_team_cli_writes_every_section_of_the_config_it_ran_with(small_mine, tmp_path):
+    import yaml
+
+    out = tmp_path / "run"
+    r = _cli("team", "--mine", str(small_mine), "--robots", "1", "--duration", "3", "--out", str(out),
+             "--set", "sim.lidar.columns=512", "--set", "artifacts=false", timeout=600)
+    assert r.returncode == 0, r.stderr
+    written = yaml.safe_load((out / "config.yaml").read_text())
+    assert set(written) == set(RunConfig.model_fields)  # sim, robot, mission, artifacts, database, ...
+    assert written["sim"]["lidar"]["columns"] == 512 and written["team"]["robots"][0]["time_limit_s"] == 240
+    assert RunConfig.model_validate(written).sim.lidar.columns == 512  # it reads back as it ran

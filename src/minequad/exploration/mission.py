@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,6 +28,10 @@ from minequad.runtime import Bus, Executor
 from minequad.stack import loop
 from minequad.stack.robot import RobotNodes, build_robot, needed_streams  # noqa: F401 (re-exported)
 
+if TYPE_CHECKING:
+    from minequad.backends.sim import SimBackend
+    from minequad.worlds import Mine
+
 log = logging.getLogger(__name__)
 
 
@@ -36,15 +40,15 @@ class Explore:
     """One robot on its own in a mine, and what a run measured."""
 
     robot: RobotNodes
-    mine: Any  # minequad.worlds.Mine: ground truth for the report only
+    mine: Mine  # ground truth for the report only
     cfg: RunConfig
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU time, every thread
     sim_s: float = 0.0
 
     @property
-    def backend(self) -> Any:
-        return self.robot.backend
+    def backend(self) -> SimBackend:
+        return self.robot.backend  # type: ignore[return-value]
 
     @property
     def executor(self) -> Executor:

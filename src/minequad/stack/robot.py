@@ -24,7 +24,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +38,12 @@ from minequad.messages import Mode, Pose, RobotState
 from minequad.operator.node import LinkGate, OperatorNode
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor, Node
+
+if TYPE_CHECKING:  # the node classes pull in numba, GTSAM and torch: imported where they are built
+    from minequad.artifacts.node import ArtifactNode
+    from minequad.exploration.node import ExplorationNode, MapperLink
+    from minequad.mapping.node import MappingNode
+    from minequad.planning.node import ControllerNode, PlannerNode
 
 log = logging.getLogger(__name__)
 
@@ -105,12 +111,12 @@ class RobotNodes:
     extrinsics: dict[str, Pose]
     t0: float
     sm: StateMachine | None = None
-    planner: Any = None  # minequad.planning.node.PlannerNode
-    controller: Any = None
-    exploration: Any = None  # minequad.exploration.node.ExplorationNode
-    mapper: Any = None  # minequad.mapping.node.MappingNode
-    mapper_link: Any = None  # minequad.exploration.node.MapperLink
-    artifacts: Any = None  # minequad.artifacts.node.ArtifactNode
+    planner: PlannerNode | None = None
+    controller: ControllerNode | None = None
+    exploration: ExplorationNode | None = None
+    mapper: MappingNode | None = None
+    mapper_link: MapperLink | None = None
+    artifacts: ArtifactNode | None = None
     operator: OperatorNode | None = None
     db: Database | None = None
     translators: Translators | None = None

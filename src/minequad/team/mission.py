@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from minequad.runtime import Bus, Executor
 from minequad.stack import loop
 from minequad.stack.robot import RobotNodes, build_robot
 from minequad.team.network import BASESTATION, close_network, make_network, route_links
+
+if TYPE_CHECKING:
+    from minequad.backends.sim import SimBackend
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +74,7 @@ class Member:
 
 @dataclass
 class Team:
-    backend: Any
+    backend: SimBackend
     executor: Executor
     bus: Bus
     robots: list[Member]
