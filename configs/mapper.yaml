@@ -12,10 +12,14 @@ icp:
   huber_m: 0.05
   min_inliers: 100         # fewer: the sweep keeps the odometry guess
   degeneracy_threshold: 0.025  # normalised eigenvalue of the ICP normal matrix below which a direction is degenerate
+  converged_rad: 1.0e-4    # early stop: an update smaller than both
+  converged_m: 1.0e-4
 keyframe:
   agree_abs_m: 0.10        # ranges within max(agree_abs_m, agree_rel * range) are averaged
   agree_rel: 0.02
   max_confidence: 20.0
+  edge_rel: 0.05           # neighbours further apart than this (relative to the range) make no normal
+  normal_cols: 2           # normals from the pixels this many columns left and right
   fuse_col_step: 2         # sweep subsampling for the keyframe update
   min_coverage: 0.6        # new keyframe when the active one represents less of the sweep
   max_distance_m: 3.0      # ... or the pose is farther than this from its origin
@@ -46,6 +50,13 @@ loop:
   drift_fraction: 0.05     # accepted correction <= drift_floor_m + drift_fraction * path between
   drift_floor_m: 0.5
   max_candidates: 2
+  max_angle_rad: 0.35      # accepted rotation of the correction
+  cloud_step: 3            # the finished keyframe's panorama subsampling for the verification ICP
+  icp:                     # the verification ICP (keys of icp: above): wider gate, more iterations
+    max_iterations: 25
+    min_iterations: 5
+    gate_start_m: 1.0
+    gate_end_m: 0.1
 extrinsics:
   t265_in_lidar_m: [0.393, 0.0, -0.2615]
   lidar_from_imu_wxyz: [1.0, 0.0, 0.0, 0.0]

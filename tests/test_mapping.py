@@ -9,8 +9,9 @@ from minequad.mapping import degeneracy, export
 from minequad.mapping import synthetic as sy
 from minequad.mapping.deskew import check_scan, deskew
 from minequad.mapping.geometry import Projection, exp_se3, inv, log_se3, transform
-from minequad.mapping.icp import IcpParams, register
-from minequad.mapping.keyframe import FusionParams, Keyframe
+from minequad.mapping.config import IcpConfig, KeyframeConfig
+from minequad.mapping.icp import register
+from minequad.mapping.keyframe import Keyframe
 from minequad.mapping.posegraph import PoseGraph
 from minequad.messages import LidarScan
 from minequad.sensors.lidar import LidarConfig, beam_angles, column_stamps, lidar_scan
@@ -51,7 +52,7 @@ def test_icp_recovers_known_rigid_transform(tunnel, projection):
     true_rel = exp_se3(np.array([0.01, -0.008, 0.05, 0.6, -0.15, 0.04]))
     src = cast_points(caster, projection, t0 @ true_rel)
     guess = exp_se3(np.array([-0.01, 0.01, -0.03, 0.2, 0.1, -0.05])) @ true_rel
-    res = register(kf, src[::2], guess, IcpParams(max_iterations=15))
+    res = register(kf, src[::2], guess, IcpConfig(max_iterations=15))
     err = log_se3(inv(true_rel) @ res.transform)
     before = log_se3(inv(true_rel) @ guess)
     assert res.ok and res.converged
@@ -86,7 +87,7 @@ def test_deskew_removes_rotation_distortion(tunnel, projection):
 
 def test_keyframe_update_averages_and_drops_confidence():
     proj = Projection(np.linspace(0.2, -0.2, 8), np.pi - 2 * np.pi * np.arange(32) / 32)
-    kf = Keyframe(0, 0.0, proj, np.eye(4), FusionParams(agree_abs_m=0.1, agree_rel=0.0))
+    kf = Keyframe(0, 0.0, proj, np.eye(4), KeyframeConfig(agree_abs_m=0.1, agree_rel=0.0))
     ray = proj.directions[3, 5]
     out = kf.integrate(ray[None] * 5.0)
     assert out["new"] == 1 and kf.depth[3, 5] == pytest.approx(5.0) and kf.confidence[3, 5] == 1
@@ -109,7 +110,7 @@ def test_corridor_normal_matrix_is_degenerate_along_axis(projection):
     kf = Keyframe(0, 0.0, projection, t0)
     kf.integrate(cast_points(caster, projection, t0))
     src = cast_points(caster, projection, t0 @ pose_xyz(0.3, 0, 0))
-    res = register(kf, src, pose_xyz(0.3, 0.0, 0.0), IcpParams(max_iterations=4))
+    res = register(kf, src, pose_xyz(0.3, 0.0, 0.0), IcpConfig(max_iterations=4))
     dg = res.degeneracy
     assert dg.is_degenerate
     axes = dg.translation_axes()
@@ -134,7 +135,7 @@ def test_png_round_trip_is_lossless():
     assert export.png_to_raw(small).shape == (64, 512)
     assert len(small) < smooth[:, ::2].size * 2  # compressed below raw 16-bit
     with pytest.raises(ValueError, match="finite"):
-        export.depth_to_png(np.full((4, 4), np.nan))
+        export.depth_to_png(np.full((4, 4), np.nan), 1, 2)
 
 
 def _square_loop(n_side: int = 10, step: float = 3.0):
@@ -244,7 +245,7 @@ def test_bad_scans_get_clear_errors(projection):
         check_scan(scan(np.zeros((0, 64), np.float32), 64))
     with pytest.raises(ValueError, match="source"):
         kf = Keyframe(0, 0.0, projection, np.eye(4))
-        register(kf, np.full((10, 3), np.nan), np.eye(4), IcpParams())
+        register(kf, np.full((10, 3), np.nan), np.eye(4), IcpConfig())
     check_scan(scan(good), projection)
     assert transform(np.eye(4), np.ones((2, 3))).shape == (2, 3)
 
@@ -272,3 +273,14 @@ def test_attitude_factors_keep_a_biased_chain_level():
 
     assert z_err(build(False)) > 3.0
     assert z_err(build(True)) < 0.1 * z_err(build(False))
+
+
+def test_configs_mapper_yaml_is_the_defaults():
+    # configs/mapper.yaml says its values are the defaults: the model is their one home.
+    from pathlib import Path
+
+    from minequad.config import load_config
+    from minequad.mapping.config import MapperConfig
+
+    yaml = Path(__file__).resolve().parents[1] / "configs" / "mapper.yaml"
+    assert load_config(MapperConfig, yaml).model_dump() == MapperConfig().model_dump()

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from minequad.mapping import synthetic as sy
-from minequad.mapping.config import MapperConfig
+from minequad.mapping.config import IcpConfig, MapperConfig
 from minequad.mapping.geometry import Projection, exp_se3
-from minequad.mapping.icp import IcpParams, register
+from minequad.mapping.icp import register
 from minequad.mapping.keyframe import Keyframe
 from minequad.mapping.mapper import Mapper
 from minequad.mapping.ops import make_ops, resolve_device
@@ -69,7 +69,7 @@ def test_icp_and_keyframe_update_match_the_numpy_reference(scene, device):
     assert other.coverage(src, rel) == ref.coverage(src, rel)
 
     guess = exp_se3(np.array([-0.01, 0.01, -0.03, 0.2, 0.1, -0.05])) @ rel
-    params = IcpParams(max_iterations=10)
+    params = IcpConfig(max_iterations=10)
     a, b = register(ref, src[::3], guess, params), register(other, src[::3], guess, params)
     assert a.ok and a.iterations == b.iterations and a.n_inliers == b.n_inliers
     np.testing.assert_allclose(b.transform, a.transform, rtol=0, atol=1e-10)
@@ -98,7 +98,7 @@ def test_non_uniform_beam_elevations_project_alike(scene):
     kfs = [keyframe(d, proj, caster, t0) for d in DEVICES]
     src = cast(caster, proj, t0 @ exp_se3(np.array([0, 0, 0.02, 0.4, 0, 0])))
     guess = exp_se3(np.array([0, 0, 0.01, 0.3, 0.05, 0.0]))
-    res = [register(kf, src[::2], guess, IcpParams(max_iterations=8)) for kf in kfs]
+    res = [register(kf, src[::2], guess, IcpConfig(max_iterations=8)) for kf in kfs]
     for kf, r in zip(kfs[1:], res[1:], strict=True):
         np.testing.assert_array_equal(kf.depth, kfs[0].depth)
         np.testing.assert_allclose(r.transform, res[0].transform, rtol=0, atol=1e-10)

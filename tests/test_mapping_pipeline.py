@@ -117,7 +117,7 @@ def test_loop_verification_corrects_a_drifted_guess_and_rejects_a_wrong_one(roug
     run(m, rough_frames[:45])
     a, b = m.keyframes[0], m.keyframes[2]
     truth = inv(a.pose) @ b.pose  # the map's own consistent relative pose (tracking is tested elsewhere)
-    p = loopclosure.LoopParams()
+    p = MapperConfig().loop
     drifted = exp_se3(np.array([0.0, 0.0, 0.03, 0.25, -0.2, 0.05])) @ truth
     lc = loopclosure.verify(a, b, drifted, 40.0, p)
     assert lc is not None

@@ -19,12 +19,16 @@ class IcpConfig(BaseConfig):
     huber_m: float = pydantic.Field(0.05, gt=0)
     min_inliers: int = pydantic.Field(100, ge=6)
     degeneracy_threshold: float = pydantic.Field(0.025, ge=0)  # normalised eigenvalue below = degenerate
+    converged_rad: float = pydantic.Field(1e-4, gt=0)  # early stop: an update smaller than both
+    converged_m: float = pydantic.Field(1e-4, gt=0)
 
 
 class KeyframeConfig(BaseConfig):
     agree_abs_m: float = pydantic.Field(0.10, gt=0)  # ranges within this (or agree_rel) are averaged
     agree_rel: float = pydantic.Field(0.02, ge=0)
     max_confidence: float = pydantic.Field(20.0, ge=1)
+    edge_rel: float = pydantic.Field(0.05, ge=0)  # neighbours further apart (relative) make no normal
+    normal_cols: int = pydantic.Field(2, ge=1)  # normals from the pixels this many columns left and right
     fuse_col_step: int = pydantic.Field(2, ge=1)  # sweep subsampling for the keyframe update
     min_coverage: float = pydantic.Field(0.6, ge=0, le=1)  # new keyframe below this represented fraction
     max_distance_m: float = pydantic.Field(3.0, gt=0)  # new keyframe beyond this from the origin
@@ -61,6 +65,11 @@ class LoopConfig(BaseConfig):
     drift_fraction: float = pydantic.Field(0.05, ge=0)
     drift_floor_m: float = pydantic.Field(0.5, ge=0)
     max_candidates: int = pydantic.Field(2, ge=1)
+    max_angle_rad: float = pydantic.Field(0.35, gt=0)  # accepted rotation of the correction
+    cloud_step: int = pydantic.Field(3, ge=1)  # the finished keyframe's panorama subsampling for ICP
+    # The verification ICP starts from the graph's guess, further off than a sweep's: a wider gate and
+    # more iterations (its row_step/col_step are unused: cloud_step subsamples).
+    icp: IcpConfig = IcpConfig(max_iterations=25, min_iterations=5, gate_start_m=1.0, gate_end_m=0.1)
 
 
 class ExtrinsicsConfig(BaseConfig):

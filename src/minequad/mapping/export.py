@@ -29,8 +29,9 @@ DEPTH_UNIT_M = 0.002
 _EDGE_KINDS = ("icp", "odom", "loop", "motion")  # append only: the wire format
 
 
-def depth_to_png(depth: np.ndarray, row_step: int = 1, col_step: int = 2) -> bytes:
-    """Downsample (every ``row_step``-th row, ``col_step``-th column) and encode as a 16-bit PNG."""
+def depth_to_png(depth: np.ndarray, row_step: int, col_step: int) -> bytes:
+    """Downsample (every ``row_step``-th row, ``col_step``-th column: the mapper config's
+    ``png_row_step``/``png_col_step``) and encode as a 16-bit PNG."""
     d = np.asarray(depth, float)
     if d.ndim != 2 or d.size == 0:
         raise ValueError(f"depth: expected a non-empty 2-D image, got shape {d.shape}")
@@ -166,10 +167,10 @@ def global_cloud(
     depths: dict[int, np.ndarray],
     poses: dict[int, np.ndarray],
     projection: Projection,
-    row_step: int = 1,
-    col_step: int = 2,
+    row_step: int,
+    col_step: int,
 ) -> np.ndarray:
-    """The map: every keyframe's depth placed at its latest pose."""
+    """The map: every keyframe's depth (downsampled by ``row_step``/``col_step``) at its latest pose."""
     parts = [
         keyframe_cloud(depths[i], projection, poses[i], row_step, col_step)
         for i in sorted(depths)

@@ -16,21 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from minequad.mapping import degeneracy
+from minequad.mapping.config import IcpConfig
 from minequad.mapping.geometry import exp_se3
 from minequad.mapping.keyframe import Keyframe
-
-
-@dataclass
-class IcpParams:
-    max_iterations: int = 8
-    min_iterations: int = 2
-    max_distance_m: tuple[float, float] = (0.5, 0.15)  # association gate: first and last iteration
-    huber_m: float = 0.05
-    min_inliers: int = 100
-    converged_rad: float = 1e-4
-    converged_m: float = 1e-4
-    degeneracy_threshold: float = 0.025
-    prior_weight: float = 0.0  # pull towards the initial guess (information per unit weight)
 
 
 @dataclass
@@ -46,7 +34,7 @@ class IcpResult:
     degeneracy: degeneracy.Degeneracy | None
     ok: bool  # enough inliers to trust the result
 
-    def covariance(self, sigma_m: float, floor: np.ndarray, degenerate_sigma: float = 10.0) -> np.ndarray:
+    def covariance(self, sigma_m: float, floor: np.ndarray, degenerate_sigma: float) -> np.ndarray:
         """6x6 covariance (rotation, translation) of the estimate, left-perturbation, with a floor
         for unmodelled errors and a large variance along degenerate directions."""
         h = self.normal_matrix / max(sigma_m**2, 1e-12)
@@ -61,10 +49,13 @@ def register(
     keyframe: Keyframe,
     source: np.ndarray,
     initial: np.ndarray,
-    params: IcpParams,
+    cfg: IcpConfig,
     length_m: float | None = None,
 ) -> IcpResult:
-    """Align ``source`` points (N, 3, own frame) to ``keyframe``; ``initial`` = keyframe from source."""
+    """Align ``source`` points (N, 3, own frame) to ``keyframe``; ``initial`` = keyframe from source.
+
+    The association gate shrinks geometrically from ``cfg.gate_start_m`` to ``cfg.gate_end_m`` over
+    ``cfg.max_iterations``; ``cfg.row_step``/``col_step`` are the caller's (it subsamples the sweep)."""
     src = np.asarray(source)
     if src.dtype not in (np.float32, np.float64):
         src = src.astype(np.float64)
@@ -75,31 +66,30 @@ def register(
     t = np.array(initial, float)
     if length_m is None:
         length_m = float(np.median(np.linalg.norm(src, axis=1))) if len(src) else 1.0
-    n_it = max(params.max_iterations, 1)
-    gates = np.geomspace(params.max_distance_m[0], params.max_distance_m[1], n_it)
+    n_it = max(cfg.max_iterations, 1)
+    gates = np.geomspace(cfg.gate_start_m, cfg.gate_end_m, n_it)
     h = np.zeros((6, 6))
     wsum, n_in, rms, converged, degen = 0.0, 0, np.inf, False, None
     ops = keyframe.ops
     ctx = ops.prepare_icp(keyframe, src)
     it = 0
     for it in range(1, n_it + 1):
-        h_it, g, n_it_in, w_it, e2 = ops.normal_equations(ctx, t, float(gates[it - 1]), params.huber_m)
+        h_it, g, n_it_in, w_it, e2 = ops.normal_equations(ctx, t, float(gates[it - 1]), cfg.huber_m)
         n_in = n_it_in
-        if n_in < params.min_inliers:
+        if n_in < cfg.min_inliers:
             break
         h, wsum = h_it, w_it
         rms = float(np.sqrt(e2 / n_in))
-        degen = degeneracy.analyse(h, wsum, length_m, params.degeneracy_threshold)
-        lam = params.prior_weight * wsum
-        delta = -np.linalg.solve(h + (lam + 1e-9 * wsum) * np.eye(6), g)
+        degen = degeneracy.analyse(h, wsum, length_m, cfg.degeneracy_threshold)
+        delta = -np.linalg.solve(h + 1e-9 * wsum * np.eye(6), g)
         delta = degen.project(delta)
         t = exp_se3(delta) @ t
         if (
-            it >= params.min_iterations
-            and np.linalg.norm(delta[:3]) < params.converged_rad
-            and np.linalg.norm(delta[3:]) < params.converged_m
+            it >= cfg.min_iterations
+            and np.linalg.norm(delta[:3]) < cfg.converged_rad
+            and np.linalg.norm(delta[3:]) < cfg.converged_m
         ):
             converged = True
             break
-    ok_res = n_in >= params.min_inliers
+    ok_res = n_in >= cfg.min_inliers
     return IcpResult(t, h, wsum, n_in, n_in / max(len(src), 1), rms, it, converged, degen, ok_res)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from minequad.mapping.config import KeyframeConfig
 from minequad.mapping.geometry import Projection, inv
 from minequad.mapping.ops import make_ops, surface_at
 
@@ -22,29 +23,9 @@ if TYPE_CHECKING:
     from minequad.mapping.ops import Ops
 
 
-class FusionParams:
-    """Thresholds of the keyframe update (copied from the mapper config)."""
-
-    def __init__(
-        self,
-        agree_abs_m: float = 0.10,
-        agree_rel: float = 0.02,
-        max_confidence: float = 20.0,
-        edge_rel: float = 0.05,
-        normal_cols: int = 2,
-    ) -> None:
-        self.agree_abs_m = agree_abs_m
-        self.agree_rel = agree_rel
-        self.max_confidence = max_confidence
-        self.edge_rel = edge_rel  # neighbours further apart than this (relative) do not make a normal
-        self.normal_cols = normal_cols  # normals from the pixels this many columns left and right
-
-    def tolerance(self, depth: np.ndarray) -> np.ndarray:
-        return np.maximum(self.agree_abs_m, self.agree_rel * depth)
-
-
 class Keyframe:
-    """One local map. ``pose`` (4x4, world from keyframe) is owned by the pose graph.
+    """One local map. ``pose`` (4x4, world from keyframe) is owned by the pose graph; ``params``
+    (the mapper config's ``keyframe`` section) holds the update thresholds.
 
     The arithmetic runs on ``ops`` (:mod:`minequad.mapping.ops`: the numpy reference, the numba
     kernels or torch); ``depth`` and ``confidence`` always live here as numpy float32 images.
@@ -56,14 +37,14 @@ class Keyframe:
         stamp: float,
         projection: Projection,
         pose: np.ndarray,
-        params: FusionParams | None = None,
+        params: KeyframeConfig | None = None,
         ops: Ops | None = None,
     ) -> None:
         self.index = index
         self.stamp = stamp
         self.projection = projection
         self.pose = np.array(pose, float)
-        self.params = params or FusionParams()
+        self.params = params if params is not None else KeyframeConfig()
         self.ops = ops or make_ops("auto")
         h, w = projection.shape
         self.depth = np.zeros((h, w), np.float32)
@@ -129,7 +110,7 @@ class Keyframe:
         self.ops.reproject(self, other, inv(other_from_self))
 
 
-def surface_normals(vertices: np.ndarray, depth: np.ndarray, edge_rel: float = 0.05) -> np.ndarray:
+def surface_normals(vertices: np.ndarray, depth: np.ndarray, edge_rel: float) -> np.ndarray:
     """Unit normals (H, W, 3) from central differences of neighbouring pixels, facing the sensor.
 
     Columns wrap around (a full panorama); a pixel next to a depth discontinuity or an unknown

@@ -16,24 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minequad.mapping.config import LoopConfig
 from minequad.mapping.geometry import inv, rotation_angle, transform
-from minequad.mapping.icp import IcpParams, IcpResult, register
+from minequad.mapping.icp import IcpResult, register
 from minequad.mapping.keyframe import Keyframe
-
-
-@dataclass
-class LoopParams:
-    radius_m: float = 8.0
-    min_index_gap: int = 5
-    min_path_m: float = 25.0
-    min_overlap: float = 0.25
-    min_inlier_fraction: float = 0.25
-    max_rms_m: float = 0.06
-    drift_fraction: float = 0.05  # plausible drift per metre travelled between the two
-    drift_floor_m: float = 0.5
-    max_angle_rad: float = 0.35
-    cloud_step: int = 3
-    icp: IcpParams | None = None
 
 
 @dataclass
@@ -46,7 +32,7 @@ class LoopClosure:
 
 
 def candidates(
-    poses: dict[int, np.ndarray], path_m: dict[int, float], current: int, p: LoopParams
+    poses: dict[int, np.ndarray], path_m: dict[int, float], current: int, p: LoopConfig
 ) -> list[int]:
     """Earlier keyframes near ``current`` in space but not along the path, nearest first."""
     here = poses[current][:3, 3]
@@ -78,19 +64,20 @@ def overlap(target: Keyframe, source: Keyframe, target_from_source: np.ndarray, 
 
 
 def verify(
-    target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float, p: LoopParams
+    target: Keyframe, source: Keyframe, guess: np.ndarray, path_between_m: float, p: LoopConfig
 ) -> LoopClosure | None:
     """ICP of the source keyframe's cloud into the target panorama from ``guess``; None if rejected.
 
     Only the part of the source the target can see takes part (the rest of the tunnel is not in
-    the other panorama), and the inlier fraction is counted over that part.
+    the other panorama), and the inlier fraction is counted over that part. The accepted correction
+    is at most ``drift_floor_m + drift_fraction * path_between_m`` (the drift the graph may have
+    accumulated between the two) and ``max_angle_rad``.
     """
     cloud = source.cloud(min_confidence=2.0, step=p.cloud_step)
     mask = seen(target, cloud, guess)
     if len(cloud) == 0 or mask.mean() < p.min_overlap:
         return None
-    params = p.icp or IcpParams(max_iterations=25, min_iterations=5, max_distance_m=(1.0, 0.1))
-    res = register(target, cloud[mask], guess, params)
+    res = register(target, cloud[mask], guess, p.icp)
     if not res.ok or res.inlier_fraction < p.min_inlier_fraction or res.rms_m > p.max_rms_m:
         return None
     if res.degeneracy is not None and res.degeneracy.is_degenerate:

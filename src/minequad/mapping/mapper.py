@@ -27,8 +27,8 @@ from minequad.mapping import loopclosure
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.deskew import check_scan, deskew, gyro_rotations
 from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle
-from minequad.mapping.icp import IcpParams, IcpResult, register
-from minequad.mapping.keyframe import FusionParams, Keyframe
+from minequad.mapping.icp import IcpResult, register
+from minequad.mapping.keyframe import Keyframe
 from minequad.mapping.ops import make_ops
 from minequad.mapping.posegraph import GraphError, PoseGraph, left_to_right
 from minequad.messages import Imu, LidarScan, OdomPose
@@ -69,8 +69,7 @@ class Mapper:
     def __init__(self, config: MapperConfig | None = None, initial_pose: np.ndarray | None = None) -> None:
         self.cfg = cfg = config or MapperConfig()
         self.initial_pose = np.eye(4) if initial_pose is None else np.array(initial_pose, float)
-        g = cfg.graph
-        self.graph = PoseGraph(robust=g.robust, robust_k=g.robust_k)
+        self.graph = PoseGraph(cfg.graph)
         self.ops = make_ops(cfg.device)
         self.keyframes: dict[int, Keyframe] = {}
         self.active: Keyframe | None = None
@@ -96,27 +95,6 @@ class Mapper:
         self._lidar_from_imu = pose_to_matrix(np.zeros(3), np.array(lw, float))[:3, :3]
         self._lidar_in_t265 = np.eye(4)
         self._lidar_in_t265[:3, 3] = -np.asarray(cfg.extrinsics.t265_in_lidar_m, float)
-        k, ic = cfg.keyframe, cfg.icp
-        self._fusion = FusionParams(k.agree_abs_m, k.agree_rel, k.max_confidence)
-        self._icp = IcpParams(
-            max_iterations=ic.max_iterations,
-            min_iterations=ic.min_iterations,
-            max_distance_m=(ic.gate_start_m, ic.gate_end_m),
-            huber_m=ic.huber_m,
-            min_inliers=ic.min_inliers,
-            degeneracy_threshold=ic.degeneracy_threshold,
-        )
-        lc = cfg.loop
-        self._loop = loopclosure.LoopParams(
-            radius_m=lc.radius_m,
-            min_index_gap=lc.min_index_gap,
-            min_path_m=lc.min_path_m,
-            min_overlap=lc.min_overlap,
-            min_inlier_fraction=lc.min_inlier_fraction,
-            max_rms_m=lc.max_rms_m,
-            drift_fraction=lc.drift_fraction,
-            drift_floor_m=lc.drift_floor_m,
-        )
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, msg: Imu) -> None:
@@ -222,7 +200,7 @@ class Mapper:
             return sw.points[:: ic.row_step, ::cs][sw.valid[:: ic.row_step, ::cs]]
 
         sub = subsample(sweep)
-        res = register(kf, sub, guess, self._icp)
+        res = register(kf, sub, guess, ic)
         local = res.transform if res.ok else guess
         if self._first_raw is not None and res.ok and t0 > self._last_t0:
             # The first keyframe was made without the motion within its sweep (nothing knew it yet):
@@ -230,12 +208,12 @@ class Mapper:
             velocity = local[:3, 3] / (t0 - self._last_t0)
             scan0, st0, gy0 = self._first_raw
             sw0 = deskew(scan0, self.projection, st0, gy0, self._lidar_from_imu, velocity)
-            kf = Keyframe(kf.index, kf.stamp, self.projection, kf.pose, self._fusion, self.ops)
+            kf = Keyframe(kf.index, kf.stamp, self.projection, kf.pose, self.cfg.keyframe, self.ops)
             kf.integrate(sw0.points[sw0.valid])
             self.keyframes[kf.index] = self.active = kf
             sweep = deskew(scan, self.projection, stamps, gyro, self._lidar_from_imu, velocity, fs)
             sub = subsample(sweep)
-            res = register(kf, sub, local, self._icp)
+            res = register(kf, sub, local, ic)
             local = res.transform if res.ok else local
         self._first_raw = None
         self._last_result = res
@@ -338,7 +316,7 @@ class Mapper:
         res: IcpResult | None = None,
     ) -> Keyframe:
         i = len(self.keyframes)
-        kf = Keyframe(i, stamp, self.projection, pose, self._fusion, self.ops)
+        kf = Keyframe(i, stamp, self.projection, pose, self.cfg.keyframe, self.ops)
         if prev is not None:
             kf.seeded_from(prev, prev_from_new)
         kf.integrate(points)
@@ -383,19 +361,20 @@ class Mapper:
     def _close_loops(self, finished: Keyframe) -> int:
         poses = {i: k.pose for i, k in self.keyframes.items() if i != self.active.index}
         found = 0
-        for j in loopclosure.candidates(poses, self.path_m, finished.index, self._loop)[
+        for j in loopclosure.candidates(poses, self.path_m, finished.index, self.cfg.loop)[
             : self.cfg.loop.max_candidates
         ]:
             target = self.keyframes[j]
             guess = inv(target.pose) @ finished.pose
             between = abs(self.path_m[finished.index] - self.path_m[j])
-            lc = loopclosure.verify(target, finished, guess, between, self._loop)
+            lc = loopclosure.verify(target, finished, guess, between, self.cfg.loop)
             if lc is None:
                 continue
             g = self.cfg.graph
-            cov_l = lc.icp.covariance(g.icp_sigma_m, [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3)
+            floor = [g.icp_floor_rad] * 3 + [g.icp_floor_m] * 3
+            cov_l = lc.icp.covariance(g.icp_sigma_m, floor, g.degenerate_sigma_m)  # verify: not degenerate
             cov_r = left_to_right(cov_l, lc.transform)
-            bound = self._loop.drift_floor_m + self._loop.drift_fraction * between
+            bound = self.cfg.loop.drift_floor_m + self.cfg.loop.drift_fraction * between
             sigma_t = float(np.sqrt(np.linalg.eigvalsh(cov_r[3:, 3:]).max()))
             self.graph.add_edge(j, finished.index, lc.transform, cov_r, "loop", robust_scale=bound / sigma_t)
             self.loops.append(lc)

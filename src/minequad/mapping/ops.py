@@ -25,7 +25,8 @@ import numpy as np
 from minequad.mapping.geometry import Projection, transform
 
 if TYPE_CHECKING:
-    from minequad.mapping.keyframe import FusionParams, Keyframe
+    from minequad.mapping.config import KeyframeConfig
+    from minequad.mapping.keyframe import Keyframe
 
 DEVICES = ("auto", "numba", "numpy", "cpu", "cuda")
 
@@ -85,7 +86,7 @@ def make_ops(device: str = "auto") -> Ops:
 
 # ---------------------------------------------------------------------- numpy reference
 def surface_at(
-    depth: np.ndarray, pj: Projection, rows: np.ndarray, cols: np.ndarray, params: FusionParams
+    depth: np.ndarray, pj: Projection, rows: np.ndarray, cols: np.ndarray, params: KeyframeConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and unit normals facing the origin (N, 3, float64) of a depth image at pixels;
     normals from the neighbours ``normal_cols`` columns left and right and one row up and down."""
@@ -134,7 +135,7 @@ def surface_at(
     return v, n * scale[:, None]
 
 
-def _tolerance(params: Any, d: np.ndarray) -> np.ndarray:
+def _tolerance(params: KeyframeConfig, d: np.ndarray) -> np.ndarray:
     return np.maximum(params.agree_abs_m, params.agree_rel * d)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from minequad.mapping.config import GraphConfig
 from minequad.mapping.geometry import adjoint, inv
 
 
@@ -49,11 +50,12 @@ def left_to_right(cov_left: np.ndarray, t_ij: np.ndarray) -> np.ndarray:
 class PoseGraph:
     def __init__(
         self,
+        config: GraphConfig | None = None,
         relinearize_threshold: float = 0.01,
-        robust: str = "cauchy",
-        robust_k: float = 1.0,
         prior_sigma: float = 1e-3,
     ) -> None:
+        """``config``: the mapper config's ``graph`` section (the loop closures' robust kernel)."""
+        cfg = config if config is not None else GraphConfig()
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(relinearize_threshold)
         p.relinearizeSkip = 1
@@ -61,7 +63,7 @@ class PoseGraph:
         self.isam = gtsam.ISAM2(p)
         self._committed = gtsam.NonlinearFactorGraph()  # every factor ISAM2 has accepted
         self._pending_edges, self._pending_attitudes = 0, []  # not yet folded in: undone on failure
-        self.robust, self.robust_k = robust, robust_k
+        self.robust, self.robust_k = cfg.robust, cfg.robust_k
         self.prior_sigma = prior_sigma
         self._factors = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
