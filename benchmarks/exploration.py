@@ -87,8 +87,6 @@ def approach_scores(
     """Open loop: walk the LiDAR along a drift centreline into each junction (every junction of the
     mine, ``approaches`` incoming drifts each), detect + track + suppress the way back, and score the
     frontiers at the junction against the real branches; the untracked per-sweep centroids likewise."""
-    import dataclasses
-
     import networkx as nx
     import numpy as np
 
@@ -111,9 +109,9 @@ def approach_scores(
     totals.update({"turn_ok": 0, "turn_asked": 0, "turn_false_pop": 0})
     totals.update({"bturn_ok": 0, "bturn_false_pop": 0})
     # Decisions are not held back near the approach's start (that rule is for the open staging area).
-    bp = dataclasses.replace(cfg.behaviour.params(), start_radius_m=0.0)
-    base_bp = dataclasses.replace(bp, junction_persist_s=0.0, junction_sep=0.0)
-    turn_min = bp.turn_min
+    bp = cfg.behaviour.model_copy(update={"start_radius_m": 0.0})
+    base_bp = bp.model_copy(update={"junction_persist_s": 0.0, "junction_sep_deg": 0.0})
+    turn_min = np.radians(bp.turn_min_deg)
     n_turn = 0
     misses = []
     for n in sorted(v for v in g.nodes if g.degree[v] >= 3):
@@ -128,7 +126,7 @@ def approach_scores(
                 poly = poly[::-1]  # from the far end into the junction
             k0 = int(np.argmin(np.hypot(*(poly[:, :2] - start).T)))
             route = follow_floor(caster, poly[k0:], step_m) + np.array([0.0, 0.0, 0.6])
-            tr = BearingTracker(cfg.tracking.params())
+            tr = BearingTracker(cfg.tracking)
             turn = "LR"[n_turn % 2]
             n_turn += 1
             ex, base = Explorer([turn], bp), Explorer([turn], base_bp)

@@ -10,8 +10,9 @@ import pytest
 from minequad.errors import UserError
 from minequad.exploration import synthetic as sy
 from minequad.exploration import tunnels as tu
-from minequad.exploration.behaviour import BehaviourParams, Explorer, parse_turns
-from minequad.exploration.ekf import BearingTracker, Track, TrackerParams
+from minequad.exploration.behaviour import Explorer, parse_turns
+from minequad.exploration.config import BehaviourConfig, TrackingConfig
+from minequad.exploration.ekf import BearingTracker, Track
 from minequad.exploration.return_to_base import Breadcrumbs, GoToNode, bfs_path, nearest_vertex
 from minequad.exploration.state_machine import State, StateMachine
 
@@ -63,7 +64,7 @@ def test_junction_seen_while_turning_keeps_its_world_bearings():
 
 
 def test_tracks_survive_a_turn_and_become_frontiers():
-    tr = BearingTracker(TrackerParams())
+    tr = BearingTracker(TrackingConfig())
     ids = None
     new_total = 0
     for k, yaw in enumerate(np.radians(np.linspace(0, 90, 10))):
@@ -77,15 +78,16 @@ def test_tracks_survive_a_turn_and_become_frontiers():
 
 
 def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
-    p = TrackerParams(
-        init_var=np.radians(20) ** 2,
-        meas_var=np.radians(5) ** 2,
-        process_var_per_s=0.0,
-        gate=3.0,
-        frontier_var=np.radians(3) ** 2,
+    p = TrackingConfig(
+        init_sigma_deg=20.0,
+        meas_sigma_deg=5.0,
+        process_sigma_deg_per_sqrt_s=0.0,
+        gate_sigmas=3.0,
+        frontier_sigma_deg=3.0,
         max_age_s=0.5,
     )
     tr = BearingTracker(p)
+    assert tr.frontier_var == pytest.approx(np.radians(3.0) ** 2)  # the config speaks degrees
     tr.update(0.0, np.radians([179.0]))
     assert len(tr.tracks) == 1
     up = tr.update(0.1, np.radians([-179.0]))  # 2 deg away across the seam: same track
@@ -100,7 +102,7 @@ def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
         news.append([t.id for t in up.new_frontiers])
         var = tr.tracks[0].var
         if news[-1] and 0 in news[-1]:
-            assert var < p.frontier_var
+            assert var < tr.frontier_var
     flat = [i for n in news for i in n]
     assert flat.count(0) == 1 and flat.count(1) == 1
     # Unobserved for longer than max_age_s: deleted.
@@ -111,14 +113,14 @@ def test_ekf_association_gate_wrap_frontier_threshold_and_deletion():
 
 
 def test_ekf_gate_is_the_bearing_uncertainty():
-    p = TrackerParams(
-        init_var=np.radians(10) ** 2, meas_var=np.radians(2) ** 2, process_var_per_s=0.0, gate=2.0
+    p = TrackingConfig(
+        init_sigma_deg=10.0, meas_sigma_deg=2.0, process_sigma_deg_per_sqrt_s=0.0, gate_sigmas=2.0
     )
     tr = BearingTracker(p)
     tr.update(0.0, np.array([0.0]))
     for _ in range(20):
         tr.update(0.0, np.array([0.0]))
-    s = np.sqrt(tr.tracks[0].var + p.meas_var)
+    s = np.sqrt(tr.tracks[0].var + tr.meas_var)
     up = tr.update(0.0, np.array([2.5 * s]))
     assert up.associated[0] != 0  # outside 2 sigma of a confident track: not this tunnel
     tr2 = BearingTracker(p)
@@ -143,7 +145,7 @@ def _track(i, deg, frontier=True):
 
 
 def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
-    ex = Explorer(["L", "R"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["L", "R"], BehaviourConfig(start_radius_m=0.0))
     xy = np.zeros(2)
     ahead = _track(0, 0.0)
     d = ex.step(0.0, [ahead], [ahead], 0.0, xy)
@@ -171,7 +173,7 @@ def test_turn_queue_pops_on_a_new_tunnel_on_the_right_side():
 
 
 def test_turn_waits_while_the_branch_bends_off_and_not_in_the_staging_area():
-    ex = Explorer(["L"], BehaviourParams(start_radius_m=6.0))
+    ex = Explorer(["L"], BehaviourConfig(start_radius_m=6.0))
     a, b = _track(0, 0.0), _track(1, 60.0)
     ex.step(0.0, [a, b], [a, b], 0.0, np.zeros(2))  # the open staging area: no decisions
     assert ex.taken == [] and ex.current == 0
@@ -188,7 +190,7 @@ def test_turn_waits_while_the_branch_bends_off_and_not_in_the_staging_area():
 
 
 def test_junctions_are_recorded_with_the_branch_chosen():
-    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["R"], BehaviourConfig(start_radius_m=0.0))
     a, r, s = _track(0, 0.0), _track(1, -90.0), _track(2, 0.0)
     ex.step(0.0, [a], [a], 0.0, np.zeros(2))
     ex.step(0.1, [a, r], [r], 0.0, np.array([1.0, 0.0]))
@@ -200,7 +202,7 @@ def test_junctions_are_recorded_with_the_branch_chosen():
 
 
 def test_bend_with_a_spurious_side_region_does_not_pop_the_turn():
-    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["R"], BehaviourConfig(start_radius_m=0.0))
     x = np.array([10.0, 0.0])
     cur = _track(0, 0.0)
     ex.step(0.0, [cur], [cur], 0.0, x, approach=0.0)
@@ -214,7 +216,7 @@ def test_bend_with_a_spurious_side_region_does_not_pop_the_turn():
 
 
 def test_real_t_junction_pops_the_turn_once_both_branches_persist():
-    ex = Explorer(["L"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["L"], BehaviourConfig(start_radius_m=0.0))
     x = np.array([10.0, 0.0])
     ahead = _track(0, 0.0)
     ex.step(0.0, [ahead], [ahead], 0.0, x, approach=0.0)
@@ -235,21 +237,21 @@ def test_real_t_junction_pops_the_turn_once_both_branches_persist():
 
 
 def test_fork_takes_the_outer_branch_on_the_queued_side():
-    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["R"], BehaviourConfig(start_radius_m=0.0))
     x = np.array([10.0, 0.0])
     left, right = _track(0, 35.0), _track(1, -35.0)  # a Y: neither branch past turn_min (40 deg)
     ex.step(0.0, [left, right], [left, right], 0.0, x, approach=0.0)
     ex.step(0.6, [left, right], [], 0.0, x, approach=0.0)
     assert ex.taken == ["R"] and ex.current == 1
     # A lone bend 35 deg to the right is no fork.
-    ex = Explorer(["R"], BehaviourParams(start_radius_m=0.0))
+    ex = Explorer(["R"], BehaviourConfig(start_radius_m=0.0))
     ex.step(0.0, [right], [right], 0.0, x, approach=0.0)
     ex.step(0.6, [right], [], 0.0, x, approach=0.0)
     assert ex.taken == [] and ex.current == 1
 
 
 def test_blocked_branch_gives_the_turn_back():
-    ex = Explorer(["L", "R"], BehaviourParams(start_radius_m=0.0, blocked_cycles=3))
+    ex = Explorer(["L", "R"], BehaviourConfig(start_radius_m=0.0, blocked_cycles=3))
     x = np.array([10.0, 0.0])
     ahead, left = _track(0, 0.0), _track(1, 90.0)
     ex.step(0.0, [ahead], [ahead], 0.0, x, approach=0.0)
@@ -275,7 +277,7 @@ def test_blocked_branch_gives_the_turn_back():
 
 
 def test_cost_too_high_marks_untraversable_takes_next_then_returns():
-    ex = Explorer([], BehaviourParams(blocked_cycles=3))
+    ex = Explorer([], BehaviourConfig(blocked_cycles=3))
     xy = np.zeros(2)
     a, b = _track(0, 10.0), _track(1, 60.0)
     ex.step(0.0, [a, b], [a, b], 0.0, xy)
@@ -382,7 +384,7 @@ def test_go_to_node_brings_a_point_robot_back_and_follows_tunnels_near_the_vecto
             break
         xy = xy + 0.2 * np.array([np.cos(s.bearing), np.sin(s.bearing)])
     assert s.arrived and np.hypot(*xy) < 1.0
-    nav = GoToNode(g, 3, 0)
+    nav = GoToNode(g, 3, 0, reach_m=2.0, arrive_m=1.5)
     s = nav.step(np.array([9.0, 0.0]), np.radians([175.0, 90.0]), np.radians(30))
     assert s.follow_tunnel and abs(s.bearing - np.radians(175.0)) < 1e-9
     s = nav.step(np.array([9.0, 0.0]), np.radians([90.0]), np.radians(30))
@@ -402,7 +404,7 @@ def test_ekf_motion_model_keeps_a_side_branch_one_track_while_walking_past():
     # A branch whose far region is 5 m off to the left, 6 m ahead; the robot walks 12 m at 0.2 m per
     # sweep, past it. Its bearing sweeps from 40 deg to 140 deg: the prediction carries the track along.
     target = np.array([6.0, 5.0])
-    p = TrackerParams(process_var_per_s=np.radians(2.0) ** 2)
+    p = TrackingConfig(process_sigma_deg_per_sqrt_s=2.0)
     tr = BearingTracker(p)
     prev = None
     for k, x in enumerate(np.arange(0.0, 12.0, 0.2)):
@@ -445,14 +447,15 @@ def test_ground_truth_junction_pass_action_compliance_and_branch_scores():
         ]
     )
     t = np.arange(len(path)) * 0.5
-    passes = gt.junction_passes(g, t, path)
+    turn_min = np.radians(BehaviourConfig().turn_min_deg)
+    passes = gt.junction_passes(g, t, path, turn_min)
     assert len(passes) == 1
     p = passes[0]
     assert (p["node"], p["came_from"], p["went_to"], p["action"]) == (2, 1, 3, "L")
     assert p["branches_deg"] == {3: 90.0, 4: -90.0}
-    assert gt.turn_compliance(passes, ["L"]) == (1, 1)
-    assert gt.turn_compliance(passes, ["R"]) == (0, 1)
-    assert gt.turn_compliance(passes, []) == (0, 0)  # no branch straight ahead: nothing asked
+    assert gt.turn_compliance(passes, ["L"], turn_min) == (1, 1)
+    assert gt.turn_compliance(passes, ["R"], turn_min) == (0, 1)
+    assert gt.turn_compliance(passes, [], turn_min) == (0, 0)  # no branch straight ahead: nothing asked
     k = p["index"]
     yaw = np.zeros(len(path))
     fr = [[] for _ in path]

@@ -7,9 +7,9 @@ import pytest
 
 from minequad.mapping import degeneracy, export
 from minequad.mapping import synthetic as sy
+from minequad.mapping.config import IcpConfig, KeyframeConfig
 from minequad.mapping.deskew import check_scan, deskew
 from minequad.mapping.geometry import Projection, exp_se3, inv, log_se3, transform
-from minequad.mapping.config import IcpConfig, KeyframeConfig
 from minequad.mapping.icp import register
 from minequad.mapping.keyframe import Keyframe
 from minequad.mapping.posegraph import PoseGraph

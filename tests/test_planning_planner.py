@@ -207,3 +207,13 @@ def test_pruning_a_straight_run_leaves_its_ends():
     p = plan(C, np.array([1.0, 0.0]), CFG)
     wp = prune(p.path, C, CFG)
     assert len(wp) == 2
+
+
+def test_configs_planner_yaml_is_the_defaults():
+    # configs/planner.yaml says it holds every field at its default: the model is their one home.
+    from pathlib import Path
+
+    from minequad.config import load_config
+
+    yaml = Path(__file__).resolve().parents[1] / "configs" / "planner.yaml"
+    assert load_config(PlannerConfig, yaml).model_dump() == PlannerConfig().model_dump()

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from math import radians
 
 import numpy as np
 
 from minequad.errors import UserError
+from minequad.exploration.config import BehaviourConfig
 from minequad.exploration.ekf import Track
 from minequad.exploration.tunnels import wrap
 
@@ -40,20 +42,6 @@ def parse_turns(text: str | None) -> list[str]:
             raise UserError(f"--turns: item {i + 1} {item.strip()!r} is not L or R (e.g. --turns L,R,R)")
         out.append(t)
     return out
-
-
-@dataclass
-class BehaviourParams:
-    turn_min: float = np.radians(40.0)  # a tunnel is on a side when its relative bearing is in
-    turn_max: float = np.radians(140.0)  # [turn_min, turn_max] (left) or the negative (right)
-    blocked_cycles: int = 5  # planner statuses in a row not OK before the frontier is untraversable
-    untraversable_gate: float = np.radians(30.0)  # a new track this near a marked bearing ...
-    untraversable_radius_m: float = 6.0  # ... marked this close is the same blocked tunnel
-    junction_merge_m: float = 8.0  # branch events this close are the same junction
-    start_radius_m: float = 6.0  # no junction decisions this near the start: the staging area is open
-    junction_persist_s: float = 0.5  # both tunnels of a junction tracked this long before a turn
-    junction_sep: float = np.radians(45.0)  # ... and at least this far apart
-    fork_min: float = np.radians(30.0)  # at a fork, the outer branch this far to the side is on that side
 
 
 @dataclass
@@ -77,10 +65,12 @@ class Decision:
 
 @dataclass
 class Explorer:
-    """Holds the current tunnel, the turn queue and the frontiers marked untraversable."""
+    """Holds the current tunnel, the turn queue and the frontiers marked untraversable. ``params``
+    speaks degrees (a tunnel is on a side when its relative bearing is in [turn_min, turn_max] to
+    the left, or the negative); the bearings here are radians."""
 
     turns: list[str] = field(default_factory=list)
-    params: BehaviourParams = field(default_factory=BehaviourParams)
+    params: BehaviourConfig = field(default_factory=BehaviourConfig)
 
     def __post_init__(self) -> None:
         self.queue: deque[str] = deque(self.turns)
@@ -110,7 +100,7 @@ class Explorer:
         return self._persists(tr, now) and any(
             o.id != tr.id
             and self._persists(o, now)
-            and abs(float(wrap(o.bearing - tr.bearing))) > self.params.junction_sep
+            and abs(float(wrap(o.bearing - tr.bearing))) > radians(self.params.junction_sep_deg)
             for o in cands
         )
 
@@ -119,7 +109,7 @@ class Explorer:
             return True
         p = self.params
         return any(
-            abs(wrap(tr.bearing - b)) < p.untraversable_gate
+            abs(wrap(tr.bearing - b)) < radians(p.untraversable_gate_deg)
             and np.hypot(*(xy - at)) < p.untraversable_radius_m
             for b, at in self.blocked
         )
@@ -130,17 +120,17 @@ class Explorer:
 
     def _side(self, rel: float, turn: str) -> bool:
         p = self.params
-        return p.turn_min <= TURNS[turn] * rel <= p.turn_max
+        return radians(p.turn_min_deg) <= TURNS[turn] * rel <= radians(p.turn_max_deg)
 
     def _queued_side(self, tr: Track, ref: float, turn: str, cands: list[Track], now: float) -> bool:
         """``tr`` is the branch to take for ``turn``: on that side, or (a fork) the outer of two branches."""
         s, rel = TURNS[turn], float(wrap(tr.bearing - ref))
         if self._side(rel, turn):
             return True
-        return self.params.fork_min <= s * rel <= self.params.turn_max and any(
+        return radians(self.params.fork_min_deg) <= s * rel <= radians(self.params.turn_max_deg) and any(
             o.id != tr.id
             and self._persists(o, now)
-            and s * float(wrap(tr.bearing - o.bearing)) > self.params.junction_sep
+            and s * float(wrap(tr.bearing - o.bearing)) > radians(self.params.junction_sep_deg)
             for o in cands
         )
 
@@ -168,7 +158,10 @@ class Explorer:
             pk = self._pick
             if (
                 pk is not None
-                and (self.current == pk[0] or abs(float(wrap(self.bearing - pk[1]))) < p.untraversable_gate)
+                and (
+                    self.current == pk[0]
+                    or abs(float(wrap(self.bearing - pk[1]))) < radians(p.untraversable_gate_deg)
+                )
                 and np.hypot(*(xy - pk[3])) < p.junction_merge_m
             ):
                 # The branch the queued turn chose cannot be walked: the turn waits for the next junction.
@@ -223,7 +216,11 @@ class Explorer:
             # The branch the turn chose lost its track while still at the junction (seen early through
             # the opening, re-tracked nearer): its successor is the tunnel on the turn's side nearest it.
             sgn = TURNS[pk[2]]
-            side = [t for t in cands if p.fork_min <= sgn * float(wrap(t.bearing - ref)) <= p.turn_max]
+            side = [
+                t
+                for t in cands
+                if radians(p.fork_min_deg) <= sgn * float(wrap(t.bearing - ref)) <= radians(p.turn_max_deg)
+            ]
             if side:
                 nxt = min(side, key=lambda t: abs(float(wrap(t.bearing - pk[1]))))
                 self.current = nxt.id

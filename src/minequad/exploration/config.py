@@ -2,17 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.exploration.behaviour import BehaviourParams
-from minequad.exploration.ekf import TrackerParams
-
-
-def _r(deg: float) -> float:
-    return math.radians(deg)
 
 
 class DetectionConfig(BaseConfig):
@@ -25,22 +17,14 @@ class DetectionConfig(BaseConfig):
 
 
 class TrackingConfig(BaseConfig):
+    """The bearing EKF (:class:`minequad.exploration.ekf.BearingTracker`), in degrees."""
+
     init_sigma_deg: float = pydantic.Field(20.0, gt=0)
     meas_sigma_deg: float = pydantic.Field(6.0, gt=0)
     process_sigma_deg_per_sqrt_s: float = pydantic.Field(6.0, ge=0)
     gate_sigmas: float = pydantic.Field(3.0, gt=0, description="association gate on the innovation")
     frontier_sigma_deg: float = pydantic.Field(5.0, gt=0, description="'new frontier' below this")
     max_age_s: float = pydantic.Field(1.0, gt=0, description="a track unseen this long is deleted")
-
-    def params(self) -> TrackerParams:
-        return TrackerParams(
-            _r(self.init_sigma_deg) ** 2,
-            _r(self.meas_sigma_deg) ** 2,
-            _r(self.process_sigma_deg_per_sqrt_s) ** 2,
-            self.gate_sigmas,
-            _r(self.frontier_sigma_deg) ** 2,
-            self.max_age_s,
-        )
 
 
 class BacktrackConfig(BaseConfig):
@@ -53,6 +37,8 @@ class BacktrackConfig(BaseConfig):
 
 
 class BehaviourConfig(BaseConfig):
+    """Which tunnel to follow (:class:`minequad.exploration.behaviour.Explorer`), in degrees."""
+
     turn_min_deg: float = pydantic.Field(40.0, ge=0, le=180)
     turn_max_deg: float = pydantic.Field(140.0, ge=0, le=180)
     blocked_cycles: int = pydantic.Field(5, ge=1, description="planner 'cost too high' in a row")
@@ -72,20 +58,6 @@ class BehaviourConfig(BaseConfig):
     fork_min_deg: float = pydantic.Field(
         30.0, ge=0, le=180, description="at a fork, the outer branch this far to a side counts as that side"
     )
-
-    def params(self) -> BehaviourParams:
-        return BehaviourParams(
-            turn_min=_r(self.turn_min_deg),
-            turn_max=_r(self.turn_max_deg),
-            blocked_cycles=self.blocked_cycles,
-            untraversable_gate=_r(self.untraversable_gate_deg),
-            untraversable_radius_m=self.untraversable_radius_m,
-            junction_merge_m=self.junction_merge_m,
-            start_radius_m=self.start_radius_m,
-            junction_persist_s=self.junction_persist_s,
-            junction_sep=_r(self.junction_sep_deg),
-            fork_min=_r(self.fork_min_deg),
-        )
 
 
 class ReturnConfig(BaseConfig):

@@ -3,9 +3,9 @@
 The state of a track is the bearing of a tunnel axis in the odometry frame (so the robot's own
 rotation does not move it) and its variance. The bearing is an angle: innovations are wrapped into
 [-pi, pi). A centroid is associated with a track when it lies within the track's bearing uncertainty
-(``gate`` standard deviations of the innovation); unassociated centroids start tracks. A track whose
-variance first drops below ``frontier_var`` is published as a "new frontier"; a track not observed for
-``max_age_s`` is deleted.
+(``gate_sigmas`` standard deviations of the innovation); unassociated centroids start tracks. A
+track whose standard deviation first drops below ``frontier_sigma_deg`` is published as a "new
+frontier"; a track not observed for ``max_age_s`` is deleted (:class:`TrackingConfig`).
 
 Prediction: a tunnel is modelled as a point down its axis at the range its component was seen at (the
 mean range of its far returns). When the robot moves by (dx, dy) the bearing to that point becomes
@@ -15,10 +15,12 @@ is propagated through the Jacobian of that map, plus random-walk process noise.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from minequad.exploration.config import TrackingConfig
 from minequad.exploration.tunnels import wrap
 
 
@@ -36,16 +38,6 @@ class Track:
 
 
 @dataclass
-class TrackerParams:
-    init_var: float = np.radians(20.0) ** 2
-    meas_var: float = np.radians(6.0) ** 2
-    process_var_per_s: float = np.radians(8.0) ** 2
-    gate: float = 3.0  # association: |innovation| <= gate * sqrt(P + R)
-    frontier_var: float = np.radians(4.0) ** 2
-    max_age_s: float = 1.0
-
-
-@dataclass
 class Update:
     """What one update did: ``new_frontiers`` are the tracks that just became frontiers."""
 
@@ -55,13 +47,29 @@ class Update:
 
 
 class BearingTracker:
-    """Every tunnel bearing being tracked."""
+    """Every tunnel bearing being tracked; ``cfg`` speaks degrees, the filter runs in rad^2."""
 
-    def __init__(self, params: TrackerParams | None = None) -> None:
-        self.p = params or TrackerParams()
+    def __init__(self, cfg: TrackingConfig | None = None) -> None:
+        self.cfg = cfg if cfg is not None else TrackingConfig()
         self.tracks: dict[int, Track] = {}
         self._next = 0
         self._t: float | None = None
+
+    @property
+    def init_var(self) -> float:
+        return math.radians(self.cfg.init_sigma_deg) ** 2
+
+    @property
+    def meas_var(self) -> float:
+        return math.radians(self.cfg.meas_sigma_deg) ** 2
+
+    @property
+    def process_var_per_s(self) -> float:
+        return math.radians(self.cfg.process_sigma_deg_per_sqrt_s) ** 2
+
+    @property
+    def frontier_var(self) -> float:
+        return math.radians(self.cfg.frontier_sigma_deg) ** 2
 
     def predict(self, now: float, motion: np.ndarray | None = None) -> None:
         """To ``now``, the robot having moved by ``motion`` (dx, dy, odometry frame) since the last call."""
@@ -78,7 +86,7 @@ class BearingTracker:
                     tr.bearing = float(np.arctan2(py, px))
                     tr.depth = float(np.sqrt(n2))
                     tr.var *= jac * jac
-            tr.var += self.p.process_var_per_s * dt
+            tr.var += self.process_var_per_s * dt
 
     def update(
         self,
@@ -90,7 +98,8 @@ class BearingTracker:
     ) -> Update:
         """Predict to ``now`` (the robot moved by ``motion`` since the last update), associate
         ``bearings`` (odometry frame), correct, spawn, delete."""
-        p = self.p
+        c = self.cfg
+        meas_var, frontier_var = self.meas_var, self.frontier_var
         self.predict(now, motion)
         z = np.asarray(bearings, float).reshape(-1)
         out = Update()
@@ -99,8 +108,8 @@ class BearingTracker:
         for i, zi in enumerate(z):
             for tr in self.tracks.values():
                 nu = float(wrap(zi - tr.bearing))
-                s = tr.var + p.meas_var
-                if abs(nu) <= p.gate * np.sqrt(s):
+                s = tr.var + meas_var
+                if abs(nu) <= c.gate_sigmas * np.sqrt(s):  # |innovation| <= gate * sqrt(P + R)
                     pairs.append((nu * nu / s, i, tr.id))
         used_z, used_t = set(), set()
         for _, i, tid in sorted(pairs):
@@ -110,7 +119,7 @@ class BearingTracker:
             used_t.add(tid)
             tr = self.tracks[tid]
             nu = float(wrap(z[i] - tr.bearing))
-            k = tr.var / (tr.var + p.meas_var)
+            k = tr.var / (tr.var + meas_var)
             tr.bearing = float(wrap(tr.bearing + k * nu))
             tr.var = (1.0 - k) * tr.var
             tr.last_seen, tr.hits = now, tr.hits + 1
@@ -119,7 +128,7 @@ class BearingTracker:
             if depths is not None:
                 tr.depth = float(depths[i])
             out.associated[i] = tid
-            if not tr.frontier and tr.var < p.frontier_var:
+            if not tr.frontier and tr.var < frontier_var:
                 tr.frontier = True
                 out.new_frontiers.append(tr)
         for i, zi in enumerate(z):
@@ -128,7 +137,7 @@ class BearingTracker:
             tr = Track(
                 self._next,
                 float(wrap(zi)),
-                p.init_var,
+                self.init_var,
                 now,
                 now,
                 width=float(widths[i]) if widths is not None else 0.0,
@@ -137,7 +146,7 @@ class BearingTracker:
             self.tracks[tr.id] = tr
             out.associated[i] = tr.id
             self._next += 1
-        for tid in [t for t, tr in self.tracks.items() if now - tr.last_seen > p.max_age_s]:
+        for tid in [t for t, tr in self.tracks.items() if now - tr.last_seen > c.max_age_s]:
             out.deleted.append(self.tracks.pop(tid))
         return out
 

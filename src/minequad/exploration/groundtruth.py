@@ -101,12 +101,13 @@ def junction_passes(
     graph: nx.Graph,
     t: np.ndarray,
     xy: np.ndarray,
-    turn_min: float = np.radians(40.0),
+    turn_min: float,
     hold: int = 4,
     inside_m: float = 5.0,
 ) -> list[dict]:
     """Junctions (nodes of degree >= 3) the trajectory went through: entry and exit drift, the action
-    (L / R / S relative to the way in) and every branch offered, as bearings relative to the way in."""
+    (L / R / S relative to the way in, sides from ``turn_min``: the behaviour's, in radians) and every
+    branch offered, as bearings relative to the way in."""
     edges = nearest_edges(graph, xy)
     # Inside a junction (within ``inside_m`` of its node) the nearest drift is ambiguous: those samples
     # do not count. Sequence of drifts, keeping only those held for ``hold`` samples.
@@ -156,9 +157,7 @@ def junction_passes(
     return out
 
 
-def turn_compliance(
-    passes: list[dict], turns: list[str], turn_min: float = np.radians(40.0)
-) -> tuple[int, int]:
+def turn_compliance(passes: list[dict], turns: list[str], turn_min: float) -> tuple[int, int]:
     """(junctions where the robot did what the spec asked, junctions where the spec asked something).
 
     The spec is replayed on the true topology: at each junction, with a turn queued and a branch on that

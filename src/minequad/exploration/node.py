@@ -108,8 +108,8 @@ class ExplorationNode(Node):
         self.backend, self.robot, self.bus, self.mapper, self.sm = backend, robot, bus, mapper, sm
         self._t265_inv = cloud.inverse(extrinsics["t265"])
         self.lidar_yaw = extrinsics["lidar"].yaw
-        self.tracker = BearingTracker(cfg.tracking.params())
-        self.explorer = Explorer(list(sm.turns), cfg.behaviour.params())
+        self.tracker = BearingTracker(cfg.tracking)
+        self.explorer = Explorer(list(sm.turns), cfg.behaviour)
         self._started = False
         self.crumbs = Breadcrumbs(cfg.return_to_base.breadcrumb_m)
         self.history: deque[tuple[float, float, float]] = deque()  # (t, x, y) odometry

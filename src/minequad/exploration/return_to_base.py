@@ -50,11 +50,10 @@ class Steer:
 
 
 class GoToNode:
-    """Follow a BFS path of a graph to ``target``."""
+    """Follow a BFS path of a graph to ``target``: move on past a vertex within ``reach_m``, arrived
+    within ``arrive_m`` of the target (``ReturnConfig.reach_m`` / ``base_radius_m``)."""
 
-    def __init__(
-        self, graph: nx.Graph, source: int, target: int, reach_m: float = 2.0, arrive_m: float = 1.5
-    ) -> None:
+    def __init__(self, graph: nx.Graph, source: int, target: int, reach_m: float, arrive_m: float) -> None:
         self.graph, self.target = graph, target
         self.path = bfs_path(graph, source, target)
         if not self.path:
@@ -88,7 +87,7 @@ class GoToNode:
 class Breadcrumbs:
     """Dead-reckoned trail (odometry frame) as a chain graph, for when the mapper has failed."""
 
-    def __init__(self, spacing_m: float = 2.0) -> None:
+    def __init__(self, spacing_m: float) -> None:
         self.spacing = spacing_m
         self.points: list[np.ndarray] = []
 
