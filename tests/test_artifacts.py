@@ -117,16 +117,16 @@ def test_register_thermal_hand_made_rig():
     ub = 19.5 + 20.0 * (-0.1 / 2.0)  # = 18.5
     temp[13:17, int(ub) - 1:int(ub) + 2] = 35.0
     depth = np.full((60, 80), 2.0, np.float32)
-    reg = register_thermal(depth, kl, temp, kb, boson_from_zed)
+    reg = register_thermal(depth, kl, temp, kb, boson_from_zed, fallback_m=5.0)  # every depth valid
     assert reg[29, 39] > 30 and reg[29, 39 + 12] < 13
     # without depth the fallback range is used (here far: the parallax is a fraction of a pixel)
     reg_far = register_thermal(np.zeros_like(depth), kl, temp, kb, boson_from_zed, fallback_m=2.0)
     assert np.allclose(reg_far, reg)
     # outside the Boson's narrower view: the background (median) temperature
     wide = CameraIntrinsics(80, 60, 20.0, 20.0, 39.5, 29.5)
-    assert register_thermal(depth, wide, temp, kb, boson_from_zed)[0, 0] == pytest.approx(12.0)
+    assert register_thermal(depth, wide, temp, kb, boson_from_zed, 5.0)[0, 0] == pytest.approx(12.0)
     with pytest.raises(ValueError):
-        register_thermal(depth[:10], kl, temp, kb, boson_from_zed)
+        register_thermal(depth[:10], kl, temp, kb, boson_from_zed, 5.0)
 
 
 def test_cluster_merges_same_class_and_confidence():

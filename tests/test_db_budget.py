@@ -180,7 +180,8 @@ def test_add_peer_uses_the_nodes_link_config(tmp_path):
             node.add_peer("robot1", "tcp://127.0.0.1:2")
         with pytest.raises(UserError, match="robot9"):
             node.add_peer("robot9", "tcp://127.0.0.1:2")
-        mon = LinkQualityMonitor("robot2")
+        d = LinkConfig()
+        mon = LinkQualityMonitor("robot2", d.up_bandwidth_bps, d.down_bandwidth_bps, d.up_after, d.down_after)
         assert node.add_peer("robot2", "tcp://127.0.0.1:3", monitor=mon).monitor is mon
         capped = node.cfg.model_copy(update={"link": link.model_copy(update={"max_bandwidth_bps": 8e4})})
         node.cfg = capped

@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from minequad.artifacts.config import SegmenterConfig
 from minequad.artifacts.geometry import register_thermal, scaled, vision60_rig
 from minequad.messages import Pose, SegmentationImage, StereoFrame, ThermalImage
 
@@ -45,7 +46,7 @@ class Frames:
 
 
 def network_inputs(stereo: StereoFrame, thermal: ThermalImage, size: tuple[int, int],
-                   fallback_m: float = 5.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   fallback_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rgb, registered IR, depth) at the network's ``size`` = (W, H)."""
     w, h = size
     rgb = cv2.resize(stereo.left, (w, h), interpolation=cv2.INTER_AREA)
@@ -145,12 +146,14 @@ class Placer:
 
 
 def render_mine(mine_dir: Path, n_artifact: int, n_negative: int, size: tuple[int, int], seed: int,
-                fallback_m: float = 5.0, far_m: float = 15.0) -> Frames:
-    """Frames of one mine (see the module docstring)."""
+                fallback_m: float | None = None, far_m: float = 15.0) -> Frames:
+    """Frames of one mine (see the module docstring); ``fallback_m`` None: the segmenter config's."""
     import json
 
     from minequad.backends.sim import SimBackend, SimBackendConfig
 
+    if fallback_m is None:
+        fallback_m = SegmenterConfig().fallback_m
     meta = json.loads((Path(mine_dir) / "mine.json").read_text())
     rng = np.random.default_rng(seed)
     cfg = SimBackendConfig(seed=seed).only(["stereo", "thermal", "segmentation"])

@@ -84,11 +84,12 @@ def vision60_rig(xml: Path = VISION60_XML) -> Rig:
 
 
 def register_thermal(depth: np.ndarray, k_left: CameraIntrinsics, temperature: np.ndarray,
-                     k_boson: CameraIntrinsics, boson_from_zed: np.ndarray, fallback_m: float = 5.0,
+                     k_boson: CameraIntrinsics, boson_from_zed: np.ndarray, fallback_m: float,
                      outside_c: float | None = None) -> np.ndarray:
     """Boson temperature seen by each left-camera pixel (H, W) float32.
 
-    Each left pixel is back-projected with its stereo depth (``fallback_m`` where the depth is 0
+    Each left pixel is back-projected with its stereo depth (``fallback_m``, the segmenter config's,
+    where the depth is 0
     or not finite: the cameras are ~5 cm apart, so the parallax error of a wrong range is small),
     moved into the Boson by the rig's extrinsics, projected, and bilinearly sampled. Pixels outside
     the Boson's narrower view get ``outside_c`` (default: the image's median, i.e. the background).

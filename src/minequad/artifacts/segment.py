@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from minequad.artifacts.config import SegmenterConfig
 from minequad.artifacts.erfnet import ERFNet, device
 from minequad.errors import UserError
 from minequad.messages import ARTIFACT_CLASSES
@@ -79,7 +80,10 @@ def load_model(path: Path, variant: str = "rgb_ir", dev: torch.device | None = N
 class Segmenter:
     """Per-pixel artifact classes of network-size RGB (+ registered IR) images."""
 
-    def __init__(self, path: Path, variant: str = "rgb_ir", threads: int = 1) -> None:
+    def __init__(self, path: Path, variant: str = "rgb_ir", threads: int | None = None) -> None:
+        """``threads`` (CPU inference) None: the segmenter config's."""
+        if threads is None:
+            threads = SegmenterConfig().threads
         self.device = device()
         if self.device.type == "cpu":
             torch.set_num_threads(threads)

@@ -63,14 +63,14 @@ class AlwaysUp(LinkMonitor):
 
 
 class HeartbeatMonitor(LinkMonitor):
-    """Good while PINGs come back faster than ``max_rtt_s``.
+    """Good while PINGs come back faster than ``max_rtt_s`` (the ``LinkConfig`` values).
 
     ``probe`` is a callable returning the round-trip time in seconds or None
     when no reply came (:meth:`Channel.probe`).
     """
 
-    def __init__(self, probe: Callable[[], float | None], max_rtt_s: float = 0.25, up_after: int = 3,
-                 down_after: int = 2) -> None:
+    def __init__(self, probe: Callable[[], float | None], max_rtt_s: float, up_after: int,
+                 down_after: int) -> None:
         self.probe, self.max_rtt_s = probe, max_rtt_s
         self.state = Hysteresis(up_after, down_after)
         self.last_rtt_s: float | None = None
@@ -90,8 +90,7 @@ class HeartbeatMonitor(LinkMonitor):
 class LinkQualityMonitor(LinkMonitor):
     """Fed ``LinkQuality`` messages for one peer; good above ``up_bps``, bad below ``down_bps``."""
 
-    def __init__(self, peer: str, up_bps: float = 1e6, down_bps: float = 2e5, up_after: int = 3,
-                 down_after: int = 2) -> None:
+    def __init__(self, peer: str, up_bps: float, down_bps: float, up_after: int, down_after: int) -> None:
         if down_bps > up_bps:
             raise ValueError("down_bps must not exceed up_bps")
         self.peer, self.up_bps, self.down_bps = peer, up_bps, down_bps
