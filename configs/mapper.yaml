@@ -46,9 +46,6 @@ loop:
   drift_fraction: 0.05     # accepted correction <= drift_floor_m + drift_fraction * path between
   drift_floor_m: 0.5
   max_candidates: 2
-extrinsics:
-  t265_in_lidar_m: [0.393, 0.0, -0.2615]
-  lidar_from_imu_wxyz: [1.0, 0.0, 0.0, 0.0]
 deskew_translation: true   # besides the IMU de-rotation, remove the odometry translation within a sweep
 velocity_gain: 0.3         # without odometry: weight of the newest ICP velocity in the smoothed one (de-skew, guess)
 odom_jump_mps: 0.3         # a T265 velocity this far from ICP's last one is a relocalisation jump: ignored

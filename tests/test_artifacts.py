@@ -69,6 +69,25 @@ def test_camera_to_map_and_keyframe_relative():
     assert localize.nearest_keyframe({}, p) == -1
 
 
+def test_rig_from_a_backends_extrinsics_is_the_mjcf_rig():
+    from minequad.artifacts.geometry import Rig
+    from minequad.backends.hardware.backend import ExtrinsicsConfig
+    from minequad.backends.sim import SimBackend, SimBackendConfig
+
+    ref = vision60_rig()
+    b = SimBackend.from_terrain("flat", fidelity="kinematic", config=SimBackendConfig().only([]))
+    sim = Rig.from_extrinsics(b.extrinsics("robot1"))
+    b.close()
+    hw = ExtrinsicsConfig()
+    robot = Rig.from_extrinsics({n: getattr(hw, n).pose() for n in ExtrinsicsConfig.model_fields})
+    for rig, tol in ((sim, 1e-9), (robot, 2e-4)):
+        np.testing.assert_allclose(rig.lidar_from_zed, ref.lidar_from_zed, atol=tol)
+        np.testing.assert_allclose(rig.zed_from_boson, ref.zed_from_boson, atol=tol)
+    moved = {**{n: getattr(hw, n).pose() for n in ExtrinsicsConfig.model_fields},
+             "boson": Pose(np.array([0.455, 0.0, 0.1]))}  # a Boson mounted higher moves the registration
+    assert np.allclose(Rig.from_extrinsics(moved).zed_from_boson[:3, 3], [0.0, -0.0315, 0.05])
+
+
 def test_components_median_depth_and_rejection():
     k = CameraIntrinsics(40, 30, 20.0, 20.0, 19.5, 14.5)
     mask = np.zeros((30, 40), np.uint8)

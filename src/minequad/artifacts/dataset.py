@@ -45,14 +45,16 @@ class Frames:
 
 
 def network_inputs(stereo: StereoFrame, thermal: ThermalImage, size: tuple[int, int],
-                   fallback_m: float = 5.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb, registered IR, depth) at the network's ``size`` = (W, H)."""
+                   fallback_m: float = 5.0, boson_from_zed: np.ndarray | None = None,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rgb, registered IR, depth) at the network's ``size`` = (W, H); ``boson_from_zed``: the rig's
+    (default: the Vision 60 MJCF's)."""
     w, h = size
     rgb = cv2.resize(stereo.left, (w, h), interpolation=cv2.INTER_AREA)
     depth = cv2.resize(stereo.depth, (w, h), interpolation=cv2.INTER_NEAREST)
     k = scaled(stereo.intrinsics, w, h)
-    ir = register_thermal(depth, k, thermal.temperature_c, thermal.intrinsics, vision60_rig().boson_from_zed,
-                          fallback_m)
+    rig = vision60_rig().boson_from_zed if boson_from_zed is None else boson_from_zed
+    ir = register_thermal(depth, k, thermal.temperature_c, thermal.intrinsics, rig, fallback_m)
     return rgb, ir, depth
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from minequad.messages import CameraIntrinsics, quat_to_matrix
+from minequad.messages import CameraIntrinsics, Pose, quat_to_matrix
 
 # p_site = SITE_FROM_OPTICAL @ p_optical
 SITE_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -65,6 +65,12 @@ class Rig:
     def boson_from_zed(self) -> np.ndarray:
         return np.linalg.inv(self.zed_from_boson)
 
+    @staticmethod
+    def from_extrinsics(extrinsics: dict[str, Pose]) -> Rig:
+        """The rig from body-from-sensor poses (a backend's ``extrinsics(robot)``)."""
+        lidar, zed, boson = (extrinsics[n].matrix() for n in ("lidar", "zed_left", "boson"))
+        return Rig(lidar_from_zed=np.linalg.inv(lidar) @ zed, zed_from_boson=np.linalg.inv(zed) @ boson)
+
 
 def _site_matrix(model, name: str) -> np.ndarray:
     s = model.site(name)
@@ -75,7 +81,8 @@ def _site_matrix(model, name: str) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def vision60_rig(xml: Path = VISION60_XML) -> Rig:
-    """The Vision 60 payload's camera extrinsics, from its MJCF (all sites sit on the trunk)."""
+    """The Vision 60 payload's camera extrinsics, from its MJCF (all sites sit on the trunk), for offline
+    tools without a backend; a node asks its backend (:meth:`Rig.from_extrinsics`)."""
     import mujoco
 
     model = mujoco.MjModel.from_xml_path(str(xml))

@@ -23,7 +23,7 @@ from minequad.artifacts.bluetooth import StrongestSignal
 from minequad.artifacts.cluster import ClusterFilter, Detection
 from minequad.artifacts.config import ArtifactsConfig
 from minequad.artifacts.dataset import network_inputs
-from minequad.artifacts.geometry import scaled, vision60_rig
+from minequad.artifacts.geometry import Rig, scaled
 from minequad.artifacts.segment import Segmenter
 from minequad.backend import Backend
 from minequad.db.translators import ArtifactReport, BluetoothReport
@@ -43,7 +43,7 @@ class ArtifactNode(Node):
         self.cfg = cfg = config or ArtifactsConfig()
         self.rate_hz = cfg.rate_hz
         self.segmenter = segmenter or Segmenter(cfg.segmenter.checkpoint, threads=cfg.segmenter.threads)
-        self.rig = vision60_rig()
+        self.rig = Rig.from_extrinsics(backend.extrinsics(robot))  # the sim's sites or the robot's mounts
         self.poses = localize.PoseBuffer()
         self.keyframes: dict[int, np.ndarray] = {}
         self.clusters = ClusterFilter(cfg.cluster)
@@ -106,7 +106,8 @@ class ArtifactNode(Node):
         """Segment, localise and cluster one frame; returns the reports published for it."""
         size = self.cfg.segmenter.size
         t0 = time.perf_counter()
-        rgb, ir, depth = network_inputs(stereo, thermal, size, self.cfg.segmenter.fallback_m)
+        rgb, ir, depth = network_inputs(stereo, thermal, size, self.cfg.segmenter.fallback_m,
+                                        self.rig.boson_from_zed)
         mask = self.segmenter.predict(rgb, ir)
         self.infer_s.append(time.perf_counter() - t0)
         self.frames += 1

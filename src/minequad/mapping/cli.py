@@ -50,7 +50,6 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
     With ``twist`` None the terrain planner (paper Sec. V) walks it, toward its starting heading.
     """
     from minequad.backends.sim import SimBackend, SimBackendConfig
-    from minequad.mapping.geometry import pose_to_matrix
     from minequad.mapping.node import MappingNode
     from minequad.messages import Mode, Twist
     from minequad.planning.node import PLANNER_STREAMS, add_planner
@@ -60,13 +59,12 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
     sensors = SimBackendConfig(seed=seed).only(sorted(streams))
     backend = SimBackend.from_mine(mine, n_robots=1, fidelity="kinematic", config=sensors)
     robot = backend.robots()[0]
-    site = backend.world.robot(robot)
+    lidar_mount = backend.extrinsics(robot)["lidar"].matrix()
     truth_t, truth_p = [], []
 
-    def on_lidar(scan):
-        p = site.site_pose("lidar")
+    def on_lidar(scan):  # the simulator's state is the true pose
         truth_t.append(scan.stamp)
-        truth_p.append(pose_to_matrix(p.position, p.quaternion))
+        truth_p.append(backend.state(robot).pose.matrix() @ lidar_mount)
 
     backend.subscribe(robot, "lidar", on_lidar)
     bus = Bus()
@@ -80,7 +78,7 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
     backend.set_mode(robot, Mode.WALK)
     executor = Executor(backend)
     if twist is None:
-        add_planner(executor, backend, robot, site, bus, np.array([1.0, 0.0]))
+        add_planner(executor, backend, robot, None, bus, np.array([1.0, 0.0]))
     else:
         backend.send_twist(robot, Twist(*twist))
     t0 = backend.clock.now()

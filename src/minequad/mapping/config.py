@@ -63,13 +63,6 @@ class LoopConfig(BaseConfig):
     max_candidates: int = pydantic.Field(2, ge=1)
 
 
-class ExtrinsicsConfig(BaseConfig):
-    """Sensor frames relative to the LiDAR (Vision 60 MJCF sites; all axis-aligned)."""
-
-    t265_in_lidar_m: tuple[float, float, float] = (0.393, 0.0, -0.2615)
-    lidar_from_imu_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
-
-
 class MapperConfig(BaseConfig):
     # Where the hot path runs (minequad.mapping.ops): auto = cuda when torch sees a GPU, else the
     # compiled CPU kernels (numba); numpy = the vectorised reference; cpu/cuda = torch there.
@@ -82,7 +75,6 @@ class MapperConfig(BaseConfig):
     keyframe: KeyframeConfig = KeyframeConfig()
     graph: GraphConfig = GraphConfig()
     loop: LoopConfig = LoopConfig()
-    extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
     deskew_translation: bool = True  # besides the IMU de-rotation, remove the odometry translation
     # Without odometry: weight of the newest registered velocity in the smoothed one that de-skews the
     # next sweep and moves its guess (1 = raw, which zigzags undamped; below 1 the error decays).

@@ -14,6 +14,11 @@ from scipy.spatial.transform import Rotation
 
 from minequad.messages import matrix_to_quat, quat_to_matrix
 
+# Sensor sites in the body frame (sim/vision60 MJCF): all axis-aligned with the body. The rig of the
+# scripted traverses (:mod:`.synthetic`) and of a Mapper given no backend's extrinsics.
+LIDAR_OFFSET = np.array([0.05, 0.0, 0.2115])
+T265_OFFSET = np.array([0.443, 0.0, -0.05])
+
 
 def exp_se3(xi: np.ndarray) -> np.ndarray:
     """4x4 transform of the twist ``xi = (w, t)`` (rotation vector, then translation)."""

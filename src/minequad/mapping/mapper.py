@@ -26,12 +26,12 @@ from scipy.spatial.transform import Rotation
 from minequad.mapping import loopclosure
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.deskew import check_scan, deskew, gyro_rotations
-from minequad.mapping.geometry import Projection, inv, log_se3, pose_to_matrix, rotation_angle
+from minequad.mapping.geometry import LIDAR_OFFSET, T265_OFFSET, Projection, inv, log_se3, rotation_angle
 from minequad.mapping.icp import IcpParams, IcpResult, register
 from minequad.mapping.keyframe import FusionParams, Keyframe
 from minequad.mapping.ops import make_ops
 from minequad.mapping.posegraph import GraphError, PoseGraph, left_to_right
-from minequad.messages import Imu, LidarScan, OdomPose
+from minequad.messages import Imu, LidarScan, OdomPose, Pose
 
 
 @dataclass
@@ -63,10 +63,28 @@ def _interp_pose(ta: float, a: np.ndarray, tb: float, b: np.ndarray, t: float) -
     return out
 
 
+def synthetic_rig() -> dict[str, Pose]:
+    """The sensor mounts of :mod:`minequad.mapping.synthetic`'s traverses (the Vision 60's sites)."""
+    return {"lidar": Pose(LIDAR_OFFSET.copy()), "imu": Pose(np.zeros(3)), "t265": Pose(T265_OFFSET.copy())}
+
+
+def rig_transforms(extrinsics: dict[str, Pose]) -> tuple[np.ndarray, np.ndarray]:
+    """(LiDAR-from-IMU rotation 3x3, T265-from-LiDAR transform 4x4) from body-from-sensor poses."""
+    missing = [s for s in ("lidar", "imu", "t265") if s not in extrinsics]
+    if missing:
+        raise ValueError(f"mapper: extrinsics missing for {', '.join(missing)}")
+    lidar, imu, t265 = (extrinsics[s] for s in ("lidar", "imu", "t265"))
+    lidar_from_imu = lidar.rotation_matrix().T @ imu.rotation_matrix()
+    return lidar_from_imu, inv(t265.matrix()) @ lidar.matrix()
+
+
 class Mapper:
     """Feed IMU and odometry as they come and each LiDAR sweep; read poses, keyframes, graph."""
 
-    def __init__(self, config: MapperConfig | None = None, initial_pose: np.ndarray | None = None) -> None:
+    def __init__(self, config: MapperConfig | None = None, initial_pose: np.ndarray | None = None,
+                 extrinsics: dict[str, Pose] | None = None) -> None:
+        """``extrinsics``: body-from-sensor poses of ``lidar``, ``imu`` and ``t265`` (a backend's
+        ``extrinsics(robot)``); None: the Vision 60 rig the scripted traverses use."""
         self.cfg = cfg = config or MapperConfig()
         self.initial_pose = np.eye(4) if initial_pose is None else np.array(initial_pose, float)
         g = cfg.graph
@@ -92,10 +110,7 @@ class Mapper:
         self._last_world: np.ndarray | None = None
         self._last_result: IcpResult | None = None
         self._up_world: np.ndarray | None = None
-        lw = cfg.extrinsics.lidar_from_imu_wxyz
-        self._lidar_from_imu = pose_to_matrix(np.zeros(3), np.array(lw, float))[:3, :3]
-        self._lidar_in_t265 = np.eye(4)
-        self._lidar_in_t265[:3, 3] = -np.asarray(cfg.extrinsics.t265_in_lidar_m, float)
+        self._lidar_from_imu, self._lidar_in_t265 = rig_transforms(extrinsics or synthetic_rig())
         k, ic = cfg.keyframe, cfg.icp
         self._fusion = FusionParams(k.agree_abs_m, k.agree_rel, k.max_confidence)
         self._icp = IcpParams(

@@ -9,6 +9,10 @@ the mapper keeps its last good state and the robot carries on. Publishes on the 
 sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe:
 index, stamp, pose, 16-bit PNG depth) and ``<robot>/map/pose_graph`` (the
 compact optimised graph, after every new keyframe).
+
+The sensor mounts come from the backend (``extrinsics``), and so does the start: world from
+LiDAR is the backend's ``initial_pose`` (body) times the LiDAR mount, or the mount alone (the world
+is the body frame at the start) where the platform knows no start pose.
 """
 
 from __future__ import annotations
@@ -54,8 +58,13 @@ class MappingNode(Node):
         config: MapperConfig | None = None,
         initial_pose: np.ndarray | None = None,
     ) -> None:
+        """``initial_pose``: world from LiDAR (4x4) at the first sweep; None: from the backend."""
         self.robot, self.bus = robot, bus
-        self.mapper = Mapper(config, initial_pose)
+        ext = backend.extrinsics(robot)
+        if initial_pose is None:
+            start = backend.initial_pose(robot)
+            initial_pose = ext["lidar"].matrix() if start is None else start.matrix() @ ext["lidar"].matrix()
+        self.mapper = Mapper(config, initial_pose, ext)
         self.last: SweepResult | None = None
         self.errors = 0  # sweeps dropped for bad input
         self.graph_errors = 0  # sweeps dropped because the pose-graph update failed

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from minequad.mapping.geometry import LIDAR_OFFSET, T265_OFFSET
 from minequad.messages import Imu, LidarScan, OdomPose, Pose
 from minequad.sensors.imu import ImuConfig, ImuModel
 from minequad.sensors.lidar import LidarConfig, column_stamps, lidar_scan
@@ -24,9 +25,6 @@ from minequad.sensors.motion import GRAVITY
 from minequad.sensors.raycast import RayCaster
 from minequad.sensors.t265 import T265Config, T265Model
 
-# Sensor sites in the body frame (sim/vision60 MJCF): all axis-aligned with the body.
-LIDAR_OFFSET = np.array([0.05, 0.0, 0.2115])
-T265_OFFSET = np.array([0.443, 0.0, -0.05])
 BODY_HEIGHT_M = 0.47  # trunk above the floor when walking
 
 

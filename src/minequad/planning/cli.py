@@ -50,7 +50,7 @@ def command(
     os.environ.setdefault("MUJOCO_GL", "egl")
     from minequad.backends.sim import SimBackend, SimBackendConfig
     from minequad.planning.costmap import se2
-    from minequad.planning.node import PlannerNode, extrinsics_from_robot
+    from minequad.planning.node import PlannerNode
     from minequad.planning.viz import log_cycle
     from minequad.robot.arena import load_mine_arena
     from minequad.robot.world import RobotSpec, World
@@ -60,10 +60,9 @@ def command(
     xyyaw = xyyaw if xyyaw is not None else arena.start_xy_yaw
     world = World(arena, [RobotSpec("robot1", "kinematic", pose=tuple(xyyaw))])
     be = SimBackend(world, SimBackendConfig().only(["lidar", "tof_left", "tof_right", "odom"]), m)
-    robot = world.robot("robot1")
-    planner = PlannerNode(be, "robot1", extrinsics_from_robot(robot), cfg, None, d_des=None)
+    planner = PlannerNode(be, "robot1", None, cfg, None, d_des=None)
     be.advance(settle)
-    body = robot.body_pose()
+    body = be.state("robot1").pose  # the simulator's true pose: d_des is given in the mine frame
     # d_des is given in the mine frame; the planner works in the T265's odometry frame
     odom_body = planner.poses.latest()
     if odom_body is None or "lidar" not in planner.latest:

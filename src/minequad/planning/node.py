@@ -47,7 +47,10 @@ class PlannerStatus:
 
 
 def extrinsics_from_robot(robot: Any, sites: tuple[str, ...] = (*SENSORS, "t265")) -> dict[str, Pose]:
-    """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``)."""
+    """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``).
+
+    On a backend, ask it instead: ``backend.extrinsics(robot)`` (the simulator's sites, the hardware
+    config's mounts)."""
     inv_body = np.linalg.inv(robot.body_pose().matrix())
     return {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
 
@@ -85,12 +88,15 @@ class PoseHistory:
 class PlannerNode(Node):
     name = "planner"
 
-    def __init__(self, backend: Backend, robot: str, extrinsics: dict[str, Pose],
+    def __init__(self, backend: Backend, robot: str, extrinsics: dict[str, Pose] | None = None,
                  cfg: PlannerConfig | None = None, bus: Bus | None = None, d_des: np.ndarray | None = None
                  ) -> None:
+        """``extrinsics``: body-from-sensor poses; None asks the backend (``backend.extrinsics(robot)``)."""
         self.cfg = cfg or PlannerConfig()
         self.rate_hz = self.cfg.rate_hz
         self.backend, self.robot, self.bus = backend, robot, bus
+        if extrinsics is None:
+            extrinsics = backend.extrinsics(robot)
         missing = [s for s in (*SENSORS, "t265") if s not in extrinsics]
         if missing:
             raise ValueError(f"planner: extrinsics missing for {', '.join(missing)}")
@@ -178,12 +184,14 @@ PLANNER_STREAMS = (*SENSORS, "odom")
 
 def add_planner(executor: Executor, backend: Backend, robot: str, robot_model: Any, bus: Bus | None,
                 d_des: np.ndarray | None, cfg: PlannerConfig | None = None) -> PlannerNode:
-    """Run the Sec. V stack for one simulated robot: a PlannerNode and its ControllerNode.
+    """Run the Sec. V stack for one robot: a PlannerNode and its ControllerNode.
 
-    ``robot_model`` gives the site extrinsics (anything with ``body_pose``/``site_pose``). The
-    planner starts just after the first LiDAR and ToF frames, the controller right after it.
+    The site extrinsics come from the backend, or from ``robot_model`` where one is given (anything
+    with ``body_pose``/``site_pose``). The planner starts just after the first LiDAR and ToF frames,
+    the controller right after it.
     """
-    node = PlannerNode(backend, robot, extrinsics_from_robot(robot_model), cfg, bus, d_des=d_des)
+    ext = None if robot_model is None else extrinsics_from_robot(robot_model)
+    node = PlannerNode(backend, robot, ext, cfg, bus, d_des=d_des)
     t0 = backend.clock.now()
     executor.add(node, start=t0 + 0.05)
     executor.add(ControllerNode(node), start=t0 + 0.06)

@@ -52,11 +52,7 @@ def actuation_of(backend: Any, robot: str) -> tuple[bool, str]:
 
 def sensor_extrinsics(backend: Any, robot: str) -> dict[str, Pose]:
     """Body-from-sensor poses: the hardware config's, or the simulated robot's sites."""
-    if hasattr(backend, "extrinsics"):
-        return backend.extrinsics()
-    from minequad.planning.node import extrinsics_from_robot
-
-    return extrinsics_from_robot(backend.world.robot(robot), ("lidar", "tof_left", "tof_right", "t265"))
+    return backend.extrinsics(robot)
 
 
 def artifact_module(cfg: StackConfig) -> tuple[Any | None, Any | None, str]:
