@@ -110,3 +110,49 @@ def test_sim_backend_says_what_it_is():
         with pytest.raises(KeyError, match="no robot 'robot9'"):
             call("robot9")
     b.close()
+
+
+def test_mapping_node_takes_mounts_and_start_from_the_backend():
+    from minequad.backends.hardware import HardwareBackend, HardwareConfig
+    from minequad.mapping.node import MappingNode
+    from minequad.runtime import Bus
+
+    b = SimBackend.from_terrain("flat", n_robots=2, fidelity="kinematic",
+                                config=SimBackendConfig().only(["lidar", "imu", "odom"]))
+    node = MappingNode(b, "robot2", Bus())
+    want = b.initial_pose("robot2").matrix() @ b.extrinsics("robot2")["lidar"].matrix()
+    np.testing.assert_allclose(node.mapper.initial_pose, want)
+    np.testing.assert_allclose(want, b.world.robot("robot2").site_pose("lidar").matrix(), atol=1e-9)
+    b.close()
+    cfg = HardwareConfig(missing_streams="warn")
+    for dev in ("ouster", "hc05", "zed"):
+        getattr(cfg, dev).enabled = False
+    cfg.extrinsics.lidar = cfg.extrinsics.lidar.model_copy(update={"position": (0.1, 0.0, 0.3)})
+    hw = HardwareBackend(cfg)
+    try:  # no start pose known: the world is the body frame at the start
+        start = MappingNode(hw, "robot1", Bus()).mapper.initial_pose
+        np.testing.assert_allclose(start[:3, 3], [0.1, 0.0, 0.3])
+        cfg.initial_pose = cfg.extrinsics.imu.model_copy(update={"position": (5.0, 1.0, 0.0)})
+        start = MappingNode(hw, "robot1", Bus()).mapper.initial_pose
+        np.testing.assert_allclose(start[:3, 3], [5.1, 1.0, 0.3])
+    finally:
+        hw.close()
+
+
+def test_mapper_rig_from_extrinsics():
+    from minequad.mapping.mapper import rig_transforms, synthetic_rig
+    from minequad.messages import Pose
+
+    r, t = rig_transforms(synthetic_rig())
+    np.testing.assert_array_equal(r, np.eye(3))
+    want = [[1, 0, 0, -0.393], [0, 1, 0, 0], [0, 0, 1, 0.2615], [0, 0, 0, 1]]
+    np.testing.assert_allclose(t, want, atol=1e-12)
+    # An IMU mounted yawed by 90 degrees: its x axis is the LiDAR's y; a T265 turned the same way.
+    yaw90 = np.array([np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)])
+    ext = {"lidar": Pose(np.array([0.0, 0.0, 0.2])), "imu": Pose(np.zeros(3), yaw90),
+           "t265": Pose(np.array([0.4, 0.0, 0.0]), yaw90)}
+    r, t = rig_transforms(ext)
+    np.testing.assert_allclose(r @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(t[:3, 3], [0.0, 0.4, 0.2], atol=1e-12)  # the LiDAR seen from the T265
+    with pytest.raises(ValueError, match="extrinsics missing for t265"):
+        rig_transforms({"lidar": ext["lidar"], "imu": ext["imu"]})
