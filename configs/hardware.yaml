@@ -53,3 +53,6 @@ extrinsics:
   zed_left: {position: [0.455, 0.0315, 0.05], quaternion: [1.0, 0.0, 0.0, 0.0]}
   zed_right: {position: [0.455, -0.0315, 0.05], quaternion: [1.0, 0.0, 0.0, 0.0]}
   boson: {position: [0.455, 0.0, 0.0], quaternion: [1.0, 0.0, 0.0, 0.0]}
+# World-from-body pose at the start where one is known (e.g. from DARPA's gate calibration); the
+# mapper then starts there. Unset: unknown, the world is the body frame at the start.
+initial_pose: null
