@@ -6,6 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Sensor sites in the body frame (sim/vision60 MJCF): all axis-aligned with the body. The rig of the
+# scripted traverses (:mod:`.synthetic`) and of a Mapper given no backend's extrinsics.
+LIDAR_OFFSET = np.array([0.05, 0.0, 0.2115])
+T265_OFFSET = np.array([0.443, 0.0, -0.05])
+
 
 @dataclass(frozen=True)
 class Projection:

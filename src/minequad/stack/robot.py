@@ -289,7 +289,7 @@ def build_robot(
     if m.mapping:
         from minequad.mapping.node import MappingNode
 
-        r.mapper = MappingNode(backend, name, bus, m.mapper, initial_lidar_pose(backend, name, r.extrinsics))
+        r.mapper = MappingNode(backend, name, bus, m.mapper)  # it starts at the backend's initial pose
         r.notes.append("mapping: on")
     else:
         r.notes.append("mapping: off (mission.mapping: false)")
@@ -331,10 +331,3 @@ def build_robot(
         backend.set_mode(name, Mode.STAND)
     return r
 
-
-def initial_lidar_pose(backend: Backend, name: str, extrinsics: dict[str, Pose]) -> np.ndarray:
-    """World from LiDAR at the start: the platform's initial body pose (the simulator's staging-area
-    pose, a calibrated pose on the robot) with the LiDAR's extrinsic; the body frame where it has none."""
-    body = backend.initial_pose(name)
-    lidar = extrinsics["lidar"].matrix()
-    return lidar if body is None else body.matrix() @ lidar
