@@ -20,7 +20,6 @@ import numpy as np
 
 from minequad.artifacts.config import SegmenterConfig
 from minequad.artifacts.geometry import register_thermal, scaled, vision60_rig
-from minequad.geometry import yaw_quat
 from minequad.messages import Pose, SegmentationImage, StereoFrame, ThermalImage
 
 log = logging.getLogger(__name__)
@@ -101,51 +100,31 @@ def sample_poses(meta: dict, n_artifact: int, n_negative: int, rng: np.random.Ge
 
 
 class Placer:
-    """Puts a kinematic robot at (x, y, yaw) on the floor of a SimBackend world and lets its cameras
-    take one frame there; the stereo, thermal and segmentation ticks all fire at 5 Hz together."""
+    """Puts a kinematic robot at (x, y, yaw) on the floor of a SimBackend's world (its simulator-only
+    ``teleport``) and lets its cameras take one frame there; the stereo, thermal and segmentation ticks
+    all fire at 5 Hz together. The camera's pose is the simulator's ground truth: these are labels."""
 
     def __init__(self, backend, robot: str = "robot1") -> None:
-        import mujoco
-
         self.backend, self.robot = backend, robot
-        self.sim = backend.world.robot(robot)
         self.latest: dict[str, object] = {}
         for s in ("stereo", "thermal", "segmentation"):
             backend.subscribe(robot, s, lambda m, s=s: self.latest.__setitem__(s, m))
-        m = backend.world.model
-        self.light = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_LIGHT, f"{robot}/headlight")
-        self.diffuse = m.light_diffuse[self.light].copy() if self.light >= 0 else None
 
     def place(self, x: float, y: float, yaw: float, z: float) -> bool:
         """``z``: about the floor height there (the drift's centreline); the floor is found below it."""
-        import mujoco
-
-        w = self.backend.world
-        floor = w.ground.height(x, y, z + 1.0)
-        if not np.isfinite(floor):
-            return False
-        q = w.data.qpos
-        a = self.sim.qadr
-        q[a:a + 3] = (x, y, floor + self.sim.cfg.gait.stand_height)
-        q[a + 3:a + 7] = yaw_quat(yaw)
-        mujoco.mj_forward(w.model, w.data)
-        self.sim.fallen = False  # a teleport: whatever happened at the last pose is over
-        self.sim._fallen_pose = None
-        self.sim.reset()
-        return True
+        return self.backend.teleport(self.robot, x, y, yaw, z)
 
     def frame(self, brightness: float = 1.0
               ) -> tuple[StereoFrame, ThermalImage, SegmentationImage, Pose] | None:
-        if self.diffuse is not None:
-            self.backend.world.model.light_diffuse[self.light] = self.diffuse * brightness
+        self.backend.set_headlight(self.robot, brightness)
         self.latest.clear()
         rate = 5.0
-        t = (np.floor(self.backend.world.time * rate + 1e-6) + 1) / rate
+        t = (np.floor(self.backend.clock.now() * rate + 1e-6) + 1) / rate
         self.backend.advance(t)
-        if len(self.latest) < 3 or self.sim.fallen:  # too steep to stand here: no frame
+        if len(self.latest) < 3 or self.backend.fallen(self.robot):  # too steep to stand here: no frame
             return None
         return (self.latest["stereo"], self.latest["thermal"], self.latest["segmentation"],  # type: ignore
-                self.sim.site_pose("zed_left"))
+                self.backend.true_site_pose(self.robot, "zed_left"))
 
 
 def render_mine(mine_dir: Path, n_artifact: int, n_negative: int, size: tuple[int, int], seed: int,

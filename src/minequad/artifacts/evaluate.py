@@ -67,7 +67,6 @@ def walk_past(mine_dir: Path, nodes: list, backend, artifacts: list[int], before
     """Drive every node in ``nodes`` (ArtifactNodes on ``backend``'s robot1) past ``artifacts``."""
     meta = json.loads((Path(mine_dir) / "mine.json").read_text())
     placer = Placer(backend)
-    sim = placer.sim
     res = WalkResult()
     seen_px: dict[int, int] = {}
     kf_next = 0
@@ -82,14 +81,15 @@ def walk_past(mine_dir: Path, nodes: list, backend, artifacts: list[int], before
             s += step_m
             if not placer.place(float(p[0]), float(p[1]), float(np.arctan2(tan[1], tan[0])), float(p[2])):
                 continue
-            here = sim.site_pose("lidar").matrix()  # where it stands until the frame (Bluetooth scans)
+            # where it stands until the frame (Bluetooth scans)
+            here = backend.true_site_pose(placer.robot, "lidar").matrix()
             for n in nodes:
-                n.poses.add(backend.world.time + 1e-6, here)
+                n.poses.add(backend.clock.now() + 1e-6, here)
             got = placer.frame()
             if got is None:
                 continue
             stereo, thermal, seg, _ = got
-            lidar = sim.site_pose("lidar").matrix()
+            lidar = backend.true_site_pose(placer.robot, "lidar").matrix()
             if last_kf is None or np.linalg.norm(lidar[:3, 3] - last_kf[:3, 3]) >= keyframe_m:
                 for n in nodes:
                     n.keyframes[kf_next] = lidar.copy()

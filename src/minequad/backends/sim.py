@@ -133,6 +133,7 @@ class SimBackend(Backend):
         self.basestation = (np.asarray(cfg.radio.basestation, float) if cfg.radio.basestation is not None
                             else start + np.array([0.0, 0.0, 1.0]))
         self._rig: CameraRig | None = None
+        self._headlight: dict[int, np.ndarray] = {}  # light id -> its model diffuse (set_headlight)
         self.stats: Counter[str] = Counter()  # CPU seconds (all threads) per sensor kind and in world steps
 
         self._sensors = [RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
@@ -255,6 +256,45 @@ class SimBackend(Backend):
         if self._rig is not None:
             self._rig.close()
             self._rig = None
+
+    # ------------------------------------------------------------------ simulator-only tools
+    # For what only a simulator can do (training data, evaluation against ground truth); no node of the
+    # robot's stack calls these.
+    def teleport(self, robot: str, x: float, y: float, yaw: float, z: float) -> bool:
+        """Put a kinematic robot standing at (x, y, yaw) on the floor found below ``z + 1`` (``z``: about
+        the floor height there); False where there is no floor."""
+        import mujoco
+
+        w, sim = self.world, self.world.robot(robot)
+        floor = w.ground.height(x, y, z + 1.0)
+        if not np.isfinite(floor):
+            return False
+        a = sim.qadr
+        w.data.qpos[a:a + 3] = (x, y, floor + sim.cfg.gait.stand_height)
+        w.data.qpos[a + 3:a + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        mujoco.mj_forward(w.model, w.data)
+        sim.fallen = False  # a teleport: whatever happened at the last pose is over
+        sim._fallen_pose = None
+        sim.reset()
+        return True
+
+    def set_headlight(self, robot: str, gain: float) -> None:
+        """Scale the robot's headlight from its model's brightness (exposure augmentation)."""
+        import mujoco
+
+        m, name = self.world.model, self.world.robot(robot).robot_model.headlight
+        light = -1 if name is None else mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_LIGHT, f"{robot}/{name}")
+        if light < 0:
+            return
+        base = self._headlight.setdefault(light, m.light_diffuse[light].copy())
+        m.light_diffuse[light] = base * gain
+
+    def true_site_pose(self, robot: str, site: str) -> Pose:
+        """Ground truth: a sensor site's world pose now."""
+        return self.world.robot(robot).site_pose(site)
+
+    def fallen(self, robot: str) -> bool:
+        return bool(self.world.robot(robot).fallen)
 
     # ------------------------------------------------------------------ internals
     def _step_to(self, t: float) -> None:
