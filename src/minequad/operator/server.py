@@ -211,6 +211,8 @@ class LinkServer:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         peer = f"{addr[0]}:{addr[1]}"
         if len(self._clients) >= self.cfg.max_clients:
+            self._drop_hung_up()
+        if len(self._clients) >= self.cfg.max_clients:
             err = pr.reply(None, error=pr.ProtocolError("busy", f"at most {self.cfg.max_clients} clients"))
             try:
                 sock.send(pr.encode(err))
@@ -376,6 +378,19 @@ class LinkServer:
             try:
                 self._sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if pending else 0), c)
             except (KeyError, ValueError, OSError):
+                self._drop(c)
+
+    def _drop_hung_up(self) -> None:
+        """Drop the clients whose peer has closed: their EOF may come later in the same select batch as
+        a new connection, which must not be refused for a slot that is already free."""
+        for c in list(self._clients.values()):
+            try:
+                gone = c.sock.recv(1, socket.MSG_PEEK) == b""
+            except (BlockingIOError, InterruptedError):
+                gone = False
+            except OSError:
+                gone = True
+            if gone:
                 self._drop(c)
 
     def _drop(self, c: _Client) -> None:
