@@ -58,9 +58,16 @@ class MissionConfig(BaseConfig):
     success_radius_m: float = pydantic.Field(3.0, gt=0, description="returned to base: this near the start")
 
 
-def _switch(value: Any) -> Any:
-    # `artifacts: true` / `--set operator=false` switch a section on or off with its other defaults
-    return {"enabled": value} if isinstance(value, bool) else value
+class _Switched(BaseConfig):
+    """A section switched on or off as a whole: ``artifacts: true`` (``--set artifacts=true``) is
+    ``artifacts: {enabled: true}`` with the section's other defaults."""
+
+    enabled: bool = pydantic.Field(False, description="run this subsystem on each robot")
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _bool(cls, v: Any) -> Any:
+        return {"enabled": v} if isinstance(v, bool) else v
 
 
 class SimConfig(SimBackendConfig):
@@ -69,26 +76,12 @@ class SimConfig(SimBackendConfig):
     fidelity: Fidelity = "kinematic"
 
 
-class ArtifactsSection(ArtifactsConfig):
-    """Artifact detection on each robot (``configs/artifacts.yaml``); ``artifacts: true`` switches it on."""
-
-    enabled: bool = pydantic.Field(False, description="run ArtifactNode (needs the checkpoint)")
-
-    @pydantic.model_validator(mode="before")
-    @classmethod
-    def _bool(cls, v: Any) -> Any:
-        return _switch(v)
+class ArtifactsSection(_Switched, ArtifactsConfig):
+    """Artifact detection on each robot (``configs/artifacts.yaml``; it needs the checkpoint)."""
 
 
-class OperatorSection(OperatorConfig):
-    """The operator link of each robot (TCP commands and telemetry)."""
-
-    enabled: bool = pydantic.Field(False, description="serve the operator link (sim runs: loopback)")
-
-    @pydantic.model_validator(mode="before")
-    @classmethod
-    def _bool(cls, v: Any) -> Any:
-        return _switch(v)
+class OperatorSection(_Switched, OperatorConfig):
+    """The operator link of each robot (TCP commands and telemetry; loopback in simulated runs)."""
 
 
 class DatabaseSection(BaseConfig):
