@@ -18,6 +18,7 @@ from minequad.mapping.node import MappingNode  # noqa: E402
 from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
 from minequad.runconfig import RunConfig  # noqa: E402
+from minequad.stack.robot import needed_streams  # noqa: E402
 
 WALLS = {  # name: (centre, half sizes)
     "wall_left": ((6.5, 2.2, 1.5), (9.5, 0.2, 1.6)),
@@ -62,7 +63,7 @@ def kill(ex, dead: set[int]) -> None:
 def mission(time_limit: float, turns):
     world = World(tee_arena(), [RobotSpec("robot1", "kinematic", seed=1)])
     cfg = RunConfig()
-    be = SimBackend(world, SimBackendConfig(seed=3).only(mi.needed_streams(cfg)))
+    be = SimBackend(world, SimBackendConfig(seed=3).only(needed_streams(cfg)))
     return mi.assemble(be, time_limit, turns, cfg)
 
 

@@ -20,6 +20,7 @@ from minequad.operator import LinkGate, OperatorClient, OperatorConfig, Operator
 from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
 from minequad.runconfig import RunConfig  # noqa: E402
+from minequad.stack.robot import needed_streams  # noqa: E402
 
 TOKEN = "scenario-token-0123456789"
 
@@ -54,7 +55,7 @@ def call(ex, op: OperatorNode, fut, t_end: float) -> dict:
 def test_operator_sends_the_robot_out_and_calls_it_back_over_tcp():
     world = World(drift(), [RobotSpec("robot1", "kinematic", seed=2)])
     cfg = RunConfig.model_validate({"mission": {"go_at_s": 1e9}})  # no scripted go: the operator's, over TCP
-    be = SimBackend(world, SimBackendConfig(seed=5).only(mi.needed_streams(cfg, radio=True)))
+    be = SimBackend(world, SimBackendConfig(seed=5).only(needed_streams(cfg, radio=True)))
     ex = mi.assemble(be, 300.0, [], cfg)
     m = ex.robot
     gate = LinkGate.from_backend(be, "robot1", "basestation")  # commands flow only over the radio

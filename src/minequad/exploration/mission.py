@@ -26,7 +26,7 @@ from minequad.geometry import wrap_angle
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.stack import loop
-from minequad.stack.robot import RobotNodes, build_robot, needed_streams  # noqa: F401 (re-exported)
+from minequad.stack.robot import RobotNodes, build_robot, needed_streams
 
 if TYPE_CHECKING:
     from minequad.backends.sim import SimBackend

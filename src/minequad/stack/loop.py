@@ -50,8 +50,8 @@ def run(
                 arrived.setdefault(r.name, t)
         if on_sample is not None:
             on_sample(t)
-        if realtime and stop is not None:
-            stop.wait(max(0.0, t_wall0 + (t - t_sim0) - time.monotonic()))
+        if realtime:
+            (stop or threading.Event()).wait(max(0.0, t_wall0 + (t - t_sim0) - time.monotonic()))
         if (linger_s is not None and missions and len(arrived) == len(missions)
                 and all(t - a >= linger_s for a in arrived.values())):
             break
