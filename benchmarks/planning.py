@@ -179,10 +179,9 @@ def main() -> None:
     cfg = PlannerConfig()
     world = drift()
     # the Vision 60 model's sensor sites (sim/vision60), as the simulator and the robot have them
-    from minequad.planning.node import extrinsics_from_robot
     from minequad.robot.world import World
 
-    ext = extrinsics_from_robot(World.terrain("flat", n_robots=1, fidelity="kinematic").robot("robot1"))
+    ext = World.terrain("flat", n_robots=1, fidelity="kinematic").robot("robot1").mounts()
     rng = np.random.default_rng(1)
 
     # a realistic costmap: a few cycles down the drift, G fused over frames

@@ -69,7 +69,6 @@ def test_beam_geometry_message():
 
 def test_sim_backend_says_what_it_is():
     from minequad.backends.hardware.backend import ExtrinsicsConfig
-    from minequad.planning.node import extrinsics_from_robot
 
     cfg = SimBackendConfig().only(["lidar", "imu", "link"])
     cfg.lidar = cfg.lidar.model_copy(update={"columns": 512, "beams": 32, "vertical_fov_deg": 45.0})
@@ -82,10 +81,11 @@ def test_sim_backend_says_what_it_is():
     start = robot.body_pose()
     ext = b.extrinsics("robot2")
     assert tuple(ext) == SENSOR_SITES
-    ref = extrinsics_from_robot(robot, SENSOR_SITES)
+    inv_body = np.linalg.inv(start.matrix())  # computed here, not by the code under test
     hw = ExtrinsicsConfig()
     for s in SENSOR_SITES:
-        np.testing.assert_allclose(ext[s].matrix(), ref[s].matrix(), atol=1e-12, err_msg=s)
+        np.testing.assert_allclose(ext[s].matrix(), inv_body @ robot.site_pose(s).matrix(), atol=1e-12,
+                                   err_msg=s)
         # the hardware config's defaults are these sites (its quaternions to 4 decimals)
         np.testing.assert_allclose(ext[s].matrix(), getattr(hw, s).pose().matrix(), atol=2e-4, err_msg=s)
     scans: list = []

@@ -73,14 +73,15 @@ def test_tof_points_follow_the_site_frame_convention():
     assert left[:, 1].max() > 0 and left[:, 1].min() < 0
 
 
-def test_extrinsics_from_a_simulated_robot_compose_back_to_its_sites():
+def test_a_simulated_robots_mounts_compose_back_to_its_sites():
     pytest.importorskip("mujoco")
-    from minequad.planning.node import SENSORS, extrinsics_from_robot
+    from minequad.planning.node import SENSORS
     from minequad.robot.world import World
 
     world = World.terrain("flat", n_robots=1, fidelity="kinematic")
     robot = world.robot("robot1")
-    ext = extrinsics_from_robot(robot)
+    robot.world.step(1.0)  # standing, walking: body-from-site stays the mount
+    ext = robot.mounts()
     body = robot.body_pose()
     for s in (*SENSORS, "t265"):
         assert np.allclose(cloud.compose(body, ext[s]).matrix(), robot.site_pose(s).matrix(), atol=1e-9)

@@ -16,7 +16,7 @@ from minequad import topics  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.messages import Mode  # noqa: E402
 from minequad.planning.config import PlannerConfig  # noqa: E402
-from minequad.planning.node import ControllerNode, PlannerNode, extrinsics_from_robot  # noqa: E402
+from minequad.planning.node import ControllerNode, PlannerNode  # noqa: E402
 from minequad.planning.planner import PlanStatus  # noqa: E402
 from minequad.robot.arena import ARENA_XML, Arena  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
@@ -64,7 +64,7 @@ def walk(arena: Arena, distance: float, t_max: float):
     bus = Bus()
     statuses = []
     bus.subscribe(topics.PLANNER_STATUS.of("robot1"), statuses.append)
-    planner = PlannerNode(be, "robot1", extrinsics_from_robot(robot), PlannerConfig(), bus,
+    planner = PlannerNode(be, "robot1", be.extrinsics("robot1"), PlannerConfig(), bus,
                           d_des=np.array([1.0, 0.0]))
     ex = Executor(be)
     ex.add(planner, start=0.05)

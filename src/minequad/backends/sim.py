@@ -145,11 +145,8 @@ class SimBackend(Backend):
         self._initial: dict[str, Pose] = {}
         for n in self._names:
             robot = world.robots[n]
-            body = robot.body_pose()
-            inv_body = np.linalg.inv(body.matrix())
-            self._extrinsics[n] = {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix())
-                                   for s in SENSOR_SITES}
-            self._initial[n] = body
+            self._extrinsics[n] = robot.mounts(SENSOR_SITES)
+            self._initial[n] = robot.body_pose()
         # Event queue: (due, order, tick index, start, rate, kind, robot index). Per robot: the motion
         # tick (from the start), then each own-tick sensor (one period in); then the network sensors.
         self._queue: list[tuple[float, int, int, float, float, str, int]] = []

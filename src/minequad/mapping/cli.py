@@ -80,7 +80,7 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
     backend.set_mode(robot, Mode.WALK)
     executor = Executor(backend)
     if twist is None:
-        add_planner(executor, backend, robot, None, bus, np.array([1.0, 0.0]))
+        add_planner(executor, backend, robot, bus, np.array([1.0, 0.0]))
     else:
         backend.send_twist(robot, Twist(*twist))
     t0 = backend.clock.now()

@@ -14,13 +14,11 @@ import bisect
 import logging
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from minequad import topics
 from minequad.backend import Backend
-from minequad.geometry import se3_inverse
 from minequad.messages import LidarScan, OdomPose, Pose, TofDepth, Twist
 from minequad.planning import cloud
 from minequad.planning.config import PlannerConfig
@@ -46,15 +44,6 @@ class PlannerStatus:
     direction_cost: float
     d_des: tuple[float, float]  # odometry frame
     waypoints: np.ndarray  # (M, 3) x, y, yaw in the odometry frame
-
-
-def extrinsics_from_robot(robot: Any, sites: tuple[str, ...] = (*SENSORS, "t265")) -> dict[str, Pose]:
-    """Site-in-body poses from a simulated robot (anything with ``body_pose`` and ``site_pose``).
-
-    On a backend, ask it instead: ``backend.extrinsics(robot)`` (the simulator's sites, the hardware
-    config's mounts)."""
-    inv_body = se3_inverse(robot.body_pose().matrix())
-    return {s: Pose.from_matrix(inv_body @ robot.site_pose(s).matrix()) for s in sites}
 
 
 class PoseHistory:
@@ -187,16 +176,13 @@ PLANNER_STREAMS = (*SENSORS, "odom")
 """Sensor streams the planner needs from a backend."""
 
 
-def add_planner(executor: Executor, backend: Backend, robot: str, robot_model: Any, bus: Bus | None,
+def add_planner(executor: Executor, backend: Backend, robot: str, bus: Bus | None,
                 d_des: np.ndarray | None, cfg: PlannerConfig | None = None) -> PlannerNode:
-    """Run the Sec. V stack for one robot: a PlannerNode and its ControllerNode.
-
-    The site extrinsics come from the backend, or from ``robot_model`` where one is given (anything
-    with ``body_pose``/``site_pose``). The planner starts just after the first LiDAR and ToF frames,
-    the controller right after it.
-    """
-    ext = None if robot_model is None else extrinsics_from_robot(robot_model)
-    node = PlannerNode(backend, robot, ext, cfg, bus, d_des=d_des)
+    """The Sec. V stack alone for one robot, toward a fixed ``d_des`` (``minequad walk --planner``,
+    ``minequad map --planner``): a PlannerNode and its ControllerNode; a mission's robots get theirs
+    from :func:`minequad.stack.robot.build_robot`. The planner starts just after the first LiDAR and
+    ToF frames, the controller right after it."""
+    node = PlannerNode(backend, robot, None, cfg, bus, d_des=d_des)
     t0 = backend.clock.now()
     executor.add(node, start=t0 + 0.05)
     executor.add(ControllerNode(node), start=t0 + 0.06)

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from minequad.geometry import matrix_to_quat, quat_to_matrix
+from minequad.geometry import matrix_to_quat, quat_to_matrix, se3_inverse
 from minequad.messages import Mode, Pose, RobotState, Twist
 from minequad.robot.config import RobotConfig
 from minequad.robot.model import RobotModel
@@ -129,6 +129,13 @@ class SimRobot:
         d = self.world.data
         q = d.qpos[self.qadr + 3:self.qadr + 7]
         return Pose(d.qpos[self.qadr:self.qadr + 3].copy(), q / np.linalg.norm(q))
+
+    def mounts(self, sites: tuple[str, ...] | None = None) -> dict[str, Pose]:
+        """Body-from-site poses of ``sites`` (default: the model's sensor sites). Sensor sites sit on
+        the trunk, so these do not change as the robot moves: they are its extrinsics."""
+        inv_body = se3_inverse(self.body_pose().matrix())
+        return {s: Pose.from_matrix(inv_body @ self.site_pose(s).matrix())
+                for s in (self.robot_model.sites if sites is None else sites)}
 
     def site_pose(self, site: str) -> Pose:
         """World pose of a sensor site (``lidar``, ``imu``, ... or ``FL_foot``)."""

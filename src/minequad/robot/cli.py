@@ -152,9 +152,9 @@ def _planner_stack(world, d_des, seed: int):
 
     backend = SimBackend(world, SimBackendConfig(seed=seed).only(list(PLANNER_STREAMS)))
     executor, bus, statuses = Executor(backend), Bus(), []
-    for name, robot in world.robots.items():
+    for name in world.robots:
         bus.subscribe(topics.PLANNER_STATUS.of(name), statuses.append)
-        add_planner(executor, backend, name, robot, bus, d_des)
+        add_planner(executor, backend, name, bus, d_des)
     return executor, statuses
 
 
