@@ -4,9 +4,10 @@ After sync the basestation's SQLite holds every robot's table. Per robot the vie
 pose graph and every keyframe's newest version, and places the keyframe depths at the newest poses
 (a pose update needs no depth retransmission): the global point cloud. Artifact reports are placed
 the same way: an ``ArtifactReport`` is relative to its keyframe (``keyframe = -1``: the map frame), so
-a report moves with its keyframe when the robot's map is re-optimised. The mapper's initial pose is the
-robot's true LiDAR pose in the staging area (``exploration.mission.assemble``), so each robot's map
-frame is the mine frame and reports score directly against ``mine.json``.
+a report moves with its keyframe when the robot's map is re-optimised. Each robot's mapper starts at
+the backend's initial pose (the staging-area pose: what DARPA's gate calibration gives a real team),
+so its map frame is the mine frame and reports score directly against ``mine.json``. Depths become
+points with the beam angles each keyframe row carries (the robot's own LiDAR's).
 """
 
 from __future__ import annotations
