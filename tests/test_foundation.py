@@ -196,3 +196,30 @@ def test_parse_floats_for_cli_vectors():
 def test_config_models_forbid_unknown_keys():
     with pytest.raises(pydantic.ValidationError):
         _Cfg.model_validate({"nmae": "x"})
+
+
+def test_config_layers_go_into_their_sections_and_errors_name_the_layer(tmp_path):
+    import pydantic
+
+    from minequad.config import BaseConfig, load_layers
+
+    class Inner(BaseConfig):
+        a: int = 1
+        b: int = pydantic.Field(2, ge=0)
+
+    class Tree(BaseConfig):
+        inner: Inner = Inner()
+        c: str = "x"
+
+    section = tmp_path / "inner.yaml"
+    section.write_text("a: 5\n")
+    tree = tmp_path / "tree.yaml"
+    tree.write_text("inner:\n  b: 7\nc: y\n")
+    cfg = load_layers(Tree, [(section, ("inner",)), (tree, ())], ["inner.a=9"])
+    assert (cfg.inner.a, cfg.inner.b, cfg.c) == (9, 7, "y")  # later layers win, key by key
+    assert load_layers(Tree, [(section, ("inner",)), (tree, ())]).inner.a == 5
+    section.write_text("a: 5\nb: -1\n")
+    with pytest.raises(UserError, match=rf"{section}:2: b: Input should be greater than or equal to 0"):
+        load_layers(Tree, [(section, ("inner",)), (tree, ())])
+    with pytest.raises(UserError, match=r"--set 'inner.b=-3': inner.b: Input should be greater"):
+        load_layers(Tree, [(tree, ())], ["inner.b=-3"])
