@@ -273,8 +273,11 @@ def test_mapping_node_on_the_sim_backend():
     bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), graphs.append)
     bus.subscribe(topics.MAP_KEYFRAME.of(robot), kfs.append)
     node._publish_finished(0, 98.0)
-    assert kfs[-1].robot == robot and graphs[-1].robot == robot and graphs[-1].stamp == 98.0
-    assert export.keyframe_uid(robot, kfs[-1].index) == f"{robot}/k0"
+    assert graphs[-1].robot == robot and graphs[-1].stamp == 98.0  # the keyframe's topic names the robot
+    assert export.keyframe_uid(robot, kfs[-1].id) == f"{robot}/k0"
+    kf, proj = kfs[-1], node.mapper.projection
+    assert kf.png.startswith(b"\x89PNG")  # the row the database stores, with the image's beam angles
+    assert np.array_equal(kf.elevations, proj.elevations) and np.array_equal(kf.azimuths, proj.azimuths)
     backend.close()
 
 

@@ -16,9 +16,8 @@ from minequad.db.translators import Translators
 from minequad.db.writers import MapWriter, ReportWriter
 from minequad.geometry import pose_to_matrix
 from minequad.mapping import export
-from minequad.mapping.node import KeyframeMessage
 from minequad.mapping.posegraph import PoseGraph
-from minequad.messages import ArtifactReport, BluetoothReport, MissionStatus, Pose
+from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, MissionStatus, Pose
 from minequad.runconfig import RobotDeployment, RunConfig, TeamSection
 from minequad.runtime import Bus
 from minequad.team import mission as tm
@@ -40,7 +39,7 @@ def test_map_and_report_writers_rows_decode_back():
     depth[RNG.random(depth.shape) < 0.1] = 0.0
     png = export.depth_to_png(depth, 1, 2)
     el, az = np.linspace(0.29, -0.29, 64), np.pi - 2 * np.pi * np.arange(1024) / 1024
-    kf_msg = KeyframeMessage("robot1", 3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2, el, az)
+    kf_msg = Keyframe(3, 12.5, _pose(1.0, 2.0, 0.3), png, 1, 2, el, az)
     bus.publish(topics.MAP_KEYFRAME.of("robot1"), kf_msg)
     g = PoseGraph()
     for i in range(3):

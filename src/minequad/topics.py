@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from minequad.messages import ArtifactReport, BluetoothReport, Pose, PoseGraph
+from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, Pose, PoseGraph
 
 
 @dataclass(frozen=True)
@@ -40,8 +40,8 @@ class Topic:
 
 MAP_POSE = Topic("map/pose", Pose)
 """The mapper's pose (world from LiDAR at the sweep start), every sweep."""
-MAP_KEYFRAME = Topic("map/keyframe", "minequad.mapping.node:KeyframeMessage")
-"""A finished keyframe: index, stamp, pose, 16-bit PNG depth."""
+MAP_KEYFRAME = Topic("map/keyframe", Keyframe)
+"""A finished keyframe: index, stamp, pose, 16-bit PNG depth, beam angles (the database row)."""
 MAP_POSE_GRAPH = Topic("map/pose_graph", PoseGraph)
 """The mapper's optimised pose graph, after every new keyframe."""
 PLANNER_D_DES = Topic("planner/d_des", np.ndarray)

@@ -85,7 +85,7 @@ class ArtifactNode(Node):
         self.poses.add_sweep_stamp(scan.stamp)
 
     def _on_keyframe(self, msg: Any) -> None:
-        self.keyframes.setdefault(int(msg.index), msg.pose.matrix())
+        self.keyframes.setdefault(int(msg.id), msg.pose.matrix())
 
     def _on_pose_graph(self, msg: PoseGraph) -> None:
         self.keyframes.update(msg.matrices())

@@ -1,6 +1,6 @@
 """Writers: thin nodes putting one robot's Bus messages into its own database table (paper Fig. 9).
 
-- finished keyframes (``{robot}/map/keyframe``, a :class:`KeyframeMessage`) -> ``keyframe`` rows with
+- finished keyframes (``{robot}/map/keyframe``, a :class:`Keyframe`) -> ``keyframe`` rows with
   the 16-bit depth PNG, one identity per keyframe index;
 - the mapper's optimised pose graph (``{robot}/map/pose_graph``, a :class:`PoseGraph`) -> a ``pose_graph``
   row stamped when written, when it changed, at most every ``pose_graph_period_s`` (it is re-optimised
@@ -29,15 +29,7 @@ from minequad.messages import (
 )
 from minequad.runtime import Bus, Node
 
-__all__ = ["MapWriter", "ReportWriter", "StatusWriter", "keyframe_row"]
-
-
-# ---------------------------------------------------------------- conversions (plain functions)
-def keyframe_row(msg: Any) -> Keyframe:
-    """A mapper KeyframeMessage as the database's Keyframe (its PNG is the depth image itself, with the
-    LiDAR image's downsampling steps and beam angles)."""
-    return Keyframe(int(msg.index), float(msg.stamp), msg.pose, bytes(msg.depth_png), int(msg.row_step),
-                    int(msg.col_step), msg.elevations, msg.azimuths)
+__all__ = ["MapWriter", "ReportWriter", "StatusWriter"]
 
 
 # ---------------------------------------------------------------- thin nodes
@@ -59,8 +51,8 @@ class MapWriter(Node):
         bus.subscribe(topics.MAP_KEYFRAME.of(robot), self._on_keyframe)
         bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), self._on_graph)
 
-    def _on_keyframe(self, msg: Any) -> None:
-        row = self.tr.write(self.db, keyframe_row(msg), "keyframe")
+    def _on_keyframe(self, msg: Keyframe) -> None:
+        row = self.tr.write(self.db, msg, "keyframe")
         self.keyframes += 1
         self.bytes += len(row.data)
 

@@ -98,7 +98,7 @@ def _run_sim(mine: Path, duration: float, twist: tuple[float, float, float] | No
         recorder.truth = list(_interp_truth(np.array([s.column_stamps[0] for s in recorder.scans]), tt, tp))
     errors = [f"{node.errors} sweeps dropped (see the log)"] if node.errors else []
     if sent:
-        size = sum(len(m.depth_png) for m in sent)
+        size = sum(len(m.png) for m in sent)
         console.print(f"mapping node sent {len(sent)} keyframe PNGs, {size} bytes")
     return mapper, truth, errors
 

@@ -6,8 +6,9 @@ mapper at once (the LiDAR sets the rate). A sweep the mapper cannot use or a
 pose-graph update GTSAM fails on is dropped, logged and counted in ``stats()``:
 the mapper keeps its last good state and the robot carries on. Publishes on the Bus:
 ``<robot>/map/pose`` (:class:`minequad.messages.Pose`, world from LiDAR at the
-sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe:
-index, stamp, pose, 16-bit PNG depth) and ``<robot>/map/pose_graph`` (the
+sweep start, every sweep), ``<robot>/map/keyframe`` (a finished keyframe, a
+:class:`minequad.messages.Keyframe`: index, stamp, pose, 16-bit PNG depth, beam angles, the row the
+database stores) and ``<robot>/map/pose_graph`` (the
 optimised graph, a :class:`minequad.messages.PoseGraph`, after every new keyframe); the topics
 are declared in :mod:`minequad.topics`.
 
@@ -19,7 +20,6 @@ is the body frame at the start) where the platform knows no start pose.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,23 +30,10 @@ from minequad.mapping import export
 from minequad.mapping.config import MapperConfig
 from minequad.mapping.mapper import Mapper, SweepResult
 from minequad.mapping.posegraph import GraphError
-from minequad.messages import Imu, LidarScan, OdomPose, Pose
+from minequad.messages import Imu, Keyframe, LidarScan, OdomPose, Pose
 from minequad.runtime import Bus, Node
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class KeyframeMessage:
-    robot: str
-    index: int
-    stamp: float
-    pose: Pose
-    depth_png: bytes  # 16-bit PNG, export.DEPTH_UNIT_M per count
-    row_step: int
-    col_step: int
-    elevations: np.ndarray  # the keyframe image's beam angles (the LiDAR's: rows, then columns)
-    azimuths: np.ndarray
 
 
 class MappingNode(Node):
@@ -112,8 +99,8 @@ class MappingNode(Node):
         png = export.depth_to_png(kf.depth, cfg.png_row_step, cfg.png_col_step)
         self.bus.publish(
             topics.MAP_KEYFRAME.of(self.robot),
-            KeyframeMessage(self.robot, index, kf.stamp, pose, png, cfg.png_row_step, cfg.png_col_step,
-                            self.mapper.projection.elevations, self.mapper.projection.azimuths),
+            Keyframe(index, kf.stamp, pose, png, cfg.png_row_step, cfg.png_col_step,
+                     self.mapper.projection.elevations, self.mapper.projection.azimuths),
         )
         graph = export.pose_graph_message(self.mapper.graph, self.robot, stamp)
         self.bus.publish(topics.MAP_POSE_GRAPH.of(self.robot), graph)
