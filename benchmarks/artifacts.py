@@ -15,6 +15,12 @@
    image in >= 3 frames), ``false_reports`` = reports near no artifact of their type, ``mean_error_m`` of the
    found ones; ``phone_error_m``: the Bluetooth estimate (robot position at the strongest RSSI).
 
+3. Clustering: the detection filter (``ClusterFilter``: placements kept until their keyframe moves,
+   only the clusters a detection can change recomputed) against the filter as first written (every
+   detection re-placed and every cluster recomputed on every detection), on the same synthetic
+   stream of detections with a pose graph every 50; CPU ms per detection and whether both give
+   bit-identical clusters.
+
 Targets (ours): mIoU > baseline; >= 80 % of in-view artifacts within 5 m (the paper localised 1
 of its 4-5 detections within 5 m); network >= 5 Hz on one CPU thread (<= 200 ms, the minimum
 of 15 runs: the machine is shared, so the median and the load average are printed too).
@@ -38,7 +44,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from minequad.artifacts.config import ArtifactsConfig, SegmenterConfig  # noqa: E402
+from minequad.artifacts.cluster import ClusterFilter, Detection  # noqa: E402
+from minequad.artifacts.config import ArtifactsConfig, ClusterConfig, SegmenterConfig  # noqa: E402
 from minequad.artifacts.dataset import render_mine  # noqa: E402
 from minequad.artifacts.evaluate import (  # noqa: E402
     iou,
@@ -51,12 +58,51 @@ from minequad.artifacts.evaluate import (  # noqa: E402
 from minequad.artifacts.node import ArtifactNode  # noqa: E402
 from minequad.artifacts.segment import Segmenter  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
-from minequad.messages import ARTIFACT_CLASSES  # noqa: E402
+from minequad.messages import ARTIFACT_CLASSES, Pose  # noqa: E402
 from minequad.runtime import Bus  # noqa: E402
 
 
 def _r(v: float | None, n: int = 2) -> float | None:
     return None if v is None else round(float(v), n)
+
+
+class ReplaceAll(ClusterFilter):
+    """Baseline: every detection re-placed and every cluster recomputed on every detection."""
+
+    def _replace_moved(self, keyframes: dict) -> set[int]:
+        for i, d in enumerate(self.detections):
+            self._placed[i] = self.map_position(d, keyframes)
+        return set(range(len(self.clusters)))
+
+
+def clustering(n: int = 1500, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    truth = rng.uniform(-60, 60, (40, 3))  # 40 artifacts seen again and again, plus false ones
+    kfs0 = {k: Pose.from_xy_yaw(3.0 * k, 0.0, 0.0).matrix() for k in range(30)}
+    dets = []
+    for i in range(n):
+        a = int(rng.integers(len(truth)))
+        seen = rng.random() < 0.7
+        p = truth[a] + rng.normal(0, 0.3, 3) if seen else rng.uniform(-60, 60, 3)
+        k = int(rng.integers(30))
+        dets.append(Detection(i * 0.2, a % 5, k, p - kfs0[k][:3, 3]))  # relative to keyframe k
+    out = {}
+    for name, cls in (("ours", ClusterFilter), ("baseline", ReplaceAll)):
+        f, kfs, t = cls(ClusterConfig()), dict(kfs0), time.process_time()
+        for i, d in enumerate(dets):
+            if i % 50 == 49:  # a pose graph: every keyframe moves a little
+                kfs = {k: m @ Pose.from_xy_yaw(0.01, 0.0, 0.001).matrix() for k, m in kfs.items()}
+                f.refresh(kfs)
+            f.add(d, kfs)
+        out[name] = (1000 * (time.process_time() - t) / n, f.clusters)
+    equal = len(out["ours"][1]) == len(out["baseline"][1]) and all(
+        np.array_equal(a.position, b.position) and a.confidence == b.confidence
+        and len(a.members) == len(b.members) for a, b in zip(out["ours"][1], out["baseline"][1], strict=True))
+    return {"cluster_detections": n, "cluster_clusters": len(out["ours"][1]),
+            "cluster_ms_per_detection": round(out["ours"][0], 3),
+            "cluster_baseline_ms_per_detection": round(out["baseline"][0], 3),
+            "cluster_speedup": round(out["baseline"][0] / max(out["ours"][0], 1e-9), 1),
+            "cluster_equal": equal}
 
 
 def main() -> None:
@@ -69,6 +115,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=100)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    cluster = clustering()
     tmp = tempfile.TemporaryDirectory(prefix="minequad_bench_artifacts_")
     mine = args.mine
     if mine is None:
@@ -142,6 +189,7 @@ def main() -> None:
         "phone_error_mean_m": round(float(np.mean(list(phones.values()))), 2) if phones else None,
         "targets": {"miou": "> baseline", "found_fraction": ">= 0.8", "network_ms_cpu_1thread": "<= 200"},
         "render_s": round(render_s, 1), "walk_s": round(walk.seconds, 1),
+        **cluster,
     }
     print(json.dumps(out))
 

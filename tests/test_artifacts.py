@@ -230,3 +230,73 @@ def test_pack_merges_variants(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"x")
     with pytest.raises(UserError, match="junk.pt"):
         pack(tmp_path / "c.pt", [tmp_path / "junk.pt"])
+
+
+def _reference_clusters(events, cfg):
+    """The cluster filter as first written (every detection re-placed on every add): the reference the
+    incremental one must equal exactly."""
+    clusters, detections = [], []
+
+    def place(d, kfs):
+        if d.keyframe < 0 or d.keyframe not in kfs:
+            return d.position
+        k = kfs[d.keyframe]
+        return k[:3, :3] @ d.position + k[:3, 3]
+
+    def refresh(kfs):
+        stamps = np.array([d.stamp for d in detections])
+        classes = np.array([d.class_id for d in detections])
+        for c in clusters:
+            pts = np.array([place(m, kfs) for m in c["members"]])
+            c["position"] = np.median(pts, axis=0)
+            agree = int(np.sum(np.linalg.norm(pts - c["position"], axis=1) <= cfg.distance_m))
+            first, last, half = c["members"][0].stamp, c["members"][-1].stamp, cfg.window_s / 2
+            win = (classes == c["class"]) & (stamps >= first - half) & (stamps <= last + half)
+            c["confidence"] = agree / max(int(win.sum()), 1)
+
+    out = []
+    for kind, x, kfs in events:
+        if kind == "add":
+            detections.append(x)
+            p = place(x, kfs)
+            best, best_d = None, cfg.distance_m
+            for c in clusters:
+                if c["class"] == x.class_id and float(np.linalg.norm(c["position"] - p)) <= best_d:
+                    best, best_d = c, float(np.linalg.norm(c["position"] - p))
+            if best is None:
+                best = {"class": x.class_id, "members": [], "position": np.zeros(3)}
+                clusters.append(best)
+            best["members"].append(x)
+        refresh(kfs)
+        out.append([(c["class"], len(c["members"]), c["position"].copy(), c["confidence"]) for c in clusters])
+    return out
+
+
+def test_incremental_cluster_filter_equals_re_placing_everything_every_frame():
+    """Placements are kept until their keyframe's pose changes: the result is bit-identical to
+    re-placing every detection on every add (new pose graphs, late keyframes, map-frame detections)."""
+    cfg = ClusterConfig(distance_m=1.5, window_s=30.0)
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(-20, 20, (6, 3))
+    kfs: dict[int, np.ndarray] = {}
+    events = []
+    for step in range(300):
+        if step % 40 == 0:  # a new keyframe
+            kfs[len(kfs)] = Pose.from_xy_yaw(*rng.uniform(-10, 10, 2), rng.uniform(-3, 3)).matrix()
+        if step % 25 == 10:  # a pose graph: every keyframe moves a little
+            kfs = {k: m @ Pose.from_xy_yaw(*rng.normal(0, 0.1, 2), rng.normal(0, 0.01)).matrix()
+                   for k, m in kfs.items()}
+            events.append(("refresh", None, dict(kfs)))
+        a = int(rng.integers(len(truth)))
+        kf = int(rng.integers(-1, len(kfs) + 1))  # -1: map frame; len(kfs): a keyframe not known yet
+        rel = truth[a] + rng.normal(0, 0.3, 3) if kf < 0 or kf not in kfs else (
+            np.linalg.inv(kfs[kf]) @ np.append(truth[a] + rng.normal(0, 0.3, 3), 1.0))[:3]
+        events.append(("add", Detection(step * 0.2, a % 3, kf, rel), dict(kfs)))
+    ref = _reference_clusters(events, cfg)
+    f = ClusterFilter(cfg)
+    for (kind, x, k), want in zip(events, ref, strict=True):
+        f.add(x, k) if kind == "add" else f.refresh(k)
+        got = [(c.class_id, len(c.members), c.position, c.confidence) for c in f.clusters]
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            assert g[:2] == w[:2] and np.array_equal(g[2], w[2]) and g[3] == w[3]

@@ -4,7 +4,11 @@ Detections of the same class within ``distance_m`` of a cluster's position join 
 such cluster); others start a new cluster. Positions are kept relative to their keyframes and
 re-placed with the keyframes' newest poses, so a pose-graph update moves clusters consistently.
 A cluster's confidence is the paper's ratio: its detections (those in agreement with the
-threshold) over all detections of its class in the time window around it. Outliers (false
+threshold) over all detections of its class in the time window around it.
+
+Each detection's map position is computed once and kept until the pose of its keyframe changes (a
+new pose graph), so a frame costs a few array operations per cluster, not one re-placement per
+detection ever made. Outliers (false
 positives, badly ranged detections) stay clusters of their own with a low confidence: the operator
 decides.
 """
@@ -31,6 +35,7 @@ class Cluster:
     index: int
     class_id: int
     members: list[Detection] = field(default_factory=list)
+    member_index: list[int] = field(default_factory=list)  # the members' indices in the filter's detections
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))  # map frame, median of members
     confidence: float = 0.0
     reported: tuple[float, np.ndarray] | None = None  # (confidence, position) last published
@@ -49,6 +54,13 @@ class ClusterFilter:
         self.cfg = config or ClusterConfig()
         self.clusters: list[Cluster] = []
         self.detections: list[Detection] = []
+        # per detection (the first len(detections) rows; grown by doubling): its map position as of
+        # ``_placed_with`` (keyframe -> the pose it was placed with, None: absent then), stamp, class
+        self._placed = np.zeros((16, 3))
+        self._stamps = np.zeros(16)
+        self._classes = np.zeros(16, np.int64)
+        self._placed_with: dict[int, np.ndarray | None] = {}
+        self._kf_clusters: dict[int, set[int]] = {}  # keyframe -> the clusters with members placed by it
 
     def map_position(self, d: Detection, keyframes: dict[int, np.ndarray]) -> np.ndarray:
         if d.keyframe < 0 or d.keyframe not in keyframes:
@@ -58,8 +70,18 @@ class ClusterFilter:
 
     def add(self, d: Detection, keyframes: dict[int, np.ndarray]) -> Cluster:
         """Put ``d`` in a cluster; returns that cluster (positions and confidences refreshed)."""
+        stale = self._replace_moved(keyframes)
+        i = len(self.detections)
         self.detections.append(d)
         p = self.map_position(d, keyframes)
+        if i == len(self._stamps):
+            self._placed = np.vstack([self._placed, np.zeros_like(self._placed)])
+            self._stamps = np.concatenate([self._stamps, np.zeros_like(self._stamps)])
+            self._classes = np.concatenate([self._classes, np.zeros_like(self._classes)])
+        self._placed[i], self._stamps[i], self._classes[i] = p, d.stamp, d.class_id
+        if d.keyframe >= 0 and d.keyframe not in self._placed_with:
+            k = keyframes.get(d.keyframe)
+            self._placed_with[d.keyframe] = None if k is None else k.copy()
         best, best_d = None, self.cfg.distance_m
         for c in self.clusters:
             if c.class_id != d.class_id:
@@ -71,16 +93,46 @@ class ClusterFilter:
             best = Cluster(len(self.clusters), d.class_id)
             self.clusters.append(best)
         best.members.append(d)
-        self.refresh(keyframes)
+        best.member_index.append(i)
+        if d.keyframe >= 0:
+            self._kf_clusters.setdefault(d.keyframe, set()).add(best.index)
+        # what ``d`` changes: its cluster, and the confidence of every cluster of its class whose time
+        # window it falls in (it counts in their denominator); plus those whose keyframes moved
+        half = 0.5 * self.cfg.window_s
+        stale |= {best.index} | {c.index for c in self.clusters if c.class_id == d.class_id
+                                 and c.first - half <= d.stamp <= c.last + half}
+        self._update_clusters(stale)
         return best
 
     def refresh(self, keyframes: dict[int, np.ndarray]) -> None:
         """Re-place every cluster with the current keyframe poses and recompute confidences."""
-        stamps = np.array([d.stamp for d in self.detections])
-        classes = np.array([d.class_id for d in self.detections])
+        self._update_clusters(self._replace_moved(keyframes))
+
+    def _replace_moved(self, keyframes: dict[int, np.ndarray]) -> set[int]:
+        """Re-place the detections whose keyframe's pose is not the one they were placed with; returns
+        the indices of the clusters that have such members."""
+        moved = set()
+        for k, used in self._placed_with.items():
+            now = keyframes.get(k)
+            if (now is None) != (used is None) or (now is not None and not np.array_equal(now, used)):
+                moved.add(k)
+        if not moved:
+            return set()
+        for i, d in enumerate(self.detections):
+            if d.keyframe in moved:
+                self._placed[i] = self.map_position(d, keyframes)
+        for k in moved:
+            now = keyframes.get(k)
+            self._placed_with[k] = None if now is None else now.copy()
+        return set().union(*(self._kf_clusters.get(k, set()) for k in moved))
+
+    def _update_clusters(self, which: set[int]) -> None:
+        """Position (median of its members) and confidence of the clusters ``which``."""
         half = 0.5 * self.cfg.window_s
-        for c in self.clusters:
-            pts = np.array([self.map_position(m, keyframes) for m in c.members])
+        n = len(self.detections)
+        stamps, classes = self._stamps[:n], self._classes[:n]
+        for c in (self.clusters[i] for i in sorted(which)):
+            pts = self._placed[c.member_index]
             c.position = np.median(pts, axis=0)
             agree = int(np.sum(np.linalg.norm(pts - c.position, axis=1) <= self.cfg.distance_m))
             in_window = (classes == c.class_id) & (stamps >= c.first - half) & (stamps <= c.last + half)
