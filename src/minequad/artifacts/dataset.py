@@ -121,7 +121,7 @@ class Placer:
         rate = 5.0
         t = (np.floor(self.backend.clock.now() * rate + 1e-6) + 1) / rate
         self.backend.advance(t)
-        if len(self.latest) < 3 or self.backend.fallen(self.robot):  # too steep to stand here: no frame
+        if len(self.latest) < 3 or self.backend.state(self.robot).fallen:  # too steep to stand here
             return None
         return (self.latest["stereo"], self.latest["thermal"], self.latest["segmentation"],  # type: ignore
                 self.backend.true_site_pose(self.robot, "zed_left"))

@@ -169,17 +169,26 @@ class SimBackend(Backend):
     @classmethod
     def from_mine(cls, mine_dir: Path, n_robots: int = 1, fidelity: str = "kinematic",
                   config: SimBackendConfig | None = None, robot_config: Any = None) -> SimBackend:
-        from minequad.robot.arena import load_mine_arena
-        from minequad.robot.world import RobotSpec, World
+        """``n_robots`` robots (robot1, robot2, ...) in the mine at ``mine_dir``."""
+        from minequad.robot.world import RobotSpec
         from minequad.worlds import load_mine
 
         cfg = config or SimBackendConfig()
-        mine = load_mine(Path(mine_dir))
-        arena = load_mine_arena(Path(mine_dir))
+        specs = [RobotSpec(f"robot{i + 1}", fidelity, seed=cfg.seed + i) for i in range(n_robots)]
+        return cls.in_mine(load_mine(Path(mine_dir)), specs, cfg, robot_config)
+
+    @classmethod
+    def in_mine(cls, mine: Any, robots: list[Any], config: SimBackendConfig | None = None,
+                robot_config: Any = None) -> SimBackend:
+        """The robots ``robots`` (:class:`minequad.robot.world.RobotSpec`) in a loaded mine."""
+        from minequad.robot.arena import mine_arena
+        from minequad.robot.world import World
+
+        cfg = config or SimBackendConfig()
+        arena = mine_arena(mine)
         if cfg.render_tile_m > 0:
             tile_render_meshes(arena.mjcf_root, cfg.render_tile_m)
-        specs = [RobotSpec(f"robot{i + 1}", fidelity, seed=cfg.seed + i) for i in range(n_robots)]
-        return cls(World(arena, specs, robot_config), cfg, mine)
+        return cls(World(arena, robots, robot_config), cfg, mine)
 
     @classmethod
     def from_terrain(cls, kind: str = "flat", n_robots: int = 1, fidelity: str = "kinematic",
@@ -260,19 +269,10 @@ class SimBackend(Backend):
     def teleport(self, robot: str, x: float, y: float, yaw: float, z: float) -> bool:
         """Put a kinematic robot standing at (x, y, yaw) on the floor found below ``z + 1`` (``z``: about
         the floor height there); False where there is no floor."""
-        import mujoco
-
-        w, sim = self.world, self.world.robot(robot)
-        floor = w.ground.height(x, y, z + 1.0)
+        floor = self.world.ground.height(x, y, z + 1.0)
         if not np.isfinite(floor):
             return False
-        a = sim.qadr
-        w.data.qpos[a:a + 3] = (x, y, floor + sim.cfg.gait.stand_height)
-        w.data.qpos[a + 3:a + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
-        mujoco.mj_forward(w.model, w.data)
-        sim.fallen = False  # a teleport: whatever happened at the last pose is over
-        sim._fallen_pose = None
-        sim.reset()
+        self.world.robot(robot).place(x, y, yaw, floor)
         return True
 
     def set_headlight(self, robot: str, gain: float) -> None:
@@ -289,9 +289,6 @@ class SimBackend(Backend):
     def true_site_pose(self, robot: str, site: str) -> Pose:
         """Ground truth: a sensor site's world pose now."""
         return self.world.robot(robot).site_pose(site)
-
-    def fallen(self, robot: str) -> bool:
-        return bool(self.world.robot(robot).fallen)
 
     # ------------------------------------------------------------------ internals
     def _step_to(self, t: float) -> None:

@@ -26,7 +26,7 @@ from minequad.geometry import wrap_angle
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.stack import loop
-from minequad.stack.robot import RobotNodes, build_robot, needed_streams
+from minequad.stack.robot import RobotNodes, build_robot, sim_backend
 
 if TYPE_CHECKING:
     from minequad.backends.sim import SimBackend
@@ -59,22 +59,13 @@ class Explore:
         self.backend.close()
 
 
-def sim_backend(mine_dir: Path, cfg: RunConfig, n_robots: int = 1, radio: bool = False) -> Any:
-    """A SimBackend for ``cfg`` in the mine at ``mine_dir``, streaming what the robots' nodes read."""
-    from minequad.backends.sim import SimBackend
-
-    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
-    return SimBackend.from_mine(Path(mine_dir), n_robots=n_robots, fidelity=cfg.sim.fidelity,
-                                config=sensors, robot_config=cfg.robot)
-
-
 def build(mine_dir: Path, time_limit_s: float, turns: list[str], cfg: RunConfig | None = None) -> Explore:
     """The whole stack for one robot in a generated mine."""
     from minequad.worlds import load_mine
 
     cfg = cfg or RunConfig()
     mine = load_mine(mine_dir)
-    be = sim_backend(mine_dir, cfg)
+    be = sim_backend(cfg, ["robot1"], mine)
     try:
         return assemble(be, time_limit_s, turns, cfg, mine)
     except BaseException:

@@ -143,7 +143,12 @@ def load_mine_arena(mine_dir: Path) -> Arena:
         from minequad.worlds import load_mine
     except ImportError as e:  # the mines package is a sibling subsystem
         raise UserError(f"--mine {mine_dir}: minequad.worlds is not available ({e})") from None
-    mine = load_mine(mine_dir)
+    return mine_arena(load_mine(mine_dir))
+
+
+def mine_arena(mine) -> Arena:
+    """The arena of a loaded :class:`minequad.worlds.Mine` (its world.xml, robots at its start)."""
+    mine_dir = Path(mine.path)
     start = mine.meta.get("start")
     if not isinstance(start, dict) or "position" not in start:
         raise UserError(f"{mine_dir / 'mine.json'}: start: missing start pose")

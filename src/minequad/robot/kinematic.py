@@ -38,6 +38,17 @@ class KinematicRobot(SimRobot):
         self._hips_h = np.column_stack([self._hips_xy, np.zeros(4)])
         self._plane_fit = np.linalg.pinv(np.column_stack([np.ones(4), self._hips_xy]))  # least squares, hips
 
+    def place(self, x: float, y: float, yaw: float, floor_z: float) -> None:
+        """Stand at (x, y, yaw) over a floor at ``floor_z`` at once (simulator tools: training views);
+        whatever happened at the last pose, a fall included, is over."""
+        q = self.world.data.qpos
+        q[self.qadr:self.qadr + 3] = (x, y, floor_z + self.cfg.gait.stand_height)
+        q[self.qadr + 3:self.qadr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        mujoco.mj_forward(self.world.model, self.world.data)
+        self.fallen = False
+        self._fallen_pose = None
+        self.reset()
+
     def reset(self) -> None:
         m, d = self.world.model, self.world.data
         p, R = d.qpos[self.qadr:self.qadr + 3].copy(), quat_to_matrix(d.qpos[self.qadr + 3:self.qadr + 7])

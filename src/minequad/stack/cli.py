@@ -49,7 +49,8 @@ def run(
     """Run until --duration or SIGTERM/SIGINT; the store is flushed and closed either way."""
     from minequad.runconfig import load_run_config, save_run_config
     from minequad.stack import loop
-    from minequad.stack.stack import RobotStack, sim_backend
+    from minequad.stack.robot import sim_backend
+    from minequad.stack.stack import RobotStack
 
     overrides = list(set_ or [])
     for key, val in (("stack.robot", robot), ("operator.bind", operator_bind),
@@ -67,7 +68,9 @@ def run(
         signal.signal(sig, lambda *_: stop.set())
     extra: dict = {}
     if backend == "sim":
-        be, _ = sim_backend(cfg, mine, terrain)
+        from minequad.worlds import load_mine
+
+        be = sim_backend(cfg, [cfg.stack.robot], None if mine is None else load_mine(mine), terrain)
     else:
         from minequad.backends.hardware import HardwareBackend
 

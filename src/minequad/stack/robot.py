@@ -98,6 +98,21 @@ def needed_streams(cfg: RunConfig, actuation: bool = True, radio: bool = False) 
     return sorted(out)
 
 
+def sim_backend(cfg: RunConfig, names: list[str], mine: Any = None, terrain: str | None = None,
+                radio: bool = False) -> Any:
+    """The SimBackend of a run: robots ``names`` (seeded ``sim.seed`` + their index) in a loaded
+    ``mine`` (or on a test terrain), streaming what :func:`build_robot`'s nodes read for ``cfg``."""
+    from minequad.backends.sim import SimBackend
+    from minequad.robot.arena import make_terrain
+    from minequad.robot.world import RobotSpec, World
+
+    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    specs = [RobotSpec(n, cfg.sim.fidelity, seed=cfg.sim.seed + i) for i, n in enumerate(names)]
+    if mine is not None:
+        return SimBackend.in_mine(mine, specs, sensors, cfg.robot)
+    return SimBackend(World(make_terrain(terrain or "flat", cfg.sim.seed), specs, cfg.robot), sensors)
+
+
 @dataclass
 class RobotNodes:
     """One robot's nodes and what the run loop keeps of it (its trace and falls)."""

@@ -19,7 +19,7 @@ from typing import Any
 from minequad.db.store import Database
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
-from minequad.stack.robot import RobotNodes, build_robot, needed_streams
+from minequad.stack.robot import RobotNodes, build_robot
 
 log = logging.getLogger(__name__)
 
@@ -104,26 +104,3 @@ class RobotStack:
             self.closed = True
             if close_backend:
                 self.backend.close()
-
-
-def sim_backend(cfg: RunConfig, mine_dir: Path | None = None, terrain: str | None = None) -> tuple[Any, Any]:
-    """A SimBackend with one robot named ``stack.robot`` in a mine (or on a test terrain), streaming what
-    the stack's nodes read. Returns (backend, mine or None)."""
-    from minequad.backends.sim import SimBackend
-    from minequad.robot.world import RobotSpec, World
-
-    sensors = cfg.sim.only(needed_streams(cfg))
-    spec = [RobotSpec(cfg.stack.robot, cfg.sim.fidelity, seed=cfg.sim.seed)]
-    if mine_dir is not None:
-        from minequad.backends.tiles import tile_render_meshes
-        from minequad.robot.arena import load_mine_arena
-        from minequad.worlds import load_mine
-
-        mine = load_mine(Path(mine_dir))
-        arena = load_mine_arena(Path(mine_dir))
-        if sensors.render_tile_m > 0:
-            tile_render_meshes(arena.mjcf_root, sensors.render_tile_m)
-        return SimBackend(World(arena, spec, cfg.robot), sensors, mine), mine
-    from minequad.robot.arena import make_terrain
-
-    return SimBackend(World(make_terrain(terrain or "flat", cfg.sim.seed), spec, cfg.robot), sensors), None

@@ -31,7 +31,7 @@ from minequad.exploration import mission as mi
 from minequad.runconfig import RobotDeployment, RunConfig
 from minequad.runtime import Bus, Executor
 from minequad.stack import loop
-from minequad.stack.robot import RobotNodes, build_robot
+from minequad.stack.robot import RobotNodes, build_robot, sim_backend
 from minequad.team.network import BASESTATION, close_network, make_network, route_links
 
 if TYPE_CHECKING:
@@ -111,7 +111,7 @@ def build(mine_dir: Path, cfg: RunConfig, out: Path, n_robots: int | None = None
     if n < 1:
         raise UserError(f"--robots: need at least one robot, got {n}")
     mine = load_mine(Path(mine_dir))
-    be = mi.sim_backend(Path(mine_dir), cfg, n_robots=n, radio=True)
+    be = sim_backend(cfg, [f"robot{i + 1}" for i in range(n)], mine, radio=True)
     try:
         return assemble_team(be, cfg, out, mine, recorder)
     except BaseException:
