@@ -67,7 +67,6 @@ def mission(job: dict) -> dict:
     logging.basicConfig(level=logging.ERROR)
     import numpy as np
 
-    from minequad.exploration import groundtruth as gt
     from minequad.exploration import mission as mi
     from minequad.runconfig import RunConfig
 
@@ -80,7 +79,7 @@ def mission(job: dict) -> dict:
     # Diagnostic: is there rock under the staging area in the ray-cast mesh (what LiDAR and ToF see)?
     start = np.asarray(m.mine.meta["start"]["position"], float)
     o = np.array([start + [dx, 0.0, 1.0] for dx in (1.0, 3.0, 5.0)])
-    down, _ = gt.rock_scene(m.mine).cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
+    down, _ = m.mine.rock_scene.cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
     rep["floor_in_ray_mesh_at_start"] = bool(np.isfinite(down).all())
     return rep
 

@@ -90,17 +90,17 @@ def test_mapper_killed_mid_run_the_robot_keeps_exploring_without_touching_a_wall
     worst, probe = clearance_probe(m)
     mi.run(m, 4.0, on_sample=probe)
     assert r.mapper_link.healthy(m.backend.clock.now(), 2.0)  # the mapper was running ...
-    x_kill = r.trace.true[-1][0]
+    x_kill = m.trace.true[-1][0]
     mi.run(m, 0.5, on_sample=probe)
     kill(m, killable_mapper)
     mi.run(m, 8.5, on_sample=probe)
     t = m.backend.clock.now()
     assert not r.mapper_link.healthy(t, 2.0)  # ... and is dead now
     assert "[mapper failed]" in r.exploration.state_label and r.sm.state is State.EXPLORE
-    x_end = r.trace.true[-1][0]
+    x_end = m.trace.true[-1][0]
     assert x_end - x_kill > 2.0  # kept going down the drift on the local planner and tunnel tracks
     assert worst[0] > 0.05
-    assert not any(s == "MOVEBASE" for s in r.trace.state)
+    assert not any(s == "MOVEBASE" for s in m.trace.state)
 
 
 @pytest.mark.slow
@@ -112,9 +112,9 @@ def test_mapper_killed_the_robot_takes_the_left_branch_and_comes_home_on_breadcr
     kill(m, killable_mapper)
     mi.run(m, 112.0, on_sample=probe)
     assert r.exploration.explorer.taken == ["L"]
-    ys = np.array([p[1] for p in r.trace.true])
+    ys = np.array([p[1] for p in m.trace.true])
     assert ys.max() > 3.0  # went into the left arm of the T
     assert r.exploration.nav_frame == "odom"  # returned over the breadcrumb trail
     assert r.sm.state is State.ATBASE
-    assert np.hypot(*r.trace.true[-1][:2]) < 3.0
+    assert np.hypot(*m.trace.true[-1][:2]) < 3.0
     assert worst[0] > 0.05

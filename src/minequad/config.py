@@ -160,10 +160,14 @@ def load_config(cls: type[C], path: Path | None = None, overrides: list[str] | N
     return load_layers(cls, [] if path is None else [(Path(path), ())], overrides)
 
 
-def save_config(cfg: pydantic.BaseModel, out_dir: Path, name: str = "config.yaml") -> Path:
-    """Write the config a run used next to its outputs."""
+def save_config(cfg: pydantic.BaseModel, out_dir: Path, name: str = "config.yaml",
+                extra: dict[str, pydantic.BaseModel] | None = None) -> Path:
+    """Write the config a run used next to its outputs, every field; ``extra`` sections (e.g. the
+    hardware backend's device config beside a run config) are added at the end."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    data = cfg.model_dump(mode="json")
+    data.update({k: v.model_dump(mode="json") for k, v in (extra or {}).items()})
     p = out_dir / name
-    p.write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
     return p

@@ -2,7 +2,7 @@
 defaults.
 
 ``explore``, ``team`` and ``stack run`` all load a :class:`RunConfig` and write it, every section, next
-to their outputs. Layers, each over the one before:
+to their outputs (:func:`minequad.config.save_config`). Layers, each over the one before:
 
 1. the models' defaults;
 2. the shipped per-subsystem files (``configs/sensors.yaml`` -> ``sim``, ``robot.yaml`` -> ``robot``,
@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import pydantic
-import yaml
 
 from minequad.artifacts.config import ArtifactsConfig
 from minequad.backends.simconfig import SimBackendConfig
@@ -171,16 +170,3 @@ def load_run_config(profile: str | None = None, path: Path | None = None,
     """The run config of ``profile`` (explore, team, stack), a user file and ``--set`` items."""
     return load_layers(RunConfig, run_layers(profile, path), overrides)
 
-
-def save_run_config(cfg: RunConfig, out_dir: Path, extra: dict[str, Any] | None = None,
-                    name: str = "config.yaml") -> Path:
-    """Write ``name`` (every section) next to a run's outputs; ``extra`` sections (e.g. the hardware
-    backend's device config) are added at the end."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    data = cfg.model_dump(mode="json")
-    for k, v in (extra or {}).items():
-        data[k] = v.model_dump(mode="json") if isinstance(v, pydantic.BaseModel) else v
-    p = out_dir / name
-    p.write_text(yaml.safe_dump(data, sort_keys=False))
-    return p

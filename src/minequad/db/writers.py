@@ -47,7 +47,6 @@ class MapWriter(Node):
         self.keyframes = 0
         self.pose_graphs = 0
         self.bytes = 0
-        self.clock_now = 0.0
         bus.subscribe(topics.MAP_KEYFRAME.of(robot), self._on_keyframe)
         bus.subscribe(topics.MAP_POSE_GRAPH.of(robot), self._on_graph)
 

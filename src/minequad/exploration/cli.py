@@ -38,8 +38,9 @@ def command(
     no_record: Annotated[bool, typer.Option("--no-record", help="Skip the Rerun recording.")] = False,
 ) -> None:
     """Explore a mine (tunnel detection, turn spec, terrain planning, mapping) and come back."""
+    from minequad.config import save_config
     from minequad.exploration.behaviour import parse_turns
-    from minequad.runconfig import load_run_config, save_run_config
+    from minequad.runconfig import load_run_config
 
     if not duration > 0:
         raise UserError(f"--duration: must be positive, got {duration}")
@@ -60,7 +61,7 @@ def command(
                  "minequad.stack"):
         logging.getLogger(name).setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
-    save_run_config(cfg, out)
+    save_config(cfg, out)
     t0 = time.perf_counter()
     with console.status("loading the mine and the robot"):
         ex = mi.build(Path(mine), time_limit, spec, cfg)
@@ -71,7 +72,7 @@ def command(
 
             def progress(t: float, ex: mi.Explore) -> None:
                 r = ex.robot
-                x, y, _, _ = r.trace.true[-1]
+                x, y, _, _ = ex.trace.true[-1]
                 wall = time.perf_counter() - t0
                 node = r.exploration
                 bar.update(

@@ -13,17 +13,6 @@ import numpy as np
 from minequad.geometry import wrap_angle
 
 
-def rock_scene(mine):
-    """The mine's rock surface as a ray-cast scene, for line of sight (one per mine, cached on it)."""
-    scene = getattr(mine, "_rock_scene", None)
-    if scene is None:
-        from minequad.sensors.raycast import MeshScene
-
-        scene = MeshScene(mine.vertices, mine.faces)
-        mine._rock_scene = scene
-    return scene
-
-
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])

@@ -14,7 +14,7 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,12 +36,43 @@ log = logging.getLogger(__name__)
 
 
 @dataclass
+class Trace:
+    """What a simulated run samples of one robot every ``mission.sample_s``, for its report: its true
+    pose (the simulator's state), odometry pose, mission state, frontiers and falls. Only the harness
+    keeps it: nothing the robot runs reads it."""
+
+    t: list[float] = field(default_factory=list)
+    true: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, z, yaw
+    odom: list[tuple[float, float, float]] = field(default_factory=list)
+    state: list[str] = field(default_factory=list)
+    frontiers: list[list[float]] = field(default_factory=list)
+    raw: list[list[float]] = field(default_factory=list)  # per-sweep candidates: the untracked baseline
+    falls: int = 0
+    fallen: bool = False
+
+    def sample(self, r: RobotNodes, t: float) -> None:
+        st = r.backend.state(r.name)
+        if st.fallen and not self.fallen:
+            self.falls += 1
+        self.fallen = bool(st.fallen)
+        ex, body = r.exploration, r.exploration.body
+        self.t.append(t)
+        self.true.append((*map(float, st.pose.position), st.pose.yaw))
+        self.odom.append((float(body.position[0]), float(body.position[1]), body.yaw) if body is not None
+                         else (np.nan, np.nan, np.nan))
+        self.state.append(r.sm.state.value)
+        self.frontiers.append(list(ex.frontiers_now))
+        self.raw.append(list(ex.raw_now))
+
+
+@dataclass
 class Explore:
     """One robot on its own in a mine, and what a run measured."""
 
     robot: RobotNodes
     mine: Mine  # ground truth for the report only
     cfg: RunConfig
+    trace: Trace = field(default_factory=Trace)
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU time, every thread
     sim_s: float = 0.0
@@ -91,6 +122,7 @@ def run(ex: Explore, duration_s: float, on_sample: Callable[[float, Explore], No
         recorder.start(ex)
 
     def sample(t: float) -> None:
+        ex.trace.sample(ex.robot, t)
         if on_sample is not None:
             on_sample(t, ex)
         if recorder is not None:
@@ -101,16 +133,16 @@ def run(ex: Explore, duration_s: float, on_sample: Callable[[float, Explore], No
     ex.cpu_s += time.process_time() - c0
 
 
-def report(r: RobotNodes, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float, cpu_s: float) -> dict:
-    """One robot's run scored against the mine's ground truth."""
+def report(r: RobotNodes, tr: Trace, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float,
+           cpu_s: float) -> dict:
+    """One robot's run (its nodes and its trace) scored against the mine's ground truth."""
     m = cfg.mission
-    tr = r.trace
     g = mine.graph()
     true = np.array(tr.true, float).reshape(-1, 4)
     t = np.array(tr.t)
     start = np.asarray(mine.meta["start"]["position"], float)
     dist = float(np.sum(np.linalg.norm(np.diff(true[:, :2], axis=0), axis=1))) if len(true) > 1 else 0.0
-    explored = (gt.explored_length(g, gt.rock_scene(mine), true[:, :3], m.explored_range_m)
+    explored = (gt.explored_length(g, mine.rock_scene, true[:, :3], m.explored_range_m)
                 if len(true) else 0.0)
     turn_min = np.radians(m.exploration.behaviour.turn_min_deg)
     explore_end = next(
@@ -157,7 +189,7 @@ def report(r: RobotNodes, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float
         "final_distance_to_start_m": round(final, 2),
         "states": sm.history(),
         "events": [{"t": round(a, 2), "event": b} for a, b in node.events],
-        "falls": r.falls,
+        "falls": tr.falls,
         "mapper": None
         if r.mapper is None
         else {"poses": r.mapper_link.poses, **{k: v for k, v in r.mapper.stats().items()}},
@@ -167,7 +199,7 @@ def report(r: RobotNodes, mine: Any, cfg: RunConfig, sim_s: float, wall_s: float
 
 
 def explore_report(ex: Explore) -> dict:
-    return report(ex.robot, ex.mine, ex.cfg, ex.sim_s, ex.wall_s, ex.cpu_s)
+    return report(ex.robot, ex.trace, ex.mine, ex.cfg, ex.sim_s, ex.wall_s, ex.cpu_s)
 
 
 class Recorder:
@@ -199,7 +231,7 @@ class Recorder:
         import rerun as rr
 
         r = ex.robot
-        rec, tr = self.rec, r.trace
+        rec, tr = self.rec, ex.trace
         rec.set_time("sim_time", duration=float(t))
         x, y, z, yaw = tr.true[-1]
         self.path.append(np.array([x, y, z]))

@@ -47,7 +47,8 @@ def run(
     hw_set: Annotated[list[str] | None, typer.Option("--hw-set", help="Override a hardware setting.")] = None,
 ) -> None:
     """Run until --duration or SIGTERM/SIGINT; the store is flushed and closed either way."""
-    from minequad.runconfig import load_run_config, save_run_config
+    from minequad.config import save_config
+    from minequad.runconfig import load_run_config
     from minequad.stack import loop
     from minequad.stack.robot import sim_backend
     from minequad.stack.stack import RobotStack
@@ -86,7 +87,7 @@ def run(
         raise
     # the config it ran with, every section, next to its store
     store = Path(db) if db is not None else Path(cfg.database.store.path.format(robot=cfg.stack.robot))
-    save_run_config(cfg, store.parent, extra, name=f"{store.stem}.config.yaml")
+    save_config(cfg, store.parent, f"{store.stem}.config.yaml", extra)
     s = stack.summary()
     print(f"stack {cfg.stack.robot} on {backend}: operator link on {stack.operator.endpoint}; "
           f"{'; '.join(s['notes'])}", flush=True)

@@ -2,11 +2,11 @@
 
 Shared by ``minequad explore`` (one robot), ``minequad team`` (N robots and the basestation) and
 ``minequad stack run`` (one robot, on the simulator or the real robot). The loop runs the executor in
-steps of ``step_s``: at each robot's ``go_at`` it gives that robot the go, after each step it samples
-every robot (trace, falls) and calls ``on_sample``, and it checks ``stop`` (SIGTERM/SIGINT). On the
-simulator it runs as fast as it can or paced to wall time (``realtime``); on hardware the backend's
-``advance`` waits for wall time by itself. It ends at ``duration_s`` (None: only on a stop) or once
-every robot with a mission has been back at base for ``linger_s``.
+steps of ``step_s``: at each robot's ``go_at`` it gives that robot the go, after each step it calls
+``on_sample`` (where a simulated run samples its ground truth), and it checks ``stop``
+(SIGTERM/SIGINT). On the simulator it runs as fast as it can or paced to wall time (``realtime``);
+on hardware the backend's ``advance`` waits for wall time by itself. It ends at ``duration_s``
+(None: only on a stop) or once every robot with a mission has been back at base for ``linger_s``.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ def run(
         executor.run_until(t_next)
         t = t_next
         for r in robots:
-            r.sample(t)
             if r.at_base():
                 arrived.setdefault(r.name, t)
         if on_sample is not None:

@@ -50,19 +50,6 @@ log = logging.getLogger(__name__)
 PERCEPTION_ONLY = "PERCEPTION_ONLY"
 
 
-@dataclass
-class Trace:
-    """What a run samples of one robot every ``mission.sample_s``, for its report (the pose is the
-    backend's state: on the simulator the true pose; it never reaches the robot's nodes)."""
-
-    t: list[float] = field(default_factory=list)
-    true: list[tuple[float, float, float, float]] = field(default_factory=list)  # x, y, z, yaw
-    odom: list[tuple[float, float, float]] = field(default_factory=list)
-    state: list[str] = field(default_factory=list)
-    frontiers: list[list[float]] = field(default_factory=list)
-    raw: list[list[float]] = field(default_factory=list)  # per-sweep candidates: the untracked baseline
-
-
 def artifact_node_class(cfg: RunConfig) -> tuple[Any | None, str]:
     """(ArtifactNode, note): the node only when enabled, importable and its checkpoint exists."""
     if not cfg.artifacts.enabled:
@@ -115,7 +102,7 @@ def sim_backend(cfg: RunConfig, names: list[str], mine: Any = None, terrain: str
 
 @dataclass
 class RobotNodes:
-    """One robot's nodes and what the run loop keeps of it (its trace and falls)."""
+    """One robot's nodes (what a run measures of it, against ground truth, is the harness's)."""
 
     name: str
     backend: Backend
@@ -142,9 +129,6 @@ class RobotNodes:
     notes: list[str] = field(default_factory=list)
     # what the caller adds around the nodes reports itself here too (the stack's forwarder)
     reporters: list[Callable[[], dict]] = field(default_factory=list)
-    trace: Trace = field(default_factory=Trace)
-    falls: int = 0
-    fallen: bool = False
     closed: bool = False
 
     @property
@@ -183,24 +167,6 @@ class RobotNodes:
         ms = MissionStatus(float(now), sm.state.value, ex.state_label, float(sm.elapsed(now)),
                            float(sm.time_limit), list(ex.explorer.queue), list(ex.explorer.taken), kf)
         return [(rs, "status"), (ms, "mission")]
-
-    def sample(self, t: float) -> None:
-        """One sample of the trace (true pose, odometry pose, state, frontiers) and the fall count."""
-        if not self.actuation:
-            return
-        st = self.backend.state(self.name)
-        if st.fallen and not self.fallen:
-            self.falls += 1
-        self.fallen = bool(st.fallen)
-        ex, tr = self.exploration, self.trace
-        body = ex.body
-        tr.t.append(t)
-        tr.true.append((*map(float, st.pose.position), st.pose.yaw))
-        tr.odom.append((float(body.position[0]), float(body.position[1]), body.yaw) if body is not None
-                       else (np.nan, np.nan, np.nan))
-        tr.state.append(self.sm.state.value)
-        tr.frontiers.append(list(ex.frontiers_now))
-        tr.raw.append(list(ex.raw_now))
 
     def at_base(self) -> bool:
         return self.sm is not None and self.sm.state is State.ATBASE
@@ -322,7 +288,7 @@ def build_robot(
         log.warning("%s: perception only: %s", name, caps.actuation_reason)
     cls, note = artifact_node_class(cfg)
     if cfg.artifacts.enabled and cls is None and strict:
-        raise UserError(note.replace("artifacts: off (", "artifacts.enabled: true, but ").rstrip(")"))
+        raise UserError(f"artifacts.enabled: true, but {note}")
     r.notes.append(note)
     log.info("%s: %s", name, note)
     if cls is not None:

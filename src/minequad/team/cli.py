@@ -103,7 +103,8 @@ def command(
     for sub in ("db", "keys"):
         if (out / sub).exists():
             raise UserError(f"--out: {out / sub} exists (an earlier run); choose a new run directory")
-    from minequad.runconfig import load_run_config, save_run_config
+    from minequad.config import save_config
+    from minequad.runconfig import load_run_config
     from minequad.team import mission as tm
 
     cfg = load_run_config("team", config, list(set_ or []))
@@ -120,7 +121,7 @@ def command(
     ):
         logging.getLogger(name).setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
-    save_run_config(cfg, out)
+    save_config(cfg, out)
     t0 = time.perf_counter()
     rec = None
     if rrd is not None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -66,6 +66,7 @@ class Member:
     deployment: RobotDeployment
     nodes: RobotNodes
     db: DatabaseNode
+    trace: mi.Trace = field(default_factory=mi.Trace)  # ground truth for the report only
 
     @property
     def name(self) -> str:
@@ -153,8 +154,13 @@ def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] |
     """Simulate until ``duration_s`` or until every robot has been back at base for ``linger_s``."""
     m = team.cfg.mission
     w0, c0 = time.perf_counter(), time.process_time()
-    t = loop.run(team.executor, [r.nodes for r in team.robots], duration_s, m.sample_s, m.linger_s,
-                 None if progress is None else (lambda t: progress(t, team)))
+    def sample(t: float) -> None:
+        for r in team.robots:
+            r.trace.sample(r.nodes, t)
+        if progress is not None:
+            progress(t, team)
+
+    t = loop.run(team.executor, [r.nodes for r in team.robots], duration_s, m.sample_s, m.linger_s, sample)
     # what the robots hold at the end goes out on the next syncs: flush the writers, refresh the view
     for r in team.robots:
         r.nodes.flush(t)
@@ -169,12 +175,12 @@ def union_explored(team: Team) -> float:
     the staging area, then the next robot's: no leap through rock between two robots' paths)."""
     parts = []
     for r in team.robots:
-        p = np.array(r.nodes.trace.true, float).reshape(-1, 4)[:, :3]
+        p = np.array(r.trace.true, float).reshape(-1, 4)[:, :3]
         if len(p):
             parts += [p, p[::-1]]
     if not parts:
         return 0.0
-    return gt.explored_length(team.mine.graph(), gt.rock_scene(team.mine), np.concatenate(parts),
+    return gt.explored_length(team.mine.graph(), team.mine.rock_scene, np.concatenate(parts),
                               team.cfg.mission.explored_range_m)
 
 
@@ -226,7 +232,7 @@ def report(team: Team) -> dict:
     robots = {}
     explored_sum = 0.0
     for r in team.robots:
-        rep = mi.report(r.nodes, team.mine, team.cfg, team.sim_s, team.wall_s, team.cpu_s)
+        rep = mi.report(r.nodes, r.trace, team.mine, team.cfg, team.sim_s, team.wall_s, team.cpu_s)
         n = r.nodes
         explored_sum += rep["explored_length_m"]
         written = {
@@ -266,7 +272,7 @@ def report(team: Team) -> dict:
             "sync": _sync_bytes(r.db),
         }
     union = union_explored(team)
-    paths = [np.array(r.nodes.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
+    paths = [np.array(r.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
     walked_union, walked_each = walked(team.mine.graph(), paths)
     for r, w in zip(team.robots, walked_each, strict=True):
         robots[r.name]["walked_m"] = round(w, 1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -572,6 +573,13 @@ class Mine:
     @property
     def materials(self) -> list[str]:
         return list(self.meta["materials"])
+
+    @functools.cached_property
+    def rock_scene(self):
+        """The rock surface as a ray-cast scene (line of sight, for scoring against ground truth)."""
+        from minequad.sensors.raycast import MeshScene
+
+        return MeshScene(self.vertices, self.faces)
 
     def graph(self) -> nx.Graph:
         """Topology: nodes with ``position``, edges with ``length``, ``floor``, ``polyline``, ``index``."""
