@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from minequad.geometry import pose_to_matrix, se3_inverse, transform_points
+from minequad.geometry import se3_inverse, transform_points
 from minequad.messages import CameraIntrinsics, Pose
 from minequad.resources import robot_model_dir
 
@@ -66,12 +66,7 @@ class Rig:
     def from_extrinsics(extrinsics: dict[str, Pose]) -> Rig:
         """The rig from body-from-sensor poses (a backend's ``extrinsics(robot)``)."""
         lidar, zed, boson = (extrinsics[n].matrix() for n in ("lidar", "zed_left", "boson"))
-        return Rig(lidar_from_zed=np.linalg.inv(lidar) @ zed, zed_from_boson=np.linalg.inv(zed) @ boson)
-
-
-def _site_matrix(model, name: str) -> np.ndarray:
-    s = model.site(name)
-    return pose_to_matrix(np.asarray(s.pos, float), s.quat)
+        return Rig(lidar_from_zed=se3_inverse(lidar) @ zed, zed_from_boson=se3_inverse(zed) @ boson)
 
 
 @functools.lru_cache(maxsize=4)
@@ -81,8 +76,9 @@ def vision60_rig(xml: Path = VISION60_XML) -> Rig:
     import mujoco
 
     model = mujoco.MjModel.from_xml_path(str(xml))
-    lidar, zed, boson = (_site_matrix(model, n) for n in ("lidar", "zed_left", "boson"))
-    return Rig(lidar_from_zed=se3_inverse(lidar) @ zed, zed_from_boson=se3_inverse(zed) @ boson)
+    sites = {n: Pose(np.asarray(model.site(n).pos, float), np.asarray(model.site(n).quat, float))
+             for n in ("lidar", "zed_left", "boson")}
+    return Rig.from_extrinsics(sites)
 
 
 def register_thermal(depth: np.ndarray, k_left: CameraIntrinsics, temperature: np.ndarray,
