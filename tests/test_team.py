@@ -119,8 +119,6 @@ def test_deployments_continue_the_pattern():
 
 
 def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tmp_path):
-    from minequad.backends.sim import SimBackend
-    from minequad.stack.robot import needed_streams
 
     cfg = RunConfig.model_validate({
         "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]},
@@ -129,15 +127,14 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
         "operator": True,
         "basestation": {"refresh_s": 2.0},
     })
-    be = SimBackend.from_terrain("flat", n_robots=2, config=cfg.sim.only(needed_streams(cfg, radio=True)))
-    team = tm.assemble_team(be, cfg, tmp_path)
+    team = tm.build(None, cfg, tmp_path, 2, terrain="flat")  # workers=0: the robots' nodes are here
     try:
         tm.run(team, 3.0)
         rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1)
-        team.bus.publish(topics.ARTIFACT_REPORT.of("robot1"), rep)
+        team.robot("robot1").nodes.bus.publish(topics.ARTIFACT_REPORT.of("robot1"), rep)
         tm.run(team, 3.0)
         assert team.robots[1].nodes.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
-        base = team.nodes["basestation"].db
+        base = team.base_db.db
         snap = team.base.snapshot
         for r in team.robots:
             assert base.list(table=r.name, feature="status"), r.name  # statuses arrived
@@ -150,9 +147,9 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
         placed = snap.robots["robot1"].artifacts[0]
         assert np.allclose(placed.position, [4.0, 1.0, 0.5])
         # the ack travelled back over the radio to the robot that reported it
-        assert team.nodes["robot1"].db.is_acked(art.hash)
+        assert team.robot("robot1").nodes.db.is_acked(art.hash)
         # the robots relay each other's tables
-        assert team.nodes["robot2"].db.list(table="robot1", feature="status")
+        assert team.robot("robot2").nodes.db.list(table="robot1", feature="status")
         # the operator link of each robot is served (TCP, loopback) and reaches its state machine
         from minequad.operator.client import OperatorClient
 
@@ -279,10 +276,18 @@ def test_shipped_configs_are_the_defaults():
 
 def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_path):
     from minequad.db.config import NetworkConfig
+    from minequad.db.keys import generate, load
+    from minequad.db.node import DatabaseNode
     from minequad.messages import LinkQuality
-    from minequad.team.network import close_network, make_network
+    from minequad.team.network import node_config, peers_of
 
-    nodes = make_network(["robot1", "robot2"], tmp_path, NetworkConfig())
+    names, cfg = ["robot1", "robot2", "basestation"], NetworkConfig()
+    generate(names, tmp_path / "keys")
+    nodes = {n: DatabaseNode(node_config(n, tmp_path, cfg), *load(tmp_path / "keys" / n, n)).start()
+             for n in names}
+    for n, node in nodes.items():
+        for p in peers_of(n, names[:2], cfg):
+            node.add_peer(p, nodes[p].server.endpoint)
     try:
         base, r1, r2 = nodes["basestation"], nodes["robot1"], nodes["robot2"]
         rs = Translators(DatabaseConfig().features)
@@ -308,25 +313,22 @@ def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_pa
         assert base.channels["robot1"].totals.requests == 0  # never tried the dead link
         assert base.db.peer_since("robot1") == 0
     finally:
-        close_network(nodes)
+        for node in nodes.values():
+            node.close()
 
 
 def test_a_set_sensor_key_reaches_the_simulation_and_the_basestation_places_points_with_it(tmp_path):
     """`--set sim.lidar.*` changes what the robots' LiDAR measures; the keyframes carry those beam angles
     through the databases and the basestation's cloud is built from them, not from a default OS-1."""
-    from minequad.backends.sim import SimBackend
     from minequad.runconfig import load_run_config
-    from minequad.stack.robot import needed_streams
 
     cfg = load_run_config("team", None, [
         "sim.lidar.columns=512", "sim.lidar.beams=48", "sim.lidar.vertical_fov_deg=40",
         "team.robots=[{time_limit_s: 30}]", "basestation.refresh_s=2.0", "mission.go_at_s=0.5",
     ])
-    be = SimBackend.from_terrain("flat", n_robots=1, config=cfg.sim.only(needed_streams(cfg, radio=True)),
-                                 robot_config=cfg.robot)
+    team = tm.build(None, cfg, tmp_path, 1, terrain="flat")
     scans = []
-    be.subscribe("robot1", "lidar", scans.append)
-    team = tm.assemble_team(be, cfg, tmp_path)
+    team.robot("robot1").nodes.backend.subscribe("robot1", "lidar", scans.append)
     try:
         for _ in range(30):  # a keyframe finishes ~3 m on, and reaches the basestation a sync later
             tm.run(team, 1.0)
@@ -359,3 +361,37 @@ def test_team_cli_writes_every_section_of_the_config_it_ran_with(small_mine, tmp
     assert set(written) == set(RunConfig.model_fields)  # sim, robot, mission, artifacts, database, ...
     assert written["sim"]["lidar"]["columns"] == 512 and written["team"]["robots"][0]["time_limit_s"] == 240
     assert RunConfig.model_validate(written).sim.lidar.columns == 512  # it reads back as it ran
+
+
+def _team_run(out, workers):
+    """Two robots on flat ground for 6 s: the basestation's summary and every store's fingerprint."""
+    from minequad.db.store import Database
+
+    cfg = RunConfig.model_validate({
+        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]}, {"start_delay_s": 1.0, "time_limit_s": 20}]},
+        "sim": {"seed": 3},
+        "basestation": {"refresh_s": 2.0},
+    })
+    team = tm.build(None, cfg, out, 2, workers=workers, terrain="flat")
+    try:
+        tm.run(team, 6.0)
+        summary = team.base.snapshot.summary()
+        assert team.workers == workers
+    finally:
+        team.close()
+    prints = {}
+    for n in ("robot1", "robot2", "basestation"):
+        db = Database(out / "db" / f"{n}.sqlite", n)
+        prints[n] = (len(db), db.fingerprint())
+        db.close()
+    return summary, prints
+
+
+def test_robot_workers_in_their_own_processes_give_the_run_of_one_process(tmp_path):
+    """Lockstep: the same frames, commands and database syncs whether the robots run in this process
+    one after the other or in two worker processes at once: the same rows in every store."""
+    one, one_db = _team_run(tmp_path / "one", 0)
+    two, two_db = _team_run(tmp_path / "two", 2)
+    assert one_db == two_db
+    assert one == two
+    assert one["robots"]["robot1"]["keyframes"] >= 2 and one_db["basestation"][0] > 20  # it did something

@@ -47,11 +47,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 def sim_progress(console):
     """The progress bar of a simulated run: a description, the bar over simulated seconds, an ``info``
-    field and the wall time elapsed."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    field, the wall time elapsed and the time left at the pace so far."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                    TimeElapsedColumn(), console=console)
+                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
 
 
 def _load(name: str):

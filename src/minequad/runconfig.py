@@ -111,6 +111,11 @@ class TeamSection(BaseConfig):
     the one before and its own turn specification."""
 
     robots: list[RobotDeployment] = pydantic.Field(default_factory=_default_robots, min_length=1)
+    step_s: float = pydantic.Field(
+        0.02, gt=0, le=0.1,
+        description="lockstep: the world and the robots exchange frames and commands this often (a command "
+                    "acts at most this late; one control period)",
+    )
 
 
 class StackSection(BaseConfig):

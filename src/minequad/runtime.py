@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import heapq
 import logging
+import time
 from abc import ABC, abstractmethod
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from typing import Any
 
@@ -62,6 +63,7 @@ class Executor:
         # computed from the tick count so rates do not drift by float accumulation.
         self._queue: list[tuple[float, int, int, float, Node]] = []
         self._order = 0
+        self.cpu_s: Counter[str] = Counter()  # CPU seconds (all threads) in each node's ticks, by name
 
     def add(self, node: Node, start: float | None = None) -> None:
         if not node.rate_hz > 0:
@@ -75,7 +77,9 @@ class Executor:
         while self._queue and self._queue[0][0] < t_end:
             t, order, k, t0, node = heapq.heappop(self._queue)
             self.backend.advance(t)
+            c = time.process_time()
             node.tick(t)
+            self.cpu_s[node.name] += time.process_time() - c
             heapq.heappush(self._queue, (t0 + (k + 1) / node.rate_hz, order, k + 1, t0, node))
             if on_tick is not None:
                 on_tick(t)

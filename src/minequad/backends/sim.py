@@ -72,6 +72,11 @@ if len(_MOTION) != 1:  # the motion tick runs at that sensor's rate
 MOTION_SENSOR = _MOTION[0]
 
 
+def _consumer(cb: Callable[[Any], None]) -> str:
+    owner = getattr(cb, "__self__", None)
+    return f"on:{type(owner).__name__ if owner is not None else getattr(cb, '__qualname__', 'callback')}"
+
+
 class RobotSensors:
     """Per-robot sensor state: pose histories, the stateful noise models, one random stream per sensor."""
 
@@ -95,7 +100,10 @@ class RobotSensors:
 class SimBackend(Backend):
     """Sensors out, twist and mode in, for every robot of a simulated world."""
 
-    def __init__(self, world: Any, config: SimBackendConfig | None = None, mine: Any = None) -> None:
+    def __init__(self, world: Any, config: SimBackendConfig | None = None, mine: Any = None,
+                 sensors_for: list[str] | None = None) -> None:
+        """``sensors_for``: the robots whose own sensors tick here (default every robot; a team's robot
+        worker measures only its own robot, :mod:`minequad.team.lockstep`)."""
         self.world = world
         self.cfg = cfg = config or SimBackendConfig()
         self.clock = SimClock(world.time)
@@ -134,7 +142,9 @@ class SimBackend(Backend):
                             else start + np.array([0.0, 0.0, 1.0]))
         self._rig: CameraRig | None = None
         self._headlight: dict[int, np.ndarray] = {}  # light id -> its model diffuse (set_headlight)
-        self.stats: Counter[str] = Counter()  # CPU seconds (all threads) per sensor kind and in world steps
+        # CPU seconds (all threads): measuring each stream, stepping the world ("world"), and each
+        # subscriber's work on the messages ("on:<its class>", e.g. the mapper on every sweep)
+        self.stats: Counter[str] = Counter()
 
         self._sensors = [RobotSensors(i, world.robots[n], cfg) for i, n in enumerate(self._names)]
         self._subs: dict[tuple[str, str], list[Callable[[Any], None]]] = defaultdict(list)
@@ -153,7 +163,8 @@ class SimBackend(Backend):
         t0 = world.time
         order = 0
         on = cfg.enabled_streams()
-        for r in range(len(self._names)):
+        own = self._names if sensors_for is None else [self._names[self._index(n)] for n in sensors_for]
+        for r in (self._names.index(n) for n in own):
             kinds = ["motion", *[s for s in on if SENSORS[s].tick == "own"]]
             for kind in kinds:
                 rate = cfg.stream_config(MOTION_SENSOR if kind == "motion" else kind).rate_hz
@@ -179,7 +190,7 @@ class SimBackend(Backend):
 
     @classmethod
     def in_mine(cls, mine: Any, robots: list[Any], config: SimBackendConfig | None = None,
-                robot_config: Any = None) -> SimBackend:
+                robot_config: Any = None, **kw: Any) -> SimBackend:
         """The robots ``robots`` (:class:`minequad.robot.world.RobotSpec`) in a loaded mine."""
         from minequad.robot.arena import mine_arena
         from minequad.robot.world import World
@@ -188,7 +199,7 @@ class SimBackend(Backend):
         arena = mine_arena(mine)
         if cfg.render_tile_m > 0:
             tile_render_meshes(arena.mjcf_root, cfg.render_tile_m)
-        return cls(World(arena, robots, robot_config), cfg, mine)
+        return cls(World(arena, robots, robot_config), cfg, mine, **kw)
 
     @classmethod
     def from_terrain(cls, kind: str = "flat", n_robots: int = 1, fidelity: str = "kinematic",
@@ -248,10 +259,8 @@ class SimBackend(Backend):
             due, order, k, t0, rate, kind, r = heapq.heappop(self._queue)
             t_a = time.process_time()
             self._step_to(due)
-            t_b = time.process_time()
+            self.stats["world"] += time.process_time() - t_a
             self._fire(kind, r, self.world.time)
-            self.stats["world"] += t_b - t_a
-            self.stats[kind] += time.process_time() - t_b
             heapq.heappush(self._queue, (t0 + (k + 1) / rate, order, k + 1, t0, rate, kind, r))
         t_a = time.process_time()
         self._step_to(t)
@@ -306,7 +315,15 @@ class SimBackend(Backend):
 
     def _publish(self, r: int, stream: str, msg: Any) -> None:
         for cb in self._subs.get((self._names[r], stream), ()):
+            t = time.process_time()
             cb(msg)
+            self.stats[_consumer(cb)] += time.process_time() - t
+
+    def _measured(self, kind: str, f: Callable[..., Any], *args: Any) -> Any:
+        t = time.process_time()
+        out = f(*args)
+        self.stats[kind] += time.process_time() - t
+        return out
 
     @property
     def rig(self) -> CameraRig:
@@ -320,24 +337,27 @@ class SimBackend(Backend):
             return
         measure = self._measure[kind]
         if SENSORS[kind].tick == "network":  # robot 0's stream: one draw per pair, whoever listens
-            for i, msg in measure(self, t, self._sensors[0].rng[kind]):
+            for i, msg in self._measured(kind, lambda: list(measure(self, t, self._sensors[0].rng[kind]))):
                 self._publish(i, kind, msg)
             return
         if not self.wanted(r, kind):
             return
         s = self._sensors[r]
-        msg = measure(self, s, t, s.rng[kind])
+        msg = self._measured(kind, measure, self, s, t, s.rng[kind])
         if msg is not None:
             self._publish(r, kind, msg)
 
     def _motion(self, r: int, t: float) -> None:
         """Record the LiDAR and IMU site poses (de-skew, differentiation), then measure the IMU."""
         s = self._sensors[r]
+        c = time.process_time()
         lp, ip = s.robot.site_pose("lidar"), s.robot.site_pose("imu")
         s.lidar_hist.add(t, lp.position, lp.quaternion)
         s.imu_hist.add(t, ip.position, ip.quaternion)
+        self.stats["motion"] += time.process_time() - c
         if self.cfg.stream_config(MOTION_SENSOR).enabled and self.wanted(r, MOTION_SENSOR):
-            msg = self._measure[MOTION_SENSOR](self, s, t, s.rng[MOTION_SENSOR])
+            kind = MOTION_SENSOR
+            msg = self._measured(kind, self._measure[kind], self, s, t, s.rng[kind])
             if msg is not None:
                 self._publish(r, MOTION_SENSOR, msg)
 

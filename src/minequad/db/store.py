@@ -14,6 +14,7 @@ fully pulled, so a sync only lists what is new.
 from __future__ import annotations
 
 import bisect
+import hashlib
 import logging
 import sqlite3
 import threading
@@ -277,6 +278,12 @@ class Database:
 
     def hashes(self) -> set[bytes]:
         return set(self._raw)
+
+    def fingerprint(self) -> str:
+        """One hash over every row held (their content hashes, sorted): stores holding the same rows
+        have the same fingerprint, whatever order the rows came in."""
+        with self._lock:
+            return hashlib.blake2b(b"".join(sorted(self._raw)), digest_size=16).hexdigest()
 
     def list(self, table: str | None = None, feature: str | None = None,
              latest_only: bool = False) -> list[Row]:

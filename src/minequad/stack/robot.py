@@ -86,18 +86,20 @@ def needed_streams(cfg: RunConfig, actuation: bool = True, radio: bool = False) 
 
 
 def sim_backend(cfg: RunConfig, names: list[str], mine: Any = None, terrain: str | None = None,
-                radio: bool = False) -> Any:
+                radio: bool = False, streams: list[str] | None = None, cls: Any = None, **kw: Any) -> Any:
     """The SimBackend of a run: robots ``names`` (seeded ``sim.seed`` + their index) in a loaded
-    ``mine`` (or on a test terrain), streaming what :func:`build_robot`'s nodes read for ``cfg``."""
+    ``mine`` (or on a test terrain), streaming what :func:`build_robot`'s nodes read for ``cfg`` (or
+    ``streams``). ``cls`` (a SimBackend subclass) and ``kw`` go to its constructor."""
     from minequad.backends.sim import SimBackend
     from minequad.robot.arena import make_terrain
     from minequad.robot.world import RobotSpec, World
 
-    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    cls = cls or SimBackend
+    sensors = cfg.sim.only(needed_streams(cfg, radio=radio) if streams is None else streams)
     specs = [RobotSpec(n, cfg.sim.fidelity, seed=cfg.sim.seed + i) for i, n in enumerate(names)]
     if mine is not None:
-        return SimBackend.in_mine(mine, specs, sensors, cfg.robot)
-    return SimBackend(World(make_terrain(terrain or "flat", cfg.sim.seed), specs, cfg.robot), sensors)
+        return cls.in_mine(mine, specs, sensors, cfg.robot, **kw)
+    return cls(World(make_terrain(terrain or "flat", cfg.sim.seed), specs, cfg.robot), sensors, **kw)
 
 
 @dataclass

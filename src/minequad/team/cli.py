@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Annotated
@@ -88,12 +90,27 @@ def command(
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override, e.g. artifacts=true, sim.lidar.columns=512.")
     ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Robot worker processes: one per robot up to the cores (default), "
+                                       "0: every robot in this process. The run is the same either way."),
+    ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option("--ray", help="Run the robots as actors on the Ray cluster at this address (auto: "
+                                   "this machine's cluster, local: start one here; pip install "
+                                   "'minequad[cluster]').", metavar="ADDRESS"),
+    ] = None,
 ) -> None:
     """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
     if not duration > 0:
         raise UserError(f"--duration: must be positive, got {duration}")
     if robots is not None and not 1 <= robots <= 8:
         raise UserError(f"--robots: between 1 and 8, got {robots}")
+    if workers is not None and workers < 0:
+        raise UserError(f"--workers: 0 (one process) or more, got {workers}")
+    if workers is not None and ray is not None:
+        raise UserError("--workers and --ray: choose one (Ray places one actor per robot)")
     if not (Path(mine) / "mine.json").is_file():
         raise UserError(f"--mine: {mine}: no mine.json there (make one with `minequad mine generate`)")
     if out is None:
@@ -122,14 +139,22 @@ def command(
         logging.getLogger(name).setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
-    t0 = time.perf_counter()
     rec = None
     if rrd is not None:
         from minequad.basestation.render import Recorder
 
         rec = Recorder(rrd)
     with console.status(f"loading the mine and {n} robots"):
-        team = tm.build(Path(mine), cfg, out, n, rec)
+        team = tm.build(Path(mine), cfg, out, n, rec, workers=0 if workers == 0 else None, ray=ray)
+    stop = threading.Event()
+
+    def interrupt(signum, frame):  # the first Ctrl-C ends the run with its report; a second one aborts
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        console.print("[yellow]interrupted[/]: finishing the step, flushing and writing the report "
+                      "(Ctrl-C again to abort)")
+
+    previous = signal.signal(signal.SIGINT, interrupt)
     try:
         with sim_progress(console) as bar:
             task = bar.add_task("sim", total=duration, info="")
@@ -137,25 +162,29 @@ def command(
             def progress(t: float, team: tm.Team) -> None:
                 snap = team.base.snapshot
                 kf = sum(len(v.keyframes) for v in snap.robots.values()) if snap else 0
-                states = " ".join(f"{r.name[-1]}:{r.nodes.sm.state.value[:4]}" for r in team.robots)
-                bar.update(
-                    task,
-                    completed=t,
-                    description=f"t={t:5.0f} s",
-                    info=f"{states}  base: {kf} keyframes  rtf {t / max(time.perf_counter() - t0, 1e-9):.2f}",
-                )
+                reports = len(snap.artifacts) if snap else 0
+                states = " ".join(f"{r.name[5:]}:{(r.state or '-')[:4]}" for r in team.robots)
+                wall = max(time.perf_counter() - t_run, 1e-9)
+                bar.update(task, completed=t, description=f"t={t:5.0f} s",
+                           info=f"{states}  base: {kf} keyframes {reports} reports  rtf {t / wall:.2f}")
 
-            tm.run(team, duration, progress)
-            bar.update(task, completed=duration)
+            t_run = time.perf_counter()
+            tm.run(team, duration, progress, stop)
+            bar.update(task, completed=team.sim_s)
         rep = tm.report(team)
+        if stop.is_set():
+            rep["interrupted_at_s"] = team.sim_s
     finally:
+        signal.signal(signal.SIGINT, previous)
         team.close()
     (out / "report.json").write_text(json.dumps(rep, indent=1, default=float))
+    base = rep["basestation"] or {}
     short = {
         "explored_union_m": rep["explored_union_m"],
         "redundancy": rep["redundancy"],
         "keyframes_delivered": rep["keyframes_delivered"],
-        "score": rep["basestation"]["score"] if rep["basestation"] else 0,
+        "score": base.get("score", 0),
+        "reports": base.get("reports", 0),
         "robots": {
             k: {
                 "distance_m": v["distance_m"],
@@ -165,9 +194,13 @@ def command(
             }
             for k, v in rep["robots"].items()
         },
+        "sim_s": rep["sim_s"],
         "rtf": rep["rtf"],
+        "workers": rep["workers"],
     }
     console.print(json.dumps(short), highlight=False)
+    for a in base.get("scored", []):
+        console.print(f"  scored: {a}", highlight=False)
     console.print(
         f"[green]wrote[/] {out / 'report.json'}" + ("" if rrd is None else f", {rrd}"), highlight=False
     )

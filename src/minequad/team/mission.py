@@ -1,11 +1,18 @@
-"""A team mission: N robots and a basestation in one process, on simulated time (paper Sec. III).
+"""A team mission: N robots and a basestation on simulated time (paper Sec. III), in lockstep.
 
-One SimBackend holds every robot in the mine and one Executor runs every node of every robot at its
-own rate. Each robot is built by the composition root (:func:`minequad.stack.robot.build_robot`) on the
-shared Bus, with its database node and its writers putting its keyframes, pose graph, status and
-reports into its own table. The basestation runs a database node and
-:class:`minequad.basestation.node.BasestationNode` (operator view, acks, scoring). Data moves only
-through the databases, over CurveZMQ on loopback, and only while the simulated radio link is up.
+The world (MuJoCo physics of every robot, so they block each other, and the radio between every pair)
+runs in this process; each robot's sensors and whole stack run in its :class:`~minequad.team.worker.
+RobotWorker`, in this process (``workers=0``) or in a process of its own, or as a Ray actor. Each step
+of ``team.step_s`` the world moves on the robots' last commands and records the frames their sensors
+need; the robots run their stacks over the step at once; then the database nodes due sync, one after
+the other, with every robot at the same instant (:mod:`minequad.team.lockstep`). So a seeded run gives
+the same report and the same databases however many processes run it (tested).
+
+Each robot is built by the composition root (:func:`minequad.stack.robot.build_robot`), with its
+database node and its writers putting its keyframes, pose graph, status and reports into its own table.
+The basestation runs a database node and :class:`minequad.basestation.node.BasestationNode` (operator
+view, acks, scoring). Data moves only through the databases, over CurveZMQ on loopback (between
+processes too), and only while the simulated radio link is up.
 
 Robots leave the staging area one by one (``start_delay_s``), with decreasing time limits and their own
 turn specifications, as in the paper, so they do not queue at the entrance: kinematic robots block
@@ -15,6 +22,8 @@ each other (trunk and payload), and each one's LiDAR sees the others, so its pla
 from __future__ import annotations
 
 import logging
+import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,12 +36,22 @@ from minequad.basestation.node import BasestationNode
 from minequad.db.node import DatabaseNode
 from minequad.errors import UserError
 from minequad.exploration import groundtruth as gt
-from minequad.exploration import mission as mi
+from minequad.messages import LinkQuality
 from minequad.runconfig import RobotDeployment, RunConfig
-from minequad.runtime import Bus, Executor
-from minequad.stack import loop
-from minequad.stack.robot import RobotNodes, build_robot, sim_backend
-from minequad.team.network import BASESTATION, close_network, make_network, route_links
+from minequad.runtime import Executor
+from minequad.stack.robot import RobotNodes, sim_backend
+from minequad.team.lockstep import WorldStepper
+from minequad.team.network import BASESTATION, node_config, peers_of
+from minequad.team.worker import (
+    InProcess,
+    RayActor,
+    RobotGroup,
+    StepReply,
+    Subprocess,
+    WorkerSpec,
+    WorldSpec,
+    ray_init,
+)
 
 if TYPE_CHECKING:
     from minequad.backends.sim import SimBackend
@@ -61,127 +80,246 @@ def deployments(cfg: RunConfig, n: int) -> list[RobotDeployment]:
 
 @dataclass
 class Member:
-    """One robot of the team: its deployment, its nodes and its database node."""
+    """One robot of the team: its deployment and the host whose group runs its :class:`RobotWorker`."""
 
+    name: str
     deployment: RobotDeployment
-    nodes: RobotNodes
-    db: DatabaseNode
-    trace: mi.Trace = field(default_factory=mi.Trace)  # ground truth for the report only
+    host: Any  # minequad.team.worker.InProcess | Subprocess | RayActor, holding a RobotGroup
+    reply: StepReply | None = None  # its last step's
+
+    def call(self, method: str, *args: Any) -> Any:
+        return self.host.call("each", method, {self.name: args})[self.name]
 
     @property
-    def name(self) -> str:
-        return self.nodes.name
+    def nodes(self) -> RobotNodes:
+        """The robot's nodes, where it runs in this process (``--workers 0``)."""
+        if not isinstance(self.host, InProcess):
+            raise AttributeError(f"{self.name} runs in a worker process: its nodes are not here")
+        return self.host.obj.robots[self.name].nodes
+
+    @property
+    def state(self) -> str | None:
+        return None if self.reply is None else self.reply.state
 
 
 @dataclass
 class Team:
-    backend: SimBackend
-    executor: Executor
-    bus: Bus
+    world: WorldStepper
+    executor: Executor  # the basestation's nodes, on the world's clock
     robots: list[Member]
-    nodes: dict[str, DatabaseNode]
+    hosts: list[Any]
+    base_db: DatabaseNode
     base: BasestationNode
     mine: Any  # minequad.worlds.Mine: ground truth for the report only
     cfg: RunConfig
     out: Path
+    workers: int
+    step_s: float
     wall_s: float = 0.0
-    cpu_s: float = 0.0
+    cpu_s: float = 0.0  # this process's
     sim_s: float = 0.0
     closed: bool = False
+    _db_due: list[tuple[float, int, int, float, str]] = field(default_factory=list)  # database ticks
+    _arrived: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def backend(self) -> SimBackend:
+        return self.world.backend
 
     def robot(self, name: str) -> Member:
         return next(r for r in self.robots if r.name == name)
 
     def close(self) -> None:
         if not self.closed:
-            for r in self.robots:
-                r.nodes.close()
-            close_network(self.nodes)
+            self.closed = True
+            for h in self.hosts:
+                try:
+                    h.close()
+                except Exception as e:  # one worker's failure to close must not keep the others open
+                    log.warning("closing a robot worker: %s", e)
+            self.base_db.close()
             self.backend.close()
             if self.base.recorder is not None:
                 self.base.recorder.close()
-            self.closed = True
 
 
-def build(mine_dir: Path, cfg: RunConfig, out: Path, n_robots: int | None = None,
-          recorder: Any = None) -> Team:
-    """The whole team in the mine at ``mine_dir``; databases and keys under ``out``."""
-    from minequad.worlds import load_mine
+def default_workers(n_robots: int) -> int:
+    """One worker process per robot, up to the cores this process may use."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return min(n_robots, cores)
+
+
+def _call_all(team: Team, method: str, calls: dict[str, tuple]) -> dict[str, Any]:
+    """``method`` of the robots in ``calls``, every host at once."""
+    by_host: dict[int, dict[str, tuple]] = {}
+    for r in team.robots:
+        if r.name in calls:
+            by_host.setdefault(id(r.host), {})[r.name] = calls[r.name]
+    hosts = [h for h in team.hosts if id(h) in by_host]
+    for h in hosts:
+        h.submit("each", method, by_host[id(h)])
+    out: dict[str, Any] = {}
+    for h in hosts:
+        out.update(h.result())
+    return out
+
+
+def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None = None,
+          recorder: Any = None, workers: int | None = 0, ray: str | None = None,
+          terrain: str | None = None) -> Team:
+    """The whole team in the mine at ``mine_dir`` (or on a test ``terrain``); databases and keys under
+    ``out``. ``workers``: robot worker processes (0: every robot in this process; None: one per robot
+    up to the cores); ``ray``: a Ray cluster's address (``auto``, ``local``) to run them as actors on."""
+    from minequad.db.keys import generate, load
 
     n = n_robots or len(cfg.team.robots)
     if n < 1:
         raise UserError(f"--robots: need at least one robot, got {n}")
-    mine = load_mine(Path(mine_dir))
-    be = sim_backend(cfg, [f"robot{i + 1}" for i in range(n)], mine, radio=True)
+    if workers is not None and workers < 0:
+        raise UserError(f"--workers: 0 (one process) or more, got {workers}")
+    names = [f"robot{i + 1}" for i in range(n)]
+    spec = WorldSpec(tuple(names), None if mine_dir is None else str(mine_dir), terrain)
+    mine = spec.load_mine()
+    out = Path(out)
+    for sub in ("keys", "db"):
+        if (out / sub).exists():
+            raise UserError(f"--out: {out / sub} exists (an earlier run); choose a new run directory")
+    generate([*names, BASESTATION], out / "keys")
+    step_s = cfg.team.step_s
+    bind = None
+    if ray is not None:
+        bind = f"tcp://{ray_init(ray)}:0"
+        host, k = RayActor, n
+    else:
+        k = default_workers(n) if workers is None else min(workers, n)
+        host = InProcess if k == 0 else Subprocess
+    be = sim_backend(cfg, names, mine, terrain, streams=["link"], sensors_for=[])
+    hosts: list[Any] = []
+    base_db = None
     try:
-        return assemble_team(be, cfg, out, mine, recorder)
+        world = WorldStepper(be)
+        dc = node_config(BASESTATION, out, cfg.database.network)
+        if bind is not None:
+            dc = dc.model_copy(update={"server": dc.server.model_copy(update={"bind": bind})})
+        base_db = DatabaseNode(dc, *load(out / "keys" / BASESTATION, BASESTATION)).start()
+        specs = [WorkerSpec(spec, cfg, i, str(out), step_s, bind="ray" if ray is not None else None)
+                 for i in range(n)]
+        groups = [specs] if k == 0 else [specs[j::k] for j in range(k)]  # round-robin onto the processes
+        home: dict[str, Any] = {}
+        for j, g in enumerate(groups):
+            h = (InProcess(RobotGroup, g) if host is InProcess
+                 else host(RobotGroup, g, name=f"worker{j + 1} ({', '.join(names[x.index] for x in g)})"))
+            hosts.append(h)
+            home.update({names[x.index]: h for x in g})
+        deps = deployments(cfg, n)
+        robots = [Member(name, deps[i], home[name]) for i, name in enumerate(names)]
+        base = BasestationNode(base_db.db, mine, cfg.basestation, recorder)
+        ex = Executor(be)
+        t0 = be.clock.now()
+        ex.add(base, start=t0 + cfg.basestation.refresh_s)
+        team = Team(world, ex, robots, hosts, base_db, base, mine, cfg, out, 0 if host is InProcess else k,
+                    step_s)
+        endpoints = {BASESTATION: base_db.server.endpoint,
+                     **_call_all(team, "endpoint", {r.name: () for r in robots})}
+        _call_all(team, "connect", {r.name: (endpoints,) for r in robots})
+        for p in peers_of(BASESTATION, names, cfg.database.network):
+            base_db.add_peer(p, endpoints[p])
+        # the radio reports of every robot-basestation pair reach the basestation's node too
+        world.listeners.append(lambda robot, msg: msg.peer == BASESTATION and base_db.on_link(
+            LinkQuality(msg.stamp, robot, msg.connected, msg.rssi_dbm, msg.bandwidth_bps)))
+        # the database ticks: each robot's node (staggered a little, so that the syncs do not all
+        # fall on one instant), then the basestation's
+        starts = [t0 + DatabaseNode.start_offset_s + 0.01 * i for i in range(n)] + [t0 + 0.6]
+        team._db_due = [(t, i, 0, t, name) for i, (t, name) in enumerate(zip(starts, [*names, BASESTATION],
+                                                                              strict=True))]
+        for name, times in _call_all(team, "times", {r.name: () for r in robots}).items():
+            team.robot(name).reply = StepReply([], times, None, False, 0)
+        return team
     except BaseException:
+        for h in hosts:
+            h.close()
+        if base_db is not None:
+            base_db.close()
         be.close()
         raise
 
 
-def assemble_team(be: Any, cfg: RunConfig, out: Path, mine: Any = None, recorder: Any = None) -> Team:
-    """Every robot's nodes, database node and writers plus the basestation on one SimBackend (streaming
-    :func:`minequad.stack.robot.needed_streams` with ``radio``) and one Executor; deployments from
-    ``cfg.team.robots`` (see :func:`deployments`)."""
-    deps = deployments(cfg, len(be.robots()))
-    bus, ex = Bus(), Executor(be)
-    nodes = make_network(be.robots(), Path(out), cfg.database.network)
-    robots: list[Member] = []
-    try:
-        route_links(be, nodes)
-        t0 = be.clock.now()
-        for i, (name, dep) in enumerate(zip(be.robots(), deps, strict=True)):
-            db = nodes[name]
-            r = build_robot(be, name, cfg, bus, ex, time_limit_s=dep.time_limit_s, turns=list(dep.turns),
-                            db=db.db, go_at=cfg.mission.go_at_s + dep.start_delay_s, radio=True,
-                            stagger_s=0.01 * i)
-            robots.append(Member(dep, r, db))
-            # staggered a little so that the robots' syncs do not all fall on one instant
-            ex.add(db, start=t0 + db.start_offset_s + 0.01 * i)
-        base = BasestationNode(nodes[BASESTATION].db, mine, cfg.basestation, recorder)
-        ex.add(nodes[BASESTATION], start=t0 + 0.6)
-        ex.add(base, start=t0 + cfg.basestation.refresh_s)
-    except BaseException:
-        for m in robots:
-            m.nodes.close()
-        close_network(nodes)
-        raise
-    return Team(be, ex, bus, robots, nodes, base, mine, cfg, Path(out))
+def _db_ticks(team: Team, t_end: float) -> None:
+    """The database nodes due by ``t_end``, one after the other in time order, with every robot at
+    ``t_end``: a sync sees its peers as they are at the end of the step, however fast each runs."""
+    rate = team.cfg.database.network.sync_rate_hz
+    while team._db_due and min(team._db_due)[0] <= t_end + 1e-9:
+        team._db_due.sort()
+        due, order, k, start, name = team._db_due.pop(0)
+        if name == BASESTATION:
+            team.base_db.tick(due)
+        else:
+            team.robot(name).call("db_tick", due)
+        team._db_due.append((start + (k + 1) / rate, order, k + 1, start, name))
 
 
-def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None) -> None:
-    """Simulate until ``duration_s`` or until every robot has been back at base for ``linger_s``."""
+def step(team: Team, t_end: float) -> None:
+    """One lockstep step to ``t_end``: the world moves on the robots' last commands and records the
+    frames they asked for; every robot runs its stack over the step at once; the basestation's nodes
+    run meanwhile; then the database nodes due sync."""
+    world = team.world
+    for r in team.robots:
+        world.apply(r.reply.commands)
+    frames = world.frames([t for r in team.robots for t in r.reply.times if t <= t_end + 1e-12] + [t_end])
+    calls = {r.name: (t_end, frames, world.take_links(r.name)) for r in team.robots}
+    by_host: dict[int, dict[str, tuple]] = {}
+    for r in team.robots:
+        by_host.setdefault(id(r.host), {})[r.name] = calls[r.name]
+    for h in team.hosts:
+        h.submit("each", "step", by_host[id(h)])
+    team.executor.run_until(t_end)  # the basestation: reads only its own store, quiet until the syncs
+    for h in team.hosts:
+        for name, reply in h.result().items():
+            team.robot(name).reply = reply
+    _db_ticks(team, t_end)
+
+
+def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None,
+        stop: threading.Event | None = None) -> None:
+    """Simulate until ``duration_s``, a ``stop``, or every robot has been back at base for
+    ``linger_s``; then flush the writers (what the robots hold goes out on the next syncs)."""
     m = team.cfg.mission
     w0, c0 = time.perf_counter(), time.process_time()
-    def sample(t: float) -> None:
+    be = team.backend
+    t = be.clock.now()
+    end = t + duration_s
+    next_sample = t + m.sample_s
+    while t < end - 1e-9 and not (stop is not None and stop.is_set()):
+        t_next = min(end, t + team.step_s)
+        step(team, t_next)
+        t = t_next
         for r in team.robots:
-            r.trace.sample(r.nodes, t)
-        if progress is not None:
-            progress(t, team)
-
-    t = loop.run(team.executor, [r.nodes for r in team.robots], duration_s, m.sample_s, m.linger_s, sample)
-    # what the robots hold at the end goes out on the next syncs: flush the writers, refresh the view
-    for r in team.robots:
-        r.nodes.flush(t)
+            if r.reply.at_base:
+                team._arrived.setdefault(r.name, t)
+        if t >= next_sample - 1e-9:
+            next_sample += m.sample_s
+            if progress is not None:
+                progress(t, team)
+        if (len(team._arrived) == len(team.robots)
+                and all(t - a >= m.linger_s for a in team._arrived.values())):
+            break
+    _call_all(team, "flush", {r.name: (t,) for r in team.robots})
     team.base.refresh(t)
     team.wall_s += time.perf_counter() - w0
     team.cpu_s += time.process_time() - c0
     team.sim_s = t
 
 
-def union_explored(team: Team) -> float:
-    """Metres of drift centreline seen by some robot (each robot's path, out and back along itself to
-    the staging area, then the next robot's: no leap through rock between two robots' paths)."""
+def union_explored(mine: Any, paths: list[np.ndarray], range_m: float) -> float:
+    """Metres of drift centreline seen by some robot (each robot's true path, out and back along itself
+    to the staging area, then the next robot's: no leap through rock between two robots' paths)."""
     parts = []
-    for r in team.robots:
-        p = np.array(r.trace.true, float).reshape(-1, 4)[:, :3]
+    for p in paths:
         if len(p):
             parts += [p, p[::-1]]
     if not parts:
         return 0.0
-    return gt.explored_length(team.mine.graph(), team.mine.rock_scene, np.concatenate(parts),
-                              team.cfg.mission.explored_range_m)
+    return gt.explored_length(mine.graph(), mine.rock_scene, np.concatenate(parts), range_m)
 
 
 def walked(
@@ -214,7 +352,7 @@ def walked(
     return float(union.sum()) * step_m, each
 
 
-def _sync_bytes(node: DatabaseNode) -> dict[str, int]:
+def sync_bytes(node: DatabaseNode) -> dict[str, int]:
     tot = {"sent": 0, "received": 0, "payload": 0, "rows": 0}
     for ch in node.channels.values():
         tot["sent"] += ch.totals.bytes_sent
@@ -225,67 +363,54 @@ def _sync_bytes(node: DatabaseNode) -> dict[str, int]:
 
 
 def report(team: Team) -> dict:
-    """Per robot: distance, explored length, falls, states, what it wrote; at the basestation: what
-    arrived of every robot's table, and the scored artifacts."""
-    base_db = team.nodes[BASESTATION].db
+    """Per robot: distance, explored length, falls, states, what it wrote and its CPU; at the
+    basestation: what arrived of every robot's table, and the scored artifacts."""
+    base_db = team.base_db.db
     snap = team.base.snapshot
+    parts = _call_all(team, "report", {r.name: (team.sim_s, team.wall_s) for r in team.robots})
     robots = {}
-    explored_sum = 0.0
     for r in team.robots:
-        rep = mi.report(r.nodes, r.trace, team.mine, team.cfg, team.sim_s, team.wall_s, team.cpu_s)
-        n = r.nodes
-        explored_sum += rep["explored_length_m"]
-        written = {
-            "keyframe": n.map_writer.keyframes,
-            "pose_graph": n.map_writer.pose_graphs,
-            "status": n.status_writer.rows,
-            "artifact": n.report_writer.artifacts,
-            "bluetooth": n.report_writer.bluetooth,
-            "bytes": n.map_writer.bytes + n.status_writer.bytes + n.report_writer.bytes,
-        }
+        part = parts[r.name]
+        rep = part["rep"]
         at_base = {}
         for feature in ("keyframe", "pose_graph", "status", "mission", "artifact", "bluetooth"):
             rows = base_db.list(table=r.name, feature=feature)
             at_base[feature] = {"rows": len(rows), "bytes": sum(len(x.data) for x in rows)}
-        kf = n.map_writer.keyframes
+        kf = part["written"]["keyframe"]
         robots[r.name] = {
             "start_delay_s": r.deployment.start_delay_s,
-            "go_at_s": n.go_at,
-            **{
-                k: rep[k]
-                for k in (
-                    "time_limit_s",
-                    "distance_m",
-                    "explored_length_m",
-                    "falls",
-                    "turns_requested",
-                    "turns_taken",
-                    "returned_to_base",
-                    "final_distance_to_start_m",
-                    "states",
-                )
-            },
+            "go_at_s": part["go_at_s"],
+            **{k: rep[k] for k in ("time_limit_s", "distance_m", "explored_length_m", "falls",
+                                   "turns_requested", "turns_taken", "returned_to_base",
+                                   "final_distance_to_start_m", "states")},
             "mapper": rep["mapper"],
-            "written": written,
+            "written": part["written"],
             "at_basestation": at_base,
             "keyframes_delivered": round(at_base["keyframe"]["rows"] / kf, 3) if kf else None,
-            "sync": _sync_bytes(r.db),
+            "sync": part["sync"],
+            "cpu_s": round(part["cpu_s"], 2),
+            "cpu_by_part": {k: round(v, 2) for k, v in sorted(part["cpu_by_part"].items(),
+                                                               key=lambda kv: -kv[1])},
         }
-    union = union_explored(team)
-    paths = [np.array(r.trace.true, float).reshape(-1, 4)[:, :3] for r in team.robots]
+    paths = [parts[r.name]["path"] for r in team.robots]
+    explored_sum = sum(robots[r.name]["explored_length_m"] for r in team.robots)
+    union = union_explored(team.mine, paths, team.cfg.mission.explored_range_m)
     walked_union, walked_each = walked(team.mine.graph(), paths)
     for r, w in zip(team.robots, walked_each, strict=True):
         robots[r.name]["walked_m"] = round(w, 1)
-    kf_total = sum(r.nodes.map_writer.keyframes for r in team.robots)
+    kf_total = sum(parts[r.name]["written"]["keyframe"] for r in team.robots)
     kf_base = sum(robots[r.name]["at_basestation"]["keyframe"]["rows"] for r in team.robots)
-    sync = [_sync_bytes(n) for n in team.nodes.values()]
+    sync = [parts[r.name]["sync"] for r in team.robots] + [sync_bytes(team.base_db)]
+    cpu = sum(parts[r.name]["cpu_s"] for r in team.robots)
     return {
         "mine": str(team.mine.path),
         "robots_n": len(team.robots),
+        "workers": team.workers,
         "fidelity": team.cfg.sim.fidelity,
         "sim_s": round(team.sim_s, 2),
         "wall_s": round(team.wall_s, 2),
         "rtf": round(team.sim_s / team.wall_s, 3) if team.wall_s > 0 else None,
+        "cpu_s": {"robots": round(cpu, 2), "mission": round(team.cpu_s, 2)},
         "robots": robots,
         "explored_union_m": round(union, 1),
         "explored_sum_m": round(explored_sum, 1),
@@ -294,7 +419,7 @@ def report(team: Team) -> dict:
         "walked_sum_m": round(sum(walked_each), 1),
         "walked_redundancy": round(sum(walked_each) / walked_union, 3) if walked_union > 0 else None,
         "keyframes_delivered": round(kf_base / kf_total, 3) if kf_total else None,
-        "sync_bytes": {k: sum(s[k] for s in sync) for k in ("sent", "received", "payload")},
-        "sync_rows": sum(s["rows"] for s in sync),
+        "sync_bytes": {k: sum(x[k] for x in sync) for k in ("sent", "received", "payload")},
+        "sync_rows": sum(x["rows"] for x in sync),
         "basestation": snap.summary() if snap is not None else None,
     }
