@@ -5,6 +5,10 @@ counts Mesa's render threads):
 - Ouster scans 64x1024 and 64x2048 with motion distortion and noise (Embree), rays/s;
 - the same 64x1024 rays with ``mujoco.mj_multiRay`` on the mine mesh as one MuJoCo mesh geom, in
   the same run: time ratio and the largest range difference with noise off;
+- rays against other robots: a 64x1024 scan from robot 1 with robots 2 and 3 walking 1.5 m away
+  (flat terrain), BodyCaster vs the per-frame rebuild it replaced (the others' triangles moved to
+  their live poses and one Embree scene built of them each scan), same rays: the largest range
+  difference between the two and the rays only one of them hits;
 - render times per camera (ZED pair, segmentation, Boson) and SGBM;
 - stereo depth quality at poses along a walk: valid fraction of the pixels that see rock at
   0.3-15 m (MuJoCo depth render as ground truth) and the depth error against the stereo error
@@ -27,6 +31,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core: BLAS threads would only contend on it
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -37,7 +42,14 @@ from minequad.messages import Mode, Twist  # noqa: E402
 from minequad.sensors import lidar  # noqa: E402
 from minequad.sensors.camera import camera_intrinsics  # noqa: E402
 from minequad.sensors.motion import PoseHistory  # noqa: E402
-from minequad.sensors.raycast import RayCaster, mesh_model, mj_multiray_cast  # noqa: E402
+from minequad.sensors.raycast import (  # noqa: E402
+    BodyCaster,
+    MeshScene,
+    RayCaster,
+    geom_triangles,
+    mesh_model,
+    mj_multiray_cast,
+)
 from minequad.sensors.stereo import StereoConfig, add_pixel_noise, num_disparities, stereo_depth  # noqa: E402
 from minequad.worlds import load_mine  # noqa: E402
 
@@ -60,6 +72,56 @@ def moving_history(start: np.ndarray, yaw: float, v: float, wz: float, t_end: fl
         p = start + np.array([np.cos(yaw), np.sin(yaw), 0.0]) * v * t
         h.add(t, p, [np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
     return h
+
+
+def rebuilt_scene_cast(bodies: BodyCaster, local: dict[int, tuple[np.ndarray, np.ndarray]],
+                       origins: np.ndarray, directions: np.ndarray, max_range: float,
+                       exclude_robot: int) -> np.ndarray:
+    """The baseline: the other robots' triangles (``local``: geom -> its own-frame mesh) moved to
+    their live poses and one Embree scene built of them, as BodyCaster did every scan before."""
+    d = bodies.data
+    verts, faces, n = [], [], 0
+    for g, (v, f) in local.items():
+        if bodies.geom_robot[g] != exclude_robot:
+            verts.append(v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
+            faces.append(f + n)
+            n += len(v)
+    return MeshScene(np.concatenate(verts), np.concatenate(faces)).cast(origins, directions, max_range)[0]
+
+
+def robot_rays(reps: int = 20) -> dict[str, object]:
+    """A 64x1024 scan's rays from robot 1 against robots 2 and 3 walking in place 1.5 m either side,
+    the world stepped between scans so nothing cached survives: BodyCaster vs the rebuilt scene."""
+    backend = SimBackend.from_terrain("flat", n_robots=3, fidelity="kinematic")
+    world, bodies = backend.world, backend.caster.bodies
+    local = {int(g): geom_triangles(world.model, int(g)) for g in np.flatnonzero(bodies.geom_robot >= 0)}
+    for name in ("robot2", "robot3"):
+        backend.set_mode(name, Mode.WALK)
+        backend.send_twist(name, Twist(0.0, 0.0, 0.8))
+    cfg = lidar.LidarConfig(columns=1024, noise=False)
+    d_sensor = lidar.beam_directions(*lidar.beam_angles(cfg)).reshape(-1, 3)
+    ours, base, err, hits, mismatch = [], [], 0.0, 0, 0
+    for _ in range(reps):
+        world.step(0.05)
+        pose = world.robot("robot1").site_pose("lidar")
+        dirs = d_sensor @ pose.rotation_matrix().T
+        origins = np.ascontiguousarray(np.broadcast_to(pose.position, dirs.shape))
+        t = time.process_time()
+        dist, _, _ = bodies.cast(origins, dirs, cfg.max_range_m, exclude_robot=0)
+        ours.append(time.process_time() - t)
+        t = time.process_time()
+        ref = rebuilt_scene_cast(bodies, local, origins, dirs, cfg.max_range_m, 0)
+        base.append(time.process_time() - t)
+        both = np.isfinite(dist) & np.isfinite(ref)
+        err = max(err, float(np.abs(dist[both] - ref[both]).max(initial=0.0)))
+        hits += int(both.sum())
+        mismatch += int((np.isfinite(dist) != np.isfinite(ref)).sum())  # float32 rays grazing an edge
+    backend.close()
+    return {"robot_rays_1024_ms": round(float(np.median(ours)) * 1e3, 2),
+            "robot_rays_1024_rebuilt_scene_ms": round(float(np.median(base)) * 1e3, 2),
+            "robot_rays_rebuilt_scene_ratio": round(float(np.median(base) / np.median(ours)), 1),
+            "robot_rays_hits_per_scan": hits // reps,
+            "robot_rays_max_abs_diff_m": err, "robot_rays_hit_mismatch_rays": mismatch}
 
 
 def stereo_quality(backend: SimBackend, st: StereoConfig, times=(0.5, 3.0, 6.0, 9.0)) -> dict[str, object]:
@@ -167,6 +229,8 @@ def main() -> None:
     sec_emd, _ = cpu(lambda: lidar.cast_scan(caster, pos, rot, cfg), 3)
     res["mj_multiray_distorted_1024_ms"] = round(sec_mjd * 1e3, 2)
     res["mj_multiray_distorted_ratio"] = round(sec_mjd / sec_emd, 1)
+
+    res.update(robot_rays())
 
     # --- Cameras: one robot in the mine, renders and stereo matching.
     backend = SimBackend.from_mine(mine_dir, n_robots=1, fidelity="kinematic")

@@ -9,7 +9,14 @@ import trimesh
 
 from minequad.sensors import lidar, tof
 from minequad.sensors.motion import PoseHistory
-from minequad.sensors.raycast import RayCaster, mesh_model, mj_multiray_cast
+from minequad.sensors.raycast import (
+    BodyCaster,
+    MeshScene,
+    RayCaster,
+    geom_triangles,
+    mesh_model,
+    mj_multiray_cast,
+)
 
 HALF = np.array([5.0, 3.0, 1.5])  # box room 10 x 6 x 3 m centred on the origin
 
@@ -74,6 +81,75 @@ def test_embree_matches_mj_multiray(box_room):
     ours = c.cast(origin, d).distance
     assert np.isfinite(ref).all()
     assert np.abs(ours - ref).max() < 1e-3
+
+
+def pose_robots(model: mujoco.MjModel, data: mujoco.MjData, rng: np.random.Generator) -> None:
+    """Every robot moved near its start, tilted and yawed, its legs at random joint angles."""
+    J = mujoco.mjtJoint
+    for j in range(model.njnt):
+        a = model.jnt_qposadr[j]
+        if model.jnt_type[j] == J.mjJNT_FREE:
+            data.qpos[a:a + 3] = model.qpos0[a:a + 3] + rng.normal(scale=[0.3, 0.3, 0.05])
+            q = rng.normal(size=4) * [1.0, 0.1, 0.1, 1.0]
+            data.qpos[a + 3:a + 7] = q / np.linalg.norm(q)
+        elif model.jnt_type[j] == J.mjJNT_HINGE:
+            data.qpos[a] = rng.uniform(*model.jnt_range[j]) if model.jnt_limited[j] else rng.uniform(-1, 1)
+    mujoco.mj_kinematics(model, data)
+
+
+def rebuilt_scene_cast(bodies: BodyCaster, origins: np.ndarray, directions: np.ndarray,
+                       max_range: np.ndarray, exclude_robot: int):
+    """The reference: one Embree scene of the other robots' geoms moved to their live poses."""
+    m, d = bodies.model, bodies.data
+    verts, faces, face_geom, n = [], [], [], 0
+    for g in np.flatnonzero((bodies.geom_robot >= 0) & (bodies.geom_robot != exclude_robot)):
+        v, f = geom_triangles(m, int(g))
+        verts.append(v @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])
+        faces.append(f + n)
+        face_geom.append(np.full(len(f), g))
+        n += len(v)
+    scene = MeshScene(np.concatenate(verts), np.concatenate(faces))
+    dist, face = scene.cast(origins, directions, max_range)
+    hit = face >= 0
+    robot = np.where(hit, bodies.geom_robot[np.concatenate(face_geom)[face]], -1)
+    cos_inc = np.where(hit, np.abs(np.einsum("ij,ij->i", scene.face_normals[face], directions)), 0.0)
+    return dist, robot, cos_inc
+
+
+def test_body_caster_matches_rebuilt_world_scene():
+    # Rays moved into each body's frame hit what a scene of the triangles moved to the world hits.
+    from minequad.robot.world import World
+
+    world = World.terrain("flat", n_robots=3, fidelity="kinematic")
+    m, d = world.model, world.data
+    bodies = BodyCaster(m, d, list(world.robots))
+    rng = np.random.default_rng(4)
+    misses = limited = hits = 0
+    seen: set[int] = set()
+    for pose in range(4):
+        pose_robots(m, d, rng)
+        me = pose % 3
+        origin = world.robot(f"robot{me + 1}").site_pose("lidar").position
+        aims = [world.robot(f"robot{k + 1}").body_pose().position for k in range(3) if k != me]
+        dirs = np.concatenate([a - origin + rng.normal(scale=0.3, size=(1500, 3)) for a in aims] +
+                              [random_dirs(1000, seed=pose)])
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        origins = origin + rng.normal(scale=0.05, size=dirs.shape)  # a sweep's origins spread out
+        max_range = rng.uniform(1.0, 3.0, len(dirs))
+        dist, robot, cos_inc = bodies.cast(origins, dirs, max_range, exclude_robot=me)
+        ref_d, ref_r, ref_c = rebuilt_scene_cast(bodies, origins, dirs, max_range, me)
+        far, _, _ = bodies.cast(origins, dirs, 50.0, exclude_robot=me)
+        hit = np.isfinite(ref_d)
+        np.testing.assert_array_equal(np.isfinite(dist), hit)
+        np.testing.assert_allclose(dist[hit], ref_d[hit], atol=1e-4)
+        np.testing.assert_array_equal(robot, ref_r)
+        np.testing.assert_allclose(cos_inc, ref_c, atol=1e-4)
+        assert (dist[hit] <= max_range[hit]).all()
+        seen |= set(robot[hit].tolist())
+        hits += hit.sum()
+        misses += (~np.isfinite(far)).sum()
+        limited += (np.isfinite(far) & ~hit).sum()
+    assert min(hits, misses, limited) > 500 and seen == {0, 1, 2}  # every case well represented
 
 
 def spin_history(wz: float, vx: float, t0: float, t1: float) -> PoseHistory:

@@ -174,30 +174,3 @@ def test_executor_drives_sim_backend():
     # When the node runs at t, every scan due by t has been delivered.
     assert all(n == int(np.floor(t * 10 + 1e-9)) for t, n in node.ticks)
     assert b.state("robot1").pose.position[0] > 1.0
-
-
-def test_robot_ray_culling_loses_no_hit():
-    # Rays are cast against the robots' scene only where they pass a robot's bounding sphere before
-    # the static hit: the same hits as casting every ray against every other robot.
-    specs = [RobotSpec("robot1", "kinematic", pose=(0.0, 0.0, 0.0)),
-             RobotSpec("robot2", "kinematic", pose=(2.0, 0.5, 1.0)),
-             RobotSpec("robot3", "kinematic", pose=(-1.5, -2.0, -2.0))]
-    b = SimBackend(World(make_terrain("flat"), specs), cheap_config())
-    bodies = b.caster.bodies
-    origin = b.world.robot("robot1").site_pose("lidar").position
-    dirs = np.random.default_rng(1).normal(size=(40000, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    origins = np.broadcast_to(origin, dirs.shape)
-    limit = np.where(np.arange(len(dirs)) % 3 == 0, 1.8, 50.0)  # some rays stopped early by "rock"
-    dist, robot, _ = bodies.cast(origins, dirs, limit, exclude_robot=0)
-    scene, fgeom = bodies._scene([1, 2])
-    ref, face = scene.cast(origins, dirs, 50.0)
-    ref_robot = np.where(face >= 0, bodies.geom_robot[fgeom[np.maximum(face, 0)]], -1)
-    seen = ref < limit
-    assert seen.sum() > 100 and set(ref_robot[seen]) == {1, 2}
-    assert np.allclose(dist[seen], ref[seen], atol=1e-4) and np.array_equal(robot[seen], ref_robot[seen])
-    assert np.all(~np.isfinite(dist[~seen]) | (dist[~seen] >= limit[~seen] - 1e-4))
-    # the few-ray path (direct triangle tests, no Embree build) gives the same hits
-    few = np.flatnonzero(seen)[:50]
-    d2, r2, _ = bodies.cast(origins[few], dirs[few], limit[few], exclude_robot=0)
-    assert np.allclose(d2, ref[few], atol=1e-4) and np.array_equal(r2, ref_robot[few])

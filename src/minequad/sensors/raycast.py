@@ -1,11 +1,12 @@
 """Ray casting shared by the LiDAR, the ToF cameras and every range-like sensor.
 
 The static mine (rock surfaces and artifacts, ``mesh.npz``) goes into one Embree
-scene built once; the moving bodies (other robots' visual geoms, group 2) go
-into a small Embree scene rebuilt from their MuJoCo poses whenever the world
-has moved, and the nearer hit wins. ``mujoco.mj_multiRay`` gives the same
-ranges (it is the reference in the tests and the benchmark) but is far slower
-on mine-sized meshes and casts from a single origin per call.
+scene built once; each moving body (a rigid body of the robots' visual geoms,
+group 2) into a small Embree scene in its own frame, also built once, that rays
+are moved into at the body's live MuJoCo pose; the nearest hit wins.
+``mujoco.mj_multiRay`` gives the same ranges (it is the reference in the tests
+and the benchmark) but is far slower on mine-sized meshes and casts from a
+single origin per call.
 """
 
 from __future__ import annotations
@@ -54,17 +55,16 @@ class MeshScene:
         self.n_faces = len(faces)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray,
-             max_range: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-        """Distance (inf = miss) and face id (-1 = miss) per ray; ``directions`` must be unit."""
+             max_range: float | np.ndarray = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (inf = miss) and face id (-1 = miss) per ray; ``directions`` must be unit and
+        ``max_range`` may be per ray."""
         o = np.ascontiguousarray(origins, dtype=np.float32).reshape(-1, 3)
         d = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)
         if len(o) != len(d):
             o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
         if len(d) == 0:
             return np.zeros(0), np.zeros(0, np.int32)
-        tfar = None
-        if np.isfinite(max_range):
-            tfar = np.full(len(d), max_range, np.float32)
+        tfar = np.array(np.broadcast_to(max_range, len(d)), np.float32)  # Embree writes the hits into it
         res = self._scene.run(o, d, dists=tfar, output=1)
         prim = res["primID"]
         dist = res["tfar"].astype(np.float64)
@@ -99,16 +99,58 @@ def geom_triangles(model: mujoco.MjModel, g: int, sections: int = 32) -> tuple[n
     return np.asarray(m.vertices, float), np.asarray(m.faces, np.int32)
 
 
-FEW_RAYS = 256  # up to this many rays near a robot are intersected directly, without an Embree build
+def body_triangles(model: mujoco.MjModel, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles of ``geoms``, all on one body, in that body's frame (their offsets are constant)."""
+    verts, faces, n = [], [], 0
+    for g in geoms:
+        v, f = geom_triangles(model, int(g))
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        verts.append(v @ rot.reshape(3, 3).T + model.geom_pos[g])
+        faces.append(f + n)
+        n += len(v)
+    return np.concatenate(verts), np.concatenate(faces)
+
+
+def near_spheres(along: np.ndarray, oc2: np.ndarray, radii: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """(spheres, rays): whether each ray comes within each sphere before ``limit``, from how far along
+    the ray the centre lies (``along``) and the squared origin-centre distances (``oc2``). Spheres
+    first: numpy's inner loops then run over the rays, several times faster than over a few spheres."""
+    t = np.clip(along, 0.0, limit[None])
+    return oc2 - t * (2 * along - t) <= radii[:, None] ** 2
+
+
+def passes_spheres(centres: np.ndarray, radii: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                   limit: np.ndarray) -> np.ndarray:
+    """``near_spheres`` for rays (unit directions) from their own origins: a ray that passes no sphere
+    around a body cannot hit it. Expanded into matrix products rather than forming every
+    ray-to-centre vector."""
+    along = centres @ directions.T - np.einsum("ij,ij->i", origins, directions)[None]
+    oc2 = np.einsum("ij,ij->i", centres, centres)[:, None] - 2 * centres @ origins.T + \
+        np.einsum("ij,ij->i", origins, origins)[None]
+    return near_spheres(along, oc2, radii, limit)
+
+
+def passes_spheres_from_box(centres: np.ndarray, radii: np.ndarray, origins: np.ndarray,
+                            directions: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """A superset of ``passes_spheres``, cheaper for rays that start close together (a LiDAR sweep,
+    a camera): the rays are cast from the centre of their origins' box against the spheres grown by
+    half its diagonal (moving a ray by at most that moves each of its points by at most that)."""
+    lo, hi = np.array([(c.min(), c.max()) for c in origins.T]).T  # per column: axis-0 reductions are slow
+    oc = centres - (lo + hi) / 2
+    grown = radii + np.linalg.norm(hi - lo) / 2
+    return near_spheres(oc @ directions.T, np.einsum("ij,ij->i", oc, oc)[:, None], grown, limit)
 
 
 class BodyCaster:
     """Rays against the robots' visual geoms (geom group 2) where they are now: the moving bodies.
 
-    Each robot's geoms are tessellated once in their own frames; a cast moves them to the live
-    MuJoCo poses and builds a small Embree scene of the other robots (a few thousand triangles,
-    ~1 ms), so a LiDAR scan costs one extra Embree pass instead of thousands of mj_multiRay calls.
-    Primitive curved surfaces are tessellated finely enough to stay within ~1 mm of MuJoCo's rays.
+    Each rigid body's geoms form one Embree scene in the body's own frame, built once: a cast moves
+    the rays that pass a body's bounding sphere into that body's frame instead of moving the
+    triangles, so nothing is rebuilt when the robots move (rebuilding every frame cost a LiDAR scan
+    ~20-30 ms, more than the static mine). Distances survive the rigid transform (directions stay
+    unit) and the nearest hit over the bodies wins. Primitive curved surfaces are tessellated finely
+    enough to stay within ~1 mm of MuJoCo's rays.
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, robot_names: list[str]) -> None:
@@ -124,119 +166,32 @@ class BodyCaster:
                 if name.startswith(r + "/"):
                     geom_robot[g] = k
         self.geom_robot = geom_robot
-        # Per robot: concatenated local vertices, faces, and which geom each vertex / face belongs to.
-        self._local: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        for k in range(len(self.robot_names)):
-            verts, faces, vgeom, fgeom, n = [], [], [], [], 0
-            for g in np.flatnonzero(geom_robot == k):
-                v, f = geom_triangles(model, int(g))
-                verts.append(v)
-                faces.append(f + n)
-                vgeom.append(np.full(len(v), g))
-                fgeom.append(np.full(len(f), g))
-                n += len(v)
-            if verts:
-                self._local.append((np.concatenate(verts), np.concatenate(faces), np.concatenate(vgeom),
-                                    np.concatenate(fgeom)))
-            else:
-                self._local.append((np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros(0, int),
-                                    np.zeros(0, int)))
-        # per robot: its geoms and each geom's reach from its own origin, for a bounding sphere
-        self._geoms = [np.flatnonzero(geom_robot == k) for k in range(len(self.robot_names))]
-        self._reach = np.zeros(model.ngeom)
-        for v, _, vg, _ in self._local:
-            if len(v):
-                np.maximum.at(self._reach, vg, np.linalg.norm(v, axis=1))
-        # each geom's triangles in its own frame, for the few-ray path
-        self._tris: dict[int, np.ndarray] = {}
-        for v, f, _, fg in self._local:
-            for g in np.unique(fg):
-                self._tris[int(g)] = v[f[fg == g]]  # (T, 3, 3)
-        self._cache: dict[tuple[int, ...], tuple[bytes, MeshScene | None, np.ndarray]] = {}
+        mine = np.flatnonzero(geom_robot >= 0)
+        self._body = np.unique(model.geom_bodyid[mine])  # bodies carrying robot geoms
+        self._body_robot = np.zeros(len(self._body), np.int16)
+        self._scenes, centres, radii = [], [], []
+        for j, b in enumerate(self._body):
+            geoms = mine[model.geom_bodyid[mine] == b]
+            self._body_robot[j] = geom_robot[geoms[0]]
+            v, f = body_triangles(model, geoms)
+            self._scenes.append(MeshScene(v, f))
+            c = (v.min(axis=0) + v.max(axis=0)) / 2
+            centres.append(c)
+            radii.append(np.linalg.norm(v - c, axis=1).max())
+        self._centre = np.reshape(centres, (-1, 3))  # bounding sphere per body, in its frame
+        self._radius = np.asarray(radii, float)
 
-    def _sphere(self, k: int) -> tuple[np.ndarray, float]:
-        """A sphere holding every triangle of robot ``k`` where it is now."""
-        g = self._geoms[k]
-        pos = self.data.geom_xpos[g]
-        c = pos.mean(axis=0)
-        return c, float(np.max(np.linalg.norm(pos - c, axis=1) + self._reach[g]))
-
-    def _candidates(self, origins: np.ndarray, directions: np.ndarray, limit: np.ndarray,
-                    exclude_robot: int) -> tuple[list[int], np.ndarray]:
-        """Robots some ray can reach before ``limit``, and which rays: a ray that passes no robot's
-        bounding sphere cannot hit it, so most scans skip the body scene entirely."""
-        robots, near = [], np.zeros(len(directions), bool)
-        for k in range(len(self.robot_names)):
-            if k == exclude_robot or len(self._local[k][1]) == 0:
-                continue
-            c, r = self._sphere(k)
-            oc = c - origins
-            t = np.clip(np.einsum("ij,ij->i", oc, directions), 0.0, limit)
-            gap = oc - t[:, None] * directions
-            reach = np.einsum("ij,ij->i", gap, gap) <= r * r
-            if reach.any():
-                robots.append(k)
-                near |= reach
-        return robots, near
-
-    def _scene(self, robots: list[int]) -> tuple[MeshScene | None, np.ndarray]:
-        """Embree scene of ``robots`` at their current poses, and face -> geom."""
-        mine = np.concatenate([self._geoms[k] for k in robots])
-        key = self.data.geom_xpos[mine].tobytes() + self.data.geom_xmat[mine].tobytes()
-        hit = self._cache.get(tuple(robots))
-        if hit is not None and hit[0] == key:
-            return hit[1], hit[2]
-        verts, faces, fgeom, n = [], [], [], 0
-        for k in robots:
-            v, f, vg, fg = self._local[k]
-            rot = self.data.geom_xmat[vg].reshape(-1, 3, 3)
-            verts.append(np.einsum("nij,nj->ni", rot, v) + self.data.geom_xpos[vg])
-            faces.append(f + n)
-            fgeom.append(fg)
-            n += len(v)
-        scene, fg_all = MeshScene(np.concatenate(verts), np.concatenate(faces)), np.concatenate(fgeom)
-        self._cache[tuple(robots)] = (key, scene, fg_all)
-        return scene, fg_all
-
-    def _direct(self, robots: list[int], origins: np.ndarray, directions: np.ndarray,
-                limit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest hit of a few rays on the triangles of the geoms whose bounding spheres they pass
-        (Moller-Trumbore, both faces, float64): cheaper than building an Embree scene for them."""
-        n = len(directions)
-        dist, geom, cos_inc = np.full(n, np.inf), np.full(n, -1), np.zeros(n)
-        g = np.concatenate([self._geoms[k] for k in robots])
-        oc = self.data.geom_xpos[g][None] - origins[:, None]
-        t = np.clip(np.einsum("rgj,rj->rg", oc, directions), 0.0, limit[:, None])
-        gap = oc - t[..., None] * directions[:, None]
-        passes = np.einsum("rgj,rgj->rg", gap, gap) <= self._reach[g][None] ** 2
-        for j in np.flatnonzero(passes.any(axis=0)):
-            gj = int(g[j])
-            rays = np.flatnonzero(passes[:, j])
-            R = self.data.geom_xmat[gj].reshape(3, 3)
-            tri = self._tris[gj] @ R.T + self.data.geom_xpos[gj]  # (T, 3, 3) world
-            v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-            d, o = directions[rays][:, None], origins[rays][:, None]
-            p = np.cross(d, e2[None])
-            det = np.einsum("tj,rtj->rt", e1, p)
-            ok = np.abs(det) > 1e-12
-            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-            sv = o - v0[None]
-            u = np.einsum("rtj,rtj->rt", sv, p) * inv
-            q = np.cross(sv, e1[None])
-            v = np.einsum("rtj,rtj->rt", np.broadcast_to(d, q.shape), q) * inv
-            tt = np.einsum("tj,rtj->rt", e2, q) * inv
-            ok &= (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 0) & (tt <= limit[rays][:, None])
-            tt = np.where(ok, tt, np.inf)
-            k = np.argmin(tt, axis=1)
-            best = tt[np.arange(len(rays)), k]
-            closer = best < dist[rays]
-            r = rays[closer]
-            dist[r], geom[r] = best[closer], gj
-            nrm = np.cross(e1[k[closer]], e2[k[closer]])
-            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-            cos_inc[r] = np.abs(np.einsum("ij,ij->i", nrm, directions[r]))
-        robot = np.where(geom >= 0, self.geom_robot[np.maximum(geom, 0)], -1).astype(np.int16)
-        return dist, robot, cos_inc
+    def _spheres(self, robots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World bounding sphere centre per body, and (centre, radius) per robot of ``robots`` around
+        its bodies' spheres."""
+        rot = self.data.xmat[self._body].reshape(-1, 3, 3)
+        centre = np.einsum("bij,bj->bi", rot, self._centre) + self.data.xpos[self._body]
+        robot_c, robot_r = np.zeros((len(robots), 3)), np.zeros(len(robots))
+        for j, k in enumerate(robots):
+            mine = self._body_robot == k
+            robot_c[j] = centre[mine].mean(axis=0)
+            robot_r[j] = np.max(np.linalg.norm(centre[mine] - robot_c[j], axis=1) + self._radius[mine])
+        return centre, robot_c, robot_r
 
     def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float | np.ndarray,
              exclude_robot: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -247,20 +202,31 @@ class BodyCaster:
         origins = np.broadcast_to(np.asarray(origins, np.float64), directions.shape)
         limit = np.broadcast_to(np.asarray(max_range, np.float64), (n,))
         dist, robot, cos_inc = np.full(n, np.inf), np.full(n, -1, np.int16), np.zeros(n)
-        robots, near = self._candidates(origins, directions, np.minimum(limit, 1e9), exclude_robot)
-        if not robots:
+        robots = np.setdiff1d(self._body_robot, [exclude_robot])
+        if n == 0 or len(robots) == 0:
             return dist, robot, cos_inc
-        idx = np.flatnonzero(near)
-        if len(idx) <= FEW_RAYS:
-            dist[idx], robot[idx], cos_inc[idx] = self._direct(robots, origins[idx], directions[idx],
-                                                               np.minimum(limit[idx], 1e9))
-            return dist, robot, cos_inc
-        scene, fgeom = self._scene(robots)
-        d, face = scene.cast(origins[idx], directions[idx], float(np.max(limit[idx])))
-        hit = face >= 0
-        dist[idx] = d
-        robot[idx[hit]] = self.geom_robot[fgeom[face[hit]]]
-        cos_inc[idx[hit]] = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[hit]], directions[idx[hit]]))
+        centre, robot_c, robot_r = self._spheres(robots)
+        near = passes_spheres_from_box(robot_c, robot_r, origins, directions, limit)
+        for k, passing in zip(robots, near, strict=True):
+            rays = np.flatnonzero(passing)
+            if len(rays) == 0:
+                continue
+            bodies = np.flatnonzero(self._body_robot == k)
+            reach = passes_spheres(centre[bodies], self._radius[bodies], origins[rays], directions[rays],
+                                   limit[rays])
+            for j, i in enumerate(bodies):
+                sub = rays[reach[j]]
+                if len(sub) == 0:
+                    continue
+                # into the body frame: row vectors times R are R^T applied to each
+                rot, pos = self.data.xmat[self._body[i]].reshape(3, 3), self.data.xpos[self._body[i]]
+                d_body = directions[sub] @ rot
+                scene = self._scenes[i]
+                d, face = scene.cast((origins[sub] - pos) @ rot, d_body, np.minimum(limit[sub], dist[sub]))
+                hit = face >= 0  # nearer than anything found so far: tfar was the best distance
+                h = sub[hit]
+                dist[h], robot[h] = d[hit], k
+                cos_inc[h] = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[hit]], d_body[hit]))
         return dist, robot, cos_inc
 
 
