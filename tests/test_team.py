@@ -395,3 +395,33 @@ def test_robot_workers_in_their_own_processes_give_the_run_of_one_process(tmp_pa
     assert one_db == two_db
     assert one == two
     assert one["robots"]["robot1"]["keyframes"] >= 2 and one_db["basestation"][0] > 20  # it did something
+
+
+@pytest.mark.slow
+def test_robot_workers_as_ray_actors_give_the_same_run(tmp_path):
+    """`--ray local`: the robots as actors on a Ray instance started here; the same rows as one process."""
+    ray = pytest.importorskip("ray")
+    from minequad.db.store import Database
+
+    cfg = RunConfig.model_validate({
+        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]}, {"start_delay_s": 1.0, "time_limit_s": 20}]},
+        "sim": {"seed": 3},
+        "basestation": {"refresh_s": 2.0},
+    })
+    try:
+        team = tm.build(None, cfg, tmp_path / "ray", 2, ray="local", terrain="flat")
+        try:
+            assert team.workers == 2 and type(team.hosts[0]).__name__ == "RayActor"
+            tm.run(team, 6.0)
+            summary = team.base.snapshot.summary()
+        finally:
+            team.close()
+    finally:
+        ray.shutdown()
+    prints = {}
+    for n in ("robot1", "robot2", "basestation"):
+        db = Database(tmp_path / "ray" / "db" / f"{n}.sqlite", n)
+        prints[n] = (len(db), db.fingerprint())
+        db.close()
+    one, one_db = _team_run(tmp_path / "one", 0)
+    assert prints == one_db and summary == one

@@ -244,6 +244,11 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         raise
 
 
+def cpu(team: Team) -> dict[str, dict[str, float]]:
+    """Each robot's CPU seconds so far, in total and by part (:meth:`RobotWorker.cpu`)."""
+    return _call_all(team, "cpu", {r.name: () for r in team.robots})
+
+
 def _db_ticks(team: Team, t_end: float) -> None:
     """The database nodes due by ``t_end``, one after the other in time order, with every robot at
     ``t_end``: a sync sees its peers as they are at the end of the step, however fast each runs."""

@@ -23,7 +23,6 @@ import os
 import signal
 import time
 import traceback
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,6 +148,14 @@ class RobotWorker:
         self.cpu_s += time.process_time() - c0
         return out
 
+    def cpu(self) -> dict[str, float]:
+        """CPU seconds so far: ``total`` (this robot's steps and syncs), and by part: measuring each
+        stream (``sensor:*``), each node's ticks (``node:*``) and the work of each stream's
+        subscribers (``sensor:on:*``, e.g. the mapper on every sweep)."""
+        out = {f"sensor:{k}": v for k, v in self.backend.stats.items()}
+        out.update({f"node:{k}": v for k, v in self.executor.cpu_s.items()})
+        return {"total": self.cpu_s, **out}
+
     def db_tick(self, now: float) -> None:
         c0 = time.process_time()
         self.db.tick(now)
@@ -179,11 +186,10 @@ class RobotWorker:
             "bluetooth": n.report_writer.bluetooth,
             "bytes": n.map_writer.bytes + n.status_writer.bytes + n.report_writer.bytes,
         }
-        cpu: Counter[str] = Counter({f"sensor:{k}": v for k, v in self.backend.stats.items()})
-        cpu.update({f"node:{k}": v for k, v in self.executor.cpu_s.items()})
+        cpu = self.cpu()
         return {"rep": rep, "written": written, "sync": sync_bytes(self.db), "go_at_s": n.go_at,
-                "path": np.array(self.trace.true, float).reshape(-1, 4)[:, :3], "cpu_s": self.cpu_s,
-                "cpu_by_part": dict(cpu)}
+                "path": np.array(self.trace.true, float).reshape(-1, 4)[:, :3], "cpu_s": cpu.pop("total"),
+                "cpu_by_part": cpu}
 
     def close(self) -> None:
         if not self.closed:
