@@ -88,6 +88,11 @@ def run(mine_dir: Path, out: Path, turns: str, args) -> dict:
         args.start_delays,
         "--time-limits",
         args.time_limits,
+        # the two runs go in parallel, one process each; exploration and sync are measured, not detection
+        "--workers",
+        "0",
+        "--set",
+        "artifacts=false",
     )
     if r.returncode:
         sys.exit(f"team run {out.name} failed: {r.stderr.strip()[-800:]}")

@@ -7,6 +7,7 @@ team:
     - {start_delay_s: 30.0, time_limit_s: 200.0, turns: [R, L]}
     - {start_delay_s: 60.0, time_limit_s: 160.0, turns: []}
   # more robots than listed continue the pattern (same start gap, same time-limit decrease, no turns)
+  step_s: 0.02               # lockstep: the world and the robot workers exchange frames and commands this often
 sim:
   fidelity: kinematic        # kinematic robots block each other; the start delays keep them apart
   seed: 0
@@ -32,6 +33,6 @@ basestation:
   score_radius_m: 5.0        # SubT: a report scores with a same-type artifact this near
   cloud_voxel_m: 0.25
 artifacts:
-  enabled: false             # true (or `--set artifacts=true`): ArtifactNode per robot (stereo + thermal)
+  enabled: true              # ArtifactNode per robot (stereo + thermal); `--set artifacts=false`: off
 operator:
   enabled: false             # true: the operator link per robot (TCP on loopback, radio-gated)

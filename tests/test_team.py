@@ -263,15 +263,15 @@ def test_two_robots_in_the_small_mine_deliver_keyframes_and_status(small_mine, t
 
 
 def test_shipped_configs_are_the_defaults():
-    """configs/team.yaml, stack.yaml and the section files it is laid over change nothing but what the
-    stack profile switches on."""
+    """configs/team.yaml, stack.yaml and the section files they are laid over change nothing but the
+    artifact detection both profiles switch on (the mission is run with every sensor and the detector)."""
     from minequad.runconfig import load_run_config
 
-    assert load_run_config("team") == RunConfig()
     assert load_run_config("explore") == RunConfig()
-    stack = load_run_config("stack")
-    assert stack.artifacts.enabled
-    assert stack.model_copy(update={"artifacts": RunConfig().artifacts}) == RunConfig()
+    for profile in ("team", "stack"):
+        cfg = load_run_config(profile)
+        assert cfg.artifacts.enabled, profile
+        assert cfg.model_copy(update={"artifacts": RunConfig().artifacts}) == RunConfig(), profile
 
 
 def test_network_syncs_only_over_good_links_and_relays_through_a_teammate(tmp_path):
@@ -425,3 +425,42 @@ def test_robot_workers_as_ray_actors_give_the_same_run(tmp_path):
         db.close()
     one, one_db = _team_run(tmp_path / "one", 0)
     assert prints == one_db and summary == one
+
+
+@pytest.mark.slow
+def test_an_interrupted_team_run_writes_its_report_and_leaves_its_databases_whole(small_mine, tmp_path):
+    """Ctrl-C (SIGINT) ends the run at the end of the step: the report is written, saying when, and every
+    store opens with the rows it had."""
+    import signal
+    import time
+
+    from minequad.db.store import Database
+
+    out = tmp_path / "run"
+    env = {**os.environ, "COLUMNS": "200"}
+    p = subprocess.Popen([sys.executable, "-m", "minequad.cli", "team", "--mine", str(small_mine), "--robots",
+                          "2", "--duration", "600", "--out", str(out), "--set", "artifacts=false"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 300
+        db = out / "db" / "basestation.sqlite"
+        # wait until the basestation holds some rows: the run is under way
+        while time.monotonic() < deadline and p.poll() is None:
+            if db.exists() and db.stat().st_size > 50_000:
+                break
+            time.sleep(0.5)
+        assert p.poll() is None, p.stderr.read()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert "interrupted" in err
+    rep = json.loads((out / "report.json").read_text())
+    assert 0 < rep["interrupted_at_s"] == rep["sim_s"] < 600
+    for name in ("robot1", "robot2", "basestation"):
+        store = Database(out / "db" / f"{name}.sqlite", name)
+        assert len(store) > 0, name
+        store.close()
+    assert rep["robots"]["robot1"]["written"]["status"] >= 1
