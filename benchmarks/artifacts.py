@@ -6,7 +6,9 @@
    ERFNet on RGB + registered IR (ours) and the baseline: the same ERFNet trained the same way
    (same frames, seed, iterations, class-balanced loss) on RGB only. Both are in the committed
    checkpoint; the baseline measures what the Boson adds. Inference ms per frame on the CPU
-   (1 thread, network only, and the node's whole frame: resize, IR registration, network).
+   (1 thread, network only, and the node's whole frame: resize, IR registration, network); the
+   network as the segmenter runs it (batch norms folded, channels_last) and, in the same run, as
+   loaded (eager), with the largest difference of their scores on the timed frame.
 2. End to end: the robot walks past ``--per-type`` artifacts of each type along their drifts
    (10 m before to 2 m past, 0.25 m per 5 Hz stereo frame; poses are the simulator's true LiDAR
    pose, so the mapper's error is excluded) with stereo, thermal and Bluetooth; every report is
@@ -56,7 +58,7 @@ from minequad.artifacts.evaluate import (  # noqa: E402
     walk_past,
 )
 from minequad.artifacts.node import ArtifactNode  # noqa: E402
-from minequad.artifacts.segment import Segmenter  # noqa: E402
+from minequad.artifacts.segment import Segmenter, load_model, normalise  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
 from minequad.messages import ARTIFACT_CLASSES, Pose  # noqa: E402
 from minequad.runtime import Bus  # noqa: E402
@@ -140,16 +142,24 @@ def main() -> None:
                              for c, v in zip(ARTIFACT_CLASSES, per, strict=True)},
                      "miou": round(float(np.nanmean(per[1:])), 3)}
     x_rgb, x_ir = frames.rgb[:1], frames.ir[:1].astype(np.float32)
+    eager = load_model(args.checkpoint, "rgb_ir", ours.device)[0]
+
+    @torch.no_grad()
+    def eager_logits() -> torch.Tensor:  # the segmenter before BN folding and channels_last
+        return eager(torch.from_numpy(normalise(x_rgb, x_ir)).to(ours.device))
+
     ms = {}
-    for name, s in (("rgb_ir", ours), ("rgb", base)):
-        s.predict(x_rgb, x_ir)
+    for name, f in (("rgb_ir", lambda: ours.predict(x_rgb, x_ir)), ("rgb", lambda: base.predict(x_rgb, x_ir)),
+                    ("eager", lambda: eager_logits().argmax(1))):
+        f()
         dt = []
         for _ in range(15):
             t = time.perf_counter()
-            s.predict(x_rgb, x_ir)
+            f()
             dt.append(1000 * (time.perf_counter() - t))
         # the machine is shared: the minimum is the uncontended cost, the median what we got
         ms[name] = (round(float(np.min(dt)), 1), round(float(np.median(dt)), 1))
+    folded_error = float((ours.logits(x_rgb, x_ir) - eager_logits()).abs().max())
 
     # 2. end to end past artifacts
     chosen = pick_artifacts(meta, args.per_type, args.seed)
@@ -173,6 +183,8 @@ def main() -> None:
         "iou": seg["rgb_ir"]["iou"], "iou_baseline_rgb": seg["rgb"]["iou"],
         "network_ms_cpu_1thread": ms["rgb_ir"][0], "network_ms_cpu_1thread_median": ms["rgb_ir"][1],
         "network_ms_baseline": ms["rgb"][0],
+        "network_ms_eager": ms["eager"][0], "network_ms_eager_median": ms["eager"][1],
+        "folded_max_abs_logit_error": float(f"{folded_error:.2g}"),
         "load_average_1min": round(os.getloadavg()[0], 1),
         "node_ms_per_frame": round(1000 * float(np.mean(node.infer_s)), 1),
         "walk_frames": walk.frames, "walked_past": len(chosen),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -9,7 +10,7 @@ import torch
 from minequad.artifacts import localize
 from minequad.artifacts.bluetooth import StrongestSignal
 from minequad.artifacts.cluster import ClusterFilter, Detection
-from minequad.artifacts.config import ClusterConfig, LocalizeConfig
+from minequad.artifacts.config import DEFAULT_CHECKPOINT, ClusterConfig, LocalizeConfig, SegmenterConfig
 from minequad.artifacts.erfnet import ERFNet, channels
 from minequad.artifacts.geometry import (
     backproject,
@@ -20,7 +21,7 @@ from minequad.artifacts.geometry import (
     site_to_optical,
     vision60_rig,
 )
-from minequad.artifacts.segment import Segmenter, load_model, save_checkpoint
+from minequad.artifacts.segment import Segmenter, load_model, normalise, save_checkpoint
 from minequad.errors import UserError
 from minequad.messages import ARTIFACT_CLASSES, BluetoothDevice, BluetoothScan, CameraIntrinsics, Pose
 
@@ -230,6 +231,27 @@ def test_pack_merges_variants(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"x")
     with pytest.raises(UserError, match="junk.pt"):
         pack(tmp_path / "c.pt", [tmp_path / "junk.pt"])
+
+
+def test_segmenter_runs_the_folded_net_equal_to_the_eager_one():
+    """The committed network with its batch norms folded, channels_last, gives the eager ERFNet's scores."""
+    seg = Segmenter(DEFAULT_CHECKPOINT)
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in seg.model.modules()) == 3  # the downsamplers'
+    eager, _ = load_model(DEFAULT_CHECKPOINT, dev=seg.device)
+    w, h = SegmenterConfig().size
+    rng = np.random.default_rng(0)  # dark, smooth images with warm and cold patches, two to a batch
+    rgb = np.stack([cv2.resize(rng.integers(0, 90, (h // 8, w // 8, 3), dtype=np.uint8), (w, h))
+                    for _ in range(2)])
+    ir = np.stack([cv2.resize(rng.normal(13.0, 6.0, (h // 8, w // 8)).astype(np.float32), (w, h))
+                   for _ in range(2)])
+    got = seg.logits(rgb, ir)
+    with torch.no_grad():
+        ref = eager(torch.from_numpy(normalise(rgb, ir)).to(seg.device))
+    assert float((got - ref).abs().max()) < 1e-3
+    assert float((got.argmax(1) == ref.argmax(1)).float().mean()) >= 0.999
+    assert len(np.unique(seg.predict(rgb, ir))) > 1  # not one class everywhere: the test means something
+    with pytest.raises(ValueError, match="multiples of 8"):
+        seg.predict(rgb[0, :h - 4], ir[0, :h - 4])
 
 
 def _reference_clusters(events, cfg):

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from minequad.artifacts.config import SegmenterConfig
-from minequad.artifacts.erfnet import ERFNet, device
+from minequad.artifacts.erfnet import ERFNet, device, fold_batch_norms
 from minequad.errors import UserError
 from minequad.messages import ARTIFACT_CLASSES
 
@@ -87,16 +87,17 @@ class Segmenter:
         self.device = device()
         if self.device.type == "cpu":
             torch.set_num_threads(threads)
-        self.model, self.meta = load_model(path, variant, self.device)
+        model, self.meta = load_model(path, variant, self.device)
+        self.model = fold_batch_norms(model)
         self.uses_ir = self.model.in_channels == 4
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def logits(self, rgb: np.ndarray, ir: np.ndarray | None) -> torch.Tensor:
         single = rgb.ndim == 3
         if single:
             rgb, ir = rgb[None], (ir[None] if ir is not None else None)
-        x = torch.from_numpy(normalise(rgb, ir if self.uses_ir else None)).to(self.device)
-        out = self.model(x)
+        x = torch.from_numpy(normalise(rgb, ir if self.uses_ir else None))
+        out = self.model(x.to(self.device, memory_format=torch.channels_last))
         return out[0] if single else out
 
     def predict(self, rgb: np.ndarray, ir: np.ndarray | None) -> np.ndarray:
