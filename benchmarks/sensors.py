@@ -5,10 +5,12 @@ counts Mesa's render threads):
 - Ouster scans 64x1024 and 64x2048 with motion distortion and noise (Embree), rays/s;
 - the same 64x1024 rays with ``mujoco.mj_multiRay`` on the mine mesh as one MuJoCo mesh geom, in
   the same run: time ratio and the largest range difference with noise off;
-- render times per camera (ZED pair, segmentation, Boson) and SGBM;
+- render times per camera (ZED pair, segmentation, Boson) and SGBM, on the same pair at 672x376 and
+  at the artifact network's 336x192 (``depth_size``: what a run with artifacts on matches);
 - stereo depth quality at poses along a walk: valid fraction of the pixels that see rock at
   0.3-15 m (MuJoCo depth render as ground truth) and the depth error against the stereo error
-  model dz = z^2 dd / (f b) with dd = 0.5 px; the texture gate off as the peer;
+  model dz = z^2 dd / (f b) with dd = 0.5 px; the texture gate off as the peer; the same pairs
+  matched at 336x192 (keys ``..._336x192``, f of that size);
 - the whole sensor suite's compute per simulated second per robot at the default rates.
 
 Usage: python benchmarks/sensors.py [--mine DIR] [--sim-seconds S]
@@ -62,8 +64,10 @@ def moving_history(start: np.ndarray, yaw: float, v: float, wz: float, t_end: fl
     return h
 
 
-def stereo_quality(backend: SimBackend, st: StereoConfig, times=(0.5, 3.0, 6.0, 9.0)) -> dict[str, object]:
-    """Stereo valid fraction and depth error on rock at 0.3-15 m, at poses of a straight walk."""
+def stereo_quality(backend: SimBackend, st: StereoConfig, depth_sizes: tuple = (None, (336, 192)),
+                   times=(0.5, 3.0, 6.0, 9.0)) -> dict[str, object]:
+    """Stereo valid fraction and depth error on rock at 0.3-15 m, at poses of a straight walk, for each
+    depth size (None: the image's) on the same noisy pairs."""
     rig, robot, model = backend.rig, backend.world.robot("robot1"), backend.world.model
     zl, zr = robot.camera_name("zed_left"), robot.camera_name("zed_right")
     w, h = st.size
@@ -71,33 +75,41 @@ def stereo_quality(backend: SimBackend, st: StereoConfig, times=(0.5, 3.0, 6.0, 
     base = float(np.linalg.norm(robot.site_pose("zed_left").position - robot.site_pose("zed_right").position))
     rock_geom = (model.geom_group == 0) & (model.body_weldid[model.geom_bodyid] == 0)
     rng = np.random.default_rng(0)
-    gate_off = st.model_copy(update={"min_texture": 0.0})
     backend.set_mode("robot1", Mode.WALK)
     backend.send_twist("robot1", Twist(1.0, 0.0, 0.0))
-    valid, valid_off, rel, err, outl = [], [], [], [], []
+    m = {s: {key: [] for key in ("valid", "valid_off", "rel", "err", "outl")} for s in depth_sizes}
     for t in times:
         backend.world.step(t - backend.world.time)
         left = add_pixel_noise(rig.rgb(zl, w, h), st.pixel_noise_std, rng)
         right = add_pixel_noise(rig.rgb(zr, w, h), st.pixel_noise_std, rng)
-        seg, gt = rig.segmentation(zl, w, h), rig.depth(zl, w, h)
-        rock = (seg >= 0) & rock_geom[np.maximum(seg, 0)] & (gt >= 0.3) & (gt <= 15.0)
-        for cfg, out in ((st, valid), (gate_off, valid_off)):
-            d = stereo_depth(left, right, k, base, cfg)
-            ok = rock & (d > 0)
-            out.append(float(ok.sum() / max(rock.sum(), 1)))
-            if cfg is st:
-                e = np.abs(d[ok] - gt[ok])
-                model_dz = gt[ok] ** 2 * 0.5 / (k.fx * base)
-                err.append(float(np.median(e)))
-                rel.append(float(np.median(e / model_dz)))
-                outl.append(float((e > 3 * model_dz).mean()))
-    return {"stereo_valid_frac_rock": round(float(np.mean(valid)), 3),
-            "stereo_valid_frac_rock_min": round(float(np.min(valid)), 3),
-            "stereo_valid_frac_rock_gate_off": round(float(np.mean(valid_off)), 3),
-            "stereo_median_abs_err_m": round(float(np.median(err)), 3),
-            "stereo_median_err_over_model": round(float(np.median(rel)), 2),
-            "stereo_frac_err_over_3_model": round(float(np.mean(outl)), 4),
-            "stereo_unmatched_left_band_frac": round(num_disparities(k, base, st.min_match_depth_m) / w, 3)}
+        for size in depth_sizes:
+            cfg = st.model_copy(update={"depth_size": size})
+            dw, dh = size or (w, h)
+            seg, gt = rig.segmentation(zl, dw, dh), rig.depth(zl, dw, dh)
+            rock = (seg >= 0) & rock_geom[np.maximum(seg, 0)] & (gt >= 0.3) & (gt <= 15.0)
+            for c, key in ((cfg, "valid"), (cfg.model_copy(update={"min_texture": 0.0}), "valid_off")):
+                d = stereo_depth(left, right, k, base, c)
+                ok = rock & (d > 0)
+                m[size][key].append(float(ok.sum() / max(rock.sum(), 1)))
+                if key == "valid":
+                    e = np.abs(d[ok] - gt[ok])
+                    model_dz = gt[ok] ** 2 * 0.5 / (k.scaled(dw, dh).fx * base)
+                    m[size]["err"].append(float(np.median(e)))
+                    m[size]["rel"].append(float(np.median(e / model_dz)))
+                    m[size]["outl"].append(float((e > 3 * model_dz).mean()))
+    out: dict[str, object] = {}
+    for size, q in m.items():
+        sfx = "" if size is None else f"_{size[0]}x{size[1]}"
+        kd = k if size is None else k.scaled(*size)
+        out.update({f"stereo_valid_frac_rock{sfx}": round(float(np.mean(q["valid"])), 3),
+                    f"stereo_valid_frac_rock_min{sfx}": round(float(np.min(q["valid"])), 3),
+                    f"stereo_valid_frac_rock_gate_off{sfx}": round(float(np.mean(q["valid_off"])), 3),
+                    f"stereo_median_abs_err_m{sfx}": round(float(np.median(q["err"])), 3),
+                    f"stereo_median_err_over_model{sfx}": round(float(np.median(q["rel"])), 2),
+                    f"stereo_frac_err_over_3_model{sfx}": round(float(np.mean(q["outl"])), 4),
+                    f"stereo_unmatched_left_band_frac{sfx}":
+                        round(num_disparities(kd, base, st.min_match_depth_m) / kd.width, 3)})
+    return out
 
 
 def main() -> None:
@@ -186,6 +198,10 @@ def main() -> None:
     sec, depth = cpu(lambda: stereo_depth(left, right, intr, 0.063, st), 5)
     res["sgbm_672x376_ms"] = round(sec * 1e3, 1)
     res["stereo_valid_frac_at_start"] = round(float((depth > 0).mean()), 3)
+    net = st.model_copy(update={"depth_size": (336, 192)})
+    sec, depth = cpu(lambda: stereo_depth(left, right, intr, 0.063, net), 5)
+    res["sgbm_336x192_ms"] = round(sec * 1e3, 1)
+    res["stereo_valid_frac_at_start_336x192"] = round(float((depth > 0).mean()), 3)
     res.update(stereo_quality(backend, st))
     rig.render_range_m = 0.0
     res["render_zed_672x376_no_culling_ms"] = round(cpu(lambda: rig.rgb(zl, 672, 376), 3)[0] * 1e3, 1)

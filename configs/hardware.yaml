@@ -41,6 +41,7 @@ zed:                          # ZED Mini as a UVC camera (no ZED SDK), left|righ
     block_size: 7
     uniqueness_ratio: 10
     min_texture: 1.5
+    depth_size: null          # [W, H] to match depth at; [336, 192], the artifact network's, is 4x cheaper
   timeout_s: 5.0
 # Body-from-sensor poses (x along the sensor's look direction, y left, z up; quaternions w, x, y, z).
 # Defaults are the sites of sim/vision60/vision60.xml; measure your robot and override here.

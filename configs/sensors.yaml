@@ -64,6 +64,8 @@ stereo:
   block_size: 7
   uniqueness_ratio: 10
   min_texture: 1.5
+  depth_size: null       # [W, H] to match depth at (the pair area-downscaled); null: the image size, or the
+                         # artifact network's input size in a run with artifacts on
 thermal:
   enabled: true
   rate_hz: 5.0

@@ -17,7 +17,6 @@ from minequad.artifacts.geometry import (
     optical_to_site,
     project,
     register_thermal,
-    scaled,
     site_to_optical,
     vision60_rig,
 )
@@ -52,7 +51,7 @@ def test_backproject_project_round_trip_and_frames():
     # optical z forward is site x, optical x right is site -y, optical y down is site -z
     assert np.allclose(optical_to_site(np.array([1.0, 2.0, 3.0])), [3, -1, -2])
     assert np.allclose(site_to_optical(optical_to_site(np.array([1.0, 2.0, 3.0]))), [1, 2, 3])
-    ks = scaled(k, 320, 180)
+    ks = k.scaled(320, 180)
     assert ks.fx == 150 and ks.cx == pytest.approx(159.5)
 
 

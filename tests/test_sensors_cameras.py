@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco's first import picks an OpenGL platform
@@ -80,6 +81,30 @@ def test_stereo_depth_on_textured_wall_within_stereo_error(rig_at_2m):
     err = wall[valid] - 2.0
     assert abs(np.median(err)) < dz
     assert np.percentile(np.abs(err), 90) < 1.5 * dz
+
+
+def test_stereo_depth_at_a_smaller_size(rig_at_2m):
+    """Matched on the area-downscaled pair: depth at that size, in metres with the scaled intrinsics."""
+    m, _, rig = rig_at_2m
+    cfg = StereoConfig(depth_size=(336, 192))
+    w, h = cfg.size
+    k = camera_intrinsics(m, "zed_left", w, h)
+    frame = stereo_frame(0.2, rig.rgb("zed_left", w, h), rig.rgb("zed_right", w, h), k, BASELINE, cfg,
+                         np.random.default_rng(0))
+    assert frame.left.shape == (376, 672, 3) and frame.depth.shape == (192, 336)
+    kd = k.scaled(336, 192)
+    wall = frame.depth[20:60, 50:150]
+    valid = wall > 0
+    assert valid.mean() > 0.9
+    dz = 2.0**2 * 0.5 / (kd.fx * BASELINE)  # twice the full-size error: half the disparity
+    assert abs(np.median(wall[valid] - 2.0)) < dz
+    off = stereo_frame(0.2, frame.left, frame.right, k, BASELINE, cfg.model_copy(update={"depth": False}),
+                       None).depth
+    assert off.shape == (192, 336) and not off.any()
+    with pytest.raises(ValueError, match="at most the resolution"):
+        StereoConfig(depth_size=(1280, 720))
+    with pytest.raises(ValueError, match="not within the image"):
+        dataclasses.replace(frame, depth=np.zeros((400, 336), np.float32))
 
 
 def test_stereo_fails_in_the_dark():

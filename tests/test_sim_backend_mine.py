@@ -108,6 +108,65 @@ def test_bluetooth_and_radio_in_the_mine(mine_dir):
     b.close()
 
 
+def test_stereo_depth_at_the_network_size_is_the_full_size_depth_downsampled(mine_dir):
+    """What a run with artifacts on matches (the network's 336x192): the same rock as full-size SGBM
+    resampled the way the network's inputs are, about as much of it, within the stereo error model
+    of the smaller image (half the disparity per metre: twice the depth error)."""
+    import cv2
+
+    from minequad.sensors.camera import camera_intrinsics
+    from minequad.sensors.stereo import add_pixel_noise, stereo_depth
+
+    meta = load_mine(mine_dir).meta
+    drift = meta["edges"][0]
+    p, t = on_drift(meta, drift["id"], 0.5 * drift["length_m"])
+    b = backend_at(mine_dir, [(float(p[0]), float(p[1]), float(np.arctan2(t[1], t[0])))], ["stereo"])
+    robot, rig, st = b.world.robot("robot1"), b.rig, b.cfg.stereo
+    zl, zr = robot.camera_name("zed_left"), robot.camera_name("zed_right")
+    w, h = st.size
+    k = camera_intrinsics(b.world.model, zl, w, h)
+    rng = np.random.default_rng(0)
+    left = add_pixel_noise(rig.rgb(zl, w, h), st.pixel_noise_std, rng)
+    right = add_pixel_noise(rig.rgb(zr, w, h), st.pixel_noise_std, rng)
+    gt = rig.depth(zl, 336, 192)
+    b.close()
+    full = cv2.resize(stereo_depth(left, right, k, 0.063, st), (336, 192), interpolation=cv2.INTER_NEAREST)
+    half = stereo_depth(left, right, k, 0.063, st.model_copy(update={"depth_size": (336, 192)}))
+    assert half.shape == (192, 336)
+    both = (full > 0) & (half > 0)
+    assert (full > 0).mean() > 0.4 and both.sum() > 0.85 * (full > 0).sum()
+    assert abs((half > 0).mean() - (full > 0).mean()) < 0.05
+    assert np.median(np.abs(half[both] / full[both] - 1)) < 0.05
+    ok = (half > 0) & (gt > 0.3) & (gt < 15.0)
+    dz = gt[ok] ** 2 * 0.5 / (k.scaled(336, 192).fx * 0.063)
+    err = np.abs(half[ok] - gt[ok])
+    assert np.median(err / dz) < 1.0 and (err > 3 * dz).mean() < 0.05
+
+
+def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
+    """With the stereo depth a run with artifacts on gets, walking past a survivor: a survivor report
+    within 5 m of it (the committed network never saw this mine)."""
+    from minequad.artifacts.config import ArtifactsConfig
+    from minequad.artifacts.evaluate import node_reports, walk_past
+    from minequad.artifacts.node import ArtifactNode
+    from minequad.runtime import Bus
+
+    meta = load_mine(mine_dir).meta
+    i = next(j for j, a in enumerate(meta["artifacts"]) if a["type"] == "survivor" and "drift" in a)
+    cfg = ArtifactsConfig()
+    sensors = SimBackendConfig().only(["stereo", "thermal", "segmentation"])
+    sensors.stereo.depth_size = cfg.segmenter.size
+    b = SimBackend.from_mine(mine_dir, 1, "kinematic", sensors)
+    try:
+        node = ArtifactNode(b, "robot1", Bus(), cfg)
+        walk_past(mine_dir, [node], b, [i])
+    finally:
+        b.close()
+    truth = np.asarray(meta["artifacts"][i]["position"], float)
+    near = [np.linalg.norm(p - truth) for t, p, _ in node_reports(node) if t == "survivor"]
+    assert near and min(near) < 5.0, near
+
+
 def test_render_tiles_keep_the_image(mine_dir):
     mine = load_mine(mine_dir)
     start = mine.meta["start"]

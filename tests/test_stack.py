@@ -28,7 +28,7 @@ from minequad.operator import OperatorClient  # noqa: E402
 from minequad.robot.world import RobotSpec, World  # noqa: E402
 from minequad.runconfig import RunConfig  # noqa: E402
 from minequad.stack import loop  # noqa: E402
-from minequad.stack.robot import artifact_node_class, needed_streams  # noqa: E402
+from minequad.stack.robot import artifact_node_class, needed_streams, sim_sensors  # noqa: E402
 from minequad.stack.stack import RobotStack  # noqa: E402
 from test_operator_scenario import drift  # noqa: E402
 
@@ -228,6 +228,14 @@ def test_artifact_detection_is_attached_only_when_it_can_run(tmp_path, monkeypat
     monkeypatch.setitem(sys.modules, "minequad.artifacts.node", None)  # the package cannot be imported
     node, note = artifact_node_class(RunConfig(artifacts=True))
     assert node is None and note.startswith("artifacts: off (minequad.artifacts cannot be imported")
+
+
+def test_a_run_with_artifacts_matches_stereo_at_the_network_size():
+    assert not sim_sensors(RunConfig()).stereo.enabled  # nothing reads it
+    on = sim_sensors(RunConfig(artifacts=True))
+    assert on.stereo.enabled and on.stereo.depth_size == RunConfig().artifacts.segmenter.size
+    full = RunConfig.model_validate({"artifacts": True, "sim": {"stereo": {"depth_size": [672, 376]}}})
+    assert sim_sensors(full).stereo.depth_size == (672, 376)  # the user's choice stands
 
 
 def test_the_robots_launch_config_runs_a_valid_stack_command():

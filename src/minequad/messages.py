@@ -174,6 +174,12 @@ class CameraIntrinsics:
     def matrix(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def scaled(self, width: int, height: int) -> CameraIntrinsics:
+        """Intrinsics of the same camera resampled to ``width`` x ``height`` (pixel centres kept)."""
+        sx, sy = width / self.width, height / self.height
+        return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy,
+                                (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
 
 @dataclass(frozen=True)
 class TofDepth:
@@ -207,7 +213,8 @@ class OdomPose:
 
 @dataclass(frozen=True)
 class StereoFrame:
-    """ZED Mini: rectified left/right RGB (H, W, 3) uint8 and depth of the left camera."""
+    """ZED Mini: rectified left/right RGB (H, W, 3) uint8 and depth of the left camera, at the image
+    size or smaller (matched on the downscaled pair: ``intrinsics.scaled`` to its shape)."""
 
     stamp: float
     frame: str
@@ -221,7 +228,9 @@ class StereoFrame:
         hw = (self.intrinsics.height, self.intrinsics.width)
         _check_array("StereoFrame.left", self.left, 3, "u", (*hw, 3))
         _check_array("StereoFrame.right", self.right, 3, "u", (*hw, 3))
-        _check_array("StereoFrame.depth", self.depth, 2, "f", hw)
+        _check_array("StereoFrame.depth", self.depth, 2, "f")
+        if not (0 < self.depth.shape[0] <= hw[0] and 0 < self.depth.shape[1] <= hw[1]):
+            raise ValueError(f"StereoFrame.depth: shape {self.depth.shape} is not within the image's {hw}")
         if not self.baseline_m > 0:
             raise ValueError(f"StereoFrame.baseline_m must be positive, got {self.baseline_m}")
 

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from minequad.artifacts.config import SegmenterConfig
-from minequad.artifacts.geometry import register_thermal, scaled, vision60_rig
+from minequad.artifacts.geometry import register_thermal, vision60_rig
 from minequad.messages import Pose, SegmentationImage, StereoFrame, ThermalImage
 
 log = logging.getLogger(__name__)
@@ -53,7 +53,7 @@ def network_inputs(stereo: StereoFrame, thermal: ThermalImage, size: tuple[int, 
     w, h = size
     rgb = cv2.resize(stereo.left, (w, h), interpolation=cv2.INTER_AREA)
     depth = cv2.resize(stereo.depth, (w, h), interpolation=cv2.INTER_NEAREST)
-    k = scaled(stereo.intrinsics, w, h)
+    k = stereo.intrinsics.scaled(w, h)
     rig = vision60_rig().boson_from_zed if boson_from_zed is None else boson_from_zed
     ir = register_thermal(depth, k, thermal.temperature_c, thermal.intrinsics, rig, fallback_m)
     return rgb, ir, depth

@@ -23,13 +23,6 @@ SITE_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0
 VISION60_XML = robot_model_dir("vision60") / "vision60.xml"
 
 
-def scaled(k: CameraIntrinsics, width: int, height: int) -> CameraIntrinsics:
-    """Intrinsics of the same camera resampled to ``width`` x ``height`` (pixel centres kept)."""
-    sx, sy = width / k.width, height / k.height
-    return CameraIntrinsics(width, height, k.fx * sx, k.fy * sy,
-                            (k.cx + 0.5) * sx - 0.5, (k.cy + 0.5) * sy - 0.5)
-
-
 def backproject(u: np.ndarray, v: np.ndarray, z: np.ndarray, k: CameraIntrinsics) -> np.ndarray:
     """(N, 3) optical-frame points of pixels (u, v) at z-depth ``z``."""
     u, v, z = (np.asarray(a, float) for a in (u, v, z))

@@ -24,7 +24,7 @@ from minequad.artifacts.bluetooth import StrongestSignal
 from minequad.artifacts.cluster import ClusterFilter, Detection
 from minequad.artifacts.config import ArtifactsConfig
 from minequad.artifacts.dataset import network_inputs
-from minequad.artifacts.geometry import Rig, scaled
+from minequad.artifacts.geometry import Rig
 from minequad.artifacts.segment import Segmenter
 from minequad.backend import Backend
 from minequad.messages import (
@@ -118,7 +118,7 @@ class ArtifactNode(Node):
         self.infer_s.append(time.perf_counter() - t0)
         self.frames += 1
         self.last_mask = mask
-        dets = localize.components(mask, depth, scaled(stereo.intrinsics, *size), self.cfg.localize)
+        dets = localize.components(mask, depth, stereo.intrinsics.scaled(*size), self.cfg.localize)
         pose = self._pose(stereo.stamp)
         if not dets or pose is None:
             return []

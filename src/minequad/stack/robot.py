@@ -85,15 +85,25 @@ def needed_streams(cfg: RunConfig, actuation: bool = True, radio: bool = False) 
     return sorted(out)
 
 
+def sim_sensors(cfg: RunConfig, radio: bool = False) -> Any:
+    """The simulated sensors of a run: ``cfg.sim`` with what :func:`build_robot`'s nodes read switched on.
+    With artifacts on, stereo depth is matched at the network's input size (its only reader; a quarter
+    of the full-size SGBM time) unless ``sim.stereo.depth_size`` is set."""
+    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    if cfg.artifacts.enabled and sensors.stereo.depth_size is None:
+        sensors.stereo.depth_size = cfg.artifacts.segmenter.size
+    return sensors
+
+
 def sim_backend(cfg: RunConfig, names: list[str], mine: Any = None, terrain: str | None = None,
                 radio: bool = False) -> Any:
     """The SimBackend of a run: robots ``names`` (seeded ``sim.seed`` + their index) in a loaded
-    ``mine`` (or on a test terrain), streaming what :func:`build_robot`'s nodes read for ``cfg``."""
+    ``mine`` (or on a test terrain), streaming :func:`sim_sensors`."""
     from minequad.backends.sim import SimBackend
     from minequad.robot.arena import make_terrain
     from minequad.robot.world import RobotSpec, World
 
-    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    sensors = sim_sensors(cfg, radio)
     specs = [RobotSpec(n, cfg.sim.fidelity, seed=cfg.sim.seed + i) for i, n in enumerate(names)]
     if mine is not None:
         return SimBackend.in_mine(mine, specs, sensors, cfg.robot)

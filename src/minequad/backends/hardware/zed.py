@@ -163,9 +163,8 @@ def stereo_from_frame(stamp: float, frame_bgr: np.ndarray, rect: Rectification, 
     left, right = split_side_by_side(frame_bgr, (k.width, k.height))
     left = cv2.remap(left, *rect.maps_left, cv2.INTER_LINEAR)
     right = cv2.remap(right, *rect.maps_right, cv2.INTER_LINEAR)
-    depth = (stereo_depth(left, right, k, rect.baseline_m, cfg) if cfg.depth
-             else np.zeros((k.height, k.width), np.float32))
-    return StereoFrame(stamp=float(stamp), frame=frame, left=left, right=right, depth=depth, intrinsics=k,
+    return StereoFrame(stamp=float(stamp), frame=frame, left=left, right=right,
+                       depth=stereo_depth(left, right, k, rect.baseline_m, cfg), intrinsics=k,
                        baseline_m=rect.baseline_m)
 
 
