@@ -363,15 +363,20 @@ def test_team_cli_writes_every_section_of_the_config_it_ran_with(small_mine, tmp
     assert RunConfig.model_validate(written).sim.lidar.columns == 512  # it reads back as it ran
 
 
+def _team_cfg():
+    return RunConfig.model_validate({
+        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]},
+                            {"start_delay_s": 1.0, "time_limit_s": 20}]},
+        "sim": {"seed": 3},
+        "basestation": {"refresh_s": 2.0},
+    })
+
+
 def _team_run(out, workers):
     """Two robots on flat ground for 6 s: the basestation's summary and every store's fingerprint."""
     from minequad.db.store import Database
 
-    cfg = RunConfig.model_validate({
-        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]}, {"start_delay_s": 1.0, "time_limit_s": 20}]},
-        "sim": {"seed": 3},
-        "basestation": {"refresh_s": 2.0},
-    })
+    cfg = _team_cfg()
     team = tm.build(None, cfg, out, 2, workers=workers, terrain="flat")
     try:
         tm.run(team, 6.0)
@@ -403,11 +408,7 @@ def test_robot_workers_as_ray_actors_give_the_same_run(tmp_path):
     ray = pytest.importorskip("ray")
     from minequad.db.store import Database
 
-    cfg = RunConfig.model_validate({
-        "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]}, {"start_delay_s": 1.0, "time_limit_s": 20}]},
-        "sim": {"seed": 3},
-        "basestation": {"refresh_s": 2.0},
-    })
+    cfg = _team_cfg()
     try:
         team = tm.build(None, cfg, tmp_path / "ray", 2, ray="local", terrain="flat")
         try:
@@ -443,10 +444,10 @@ def test_an_interrupted_team_run_writes_its_report_and_leaves_its_databases_whol
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         deadline = time.monotonic() + 300
-        db = out / "db" / "basestation.sqlite"
-        # wait until the basestation holds some rows: the run is under way
+        # wait until the basestation holds some rows (in its WAL): the run is under way
+        wal = out / "db" / "basestation.sqlite-wal"
         while time.monotonic() < deadline and p.poll() is None:
-            if db.exists() and db.stat().st_size > 50_000:
+            if wal.exists() and wal.stat().st_size > 50_000:
                 break
             time.sleep(0.5)
         assert p.poll() is None, p.stderr.read()

@@ -85,17 +85,27 @@ def needed_streams(cfg: RunConfig, actuation: bool = True, radio: bool = False) 
     return sorted(out)
 
 
+def sim_sensors(cfg: RunConfig, radio: bool = False) -> Any:
+    """The simulated sensors of a run: ``cfg.sim`` with what :func:`build_robot`'s nodes read switched on.
+    With artifacts on, stereo depth is matched at the network's input size (its only reader; a quarter
+    of the full-size SGBM time) unless ``sim.stereo.depth_size`` is set."""
+    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    if cfg.artifacts.enabled and sensors.stereo.depth_size is None:
+        sensors.stereo.depth_size = cfg.artifacts.segmenter.size
+    return sensors
+
+
 def sim_backend(cfg: RunConfig, names: list[str], mine: Any = None, terrain: str | None = None,
                 radio: bool = False, streams: list[str] | None = None, cls: Any = None, **kw: Any) -> Any:
     """The SimBackend of a run: robots ``names`` (seeded ``sim.seed`` + their index) in a loaded
-    ``mine`` (or on a test terrain), streaming what :func:`build_robot`'s nodes read for ``cfg`` (or
-    ``streams``). ``cls`` (a SimBackend subclass) and ``kw`` go to its constructor."""
+    ``mine`` (or on a test terrain), streaming :func:`sim_sensors` (or only ``streams``). ``cls`` (a
+    SimBackend subclass) and ``kw`` go to its constructor."""
     from minequad.backends.sim import SimBackend
     from minequad.robot.arena import make_terrain
     from minequad.robot.world import RobotSpec, World
 
     cls = cls or SimBackend
-    sensors = cfg.sim.only(needed_streams(cfg, radio=radio) if streams is None else streams)
+    sensors = sim_sensors(cfg, radio) if streams is None else cfg.sim.only(streams)
     specs = [RobotSpec(n, cfg.sim.fidelity, seed=cfg.sim.seed + i) for i, n in enumerate(names)]
     if mine is not None:
         return cls.in_mine(mine, specs, sensors, cfg.robot, **kw)
