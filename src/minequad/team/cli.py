@@ -173,7 +173,7 @@ def command(
             bar.update(task, completed=team.sim_s)
         rep = tm.report(team)
         if stop.is_set():
-            rep["interrupted_at_s"] = team.sim_s
+            rep["interrupted_at_s"] = rep["sim_s"]
     finally:
         signal.signal(signal.SIGINT, previous)
         team.close()
