@@ -6,8 +6,9 @@ radio. The robots leave 5 s apart; every run simulates ``--warmup`` seconds (unt
 and then the measured window of ``--window`` seconds. In one run:
 
 - 1 robot in a worker (``rtf_1_full``);
-- 3 robots in worker processes, one per core (``rtf_3_full``), and in one worker process (the 1 vs 2
-  workers scaling, ``rtf_3_one_worker``) where the machine has more than one core;
+- 3 robots in worker processes, one per robot (``rtf_3_full``: the default), and where the machine
+  has more than one core in one and in two worker processes (``rtf_3_one_worker``,
+  ``rtf_3_two_workers``: how rtf scales with processes on these cores);
 - 3 robots in this one process (``--workers 0``, ``rtf_3_single_process``): the baseline.
 
 rtf is simulated over wall seconds in the window; ``speedup_3 = rtf_3_full / rtf_3_single_process``.
@@ -111,16 +112,15 @@ def main() -> None:
     ap.add_argument("--window-single", type=float, default=None,
                     help="the single-process baseline's window (default: --window)")
     a = ap.parse_args()
-    from minequad.team.mission import default_workers
-
     mine_dir = mine(a.cache)
-    cores = default_workers(64)
+    cores = len(os.sched_getaffinity(0))
     work = Path(tempfile.mkdtemp(prefix="mission-", dir=a.cache))
     runs = {}
     runs["1_full"] = run(mine_dir, 1, 1, a.warmup, a.window, work / "1")
-    runs["3_full"] = run(mine_dir, 3, min(3, cores), a.warmup, a.window, work / "3")
-    if cores > 1:
+    runs["3_full"] = run(mine_dir, 3, 3, a.warmup, a.window, work / "3")
+    if cores > 1:  # scaling with cores: the three robots in one worker process, and in two
         runs["3_one_worker"] = run(mine_dir, 3, 1, a.warmup, a.window, work / "3w1")
+        runs["3_two_workers"] = run(mine_dir, 3, 2, a.warmup, a.window, work / "3w2")
     single_window = a.window_single or a.window
     runs["3_single_process"] = run(mine_dir, 3, 0, a.warmup, single_window, work / "3w0")
     for k, v in runs.items():
@@ -137,6 +137,7 @@ def main() -> None:
         "rtf_1_full": runs["1_full"]["rtf"],
         "rtf_3_full": full["rtf"],
         "rtf_3_one_worker": runs.get("3_one_worker", {}).get("rtf"),
+        "rtf_3_two_workers": runs.get("3_two_workers", {}).get("rtf"),
         "rtf_3_single_process": single["rtf"],
         "speedup_3": round(full["rtf"] / single["rtf"], 3),
         "cpu_s_per_robot_sim_s": full["cpu_s_per_robot_sim_s"],

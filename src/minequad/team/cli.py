@@ -92,8 +92,8 @@ def command(
     ] = None,
     workers: Annotated[
         int | None,
-        typer.Option("--workers", help="Robot worker processes: one per robot up to the cores (default), "
-                                       "0: every robot in this process. The run is the same either way."),
+        typer.Option("--workers", help="Robot worker processes: one per robot (default); fewer: robots "
+                                       "share them; 0: every robot in this process. The same run either way."),
     ] = None,
     ray: Annotated[
         str | None,
@@ -145,7 +145,7 @@ def command(
 
         rec = Recorder(rrd)
     with console.status(f"loading the mine and {n} robots"):
-        team = tm.build(Path(mine), cfg, out, n, rec, workers=0 if workers == 0 else None, ray=ray)
+        team = tm.build(Path(mine), cfg, out, n, rec, workers=workers, ray=ray)
     stop = threading.Event()
 
     def interrupt(signum, frame):  # the first Ctrl-C ends the run with its report; a second one aborts

@@ -22,7 +22,6 @@ each other (trunk and payload), and each one's LiDAR sees the others, so its pla
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -143,14 +142,9 @@ class Team:
                 self.base.recorder.close()
 
 
-def default_workers(n_robots: int) -> int:
-    """One worker process per robot, up to the cores this process may use."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return min(n_robots, cores)
-
-
-def _call_all(team: Team, method: str, calls: dict[str, tuple]) -> dict[str, Any]:
-    """``method`` of the robots in ``calls``, every host at once."""
+def _call_all(team: Team, method: str, calls: dict[str, tuple],
+              meanwhile: Callable[[], None] | None = None) -> dict[str, Any]:
+    """``method`` of the robots in ``calls``, every host at once (and ``meanwhile`` here)."""
     by_host: dict[int, dict[str, tuple]] = {}
     for r in team.robots:
         if r.name in calls:
@@ -158,6 +152,8 @@ def _call_all(team: Team, method: str, calls: dict[str, tuple]) -> dict[str, Any
     hosts = [h for h in team.hosts if id(h) in by_host]
     for h in hosts:
         h.submit("each", method, by_host[id(h)])
+    if meanwhile is not None:
+        meanwhile()
     out: dict[str, Any] = {}
     for h in hosts:
         out.update(h.result())
@@ -168,8 +164,11 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
           recorder: Any = None, workers: int | None = 0, ray: str | None = None,
           terrain: str | None = None) -> Team:
     """The whole team in the mine at ``mine_dir`` (or on a test ``terrain``); databases and keys under
-    ``out``. ``workers``: robot worker processes (0: every robot in this process; None: one per robot
-    up to the cores); ``ray``: a Ray cluster's address (``auto``, ``local``) to run them as actors on."""
+    ``out``. ``workers``: robot worker processes (0: every robot in this process; None: one per robot,
+    however many cores: a step waits for its slowest process, and with a process per robot the system
+    shares the cores out evenly, where two robots in one process of two make that one the slowest:
+    3 robots on 2 cores ran at rtf 0.38 in 3 processes, 0.30 in 2); ``ray``: a Ray cluster's address
+    (``auto``, ``local``) to run them as actors on."""
     from minequad.db.keys import generate, load
 
     n = n_robots or len(cfg.team.robots)
@@ -191,7 +190,7 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         bind = f"tcp://{ray_init(ray)}:0"
         host, k = RayActor, n
     else:
-        k = default_workers(n) if workers is None else min(workers, n)
+        k = n if workers is None else min(workers, n)
         host = InProcess if k == 0 else Subprocess
     be = sim_backend(cfg, names, mine, terrain, streams=["link"], sensors_for=[])
     hosts: list[Any] = []
@@ -272,15 +271,10 @@ def step(team: Team, t_end: float) -> None:
         world.apply(r.reply.commands)
     frames = world.frames([t for r in team.robots for t in r.reply.times if t <= t_end + 1e-12] + [t_end])
     calls = {r.name: (t_end, frames, world.take_links(r.name)) for r in team.robots}
-    by_host: dict[int, dict[str, tuple]] = {}
+    # meanwhile the basestation: it reads only its own store, which is quiet until the syncs
+    replies = _call_all(team, "step", calls, lambda: team.executor.run_until(t_end))
     for r in team.robots:
-        by_host.setdefault(id(r.host), {})[r.name] = calls[r.name]
-    for h in team.hosts:
-        h.submit("each", "step", by_host[id(h)])
-    team.executor.run_until(t_end)  # the basestation: reads only its own store, quiet until the syncs
-    for h in team.hosts:
-        for name, reply in h.result().items():
-            team.robot(name).reply = reply
+        r.reply = replies[r.name]
     _db_ticks(team, t_end)
 
 
