@@ -93,7 +93,7 @@ def command(
     workers: Annotated[
         int | None,
         typer.Option("--workers", help="Robot worker processes: one per robot (default); fewer: robots "
-                                       "share them; 0: every robot in this process. The same run either way."),
+                                       "share them; 0: every robot in this process. Same run either way."),
     ] = None,
     ray: Annotated[
         str | None,
