@@ -1,8 +1,9 @@
 """The run loop: every node of one or more robots on one Executor, for a duration or until a stop.
 
-Shared by ``minequad explore`` (one robot), ``minequad team`` (N robots and the basestation) and
-``minequad stack run`` (one robot, on the simulator or the real robot). The loop runs the executor in
-steps of ``step_s``: at each robot's ``go_at`` it gives that robot the go, after each step it calls
+Used by ``minequad explore`` (one robot) and ``minequad stack run`` (one robot, on the simulator or
+the real robot); a team's robot workers step with :func:`advance` on the mission's lockstep
+(:mod:`minequad.team.lockstep`). The loop runs the executor in steps of ``step_s``: at each robot's
+``go_at`` it gives that robot the go (:func:`advance`), after each step it calls
 ``on_sample`` (where a simulated run samples its ground truth), and it checks ``stop``
 (SIGTERM/SIGINT). On the simulator it runs as fast as it can or paced to wall time (``realtime``);
 on hardware the backend's ``advance`` waits for wall time by itself. It ends at ``duration_s``
@@ -17,6 +18,16 @@ from collections.abc import Callable, Sequence
 
 from minequad.runtime import Executor
 from minequad.stack.robot import RobotNodes
+
+
+def advance(executor: Executor, robots: Sequence[RobotNodes], t: float, t_next: float) -> None:
+    """Run ``executor`` from ``t`` to ``t_next``, giving each robot whose ``go_at`` falls in between its
+    go at that instant."""
+    for r in sorted(robots, key=lambda r: float("inf") if r.go_at is None else r.go_at):
+        if r.go_at is not None and t - 1e-9 < r.go_at <= t_next:
+            executor.run_until(r.go_at)
+            r.go(r.go_at)
+    executor.run_until(t_next)
 
 
 def run(
@@ -38,11 +49,7 @@ def run(
     missions = [r for r in robots if r.sm is not None]
     while t < end - 1e-9 and not (stop is not None and stop.is_set()):
         t_next = min(end, t + step_s)
-        for r in sorted(robots, key=lambda r: float("inf") if r.go_at is None else r.go_at):
-            if r.go_at is not None and t - 1e-9 < r.go_at <= t_next:
-                executor.run_until(r.go_at)
-                r.go(r.go_at)
-        executor.run_until(t_next)
+        advance(executor, robots, t, t_next)
         t = t_next
         for r in robots:
             if r.at_base():

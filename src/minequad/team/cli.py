@@ -159,14 +159,21 @@ def command(
         with sim_progress(console) as bar:
             task = bar.add_task("sim", total=duration, info="")
 
+            logged = [0.0]
+
             def progress(t: float, team: tm.Team) -> None:
-                snap = team.base.snapshot
-                kf = sum(len(v.keyframes) for v in snap.robots.values()) if snap else 0
-                reports = len(snap.artifacts) if snap else 0
+                snap = team.base.snapshot.summary() if team.base.snapshot else None
+                kf = sum(v["keyframes"] for v in snap["robots"].values()) if snap else 0
+                reports, score = (snap["reports"], snap["score"]) if snap else (0, 0)
                 states = " ".join(f"{r.name[5:]}:{(r.state or '-')[:4]}" for r in team.robots)
                 wall = max(time.perf_counter() - t_run, 1e-9)
-                bar.update(task, completed=t, description=f"t={t:5.0f} s",
-                           info=f"{states}  base: {kf} keyframes {reports} reports  rtf {t / wall:.2f}")
+                info = f"{states}  base: {kf} keyframes {reports} reports score {score}  rtf {t / wall:.2f}"
+                bar.update(task, completed=t, description=f"t={t:5.0f} s", info=info)
+                if not console.is_terminal and wall - logged[0] >= 60.0:  # a log file: a line a minute
+                    logged[0] = wall
+                    eta = (duration - t) * wall / max(t, 1e-9)
+                    console.print(f"t={t:.0f}/{duration:.0f} s  {info}  wall {wall / 60:.1f} min  "
+                                  f"ETA {eta / 60:.0f} min", highlight=False)
 
             t_run = time.perf_counter()
             tm.run(team, duration, progress, stop)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from minequad.errors import UserError
+from minequad.stack import loop
 
 log = logging.getLogger(__name__)
 
@@ -133,11 +134,8 @@ class RobotWorker:
         """Run the robot's stack over (now, ``t_end``] on the world's ``frames`` and radio ``links``."""
         c0 = time.process_time()
         self.backend.feed(frames, {self.name: links})
-        r, ex = self.nodes, self.executor
-        if r.go_at is not None and self.t - 1e-9 < r.go_at <= t_end:
-            ex.run_until(r.go_at)
-            r.go(r.go_at)
-        ex.run_until(t_end)
+        r = self.nodes
+        loop.advance(self.executor, [r], self.t, t_end)
         self.t = t_end
         if t_end >= self._sample_at - 1e-9:
             self.trace.sample(r, t_end)
