@@ -232,7 +232,7 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         team._db_due = [(t, i, 0, t, name) for i, (t, name) in enumerate(zip(starts, [*names, BASESTATION],
                                                                               strict=True))]
         for name, times in _call_all(team, "times", {r.name: () for r in robots}).items():
-            team.robot(name).reply = StepReply([], times, None, False, 0)
+            team.robot(name).reply = StepReply([], times, None, False)
         return team
     except BaseException:
         for h in hosts:
@@ -289,7 +289,7 @@ def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] |
     end = t + duration_s
     next_sample = t + m.sample_s
     while t < end - 1e-9 and not (stop is not None and stop.is_set()):
-        t_next = min(end, t + team.step_s)
+        t_next = min(end, round(t + team.step_s, 9))  # on the step grid, without float drift
         step(team, t_next)
         t = t_next
         for r in team.robots:

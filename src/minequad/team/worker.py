@@ -65,7 +65,6 @@ class StepReply:
     times: list[float]  # instants the next step must have frames for
     state: str | None  # the state machine's state (None: no mission)
     at_base: bool
-    reports: int  # artifact reports published so far
 
 
 class RobotWorker:
@@ -141,8 +140,7 @@ class RobotWorker:
             self.trace.sample(r, t_end)
             self._sample_at += self.spec.cfg.mission.sample_s
         out = StepReply(self.backend.take_commands(), self.backend.requested(t_end + self.spec.step_s),
-                        None if r.sm is None else r.sm.state.value, r.at_base(),
-                        0 if r.artifacts is None else len(r.artifacts.reports))
+                        None if r.sm is None else r.sm.state.value, r.at_base())
         self.cpu_s += time.process_time() - c0
         return out
 
@@ -160,12 +158,11 @@ class RobotWorker:
         self.cpu_s += time.process_time() - c0
 
     def flush(self, now: float) -> None:
+        """The end of a run: what the writers hold goes into the store, and the trace gets its last
+        sample (a run that ends between two)."""
         self.nodes.flush(now)
-
-    def sample(self, t: float) -> None:
-        """The trace's last sample (a run that ends between two samples)."""
-        if not self.trace.t or self.trace.t[-1] < t - 1e-9:
-            self.trace.sample(self.nodes, t)
+        if not self.trace.t or self.trace.t[-1] < now - 1e-9:
+            self.trace.sample(self.nodes, now)
 
     def report(self, sim_s: float, wall_s: float) -> dict:
         """This robot's part of the team report (see :func:`minequad.team.mission.report`)."""
