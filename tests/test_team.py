@@ -188,6 +188,8 @@ def _cli(*args, timeout=120):
         ),
         (["--robots", "2", "--time-limits", "100,0"], "--time-limits: robot 2: 0 must be positive"),
         (["--set", "database.network.sync_rate_hz=-1"], "database.network.sync_rate_hz"),
+        (["--workers", "-1"], "--workers: 0 (one process) or more, got -1"),
+        (["--workers", "2", "--ray", "local"], "--workers and --ray: choose one"),
     ],
 )
 def test_team_cli_bad_input_is_one_line(tmp_path, extra, message):

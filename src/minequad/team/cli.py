@@ -107,10 +107,6 @@ def command(
         raise UserError(f"--duration: must be positive, got {duration}")
     if robots is not None and not 1 <= robots <= 8:
         raise UserError(f"--robots: between 1 and 8, got {robots}")
-    if workers is not None and workers < 0:
-        raise UserError(f"--workers: 0 (one process) or more, got {workers}")
-    if workers is not None and ray is not None:
-        raise UserError("--workers and --ray: choose one (Ray places one actor per robot)")
     if not (Path(mine) / "mine.json").is_file():
         raise UserError(f"--mine: {mine}: no mine.json there (make one with `minequad mine generate`)")
     if out is None:

@@ -176,6 +176,8 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         raise UserError(f"--robots: need at least one robot, got {n}")
     if workers is not None and workers < 0:
         raise UserError(f"--workers: 0 (one process) or more, got {workers}")
+    if workers and ray is not None:
+        raise UserError("--workers and --ray: choose one (Ray places one actor per robot)")
     names = [f"robot{i + 1}" for i in range(n)]
     spec = WorldSpec(tuple(names), None if mine_dir is None else str(mine_dir), terrain)
     mine = spec.load_mine()
