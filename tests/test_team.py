@@ -467,3 +467,45 @@ def test_an_interrupted_team_run_writes_its_report_and_leaves_its_databases_whol
         assert len(store) > 0, name
         store.close()
     assert rep["robots"]["robot1"]["written"]["status"] >= 1
+
+
+def test_lockstep_a_robot_sees_the_worlds_frames_and_its_commands_act_from_the_next_step():
+    """The world steps the physics; a robot's MirrorBackend shows the frames it asked for (its IMU's
+    instants among them) and collects its twist, which the world applies from the next step on."""
+    from minequad.messages import Mode, Twist
+    from minequad.stack.robot import sim_backend
+    from minequad.team.lockstep import MirrorBackend, WorldStepper
+
+    cfg = RunConfig()
+    world = WorldStepper(sim_backend(cfg, ["robot1"], terrain="flat", streams=["link"], sensors_for=[]))
+    mirror = sim_backend(cfg, ["robot1"], terrain="flat", streams=["imu"], cls=MirrorBackend,
+                         sensors_for=["robot1"])
+    imu = []
+    mirror.subscribe("robot1", "imu", imu.append)
+    try:
+        times = mirror.requested(0.02)
+        assert 0.02 in times and all(0.0 <= t <= 0.02 + 1e-12 for t in times) and len(times) >= 4
+        x0 = mirror.state("robot1").pose.position.copy()
+        mirror.set_mode("robot1", Mode.WALK)
+        mirror.send_twist("robot1", Twist(0.5, 0.0, 0.0))
+        assert mirror.state("robot1").mode is not Mode.WALK  # not yet: the world has not seen it
+        t = 0.0
+        for k in range(1, 51):  # one second in steps of 20 ms
+            world.apply(mirror.take_commands())
+            t_end = round(0.02 * k, 9)
+            mirror.feed(world.frames([*mirror.requested(t_end), t_end]), {})
+            mirror.advance(t_end)
+            t = t_end
+            if k == 1:
+                assert mirror.state("robot1").mode is Mode.WALK
+            if k < 50:
+                mirror.send_twist("robot1", Twist(0.5, 0.0, 0.0))
+        st = mirror.state("robot1")
+        assert st.stamp == pytest.approx(t) and mirror.world.time == pytest.approx(world.backend.world.time)
+        assert np.allclose(st.pose.position, world.backend.state("robot1").pose.position)
+        assert np.allclose(mirror.world.data.qpos, world.backend.world.data.qpos)
+        assert st.pose.position[0] - x0[0] > 0.1  # it walked forward
+        assert len(imu) >= 190 and imu[-1].stamp == pytest.approx(1.0)  # 200 Hz, measured in the mirror
+    finally:
+        world.backend.close()
+        mirror.close()
