@@ -8,7 +8,6 @@ team:
     - {start_delay_s: 60.0, time_limit_s: 160.0, turns: []}
   # more robots than listed continue the pattern (same start gap, same time-limit decrease, no turns)
   step_s: 0.02               # lockstep: the world and the robot workers exchange frames and commands this often
-  phase_s: 0.035             # robot i's sensors and nodes run i x this later: their heavy steps do not coincide
 sim:
   fidelity: kinematic        # kinematic robots block each other; the start delays keep them apart
   seed: 0

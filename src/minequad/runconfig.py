@@ -116,12 +116,6 @@ class TeamSection(BaseConfig):
         description="lockstep: the world and the robots exchange frames and commands this often (a command "
                     "acts at most this late; one control period)",
     )
-    phase_s: float = pydantic.Field(
-        0.035, ge=0, le=1.0,
-        description="robot i's sensors and nodes run i x this later, so the robots' heavy steps (a sweep, a "
-                    "stereo frame and its detection) fall in different lockstep steps; a multiple of the "
-                    "IMU period keeps every robot's frames on one time grid",
-    )
 
 
 class StackSection(BaseConfig):

@@ -101,10 +101,9 @@ class SimBackend(Backend):
     """Sensors out, twist and mode in, for every robot of a simulated world."""
 
     def __init__(self, world: Any, config: SimBackendConfig | None = None, mine: Any = None,
-                 sensors_for: list[str] | None = None, phase_s: float = 0.0) -> None:
+                 sensors_for: list[str] | None = None) -> None:
         """``sensors_for``: the robots whose own sensors tick here (default every robot; a team's robot
-        worker measures only its own robot, :mod:`minequad.team.lockstep`). ``phase_s``: those sensors
-        (not the motion tick) start this much later (a team's robots are not in phase)."""
+        worker measures only its own robot, :mod:`minequad.team.lockstep`)."""
         self.world = world
         self.cfg = cfg = config or SimBackendConfig()
         self.clock = SimClock(world.time)
@@ -169,8 +168,8 @@ class SimBackend(Backend):
             kinds = ["motion", *[s for s in on if SENSORS[s].tick == "own"]]
             for kind in kinds:
                 rate = cfg.stream_config(MOTION_SENSOR if kind == "motion" else kind).rate_hz
-                start_k, t_k = (0, t0) if kind == "motion" else (1, t0 + phase_s)
-                heapq.heappush(self._queue, (t_k + start_k / rate, order, start_k, t_k, rate, kind, r))
+                start_k = 0 if kind == "motion" else 1
+                heapq.heappush(self._queue, (t0 + start_k / rate, order, start_k, t0, rate, kind, r))
                 order += 1
         for kind in (s for s in on if SENSORS[s].tick == "network"):
             rate = cfg.stream_config(kind).rate_hz

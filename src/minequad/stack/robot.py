@@ -263,8 +263,8 @@ def build_robot(
     ``db``: the robot's store, filled by its writers (None: no writers). ``go_at``: when the run loop
     gives the go (None: the operator's). ``radio``: the operator link is gated by the simulated radio.
     ``strict``: artifact detection switched on but unavailable is a UserError (else a note and off).
-    ``stagger_s``: added to every node's start offset (a team's robots run out of phase, as their
-    sensors do: ``SimBackend(phase_s=...)``).
+    ``stagger_s``: added to the writers' start offsets, so a team's writers do not all fall on one
+    instant.
     """
     if name not in backend.robots():
         raise UserError(f"robot: {name!r} is not on the backend (robots: {', '.join(backend.robots())})")
@@ -272,7 +272,7 @@ def build_robot(
     r = RobotNodes(name, backend, bus, executor, cfg, caps, backend.extrinsics(name), backend.clock.now(),
                    go_at=go_at)
     t0, m = r.t0, cfg.mission
-    nodes: list[Node] = []
+    nodes: list[tuple[Node, float]] = []
     # Made in this order so that each stream's callbacks run in the same order on every backend.
     if caps.actuation:
         from minequad.planning.node import ControllerNode, PlannerNode
@@ -293,7 +293,7 @@ def build_robot(
             r.mapper_link = MapperLink(bus, name, backend.clock)
         r.sm = StateMachine(time_limit_s, turns, t0)
         r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link)
-        nodes += [r.planner, r.controller, r.exploration]
+        nodes += [(r.planner, 0.0), (r.controller, 0.0), (r.exploration, 0.0)]
         r.notes.insert(0, "mobility: planner, controller, exploration")
     else:
         r.notes.insert(0, f"mobility: off, perception only ({caps.actuation_reason})")
@@ -305,21 +305,21 @@ def build_robot(
     log.info("%s: %s", name, note)
     if cls is not None:
         r.artifacts = cls(backend, name, bus, cfg.artifacts)
-        nodes.append(r.artifacts)
+        nodes.append((r.artifacts, 0.0))
     if db is not None:
         w = cfg.database.writers
         r.db, r.translators = db, Translators(cfg.database.store.features)
         r.map_writer = MapWriter(bus, name, db, r.translators, w.pose_graph_period_s)
         r.status_writer = StatusWriter(r.status, db, r.translators, w.status_rate_hz)
         r.report_writer = ReportWriter(bus, name, db, r.translators)
-        nodes += [r.status_writer, r.map_writer]
+        nodes += [(r.status_writer, stagger_s), (r.map_writer, stagger_s)]
     if cfg.operator.enabled:
         gate = LinkGate.from_backend(backend, name, cfg.operator.link_peer) if radio else None
         r.operator = RobotOperatorNode(r, backend=backend if caps.actuation else None, gate=gate,
                                        exploration=r.exploration)
-        nodes.append(r.operator)
-    for node in sorted(nodes, key=lambda n: n.start_offset_s):
-        executor.add(node, start=t0 + node.start_offset_s + stagger_s)
+        nodes.append((r.operator, 0.0))
+    for node, extra in sorted(nodes, key=lambda ne: ne[0].start_offset_s + ne[1]):
+        executor.add(node, start=t0 + node.start_offset_s + extra)
     if caps.actuation:
         backend.set_mode(name, Mode.STAND)
     return r

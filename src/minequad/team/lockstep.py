@@ -89,8 +89,8 @@ class MirrorBackend(SimBackend):
     (same mine, same robots, same seeds), with ``sensors_for=[its robot]``."""
 
     def __init__(self, world: Any, config: Any = None, mine: Any = None,
-                 sensors_for: list[str] | None = None, phase_s: float = 0.0) -> None:
-        super().__init__(world, config, mine, sensors_for, phase_s)
+                 sensors_for: list[str] | None = None) -> None:
+        super().__init__(world, config, mine, sensors_for)
         self._frames: list[Frame] = []
         self._keys: list[float] = []
         self._at = -1

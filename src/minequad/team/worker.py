@@ -84,9 +84,8 @@ class RobotWorker:
         cfg, names = spec.cfg, list(spec.world.names)
         self.name = name = names[spec.index]
         self.mine = spec.world.load_mine()
-        phase = cfg.team.phase_s * spec.index
         self.backend = sim_backend(cfg, names, self.mine, spec.world.terrain, radio=True, cls=MirrorBackend,
-                                   sensors_for=[name], phase_s=phase)
+                                   sensors_for=[name])
         self.deployment = deployments(cfg, len(names))[spec.index]
         dc = node_config(name, Path(spec.out), cfg.database.network)
         if spec.bind is not None:  # "ray": this node's IP, where the other nodes of the cluster reach it
@@ -105,7 +104,7 @@ class RobotWorker:
             self.nodes = build_robot(self.backend, name, cfg, bus, self.executor,
                                      time_limit_s=dep.time_limit_s, turns=list(dep.turns), db=self.db.db,
                                      go_at=cfg.mission.go_at_s + dep.start_delay_s, radio=True,
-                                     stagger_s=phase)
+                                     stagger_s=0.01 * spec.index)
         except BaseException:
             self.db.close()
             self.backend.close()
