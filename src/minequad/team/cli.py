@@ -99,7 +99,7 @@ def command(
         str | None,
         typer.Option("--ray", help="Run the robots as actors on the Ray cluster at this address (auto: "
                                    "this machine's cluster, local: start one here; pip install "
-                                   "'minequad[cluster]').", metavar="ADDRESS"),
+                                   "'minequad\\[cluster]').", metavar="ADDRESS"),
     ] = None,
 ) -> None:
     """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
