@@ -37,7 +37,7 @@ from minequad.errors import UserError
 from minequad.exploration import groundtruth as gt
 from minequad.messages import LinkQuality
 from minequad.runconfig import RobotDeployment, RunConfig
-from minequad.runtime import Executor
+from minequad.runtime import Executor, Node
 from minequad.stack.robot import RobotNodes, sim_backend
 from minequad.team.lockstep import WorldStepper
 from minequad.team.network import BASESTATION, node_config, peers_of
@@ -118,7 +118,7 @@ class Team:
     cpu_s: float = 0.0  # this process's
     sim_s: float = 0.0
     closed: bool = False
-    _db_due: list[tuple[float, int, int, float, str]] = field(default_factory=list)  # database ticks
+    syncs: Executor | None = None  # the database nodes, ticked between steps (see step)
     _arrived: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -230,9 +230,11 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
             LinkQuality(msg.stamp, robot, msg.connected, msg.rssi_dbm, msg.bandwidth_bps)))
         # the database ticks: each robot's node (staggered a little, so that the syncs do not all
         # fall on one instant), then the basestation's
-        starts = [t0 + DatabaseNode.start_offset_s + 0.01 * i for i in range(n)] + [t0 + 0.6]
-        team._db_due = [(t, i, 0, t, name) for i, (t, name) in enumerate(zip(starts, [*names, BASESTATION],
-                                                                              strict=True))]
+        team.syncs = Executor(be)
+        for i, r in enumerate(robots):
+            team.syncs.add(_WorkerDatabase(r, cfg.database.network.sync_rate_hz),
+                           start=t0 + DatabaseNode.start_offset_s + 0.01 * i)
+        team.syncs.add(base_db, start=t0 + 0.6)
         for name, times in _call_all(team, "times", {r.name: () for r in robots}).items():
             team.robot(name).reply = StepReply([], times, None, False)
         return team
@@ -250,24 +252,24 @@ def cpu(team: Team) -> dict[str, dict[str, float]]:
     return _call_all(team, "cpu", {r.name: () for r in team.robots})
 
 
-def _db_ticks(team: Team, t_end: float) -> None:
-    """The database nodes due by ``t_end``, one after the other in time order, with every robot at
-    ``t_end``: a sync sees its peers as they are at the end of the step, however fast each runs."""
-    rate = team.cfg.database.network.sync_rate_hz
-    while team._db_due and min(team._db_due)[0] <= t_end + 1e-9:
-        team._db_due.sort()
-        due, order, k, start, name = team._db_due.pop(0)
-        if name == BASESTATION:
-            team.base_db.tick(due)
-        else:
-            team.robot(name).call("db_tick", due)
-        team._db_due.append((start + (k + 1) / rate, order, k + 1, start, name))
+class _WorkerDatabase(Node):
+    """A robot's database node, in its worker, as a node of the mission's sync Executor."""
+
+    name = "database"
+
+    def __init__(self, member: Member, rate_hz: float) -> None:
+        self.member, self.rate_hz = member, rate_hz
+
+    def tick(self, now: float) -> None:
+        self.member.call("db_tick", now)
 
 
 def step(team: Team, t_end: float) -> None:
     """One lockstep step to ``t_end``: the world moves on the robots' last commands and records the
     frames they asked for; every robot runs its stack over the step at once; the basestation's nodes
-    run meanwhile; then the database nodes due sync."""
+    run meanwhile; then the database nodes due sync, one after the other in time order, with every
+    robot at ``t_end``: a sync sees its peers as they are at the end of the step, however fast each
+    process runs."""
     world = team.world
     for r in team.robots:
         world.apply(r.reply.commands)
@@ -277,7 +279,7 @@ def step(team: Team, t_end: float) -> None:
     replies = _call_all(team, "step", calls, lambda: team.executor.run_until(t_end))
     for r in team.robots:
         r.reply = replies[r.name]
-    _db_ticks(team, t_end)
+    team.syncs.run_until(t_end)
 
 
 def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] | None = None,
