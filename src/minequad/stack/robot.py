@@ -195,15 +195,18 @@ class RobotNodes:
             out["keyframes"] = len(self.mapper.mapper.keyframes)
         if self.db is not None and not self.closed:
             out["rows"] = len(self.db)
-            mw, rw = self.map_writer, self.report_writer
-            out["written"] = {"keyframe": mw.keyframes, "pose_graph": mw.pose_graphs,
-                              "status": self.status_writer.rows, "artifact": rw.artifacts,
-                              "bluetooth": rw.bluetooth}
+            out["written"] = self.written()
         if self.sm is not None:
             out["state"] = self.sm.state.value
         for report in self.reporters:
             out.update(report())
         return out
+
+    def written(self) -> dict[str, int]:
+        """Rows each writer has put into the store, by feature."""
+        mw, rw = self.map_writer, self.report_writer
+        return {"keyframe": mw.keyframes, "pose_graph": mw.pose_graphs, "status": self.status_writer.rows,
+                "artifact": rw.artifacts, "bluetooth": rw.bluetooth}
 
     def flush(self, now: float) -> None:
         """What the writers hold goes into the store."""
