@@ -1,7 +1,7 @@
 """``minequad artifacts``: render a training set, train ERFNet, run the detector on a mine.
 
-- ``dataset --mine DIR ... --out FILE_PREFIX``: simulator frames (see :mod:`minequad.artifacts.dataset`).
-- ``train --data NPZ ... --out CKPT``: class-balanced cross-entropy training.
+- ``corpus --out DIR``: many random mines rendered, split by mine into train / val / test.
+- ``train --corpus DIR --out CKPT``: training on train, model selection on val.
 - ``pack A.pt B.pt --out CKPT``: models trained separately into one checkpoint.
 - ``detect --mine DIR``: place the robot along the drifts and print what it reports.
 """
@@ -18,7 +18,7 @@ from rich.console import Console
 
 from minequad.errors import UserError
 
-app = typer.Typer(help="Artifact detection: dataset, train, detect.", add_completion=False,
+app = typer.Typer(help="Artifact detection: corpus, train, detect.", add_completion=False,
                   pretty_exceptions_enable=False)
 console = Console()
 log = logging.getLogger(__name__)
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 @app.callback()
 def _group() -> None:
-    """Artifact detection: dataset, train, detect."""
+    """Artifact detection: corpus, train, detect."""
 
 
 def _mine_dir(p: Path) -> Path:
@@ -36,46 +36,64 @@ def _mine_dir(p: Path) -> Path:
 
 
 @app.command()
-def dataset(
-    mine: Annotated[list[Path], typer.Option(help="Mine directory (repeatable); one .npz each.")],
-    out: Annotated[Path, typer.Option(help="Output directory for the .npz files.")],
-    views: Annotated[int, typer.Option(help="Frames looking at artifacts, per mine.")] = 150,
-    negatives: Annotated[int, typer.Option(help="Frames at random poses, per mine.")] = 50,
-    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+def corpus(
+    out: Annotated[Path, typer.Option(help="Corpus directory (train/, val/, test/).")],
+    splits: Annotated[str, typer.Option(help="Comma list of splits to build: train, val, test.")]
+    = "train,val,test",
+    views: Annotated[int, typer.Option(help="Frames looking at artifacts, per mine.")] = 110,
+    negatives: Annotated[int, typer.Option(help="Frames at random poses, per mine.")] = 40,
+    keep_mines: Annotated[bool, typer.Option(help="Keep the generated train/val mines.")] = False,
+    shard: Annotated[str, typer.Option(help="K/N: build every N-th mine from the K-th (N builds at once).")]
+    = "0/1",
 ) -> None:
-    """Render training frames (RGB + registered IR + labels + depth) in each mine."""
+    """Generate the corpus's mines and render them, split by mine (resumable: done mines are skipped)."""
     from minequad.artifacts.config import SegmenterConfig
-    from minequad.artifacts.dataset import render_mine
+    from minequad.artifacts.corpus import build
 
+    names = tuple(s.strip() for s in splits.split(",") if s.strip())
     if views < 0 or negatives < 0 or views + negatives == 0:
         raise UserError(f"--views {views} / --negatives {negatives}: need at least one frame, none negative")
-    size = SegmenterConfig().size
-    for i, m in enumerate(mine):
-        frames = render_mine(_mine_dir(m), views, negatives, size, seed + i)
-        path = out / f"{m.name}.npz"
-        frames.save(path)
-        console.print(f"wrote {path}: {len(frames)} frames")
+    try:
+        k, n = (int(v) for v in shard.split("/"))
+        if not 0 <= k < n:
+            raise ValueError
+    except ValueError:
+        raise UserError(f"--shard {shard!r}: want K/N with 0 <= K < N, e.g. 1/2") from None
+    records = build(out, names, views, negatives, SegmenterConfig().size, keep_mines, (k, n))
+    by = {s: [m for m in records.values() if m["split"] == s] for s in names}
+    for s, ms in by.items():
+        console.print(f"{s}: {len(ms)} mines, {sum(m['frames'] for m in ms)} frames")
 
 
 @app.command()
 def train(
-    data: Annotated[list[Path], typer.Option(help="Training .npz from `artifacts dataset` (repeatable).")],
+    corpus: Annotated[Path, typer.Option(help="Corpus from `artifacts corpus`: trains on train/, selects on val/.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write.")],
-    variants: Annotated[str, typer.Option(help="Comma list: rgb_ir (RGB + IR), rgb (baseline).")] = "rgb_ir",
+    variants: Annotated[str, typer.Option(help="Comma list: rgb_ir (RGB + IR), rgb (RGB only).")] = "rgb_ir",
     iters: Annotated[int, typer.Option(help="Training iterations per variant.")] = 1000,
     width: Annotated[float, typer.Option(help="ERFNet width multiplier (1 = the paper's 16/64/128).")] = 0.5,
+    loss: Annotated[str, typer.Option(help="balanced (per-class means) or weighted (class-weighted CE).")]
+    = "balanced",
+    augment: Annotated[bool, typer.Option(help="Field augmentations (scale, light, noise, blur, occluders, "
+                                               "distractors).")] = True,
+    val_every: Annotated[int, typer.Option(help="Validate (and save the resumable state) this often.")] = 250,
+    val_frames: Annotated[int, typer.Option(help="Validation frames used (evenly spread).")] = 240,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     threads: Annotated[int, typer.Option(help="CPU threads.")] = 1,
     init: Annotated[Path | None, typer.Option(help="Start from this checkpoint's weights.")] = None,
 ) -> None:
-    """Train ERFNet variants on the same frames and write them into one checkpoint."""
+    """Train ERFNet variants on the corpus's train mines, keep the weights that do best on its
+    validation mines, and write them into one checkpoint. Resumable: a run stopped part way
+    continues from ``OUT.<variant>.state`` when started again with the same command."""
     import shlex
     import sys
 
     import torch
 
+    from minequad.artifacts.corpus import split_files
     from minequad.artifacts.dataset import Frames
-    from minequad.artifacts.segment import save_checkpoint
+    from minequad.artifacts.segment import load_model, save_checkpoint
+    from minequad.artifacts.train import LOSSES, subset
     from minequad.artifacts.train import train as run
 
     names = [v.strip() for v in variants.split(",") if v.strip()]
@@ -83,31 +101,34 @@ def train(
     bad = [v for v in names if v not in chans]
     if bad or not names:
         raise UserError(f"--variants: unknown {', '.join(bad) or '(empty)'}; known: rgb_ir, rgb")
-    if iters < 1 or not 0 < width <= 2:
-        raise UserError(f"--iters {iters} must be >= 1 and --width {width} in (0, 2]")
-    for p in data:
-        if not p.is_file():
-            raise UserError(f"{p}: no such dataset file")
+    if iters < 1 or not 0 < width <= 2 or val_every < 1 or val_frames < 1:
+        raise UserError(f"--iters {iters}, --val-every {val_every} and --val-frames {val_frames} must be >= 1 "
+                        f"and --width {width} in (0, 2]")
+    if loss not in LOSSES:
+        raise UserError(f"--loss {loss!r}: known {', '.join(LOSSES)}")
+    train_files, val_files = split_files(corpus, "train"), split_files(corpus, "val")
     try:
-        frames = Frames.load(list(data))
+        frames, val = Frames.load(train_files), subset(Frames.load(val_files), val_frames)
     except (OSError, KeyError, ValueError) as e:
-        raise UserError(f"{', '.join(map(str, data))}: not artifact datasets ({e})") from None
+        raise UserError(f"{corpus}: a corpus file does not load ({e})") from None
     torch.set_num_threads(threads)
     command = "minequad artifacts " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("train"):])
     models = {}
-    from minequad.artifacts.segment import load_model
-
     for v in names:
         start, before = load_model(init, v, torch.device("cpu")) if init is not None else (None, None)
         if start is not None and start.width != width:
             raise UserError(f"{init}: model {v!r} has width {start.width}, not --width {width}")
-        net, record = run(frames, chans[v], width, iters, seed=seed, init=start)
-        record.update(command=command, data=[p.name for p in data])
+        state = out.with_name(f"{out.name}.{v}.state")
+        net, record = run(frames, chans[v], width, iters, seed=seed, init=start, val=val, val_every=val_every,
+                          loss=loss, augmented=augment, state=state)
+        record.update(command=command, train_mines=[p.stem for p in train_files],
+                      val_mines=[p.stem for p in val_files])
         if before is not None:
             record["init"] = {"file": init.name, "meta": before}
         models[v] = {"model": net, "meta": record}
         console.print(f"{v}: loss {record['loss_first']:.3f} -> {record['loss_last']:.3f} "
-                      f"in {record['cpu_s']:.0f} s CPU")
+                      f"in {record['cpu_s']:.0f} s CPU; validation mIoU {record['val_miou']} "
+                      f"(iteration {record['selected_iter']})")
     save_checkpoint(out, models)
     console.print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
 
