@@ -43,6 +43,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
     "artifacts": ("minequad.artifacts.cli", "Artifact detection: render a dataset, train ERFNet, detect."),
     "stack": ("minequad.stack.cli", "One robot's stack as one process, on the simulator or the robot."),
+    "darpa": ("minequad.darpa.cli", "DARPA command post surrogate: serve the artifact report API for a mine."),
 }
 
 def sim_progress(console):
