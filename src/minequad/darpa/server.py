@@ -68,6 +68,7 @@ def parse_report(body: bytes) -> tuple[float, float, float, str]:
 
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"  # keep-alive: the client reuses one connection
+    default_request_version = "HTTP/1.0"  # an unparsable request line still gets a status line
     timeout = 10  # a client that stalls mid-request loses its thread's socket, not the server
     server: _HTTPServer
 
@@ -88,6 +89,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._dispatch("DELETE")
 
     def _dispatch(self, method: str) -> None:
+        self._unread = True  # the body, if any, is still on the socket
         try:
             path = self.path.split("?", 1)[0]
             path = path if path.endswith("/") else path + "/"  # /api/status and /api/status/ alike
@@ -102,14 +104,33 @@ class _Handler(BaseHTTPRequestHandler):
                 x, y, z, typ = parse_report(self._body())
                 self._reply(201, self.server.post.submit(x, y, z, typ))
         except BadRequest as e:
+            self._drain()
             body = {"detail": e.detail} | ({"field": e.field} if e.field else {})
             self._reply(e.status, body)
         except Refused as e:
             self._reply(e.status, {"detail": e.detail, "report_status": e.report_status})
+        except (ConnectionError, TimeoutError):  # the client hung up or stalled: nobody to answer
+            log.info("command post: %s went away during %s %s", self.address_string(), method,
+                     self.path[:200])
+            self.close_connection = True
         except Exception:
             log.exception("command post: %s %s failed", method, self.path[:200])
             self.close_connection = True
             self._reply(500, {"detail": "internal error"})
+
+    def _drain(self) -> None:
+        """Consume a body left unread by an early error (404, 405, 401): on a kept-alive connection
+        its bytes would otherwise be read as the next request."""
+        if not self._unread:
+            return
+        try:
+            n = int(self.headers.get("Content-Length", "0"))
+        except ValueError:
+            n = MAX_BODY_BYTES + 1
+        if 0 < n <= MAX_BODY_BYTES:
+            self.rfile.read(n)
+        elif n != 0:
+            self.close_connection = True
 
     def _authenticate(self) -> None:
         scheme, _, token = self.headers.get("Authorization", "").partition(" ")
@@ -122,10 +143,12 @@ class _Handler(BaseHTTPRequestHandler):
         try:
             n = int(self.headers.get("Content-Length", "0"))
         except ValueError:
+            self.close_connection = True
             raise BadRequest(400, "Content-Length: not a number") from None
         if n > MAX_BODY_BYTES:
             self.close_connection = True  # the body stays unread: this connection cannot go on
             raise BadRequest(413, f"body over {MAX_BODY_BYTES} bytes")
+        self._unread = False
         return self.rfile.read(max(n, 0))
 
     def _reply(self, status: int, obj: dict) -> None:
@@ -155,6 +178,7 @@ class _Handler(BaseHTTPRequestHandler):
 
 class _HTTPServer(ThreadingHTTPServer):
     daemon_threads = True
+    request_queue_size = 128  # the default 5 resets a burst of simultaneous connections
 
     def __init__(self, address, post: CommandPost, token: str) -> None:
         if ":" in address[0]:
@@ -173,7 +197,9 @@ class Server:
         self._httpd = httpd
         host, self.port = httpd.server_address[:2]
         self.url = f"http://[{host}]:{self.port}" if ":" in host else f"http://{host}:{self.port}"
-        self._thread = threading.Thread(target=httpd.serve_forever, name="darpa-command-post", daemon=True)
+        # a short poll: close() waits for serve_forever's next look at its shutdown flag
+        self._thread = threading.Thread(target=httpd.serve_forever, args=(0.05,), name="darpa-command-post",
+                                        daemon=True)
         self._thread.start()
 
     def close(self) -> None:
