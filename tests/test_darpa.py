@@ -138,17 +138,20 @@ def test_budget_spent_is_refused(client, post):
 def test_budget_never_exceeded_under_concurrent_posts(post, server):
     post.budget, n = 4, 24
     go, codes = threading.Barrier(n), []
+    # one client shared by the threads (httpx's is thread-safe), a connection each
+    h = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"},
+                     limits=httpx.Limits(max_connections=n))
 
     def one(k):
-        with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}) as h:
-            go.wait()
-            codes.append(h.post(REPORTS, json={"x": 0, "y": 0, "z": k % 4, "type": "Survivor"}).status_code)
+        go.wait()
+        codes.append(h.post(REPORTS, json={"x": 0, "y": 0, "z": k % 4, "type": "Survivor"}).status_code)
 
     threads = [threading.Thread(target=one, args=(k,)) for k in range(n)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    h.close()
     assert sorted(codes) == [201] * 4 + [409] * (n - 4)
     assert post.reports == 4 and post.score == 1 and [e["id"] for e in post.log] == [1, 2, 3, 4]
 
