@@ -43,7 +43,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("minequad.launch.cli", "Launch manager: run, supervise and check the robot's subsystems."),
     "artifacts": ("minequad.artifacts.cli", "Artifact detection: render a dataset, train ERFNet, detect."),
     "stack": ("minequad.stack.cli", "One robot's stack as one process, on the simulator or the robot."),
-    "darpa": ("minequad.darpa.cli", "DARPA command post surrogate: serve the artifact report API for a mine."),
+    "darpa": ("minequad.darpa.cli",
+              "DARPA command post surrogate: serve the artifact report API for a mine."),
 }
 
 def sim_progress(console):
@@ -94,8 +95,8 @@ app.info.cls = _LazyGroup
 def _root(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging.")) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
-    if not verbose:  # PyOpenGL's and absl's import-time INFO lines (MuJoCo's renderer) are no news
-        for name in ("OpenGL", "absl"):
+    if not verbose:  # PyOpenGL's and absl's import-time INFO lines (MuJoCo's renderer), httpx's line
+        for name in ("OpenGL", "absl", "httpx"):  # per request (the command post client) are no news
             logging.getLogger(name).setLevel(logging.WARNING)
 
 
