@@ -16,3 +16,5 @@ cluster:
   distance_m: 1.5
   window_s: 30.0
   min_detections: 1
+# calibration defaults to assets/models/report_confidence.json (minequad artifacts calibrate)
+thumbnail_px: 96        # longer side of the JPEG crop each report carries; 0: none

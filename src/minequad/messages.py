@@ -334,8 +334,12 @@ class ArtifactReport:
     type: str
     position: np.ndarray
     stamp: float
-    confidence: float = 1.0
+    confidence: float = 1.0  # calibrated: the probability that this report scores (the paper's ratio
+    # where no calibration is installed; see minequad.artifacts.confidence)
     keyframe: int = -1  # the keyframe the position is relative to; -1 = map frame
+    # what the confidence rests on (minequad.artifacts.confidence.FEATURES: detections, frames, ...)
+    evidence: dict[str, float] = field(default_factory=dict)
+    thumbnail: bytes = b""  # JPEG crop of the best view, for the operator ("" if none)
 
 
 @dataclass(frozen=True)

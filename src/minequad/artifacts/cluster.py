@@ -28,6 +28,9 @@ class Detection:
     class_id: int
     keyframe: int  # -1: ``position`` is in the map frame
     position: np.ndarray  # relative to the keyframe
+    pixels: int = 0  # the component's size in the mask
+    range_m: float = 0.0  # from the camera
+    ir_c: float = float("nan")  # its temperature (nan: no thermal camera)
 
 
 @dataclass
@@ -137,6 +140,30 @@ class ClusterFilter:
             agree = int(np.sum(np.linalg.norm(pts - c.position, axis=1) <= self.cfg.distance_m))
             in_window = (classes == c.class_id) & (stamps >= c.first - half) & (stamps <= c.last + half)
             c.confidence = agree / max(int(in_window.sum()), 1)
+
+    def evidence(self, c: Cluster) -> dict[str, float]:
+        """What a cluster's report rests on (the features of :mod:`minequad.artifacts.confidence`):
+        how many detections and frames over how long, how tightly they agree, the largest and nearest
+        view, its temperature, and how many detections of other classes lie at the same place."""
+        n = len(self.detections)
+        pts = self._placed[c.member_index]
+        spread = np.linalg.norm(pts - c.position, axis=1)
+        near = np.linalg.norm(self._placed[:n] - c.position, axis=1) <= self.cfg.distance_m
+        other = int(np.count_nonzero(near & (self._classes[:n] != c.class_id)))
+        irs = [m.ir_c for m in c.members if np.isfinite(m.ir_c)]
+        out = {
+            "detections": float(len(c.members)),
+            "frames": float(len({m.stamp for m in c.members})),
+            "span_s": float(c.last - c.first),
+            "ratio": float(c.confidence),
+            "spread_m": float(np.median(spread)),
+            "pixels_max": float(max(m.pixels for m in c.members)),
+            "range_min_m": float(min(m.range_m for m in c.members)),
+            "other_classes": other / float(other + len(c.members)),
+        }
+        if irs:  # absent without a thermal camera
+            out["ir_max_c"] = float(max(irs))
+        return out
 
     def changed(self, min_move_m: float = 0.2, min_confidence: float = 0.05) -> list[Cluster]:
         """Clusters to (re-)publish: new ones with enough detections, or ones whose position moved

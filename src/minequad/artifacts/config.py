@@ -7,9 +7,10 @@ from pathlib import Path
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.resources import model_path
+from minequad.resources import model_path, resource
 
 DEFAULT_CHECKPOINT = model_path("erfnet_artifacts.pt")
+DEFAULT_CALIBRATION = resource("assets", "models") / "report_confidence.json"  # may not exist yet
 
 
 class SegmenterConfig(BaseConfig):
@@ -38,3 +39,6 @@ class ArtifactsConfig(BaseConfig):
     segmenter: SegmenterConfig = SegmenterConfig()
     localize: LocalizeConfig = LocalizeConfig()
     cluster: ClusterConfig = ClusterConfig()
+    # the reports' confidence model (minequad artifacts calibrate); absent: the paper's ratio
+    calibration: Path | None = DEFAULT_CALIBRATION
+    thumbnail_px: int = pydantic.Field(96, ge=0, le=512)  # longer side of a report's JPEG crop; 0: none

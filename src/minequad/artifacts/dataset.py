@@ -45,14 +45,16 @@ class Frames:
         return Frames(*(np.concatenate([q[k] for q in parts]) for k in ("rgb", "ir", "label", "depth")))
 
 
-def network_inputs(stereo: StereoFrame, thermal: ThermalImage, size: tuple[int, int],
+def network_inputs(stereo: StereoFrame, thermal: ThermalImage | None, size: tuple[int, int],
                    fallback_m: float, boson_from_zed: np.ndarray | None = None,
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb, registered IR, depth) at the network's ``size`` = (W, H); ``boson_from_zed``: the rig's
-    (default: the Vision 60 MJCF's)."""
+                   ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """(rgb, registered IR, depth) at the network's ``size`` = (W, H); IR None without ``thermal``;
+    ``boson_from_zed``: the rig's (default: the Vision 60 MJCF's)."""
     w, h = size
     rgb = cv2.resize(stereo.left, (w, h), interpolation=cv2.INTER_AREA)
     depth = cv2.resize(stereo.depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    if thermal is None:
+        return rgb, None, depth
     k = stereo.intrinsics.scaled(w, h)
     rig = vision60_rig().boson_from_zed if boson_from_zed is None else boson_from_zed
     ir = register_thermal(depth, k, thermal.temperature_c, thermal.intrinsics, rig, fallback_m)

@@ -28,11 +28,14 @@ class CameraDetection:
     pixels: int
     depth_pixels: int
     centroid: tuple[float, float]  # (u, v) at mask resolution
+    bbox: tuple[int, int, int, int] = (0, 0, 0, 0)  # (u0, v0, width, height) at mask resolution
+    ir_c: float = float("nan")  # 90th percentile of the registered temperature over it (nan: no IR)
 
 
 def components(mask: np.ndarray, depth: np.ndarray, k: CameraIntrinsics,
-               cfg: LocalizeConfig | None = None) -> list[CameraDetection]:
-    """Artifact detections in one mask (H, W class ids) with its depth image (H, W metres, 0 = none)."""
+               cfg: LocalizeConfig | None = None, ir: np.ndarray | None = None) -> list[CameraDetection]:
+    """Artifact detections in one mask (H, W class ids) with its depth image (H, W metres, 0 = none)
+    and, if given, the registered temperature (H, W deg C)."""
     cfg = cfg or LocalizeConfig()
     if mask.shape != depth.shape or mask.shape != (k.height, k.width):
         raise ValueError(f"components: mask {mask.shape}, depth {depth.shape} and intrinsics "
@@ -53,7 +56,10 @@ def components(mask: np.ndarray, depth: np.ndarray, k: CameraIntrinsics,
             # median range (robust to depth bleeding in from behind the silhouette) at the centroid
             z = float(np.median(depth[vv, uu]))
             u, v = float(cents[j, 0]), float(cents[j, 1])
-            out.append(CameraDetection(int(c), backproject(u, v, z, k), area, len(vv), (u, v)))
+            box = tuple(int(stats[j, q]) for q in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
+                                                   cv2.CC_STAT_HEIGHT))
+            t = float(np.percentile(ir[lab == j], 90)) if ir is not None else float("nan")
+            out.append(CameraDetection(int(c), backproject(u, v, z, k), area, len(vv), (u, v), box, t))
     return out
 
 

@@ -9,6 +9,7 @@ small typed-array container (``pack_arrays``) for pose graphs. No pickle.
 
 from __future__ import annotations
 
+import base64
 import json
 import struct
 from abc import ABC, abstractmethod
@@ -143,12 +144,23 @@ class ArtifactTranslator(_JsonTranslator):
         return msg.id
 
     def to_json(self, m: ArtifactReport) -> dict[str, Any]:
-        return {"id": m.id, "type": m.type, "position": [float(x) for x in m.position], "stamp": m.stamp,
-                "confidence": m.confidence, "keyframe": m.keyframe}
+        out = {"id": m.id, "type": m.type, "position": [float(x) for x in m.position], "stamp": m.stamp,
+               "confidence": m.confidence, "keyframe": m.keyframe}
+        if m.evidence:
+            out["evidence"] = {k: float(v) for k, v in m.evidence.items()}
+        if m.thumbnail:
+            out["thumbnail"] = base64.b64encode(m.thumbnail).decode()
+        return out
 
     def from_json(self, d: dict[str, Any]) -> ArtifactReport:
+        # rows written before reports carried evidence and thumbnails decode with none
+        ev = d.get("evidence", {})
+        if not isinstance(ev, dict):
+            raise ValueError(f"evidence is a {type(ev).__name__}, not an object")
+        ev = {str(k): float(v) for k, v in ev.items()}
+        thumb = base64.b64decode(d["thumbnail"], validate=True) if d.get("thumbnail") else b""
         return ArtifactReport(d["id"], d["type"], np.asarray(d["position"], float), float(d["stamp"]),
-                              float(d["confidence"]), int(d["keyframe"]))
+                              float(d["confidence"]), int(d["keyframe"]), ev, thumb)
 
 
 class StatusTranslator(_JsonTranslator):
