@@ -157,22 +157,25 @@ def test_subt_scoring_same_type_within_5_m_each_artifact_once():
         ("drill", np.array([10.0, 0, 0])),
     ]
     reports = [
-        ("backpack", np.array([3.0, 4.0, 0.0])),  # exactly 5 m: scores artifact 0
+        ("backpack", np.array([3.0, 4.0, 0.0])),  # exactly 5 m: no (the testbed's distToArtifact < 5)
+        ("backpack", np.array([3.0, 3.9, 0.0])),  # 4.92 m: scores artifact 0
         ("backpack", np.array([1.0, 0.0, 0.0])),  # artifact 0 again: no second point
         ("drill", np.array([10.0, 5.1, 0.0])),  # 5.1 m: no
         ("survivor", np.zeros(3)),  # wrong type
         ("backpack", np.array([17.0, 0.0, 0.0])),  # artifact 1
     ]
     m = score(reports, truth, 5.0)
-    assert [x.artifact for x in m] == [0, None, None, None, 1]
-    assert m[2].distance_m == pytest.approx(5.1) and m[3].distance_m == np.inf
-    # a report between two same-type artifacts takes the nearest one not yet scored
+    assert [x.artifact for x in m] == [None, 0, None, None, None, 1]
+    assert m[3].distance_m == pytest.approx(5.1) and m[4].distance_m == np.inf
+    # a report is judged against the nearest artifact of its type only: once that one has scored, a
+    # second artifact within 5 m does not take its place
     m = score(
-        [("backpack", np.array([1.0, 0, 0])), ("backpack", np.array([2.0, 0, 0]))],
+        [("backpack", np.array([1.0, 0, 0])), ("backpack", np.array([1.5, 0, 0])),
+         ("backpack", np.array([3.0, 0, 0]))],
         [("backpack", np.array([0.0, 0, 0])), ("backpack", np.array([4.0, 0, 0]))],
         5.0,
     )
-    assert [x.artifact for x in m] == [0, 1]
+    assert [x.artifact for x in m] == [0, None, 1]
 
 
 def test_snapshot_scores_placed_reports_against_the_mine(base_db):
@@ -181,7 +184,7 @@ def test_snapshot_scores_placed_reports_against_the_mine(base_db):
     robot.write(ArtifactReport("robot2/a2", "drill", np.array([10.0, 0.0, 0.0]), 6.0, 0.9))
     meta = {"artifacts": [{"id": 0, "type": "drill", "position": [10.0, 0.0, 0.3]}]}
     s = Basestation(base_db, meta).snapshot(7.0).summary()
-    assert s["score"] == 1 and s["reports"] == 2 and s["scored"][0]["id"] == "robot2/a1"
+    assert s["clusters_scoring"] == 1 and s["reports"] == 2 and s["scoring"][0]["id"] == "robot2/a1"
 
 
 def _cli(*args):

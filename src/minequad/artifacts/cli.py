@@ -72,6 +72,8 @@ def train(
     variants: Annotated[str, typer.Option(help="Comma list: rgb_ir (RGB + IR), rgb (RGB only).")] = "rgb_ir",
     iters: Annotated[int, typer.Option(help="Training iterations per variant.")] = 1000,
     width: Annotated[float, typer.Option(help="ERFNet width multiplier (1 = the paper's 16/64/128).")] = 0.5,
+    arch: Annotated[str, typer.Option(help="erfnet (ours) or lraspp (the peer: LR-ASPP MobileNetV3-Large).")]
+    = "erfnet",
     loss: Annotated[str, typer.Option(help="balanced (per-class means) or weighted (class-weighted CE).")]
     = "balanced",
     augment: Annotated[bool, typer.Option(help="Field augmentations (scale, light, noise, blur, occluders, "
@@ -92,7 +94,7 @@ def train(
 
     from minequad.artifacts.corpus import split_files
     from minequad.artifacts.dataset import Frames
-    from minequad.artifacts.segment import load_model, save_checkpoint
+    from minequad.artifacts.segment import ARCHS, load_model, save_checkpoint
     from minequad.artifacts.train import LOSSES, subset
     from minequad.artifacts.train import train as run
 
@@ -106,6 +108,8 @@ def train(
                         f"and --width {width} in (0, 2]")
     if loss not in LOSSES:
         raise UserError(f"--loss {loss!r}: known {', '.join(LOSSES)}")
+    if arch not in ARCHS:
+        raise UserError(f"--arch {arch!r}: known {', '.join(ARCHS)}")
     train_files, val_files = split_files(corpus, "train"), split_files(corpus, "val")
     try:
         frames, val = Frames.load(train_files), subset(Frames.load(val_files), val_frames)
@@ -116,11 +120,12 @@ def train(
     models = {}
     for v in names:
         start, before = load_model(init, v, torch.device("cpu")) if init is not None else (None, None)
-        if start is not None and start.width != width:
-            raise UserError(f"{init}: model {v!r} has width {start.width}, not --width {width}")
+        if start is not None and (start.width != width or type(start).__name__.lower() != arch):
+            raise UserError(f"{init}: model {v!r} is {type(start).__name__} of width {start.width}, not --arch "
+                            f"{arch} --width {width}")
         state = out.with_name(f"{out.name}.{v}.state")
         net, record = run(frames, chans[v], width, iters, seed=seed, init=start, val=val, val_every=val_every,
-                          loss=loss, augmented=augment, state=state)
+                          loss=loss, augmented=augment, state=state, arch=arch)
         record.update(command=command, train_mines=[p.stem for p in train_files],
                       val_mines=[p.stem for p in val_files])
         if before is not None:

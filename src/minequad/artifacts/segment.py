@@ -35,13 +35,28 @@ def normalise(rgb: np.ndarray, ir: np.ndarray | None) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([x, t[:, None]], 1))
 
 
+ARCHS = ("erfnet", "lraspp")
+ARCHS_BY_CLASS = {"ERFNet": "erfnet", "LRASPP": "lraspp"}
+
+
+def make_net(arch: str, num_classes: int, in_channels: int, width: float = 0.5) -> torch.nn.Module:
+    """ERFNet (ours) or the peer, LR-ASPP on MobileNetV3-Large (``width`` is ERFNet's only)."""
+    if arch == "erfnet":
+        return ERFNet(num_classes, in_channels, width)
+    if arch == "lraspp":
+        from minequad.artifacts.peer import LRASPP
+
+        return LRASPP(num_classes, in_channels)
+    raise ValueError(f"unknown network {arch!r} (known: {', '.join(ARCHS)})")
+
+
 def save_checkpoint(path: Path, models: dict[str, dict[str, Any]]) -> None:
     """``models``: variant -> {"model": ERFNet, "meta": {...}}; weights stored as fp16."""
     out: dict[str, Any] = {"format": FORMAT, "classes": list(ARTIFACT_CLASSES), "models": {}}
     for name, m in models.items():
         net: ERFNet = m["model"]
         out["models"][name] = {
-            "in_channels": net.in_channels, "width": net.width, "num_classes": net.num_classes,
+            "arch": ARCHS_BY_CLASS[type(net).__name__], "in_channels": net.in_channels, "width": net.width, "num_classes": net.num_classes,
             "state": {k: (v.half() if v.is_floating_point() else v) for k, v in net.state_dict().items()},
             "meta": m["meta"],
         }
@@ -69,10 +84,10 @@ def load_model(path: Path, variant: str = "rgb_ir", dev: torch.device | None = N
         raise UserError(f"{path}: no model {variant!r} (has {', '.join(models) or 'none'})")
     m = models[variant]
     try:
-        net = ERFNet(int(m["num_classes"]), int(m["in_channels"]), float(m["width"]))
+        net = make_net(m.get("arch", "erfnet"), int(m["num_classes"]), int(m["in_channels"]), float(m["width"]))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in m["state"].items()})
     except (KeyError, RuntimeError, ValueError, TypeError) as e:
-        raise UserError(f"{path}: model {variant!r} does not fit ERFNet ({str(e)[:120]})") from None
+        raise UserError(f"{path}: model {variant!r} does not fit its network ({str(e)[:120]})") from None
     dev = dev or device()
     return net.to(dev).eval(), dict(m.get("meta", {}))
 

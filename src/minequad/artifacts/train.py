@@ -31,7 +31,7 @@ from torch.nn import functional as F
 
 from minequad.artifacts.dataset import Frames
 from minequad.artifacts.erfnet import ERFNet, device
-from minequad.artifacts.segment import normalise
+from minequad.artifacts.segment import make_net, normalise
 from minequad.messages import ARTIFACT_CLASSES
 
 log = logging.getLogger(__name__)
@@ -201,10 +201,11 @@ def subset(frames: Frames, n: int) -> Frames:
 # ---------------------------------------------------------------- training
 def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int = 1000, batch_size: int = 6,
           crop: tuple[int, int] = (128, 224), lr: float = 2e-3, seed: int = 0,
-          log_every: int = 50, init: ERFNet | None = None, val: Frames | None = None,
+          log_every: int = 50, init: torch.nn.Module | None = None, val: Frames | None = None,
           val_every: int = 250, loss: str = "balanced", augmented: bool = True,
-          state: Path | None = None) -> tuple[ERFNet, dict]:
-    """A trained ERFNet and its training record (losses, validation history, time).
+          state: Path | None = None, arch: str = "erfnet") -> tuple[torch.nn.Module, dict]:
+    """A trained network (``arch``: ERFNet, or the peer LR-ASPP) and its training record (losses,
+    validation history, time).
 
     ``val``: frames of validation mines; the weights returned are those of the best validation
     mIoU (checked every ``val_every`` iterations and at the end). ``state``: a file the run's whole
@@ -216,7 +217,7 @@ def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int =
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     dev = device()
-    net = ERFNet(len(ARTIFACT_CLASSES), in_channels, width)
+    net = make_net(arch, len(ARTIFACT_CLASSES), in_channels, width)
     if init is not None:  # continue from earlier weights (a second training stage)
         net.load_state_dict(init.state_dict())
     net = net.to(dev).train()
@@ -279,7 +280,7 @@ def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int =
     if best[2] is not None:
         net.load_state_dict(best[2])
     net.eval()
-    record = {"iters": iters, "batch_size": batch_size, "crop": list(crop), "lr": lr, "seed": seed,
+    record = {"arch": arch, "iters": iters, "batch_size": batch_size, "crop": list(crop), "lr": lr, "seed": seed,
               "width": width, "in_channels": in_channels, "loss": loss, "augmented": augmented,
               "class_weights": weights.tolist() if loss == "weighted" else None,
               "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])),

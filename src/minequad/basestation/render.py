@@ -70,12 +70,18 @@ class Recorder:
                         rrb.TextDocumentView(origin="status", name="robots"),
                         rrb.TextLogView(origin="detections", name="detections"),
                     ),
-                    column_shares=[3, 3, 2],
+                    rrb.Vertical(
+                        rrb.TextDocumentView(origin="reports/list", name="reports"),
+                        rrb.Spatial2DView(origin="reports/thumbnail", name="latest report's view"),
+                        rrb.TextLogView(origin="reports/log", name="report log"),
+                    ),
+                    column_shares=[3, 3, 2, 2],
                 )
             )
         )
         self.order: dict[str, int] = {}
         self._logged: set[tuple[bytes, bool]] = set()
+        self._posted = 0  # submissions already logged
 
     def close(self) -> None:
         self.rec.flush(timeout_sec=30.0)
@@ -108,7 +114,8 @@ class Recorder:
                 static=True,
             )
 
-    def snapshot(self, snap: Snapshot, base: Basestation, clouds: bool = True) -> None:
+    def snapshot(self, snap: Snapshot, base: Basestation, clouds: bool = True, reports=None) -> None:
+        """``reports``: the report manager (its submissions and their command-post results)."""
         rr, rec = self.rr, self.rec
         rec.set_time("sim_time", duration=float(snap.stamp))
         for name, v in snap.robots.items():
@@ -188,10 +195,35 @@ class Recorder:
                 )
             rec.log(f"status/{name}", rr.TextDocument(status_text(name, v), media_type=rr.MediaType.MARKDOWN))
         s = snap.summary()
+        if reports is not None:
+            self.submissions(reports)
         rec.log(
-            "status/score",
+            "status/clusters",
             rr.TextDocument(
-                f"score {s['score']} of {s['artifacts_in_mine']}; {s['reports']} reports, {s['acked']} acked",
+                f"{s['reports']} clusters at the basestation, {s['acked']} acked"
+                + (f"; {s['clusters_scoring']} of {s['artifacts_in_mine']} artifacts within 5 m of one"
+                   if s["artifacts_in_mine"] else ""),
                 media_type=rr.MediaType.MARKDOWN,
             ),
         )
+
+    def submissions(self, reports) -> None:
+        """The reports to the command post: a table with their results, each one's thumbnail."""
+        rr, rec = self.rr, self.rec
+        subs = reports.submissions
+        lines = [f"## command post: score {reports.score}, {reports.budget - reports.left} of {reports.budget} "
+                 "reports", "", "| # | t (s) | type | confidence | result |", "|---|---|---|---|---|"]
+        for i, sub in enumerate(subs, 1):
+            res = "**scored**" if sub.scored else (sub.status or "no point") if sub.scored is not None else sub.status
+            lines.append(f"| {i} | {sub.stamp:.0f} | {sub.type} | {sub.confidence:.2f} | {res} |")
+        rec.log("reports/list", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN))
+        for i, sub in enumerate(subs[self._posted:], self._posted + 1):
+            x, y, z = sub.position
+            rec.log("reports/log", rr.TextLog(f"report {i}: {sub.type} at ({x:.1f}, {y:.1f}, {z:.1f}) conf "
+                                              f"{sub.confidence:.2f}: {'SCORED' if sub.scored else sub.status}"))
+            if sub.thumbnail:  # one entity: the timeline shows each report's view when it was made
+                rec.log("reports/thumbnail", rr.EncodedImage(contents=sub.thumbnail, media_type="image/jpeg"))
+            rec.log(f"topdown/reports/{i:03d}", rr.Points2D(_td(sub.position), radii=1.5,
+                                                            colors=[(60, 220, 60) if sub.scored else (230, 60, 60)],
+                                                            labels=[f"#{i} {sub.type}"]))
+        self._posted = len(subs)

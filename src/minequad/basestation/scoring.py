@@ -1,11 +1,14 @@
-"""SubT scoring (as the SubT virtual testbed scores it): a report scores when an artifact of the same
-type lies within ``radius_m`` of the reported position; each ground-truth artifact scores once."""
+"""SubT scoring of a list of reports, by the command post's rule (:func:`minequad.darpa.rules.judge`,
+as the SubT virtual testbed scores): a report scores when the nearest artifact of its type lies
+under ``radius_m`` from it and has not scored yet; each ground-truth artifact scores once."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from minequad.darpa import rules
 
 
 @dataclass(frozen=True)
@@ -16,26 +19,19 @@ class Match:
 
 
 def score(
-    reports: list[tuple[str, np.ndarray]], truth: list[tuple[str, np.ndarray]], radius_m: float = 5.0
+    reports: list[tuple[str, np.ndarray]], truth: list[tuple[str, np.ndarray]], radius_m: float = rules.RADIUS_M
 ) -> list[Match]:
     """Reports in the order they were made (first come, first scored), each (type, position), against
-    the ground truth (type, position). A report takes the nearest same-type artifact within the radius
-    not yet scored by an earlier report."""
-    scored: set[int] = set()
+    the ground truth (type, position)."""
+    types = np.array([t for t, _ in truth], dtype=object)
+    xyz = np.array([np.asarray(q, float) for _, q in truth], float).reshape(-1, 3)
+    found = np.zeros(len(truth), bool)
     out = []
     for k, (typ, pos) in enumerate(reports):
-        p = np.asarray(pos, float)
-        best, best_d, nearest = None, np.inf, np.inf
-        for i, (t, q) in enumerate(truth):
-            if t != typ:
-                continue
-            d = float(np.linalg.norm(np.asarray(q, float) - p))
-            nearest = min(nearest, d)
-            if i not in scored and d <= radius_m and d < best_d:
-                best, best_d = i, d
-        if best is not None:
-            scored.add(best)
-        out.append(Match(k, best, best_d if best is not None else nearest))
+        i, d, scores = rules.judge(np.asarray(pos, float), typ, types, xyz, found, radius_m)
+        if scores:
+            found[i] = True
+        out.append(Match(k, i if scores else None, d))
     return out
 
 

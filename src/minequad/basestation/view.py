@@ -157,9 +157,11 @@ class Snapshot:
             "reports": len(arts),
             "placed": len(placed),
             "acked": sum(a.acked for a in arts),
-            "score": sum(a.match is not None and a.match.artifact is not None for a in arts),
+            # ground truth, for evaluation: the clusters that would score if each were reported in turn
+            # (what the report manager could reach; its own score is the command post's)
+            "clusters_scoring": sum(a.match is not None and a.match.artifact is not None for a in arts),
             "artifacts_in_mine": len(self.truth),
-            "scored": [
+            "scoring": [
                 {
                     "robot": a.robot,
                     "id": a.report.id,

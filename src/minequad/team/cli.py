@@ -101,8 +101,17 @@ def command(
                                    "this machine's cluster, local: start one here; pip install "
                                    "'minequad\\[cluster]').", metavar="ADDRESS"),
     ] = None,
+    darpa: Annotated[
+        str | None,
+        typer.Option("--darpa", help="Report to the command post at this URL (default: DARPA's surrogate on "
+                                     "loopback, scored against the mine).", metavar="URL"),
+    ] = None,
+    darpa_token_file: Annotated[
+        Path | None, typer.Option("--darpa-token-file", help="The command post's bearer token (with --darpa).")
+    ] = None,
 ) -> None:
-    """Deploy robots one by one into a mine; their databases sync to the basestation over the radio."""
+    """Deploy robots one by one into a mine; their databases sync to the basestation over the radio, and
+    the basestation reports artifacts to a DARPA command post."""
     if not duration > 0:
         raise UserError(f"--duration: must be positive, got {duration}")
     if robots is not None and not 1 <= robots <= 8:
@@ -123,6 +132,11 @@ def command(
     cfg = load_run_config("team", config, list(set_ or []))
     n = robots or len(cfg.team.robots)
     cfg = apply_cli(cfg, n, turns, time_limits, start_delays)
+    if darpa is not None or darpa_token_file is not None:
+        if darpa is None or darpa_token_file is None:
+            raise UserError("--darpa and --darpa-token-file go together (the command post's URL and its token)")
+        pc = cfg.basestation.command_post.model_copy(update={"url": darpa, "token_file": darpa_token_file})
+        cfg = cfg.model_copy(update={"basestation": cfg.basestation.model_copy(update={"command_post": pc})})
     for name in (
         "minequad.robot",
         "minequad.planning.node",
@@ -141,7 +155,7 @@ def command(
 
         rec = Recorder(rrd)
     with console.status(f"loading the mine and {n} robots"):
-        team = tm.build(Path(mine), cfg, out, n, rec, workers=workers, ray=ray)
+        team = tm.build(Path(mine), cfg, out, n, rec, workers=workers, ray=ray, run_s=duration)
     stop = threading.Event()
 
     def interrupt(signum, frame):  # the first Ctrl-C ends the run with its report; a second one aborts
@@ -160,10 +174,12 @@ def command(
             def progress(t: float, team: tm.Team) -> None:
                 snap = team.base.snapshot.summary() if team.base.snapshot else None
                 kf = sum(v["keyframes"] for v in snap["robots"].values()) if snap else 0
-                reports, score = (snap["reports"], snap["score"]) if snap else (0, 0)
+                clusters = snap["reports"] if snap else 0
+                m = team.base.reports
+                posted = "" if m is None else f" posted {m.budget - m.left}/{m.budget} score {m.score}"
                 states = " ".join(f"{r.name[5:]}:{(r.state or '-')[:4]}" for r in team.robots)
                 wall = max(time.perf_counter() - t_run, 1e-9)
-                info = f"{states}  base: {kf} keyframes {reports} reports score {score}  rtf {t / wall:.2f}"
+                info = f"{states}  base: {kf} keyframes {clusters} clusters{posted}  rtf {t / wall:.2f}"
                 bar.update(task, completed=t, description=f"t={t:5.0f} s", info=info)
                 if not console.is_terminal and wall - logged[0] >= 60.0:  # a log file: a line a minute
                     logged[0] = wall
@@ -186,8 +202,11 @@ def command(
         "explored_union_m": rep["explored_union_m"],
         "redundancy": rep["redundancy"],
         "keyframes_delivered": rep["keyframes_delivered"],
-        "score": base.get("score", 0),
-        "reports": base.get("reports", 0),
+        "score": rep["score"],
+        "reports_submitted": rep["reports_submitted"],
+        "budget": rep["budget"],
+        "precision": rep.get("precision"),
+        "clusters": base.get("reports", 0),
         "robots": {
             k: {
                 "distance_m": v["distance_m"],
@@ -202,8 +221,11 @@ def command(
         "workers": rep["workers"],
     }
     console.print(json.dumps(short), highlight=False)
-    for a in base.get("scored", []):
-        console.print(f"  scored: {a}", highlight=False)
+    for sub in (rep.get("report_manager") or {}).get("submissions", []):
+        x, y, z = sub["position"]
+        console.print(f"  report at {sub['stamp']:.0f} s: {sub['type']} ({x:.1f}, {y:.1f}, {z:.1f}) confidence "
+                      f"{sub['confidence']:.2f}: {'scored' if sub['scored'] else sub['status'] or 'no point'}",
+                      highlight=False)
     console.print(
         f"[green]wrote[/] {out / 'report.json'}" + ("" if rrd is None else f", {rrd}"), highlight=False
     )

@@ -119,6 +119,7 @@ class Team:
     sim_s: float = 0.0
     closed: bool = False
     syncs: Executor | None = None  # the database nodes, ticked between steps (see step)
+    darpa: CommandPostLink | None = None  # the command post the basestation reports to
     _arrived: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -137,6 +138,8 @@ class Team:
                 except Exception as e:  # one worker's failure to close must not keep the others open
                     log.warning("closing a robot worker: %s", e)
             self.base_db.close()
+            if self.darpa is not None:
+                self.darpa.close()
             self.backend.close()
             if self.base.recorder is not None:
                 self.base.recorder.close()
@@ -160,15 +163,65 @@ def _call_all(team: Team, method: str, calls: dict[str, tuple],
     return out
 
 
+@dataclass
+class CommandPostLink:
+    """The basestation's command post: DARPA's surrogate on loopback (``post`` and ``server``: scored
+    against the mine, on simulated time), or a real one at a URL (``post`` None)."""
+
+    client: Any  # minequad.darpa.client.CommandPostClient
+    post: Any = None  # minequad.darpa.post.CommandPost
+    server: Any = None
+
+    def close(self) -> None:
+        self.client.close()
+        if self.server is not None:
+            self.server.close()
+
+
+def command_post(cfg: RunConfig, mine: Any, out: Path, clock: Callable[[], float], run_s: float
+                 ) -> CommandPostLink | None:
+    """The command post of ``cfg.basestation.command_post`` (None without a mine or a URL: no reports)."""
+    import secrets
+
+    from minequad.darpa.client import CommandPostClient, CommandPostError, read_token
+
+    pc = cfg.basestation.command_post
+    if pc.url is not None:
+        if pc.token_file is None:
+            raise UserError("--darpa: a command post URL needs its token (--darpa-token-file)")
+        client = CommandPostClient(pc.url, read_token(pc.token_file))
+        try:
+            client.status()
+        except CommandPostError as e:
+            client.close()
+            raise UserError(f"--darpa: {e}") from None
+        return CommandPostLink(client)
+    if mine is None:
+        return None
+    from minequad.basestation.scoring import truth_from_mine
+    from minequad.darpa.post import CommandPost
+    from minequad.darpa.server import serve
+
+    token = secrets.token_urlsafe(24)
+    (out / "darpa_token").write_text(token + "\n")
+    post = CommandPost(truth_from_mine(mine.meta), pc.budget, run_s, clock=clock,
+                       log_path=out / "command_post.jsonl")
+    server = serve(post, token)
+    log.info("command post surrogate at %s (budget %d, %.0f s)", server.url, post.budget, run_s)
+    return CommandPostLink(CommandPostClient(server.url, token), post, server)
+
+
 def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None = None,
           recorder: Any = None, workers: int | None = 0, ray: str | None = None,
-          terrain: str | None = None) -> Team:
+          terrain: str | None = None, run_s: float = 3600.0) -> Team:
     """The whole team in the mine at ``mine_dir`` (or on a test ``terrain``); databases and keys under
     ``out``. ``workers``: robot worker processes (0: every robot in this process; None: one per robot,
     however many cores: a step waits for its slowest process, and with a process per robot the system
     shares the cores out evenly, where two robots in one process of two make that one the slowest:
     3 robots on 2 cores ran at rtf 0.38 in 3 processes, 0.30 in 2); ``ray``: a Ray cluster's address
-    (``auto``, ``local``) to run them as actors on."""
+    (``auto``, ``local``) to run them as actors on; ``run_s``: the run's length on the command post
+    (its clock starts with the mission)."""
+    from minequad.basestation.reports import ReportManager, command_post_submitter
     from minequad.db.keys import generate, load
 
     n = n_robots or len(cfg.team.robots)
@@ -196,7 +249,7 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         host = InProcess if k == 0 else Subprocess
     be = sim_backend(cfg, names, mine, terrain, streams=["link"], sensors_for=[])
     hosts: list[Any] = []
-    base_db = None
+    base_db = darpa = None
     try:
         world = WorldStepper(be)
         dc = node_config(BASESTATION, out, cfg.database.network)
@@ -214,12 +267,17 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
             home.update({names[x.index]: h for x in g})
         deps = deployments(cfg, n)
         robots = [Member(name, deps[i], home[name]) for i, name in enumerate(names)]
-        base = BasestationNode(base_db.db, mine, cfg.basestation, recorder)
-        ex = Executor(be)
         t0 = be.clock.now()
+        darpa = command_post(cfg, mine, out, lambda: be.clock.now() - t0, run_s)
+        manager = None
+        if darpa is not None:
+            budget = int(darpa.client.status()["remaining_reports"])
+            manager = ReportManager(command_post_submitter(darpa.client), budget, run_s, cfg.basestation.reports)
+        base = BasestationNode(base_db.db, mine, cfg.basestation, recorder, manager)
+        ex = Executor(be)
         ex.add(base, start=t0 + cfg.basestation.refresh_s)
         team = Team(world, ex, robots, hosts, base_db, base, mine, cfg, out, 0 if host is InProcess else k,
-                    step_s)
+                    step_s, darpa=darpa)
         endpoints = {BASESTATION: base_db.server.endpoint,
                      **_call_all(team, "endpoint", {r.name: () for r in robots})}
         _call_all(team, "connect", {r.name: (endpoints,) for r in robots})
@@ -243,6 +301,8 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
             h.close()
         if base_db is not None:
             base_db.close()
+        if darpa is not None:
+            darpa.close()
         be.close()
         raise
 
@@ -307,7 +367,7 @@ def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] |
                 and all(t - a >= m.linger_s for a in team._arrived.values())):
             break
     _call_all(team, "flush", {r.name: (t,) for r in team.robots})
-    team.base.refresh(t)
+    team.base.refresh(t, over=True)
     team.wall_s += time.perf_counter() - w0
     team.cpu_s += time.process_time() - c0
     team.sim_s = t
@@ -365,6 +425,30 @@ def sync_bytes(node: DatabaseNode) -> dict[str, int]:
     return tot
 
 
+def darpa_report(team: Team) -> dict:
+    """The command post's figures: its score and reports used (its own status), the manager's
+    submissions, and with the surrogate the error of each report to its nearest artifact."""
+    if team.darpa is None:
+        return {"score": None, "reports_submitted": 0, "budget": None}
+    from minequad.darpa.client import CommandPostError
+
+    m = team.base.reports
+    try:
+        st = team.darpa.client.status()
+    except CommandPostError as e:  # a real command post gone: what the manager knows
+        log.warning("command post status: %s", e)
+        st = {"score": m.score, "remaining_reports": m.left}
+    out = {"score": int(st["score"]), "reports_submitted": m.budget - int(st["remaining_reports"]),
+           "budget": m.budget, "precision": None, "mean_error_m": None, "report_manager": m.summary()}
+    if out["reports_submitted"]:
+        out["precision"] = round(out["score"] / out["reports_submitted"], 3)
+    if team.darpa.post is not None:
+        errs = [e["error_m"] for e in team.darpa.post.log if e["scored"]]
+        out["mean_error_m"] = round(float(np.mean(errs)), 2) if errs else None
+        out["command_post_log"] = team.darpa.post.log
+    return out
+
+
 def report(team: Team) -> dict:
     """Per robot: distance, explored length, falls, states, what it wrote and its CPU; at the
     basestation: what arrived of every robot's table, and the scored artifacts."""
@@ -406,6 +490,7 @@ def report(team: Team) -> dict:
     sync = [parts[r.name]["sync"] for r in team.robots] + [sync_bytes(team.base_db)]
     cpu = sum(parts[r.name]["cpu_s"] for r in team.robots)
     return {
+        **darpa_report(team),
         "mine": str(team.mine.path),
         "robots_n": len(team.robots),
         "workers": team.workers,
