@@ -3,12 +3,15 @@
 - ``corpus --out DIR``: many random mines rendered, split by mine into train / val / test.
 - ``train --corpus DIR --out CKPT``: training on train, model selection on val.
 - ``pack A.pt B.pt --out CKPT``: models trained separately into one checkpoint.
+- ``calibrate --corpus DIR --out JSON``: the reports' confidence, fitted on missions in the val mines.
 - ``detect --mine DIR``: place the robot along the drifts and print what it reports.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -136,6 +139,63 @@ def train(
                       f"(iteration {record['selected_iter']})")
     save_checkpoint(out, models)
     console.print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
+
+
+@app.command()
+def calibrate(
+    corpus: Annotated[Path, typer.Option(help="Corpus from `artifacts corpus`: its val/ mines are run.")],
+    out: Annotated[Path, typer.Option(help="Calibration file to write (JSON).")],
+    work: Annotated[Path, typer.Option(help="Directory for the missions (resumable: done ones are kept).")],
+    checkpoint: Annotated[Path | None, typer.Option(help="Detector checkpoint (default: the config's).")]
+    = None,
+    variants: Annotated[str, typer.Option(help="Comma list: rgb_ir (thermal on), rgb (thermal off).")]
+    = "rgb_ir,rgb",
+    duration: Annotated[float, typer.Option(help="Simulated seconds per mission.")] = 150.0,
+    robots: Annotated[int, typer.Option(help="Robots per mission.")] = 1,
+) -> None:
+    """Fit the reports' confidence on the corpus's validation mines: a mission in each, its clusters
+    labelled by the ground truth after the run, a logistic model per detector variant."""
+    from minequad.artifacts import confidence
+    from minequad.artifacts.calibrate import fit_variant, mission_clusters, save_rows
+    from minequad.artifacts.corpus import CorpusMine, generate_mine, split_files
+
+    names = [v.strip() for v in variants.split(",") if v.strip()]
+    bad = [v for v in names if v not in ("rgb_ir", "rgb")]
+    if bad or not names:
+        raise UserError(f"--variants: unknown {', '.join(bad) or '(empty)'}; known: rgb_ir, rgb")
+    if not duration > 0 or not 1 <= robots <= 8:
+        raise UserError(f"--duration {duration} must be positive and --robots {robots} in 1..8")
+    if checkpoint is not None and not checkpoint.is_file():
+        raise UserError(f"--checkpoint {checkpoint}: no such file")
+    overrides = [] if checkpoint is None else [f"artifacts.segmenter.checkpoint={checkpoint.resolve()}"]
+    models, figures = {}, {}
+    for v in names:
+        rows = []
+        for npz in split_files(corpus, "val"):
+            rec = json.loads(npz.with_suffix(".json").read_text())
+            part = work / v / f"{rec['name']}.jsonl"
+            if not part.is_file():
+                mine_dir = work / "mines" / rec["name"]
+                if not (mine_dir / "mine.json").is_file():
+                    generate_mine(CorpusMine(rec["name"], rec["split"], rec["preset"], rec["config"]), mine_dir)
+                extra = [] if v == "rgb_ir" else ["sim.thermal.enabled=false"]
+                run_dir = work / v / rec["name"]
+                if run_dir.exists():
+                    shutil.rmtree(run_dir)  # an interrupted mission starts again
+                save_rows(part, mission_clusters(mine_dir, run_dir, duration, overrides + extra, robots))
+            got = [json.loads(line) for line in part.read_text().splitlines() if line.strip()]
+            console.print(f"{v} {rec['name']}: {len(got)} clusters, {sum(r['scores'] for r in got)} scoring")
+            rows += got
+        try:
+            models[v], figures[v] = fit_variant(rows)
+        except ValueError as e:
+            raise UserError(f"{v}: {e}") from None
+        models[v].meta.update(val_mines=sorted({r["mine"] for r in rows}), duration_s=duration, robots=robots,
+                              checkpoint=str(checkpoint or "default"))
+        console.print(f"{v}: Brier {figures[v]['brier']} (the paper's ratio: {figures[v]['brier_ratio']}); "
+                      f"reliability {figures[v]['reliability']}")
+    confidence.save(out, models, {"command": "minequad artifacts calibrate", "corpus": str(corpus)})
+    console.print(f"wrote {out}")
 
 
 @app.command()

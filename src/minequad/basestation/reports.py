@@ -171,6 +171,13 @@ class ReportManager:
         self.forbidden: set[str] = set()
         self._sent_ids: set[str] = set()  # every_cluster: the clusters already submitted
         self.exhausted = False  # the command post refused for budget or time
+        self.history: list[tuple[list[Cluster], float, bool]] | None = None  # [] to keep every update's input
+
+    def replay(self, history: list[tuple[list[Cluster], float, bool]]) -> None:
+        """Run the updates another manager saw (its ``history``): the same clusters at the same times,
+        for comparing policies on one mission."""
+        for clusters, t, over in history:
+            self.update(clusters, t, over)
 
     @property
     def left(self) -> int:
@@ -192,6 +199,8 @@ class ReportManager:
         """Merge, rank and submit what the policy picks at time ``t`` (``over``: the mission is over,
         nothing more will come). Returns this call's submissions."""
         cfg = self.cfg
+        if self.history is not None:
+            self.history.append((list(clusters), t, over))
         if cfg.policy == "every_cluster":
             fresh = sorted((c for c in clusters if c.id not in self._sent_ids), key=lambda c: (c.stamp, c.id))
             picks = [Candidate(c.type, c.position, c.confidence, [c]) for c in fresh][:max(self.left, 0)]

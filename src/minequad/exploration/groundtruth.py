@@ -7,6 +7,8 @@ turned into the world frame with the odometry and true headings of the same inst
 
 from __future__ import annotations
 
+from typing import Any
+
 import networkx as nx
 import numpy as np
 
@@ -222,3 +224,34 @@ def branch_matches(
                 fn += 1
         fp += len(got) - len(used)
     return tp, fp, fn
+
+
+def artifacts_seen(meta: dict, rock_scene: Any, cameras: list[np.ndarray], k: Any, min_px: float = 50.0,
+                   max_range_m: float = 15.0) -> set[int]:
+    """Indices of the artifacts some camera saw (evaluation only): within ``max_range_m`` of a camera
+    pose (4x4 world-from-site, the ZED left's), inside its image, with nothing of the rock between, and
+    at least ``min_px`` pixels large (its two largest dimensions' area at that range, intrinsics ``k``)."""
+    from minequad.artifacts.geometry import project, site_to_optical
+
+    arts = meta.get("artifacts", [])
+    if not arts or not cameras:
+        return set()
+    P = np.array([a["position"] for a in arts], float)
+    dims = np.array([sorted(a.get("size_m", [0.3, 0.3, 0.3]))[-2:] for a in arts], float)
+    area = dims[:, 0] * dims[:, 1]
+    seen: set[int] = set()
+    for T in cameras:
+        R, t = T[:3, :3], T[:3, 3]
+        d = np.linalg.norm(P - t, axis=1)
+        p_opt = site_to_optical((P - t) @ R)
+        u, v, z = project(p_opt, k)
+        px = k.fx * k.fy * area / np.maximum(d, 1e-3) ** 2
+        cand = np.flatnonzero((d <= max_range_m) & (z > 0.1) & (u >= 0) & (u < k.width) & (v >= 0)
+                              & (v < k.height) & (px >= min_px))
+        cand = [i for i in cand if i not in seen]
+        if not cand:
+            continue
+        dirs = (P[cand] - t) / d[cand, None]
+        dist, _ = rock_scene.cast(np.broadcast_to(t, dirs.shape), dirs, np.maximum(d[cand] - 0.3, 0.05))
+        seen |= {int(i) for i, h in zip(cand, dist, strict=True) if not np.isfinite(h)}
+    return seen

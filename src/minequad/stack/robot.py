@@ -304,11 +304,12 @@ def build_robot(
     cls, note = artifact_node_class(cfg)
     if cfg.artifacts.enabled and cls is None and strict:
         raise UserError(f"artifacts.enabled: true, but {note}")
-    r.notes.append(note)
-    log.info("%s: %s", name, note)
     if cls is not None:
         r.artifacts = cls(backend, name, bus, cfg.artifacts)
         nodes.append((r.artifacts, 0.0))
+        note = r.artifacts.note  # which model (RGB + IR or RGB only) and confidence it really runs
+    r.notes.append(note)
+    log.info("%s: %s", name, note)
     if db is not None:
         w = cfg.database.writers
         r.db, r.translators = db, Translators(cfg.database.store.features)

@@ -120,6 +120,8 @@ class Team:
     closed: bool = False
     syncs: Executor | None = None  # the database nodes, ticked between steps (see step)
     darpa: CommandPostLink | None = None  # the command post the basestation reports to
+    cameras: dict[str, list[np.ndarray]] = field(default_factory=dict)  # true ZED poses: evaluation only
+    t0: float = 0.0  # the clock when the mission began (the command post's run clock counts from it)
     _arrived: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -277,7 +279,7 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         ex = Executor(be)
         ex.add(base, start=t0 + cfg.basestation.refresh_s)
         team = Team(world, ex, robots, hosts, base_db, base, mine, cfg, out, 0 if host is InProcess else k,
-                    step_s, darpa=darpa)
+                    step_s, darpa=darpa, t0=t0)
         endpoints = {BASESTATION: base_db.server.endpoint,
                      **_call_all(team, "endpoint", {r.name: () for r in robots})}
         _call_all(team, "connect", {r.name: (endpoints,) for r in robots})
@@ -361,6 +363,8 @@ def run(team: Team, duration_s: float, progress: Callable[[float, Team], None] |
                 team._arrived.setdefault(r.name, t)
         if t >= next_sample - 1e-9:
             next_sample += m.sample_s
+            for r in team.robots:
+                team.cameras.setdefault(r.name, []).append(be.true_site_pose(r.name, "zed_left").matrix())
             if progress is not None:
                 progress(t, team)
         if (len(team._arrived) == len(team.robots)
@@ -423,6 +427,17 @@ def sync_bytes(node: DatabaseNode) -> dict[str, int]:
         tot["payload"] += ch.totals.payload_bytes
         tot["rows"] += ch.totals.rows_new
     return tot
+
+
+def seen(team: Team) -> set[int]:
+    """The mine's artifacts a robot's ZED saw (50 px within 15 m, by ground truth)."""
+    from minequad.sensors.camera import camera_intrinsics
+
+    be = team.backend
+    w, h = team.cfg.sim.stereo.size
+    k = camera_intrinsics(be.world.model, be.world.robot(team.robots[0].name).camera_name("zed_left"), w, h)
+    cams = [T for r in team.robots for T in team.cameras.get(r.name, [])]
+    return gt.artifacts_seen(team.mine.meta, team.mine.rock_scene, cams, k)
 
 
 def darpa_report(team: Team) -> dict:
@@ -491,6 +506,8 @@ def report(team: Team) -> dict:
     cpu = sum(parts[r.name]["cpu_s"] for r in team.robots)
     return {
         **darpa_report(team),
+        "artifacts_seen": len(seen(team)),
+        "artifacts_in_mine": len(team.mine.meta.get("artifacts", [])),
         "mine": str(team.mine.path),
         "robots_n": len(team.robots),
         "workers": team.workers,
