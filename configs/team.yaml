@@ -32,6 +32,18 @@ basestation:
   refresh_s: 5.0             # operator view (and its acks) rebuilt this often
   score_radius_m: 5.0        # SubT: a report scores with a same-type artifact this near
   cloud_voxel_m: 0.25
+  reports:                   # the report manager (minequad.basestation.reports)
+    policy: ranked           # ranked: merged, by calibrated confidence; every_cluster: the flood (baseline)
+    merge_m: 4.0             # clusters of one type this near, from any robot: one artifact
+    submit_confidence: 0.5   # submitted at once from this confidence
+    floor_confidence: 0.15   # in the endgame, the best of the rest down to this
+    endgame_fraction: 0.15   # the run's last part (9 of 60 min): spend the reports held back
+    radius_m: 5.0
+    min_detections: 2        # a single detection is no candidate
+  command_post:              # url null: DARPA's surrogate on loopback, scored against the mine (--darpa URL)
+    url: null
+    token_file: null
+    budget: null             # the surrogate's reports; null: two per artifact (the virtual circuit's rule)
 artifacts:
   enabled: true              # ArtifactNode per robot (stereo + thermal); `--set artifacts=false`: off
 operator:

@@ -321,3 +321,36 @@ def test_incremental_cluster_filter_equals_re_placing_everything_every_frame():
         assert len(got) == len(want)
         for g, w in zip(got, want, strict=True):
             assert g[:2] == w[:2] and np.array_equal(g[2], w[2]) and g[3] == w[3]
+
+
+def test_confidence_fit_is_calibrated_on_its_data_and_files_are_checked(tmp_path):
+    from minequad.artifacts import confidence
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for _ in range(400):  # many detections over many frames: an artifact; one or two: often not
+        n = int(rng.integers(1, 30))
+        ev = {"detections": n, "frames": max(1, n - int(rng.integers(0, 3))), "span_s": n * 0.3,
+              "ratio": float(rng.uniform(0.2, 1)), "spread_m": float(rng.uniform(0, 1.5)),
+              "pixels_max": float(rng.uniform(10, 800)), "range_min_m": float(rng.uniform(1, 15)),
+              "other_classes": float(rng.uniform(0, 0.5))}
+        rows.append((ev, "drill", rng.random() < 1 / (1 + np.exp(-(np.log1p(n) - 2.0) * 3))))
+    X = np.stack([confidence.features(e, t) for e, t, _ in rows])
+    y = np.array([s for *_, s in rows], float)
+    cal = confidence.fit(X, y)
+    p = np.array([cal.probability(e, t) for e, t, _ in rows])
+    assert confidence.brier(p, y) < confidence.brier(np.full(len(y), y.mean()), y)
+    for b in confidence.reliability(p, y):  # calibrated in sample: each bin near the diagonal
+        assert b["n"] < 20 or abs(b["predicted"] - b["observed"]) < 0.15, b
+    assert cal.probability({"detections": 25, "frames": 24}, "drill") > cal.probability({"detections": 1}, "drill")
+    path = tmp_path / "cal.json"
+    confidence.save(path, {"rgb_ir": cal})
+    back = confidence.Calibration.load(path, "rgb_ir")
+    assert np.allclose(back.coef, cal.coef, atol=1e-6)
+    with pytest.raises(UserError, match="rgb"):
+        confidence.Calibration.load(path, "rgb")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(UserError, match="bad.json"):
+        confidence.Calibration.load(tmp_path / "bad.json", "rgb_ir")
+    with pytest.raises(ValueError, match="both outcomes"):
+        confidence.fit(X[:5], np.zeros(5))

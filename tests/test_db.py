@@ -169,6 +169,8 @@ def test_translators_roundtrip_through_the_database():
     pose = Pose(np.array([1.0, 2.0, 0.3]), np.array([0.0, 0.0, 0.0, 1.0]))
     msgs = [
         ArtifactReport("a1", "backpack", np.array([3.0, 4.0, 0.5]), 10.0, 0.9, 4),
+        ArtifactReport("a2", "survivor", np.array([3.0, 4.0, 0.5]), 10.5, 0.7, 4,
+                       {"detections": 5.0, "ir_max_c": 31.5}, b"\xff\xd8jpeg bytes\xff\xd9"),
         RobotState(11.0, pose, Mode.WALK, False, Twist(0.5, 0.0, 0.1)),
         BluetoothReport(12.0, "AA:BB:CC:DD:EE:FF", -61.0, pose, "phone"),
         Keyframe(4, 13.0, pose, _png(), 1, 2),

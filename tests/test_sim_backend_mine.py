@@ -10,6 +10,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
@@ -165,6 +166,34 @@ def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
     truth = np.asarray(meta["artifacts"][i]["position"], float)
     near = [np.linalg.norm(p - truth) for t, p, _ in node_reports(node) if t == "survivor"]
     assert near and min(near) < 5.0, near
+    assert node.variant == "rgb_ir" and "RGB + IR" in node.note
+    # each report carries its cluster's evidence and a JPEG of its largest view
+    rep = max(node.reports.values(), key=lambda r: r.evidence["detections"])
+    assert rep.evidence["detections"] >= 2 and rep.evidence["frames"] >= 1 and "ir_max_c" in rep.evidence
+    img = cv2.imdecode(np.frombuffer(rep.thumbnail, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and max(img.shape[:2]) == cfg.thumbnail_px
+
+
+def test_artifact_node_runs_rgb_only_without_a_thermal_camera(mine_dir):
+    from minequad.artifacts.config import ArtifactsConfig
+    from minequad.artifacts.evaluate import walk_past
+    from minequad.artifacts.node import ArtifactNode
+    from minequad.runtime import Bus
+
+    meta = load_mine(mine_dir).meta
+    i = next(j for j, a in enumerate(meta["artifacts"]) if a["type"] == "survivor" and "drift" in a)
+    cfg = ArtifactsConfig()
+    sensors = SimBackendConfig().only(["stereo", "segmentation"])  # no Boson
+    sensors.stereo.depth_size = cfg.segmenter.size
+    b = SimBackend.from_mine(mine_dir, 1, "kinematic", sensors)
+    try:
+        node = ArtifactNode(b, "robot1", Bus(), cfg)
+        walk_past(mine_dir, [node], b, [i])
+    finally:
+        b.close()
+    assert node.variant == "rgb" and not node.segmenter.uses_ir and "RGB only" in node.note
+    assert node.frames > 10  # it segments every frame: no waiting for a thermal image that never comes
+    assert all("ir_max_c" not in r.evidence for r in node.reports.values())
 
 
 def test_render_tiles_keep_the_image(mine_dir):

@@ -120,17 +120,26 @@ def test_deployments_continue_the_pattern():
 
 def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tmp_path):
 
+    from minequad.darpa.post import CommandPost
+    from minequad.darpa.server import serve
+
+    # a command post elsewhere (--darpa URL), with the one artifact the test reports
+    post = CommandPost([("drill", [4.5, 1.0, 0.5])], budget=3, duration_s=None)
+    server = serve(post, "s3cret")
+    (tmp_path / "token").write_text("s3cret\n")
     cfg = RunConfig.model_validate({
         "team": {"robots": [{"time_limit_s": 30, "turns": ["L"]},
                             {"start_delay_s": 1.0, "time_limit_s": 20}]},
         "sim": {"seed": 3},
         "operator": True,
-        "basestation": {"refresh_s": 2.0},
+        "basestation": {"refresh_s": 2.0,
+                        "command_post": {"url": server.url, "token_file": str(tmp_path / "token")}},
     })
-    team = tm.build(None, cfg, tmp_path, 2, terrain="flat")  # workers=0: the robots' nodes are here
+    team = tm.build(None, cfg, tmp_path / "run", 2, terrain="flat")  # workers=0: the robots' nodes are here
     try:
         tm.run(team, 3.0)
-        rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1)
+        rep = ArtifactReport("robot1/a1", "drill", np.array([4.0, 1.0, 0.5]), 3.0, 0.9, keyframe=-1,
+                             evidence={"detections": 3.0})
         team.robot("robot1").nodes.bus.publish(topics.ARTIFACT_REPORT.of("robot1"), rep)
         tm.run(team, 3.0)
         assert team.robots[1].nodes.sm.started == pytest.approx(cfg.mission.go_at_s + 1.0)
@@ -148,6 +157,10 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
         assert np.allclose(placed.position, [4.0, 1.0, 0.5])
         # the ack travelled back over the radio to the robot that reported it
         assert team.robot("robot1").nodes.db.is_acked(art.hash)
+        # the basestation reported it to the command post, once, and it scored
+        assert post.reports == 1 and post.score == 1 and team.base.reports.score == 1
+        d = tm.darpa_report(team)
+        assert (d["score"], d["reports_submitted"], d["budget"], d["precision"]) == (1, 1, 3, 1.0)
         # the robots relay each other's tables
         assert team.robot("robot2").nodes.db.list(table="robot1", feature="status")
         # the operator link of each robot is served (TCP, loopback) and reaches its state machine
@@ -162,8 +175,10 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
             rep = fut.result(timeout=1.0)
             assert rep["ok"] and rep["result"]["applied"] and rep["result"]["state"] == "EXPLORE"
         assert team.robot("robot2").nodes.sm.time_limit == 15.0
+        assert post.reports == 1  # refreshes since found nothing new to spend a report on
     finally:
         team.close()
+        server.close()
 
 
 def _cli(*args, timeout=120):

@@ -109,7 +109,9 @@ class Placer:
     def __init__(self, backend, robot: str = "robot1") -> None:
         self.backend, self.robot = backend, robot
         self.latest: dict[str, object] = {}
-        for s in ("stereo", "thermal", "segmentation"):
+        have = backend.capabilities(robot).streams
+        self.streams = [s for s in ("stereo", "thermal", "segmentation") if s in have]  # thermal may be off
+        for s in self.streams:
             backend.subscribe(robot, s, lambda m, s=s: self.latest.__setitem__(s, m))
 
     def place(self, x: float, y: float, yaw: float, z: float) -> bool:
@@ -117,15 +119,15 @@ class Placer:
         return self.backend.teleport(self.robot, x, y, yaw, z)
 
     def frame(self, brightness: float = 1.0
-              ) -> tuple[StereoFrame, ThermalImage, SegmentationImage, Pose] | None:
+              ) -> tuple[StereoFrame, ThermalImage | None, SegmentationImage, Pose] | None:
         self.backend.set_headlight(self.robot, brightness)
         self.latest.clear()
         rate = 5.0
         t = (np.floor(self.backend.clock.now() * rate + 1e-6) + 1) / rate
         self.backend.advance(t)
-        if len(self.latest) < 3 or self.backend.state(self.robot).fallen:  # too steep to stand here
+        if len(self.latest) < len(self.streams) or self.backend.state(self.robot).fallen:  # too steep here
             return None
-        return (self.latest["stereo"], self.latest["thermal"], self.latest["segmentation"],  # type: ignore
+        return (self.latest["stereo"], self.latest.get("thermal"), self.latest["segmentation"],  # type: ignore
                 self.backend.true_site_pose(self.robot, "zed_left"))
 
 

@@ -506,8 +506,8 @@ def report(team: Team) -> dict:
     cpu = sum(parts[r.name]["cpu_s"] for r in team.robots)
     return {
         **darpa_report(team),
-        "artifacts_seen": len(seen(team)),
-        "artifacts_in_mine": len(team.mine.meta.get("artifacts", [])),
+        "artifacts_seen": None if team.mine is None else len(seen(team)),
+        "artifacts_in_mine": None if team.mine is None else len(team.mine.meta.get("artifacts", [])),
         "mine": str(team.mine.path),
         "robots_n": len(team.robots),
         "workers": team.workers,
