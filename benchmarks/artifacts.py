@@ -1,7 +1,8 @@
 """Artifact detection benchmark (paper Sec. VII) on a mine the network never saw (NIOSH EX).
 
-1. Segmentation: held-out frames of the generated NIOSH EX course (preset ``niosh-ex``; training
-   used four random ``small`` mines), rendered as in training (views of artifacts from 1-15 m and
+1. Segmentation: held-out frames of the generated NIOSH EX course (preset ``niosh-ex``, a test mine
+   of the corpus: training and model selection used other mines, ``minequad.artifacts.corpus``),
+   rendered as in training (views of artifacts from 1-15 m and
    random poses). Per-class IoU over all pixels and mIoU over the five artifact classes for
    ERFNet on RGB + registered IR (ours) and the baseline: the same ERFNet trained the same way
    (same frames, seed, iterations, class-balanced loss) on RGB only. Both are in the committed
