@@ -102,3 +102,13 @@ def test_manager_stops_when_the_command_post_closes(post):
     clock["t"] = 100.0  # the run is over on the command post
     m.update([cl("robot1", 0, "backpack", [10, 0, 0], 0.9)], 100.0)
     assert m.exhausted and m.submissions == [] and p.reports == 0
+
+
+def test_a_scored_artifact_is_not_reported_again_when_its_clusters_drift_away(post):
+    p, client, clock = post
+    m = ReportManager(command_post_submitter(client), budget=4, run_s=100.0)
+    clock["t"] = 5
+    m.update([cl("robot1", 0, "backpack", [10, 0, 0], 0.8)], 5)
+    clock["t"] = 10  # a new pose graph moves it 6 m: still the artifact that scored
+    m.update([cl("robot1", 0, "backpack", [16, 0, 0], 0.8)], 10)
+    assert p.reports == 1 and p.score == 1

@@ -108,11 +108,15 @@ def merge(clusters: list[Cluster], merge_m: float) -> list[Candidate]:
 
 
 def believed_reported(cand: Candidate, done: list[Submission], cfg: ReportsConfig) -> bool:
-    """Whether a report already covers ``cand``: one of its type that scored within ``merge_m``, or one
-    that did not score within the scoring radius (the same place would not score now either)."""
+    """Whether a report already covers ``cand``: one of its type that scored with one of its clusters or
+    within ``merge_m``, or one that did not score within the scoring radius (the same place would not
+    score now either)."""
+    ids = {m.id for m in cand.members}
     for s in done:
         if s.type != cand.type or s.scored is None:
             continue
+        if s.scored and ids & set(s.members):  # it scored with these clusters, wherever they move now
+            return True
         d = float(np.linalg.norm(s.position - cand.position))
         if (s.scored and d <= cfg.merge_m) or (not s.scored and d <= cfg.radius_m):
             return True
