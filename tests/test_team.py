@@ -205,6 +205,9 @@ def _cli(*args, timeout=120):
         (["--set", "database.network.sync_rate_hz=-1"], "database.network.sync_rate_hz"),
         (["--workers", "-1"], "--workers: 0 (one process) or more, got -1"),
         (["--workers", "2", "--ray", "local"], "--workers and --ray: choose one"),
+        (["--darpa", "http://127.0.0.1:9"], "--darpa and --darpa-token-file go together"),
+        (["--set", "basestation.reports.merge_m=-1"], "basestation.reports.merge_m"),
+        (["--set", "basestation.reports.policy=all"], "basestation.reports.policy"),
     ],
 )
 def test_team_cli_bad_input_is_one_line(tmp_path, extra, message):
