@@ -3,10 +3,11 @@
 1. Segmentation on the corpus's **test** mines (``minequad.artifacts.corpus``: two unseen random
    mines and the NIOSH EX and SR courses, none used in training or model selection), rendered as the
    corpus renders (views of artifacts from 1-15 m and random poses). Per-class IoU over all pixels and
-   mIoU over the artifact classes for ours (ERFNet, RGB + registered IR), ours RGB-only, and the peer
-   (LR-ASPP on MobileNetV3-Large, no pretrained weights, trained the same way on the same corpus: same
-   augmentations, loss, iterations, seed, model selection), with CPU ms per frame (1 thread, the
-   network as the robot runs it, minimum of 10).
+   mIoU over the artifact classes for every model in the robot's checkpoint: ERFNet (the paper's
+   network) and the peer, LR-ASPP on MobileNetV3-Large (no pretrained weights), both trained the same
+   way on the same corpus (augmentations, loss, iterations, seed, selection on the validation mines)
+   on RGB + registered IR, and the RGB-only model; the robot runs whichever won on validation
+   (``robot_runs``). CPU ms per frame: 1 thread, the network as the robot runs it, minimum of 10.
 2. End to end, with the mapper's poses and the real team stack: 3-robot team missions with detection
    on, in two unseen random mines and on NIOSH EX, each short enough to fit minutes (``--duration``),
    the basestation's report manager submitting through DARPA's command post surrogate over HTTP under
@@ -77,9 +78,6 @@ def test_frames(work: Path, views: int, negatives: int) -> Frames:
 def segmentation(frames: Frames, models: dict[str, tuple[Path, str]]) -> dict:
     out = {}
     for name, (path, variant) in models.items():
-        if not Path(path).is_file():
-            out[name] = None
-            continue
         s = Segmenter(path, variant, threads=1)
         ir = frames.ir.astype(np.float32) if s.uses_ir else None
         pred = np.concatenate([s.predict(frames.rgb[i:i + 8], None if ir is None else ir[i:i + 8])
@@ -90,8 +88,9 @@ def segmentation(frames: Frames, models: dict[str, tuple[Path, str]]) -> dict:
             t = time.process_time()
             s.predict(frames.rgb[0], None if ir is None else ir[0])
             times.append(time.process_time() - t)
-        out[name] = {"miou": round(m, 4), "iou": dict(zip(ARTIFACT_CLASSES, per, strict=True)),
-                     "ms_per_frame": round(1000 * min(times), 1)}
+        out[name] = {"arch": s.meta.get("arch", "erfnet"), "in_channels": s.model.in_channels,
+                     "miou": round(m, 4), "iou": dict(zip(ARTIFACT_CLASSES, per, strict=True)),
+                     "ms_per_frame": round(1000 * min(times), 1), "val_miou": s.meta.get("val_miou")}
     return out
 
 
@@ -135,8 +134,6 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=40, help="test frames looking at artifacts, per mine")
     ap.add_argument("--negatives", type=int, default=10, help="test frames at random poses, per mine")
     ap.add_argument("--duration", type=float, default=90.0, help="simulated seconds per mission")
-    ap.add_argument("--peer", type=Path, default=Path("out/models/lraspp_peer.pt"),
-                    help="the peer's checkpoint (minequad artifacts train --arch lraspp; see the model card)")
     ap.add_argument("--mines", default=",".join(E2E_MINES), help="missions: comma list of test mines")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -147,8 +144,11 @@ def main() -> None:
         work = Path(tmp)
     ckpt = ArtifactsConfig().segmenter.checkpoint
     frames = test_frames(work, args.views, args.negatives)
-    seg = segmentation(frames, {"ours": (ckpt, "rgb_ir"), "ours_rgb_only": (ckpt, "rgb"),
-                                "peer": (args.peer, "rgb_ir")})
+    # every model in the robot's checkpoint: rgb_ir (what the robot runs with a Boson), rgb (without),
+    # and whichever network lost the selection on the validation mines (kept for this comparison)
+    variants = list(torch.load(ckpt, map_location="cpu", weights_only=True)["models"])
+    seg = segmentation(frames, {v: (ckpt, v) for v in variants})
+    arch = {v: seg[v]["arch"] for v in variants}
     print(json.dumps({"segmentation": seg, "test_frames": len(frames)}), flush=True)
     missions = []
     # the robots leave 10 s apart, each with time to get back
@@ -171,10 +171,14 @@ def main() -> None:
         if tot["baseline_reports"] else None,
         "score_per_seen": round(tot["score"] / tot["artifacts_seen"], 3) if tot["artifacts_seen"] else None,
         "never_above_budget": all(m["reports_submitted"] <= m["budget"] for m in missions),
-        "miou": seg["ours"]["miou"], "miou_rgb_only": seg["ours_rgb_only"]["miou"],
-        "miou_peer": None if seg["peer"] is None else seg["peer"]["miou"],
-        "ms_per_frame": {k: None if v is None else v["ms_per_frame"] for k, v in seg.items()},
-        "iou": {k: None if v is None else v["iou"] for k, v in seg.items()},
+        "miou": seg["rgb_ir"]["miou"], "miou_rgb_only": seg["rgb"]["miou"],
+        "miou_peer": next((seg[v]["miou"] for v in variants if arch[v] == "lraspp" and seg[v]["in_channels"] == 4),
+                          None),
+        "miou_erfnet": next((seg[v]["miou"] for v in variants if arch[v] == "erfnet" and seg[v]["in_channels"] == 4),
+                            None),
+        "robot_runs": arch["rgb_ir"],
+        "ms_per_frame": {v: seg[v]["ms_per_frame"] for v in variants},
+        "iou": {v: seg[v]["iou"] for v in variants},
         "missions": missions, "mission_s": args.duration, "test_frames": len(frames),
     }
     if tmp is not None:

@@ -1,6 +1,6 @@
 # Artifact detection (paper Sec. VII): ERFNet on ZED RGB + registered Boson IR, 3-D from stereo
 # depth, keyframe-relative positions, clustering with confidence. These are the defaults.
-# segmenter.checkpoint defaults to assets/models/erfnet_artifacts.pt (shipped inside the package).
+# segmenter.checkpoint defaults to assets/models/artifact_segmenter.pt (shipped inside the package).
 rate_hz: 5.0
 segmenter:
   size: [336, 192]      # network input (W, H): half the ZED's 672x376

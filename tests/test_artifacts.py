@@ -227,6 +227,8 @@ def test_pack_merges_variants(tmp_path):
     assert pack(tmp_path / "ab.pt", [tmp_path / "a.pt", tmp_path / "b.pt"]) == ["rgb_ir", "rgb"]
     assert load_model(tmp_path / "ab.pt", "rgb")[0].in_channels == 3
     assert load_model(tmp_path / "ab.pt", "rgb_ir")[1] == {"v": "a"}
+    assert pack(tmp_path / "r.pt", [tmp_path / "a.pt"], {tmp_path / "a.pt": {"rgb_ir": "erfnet"}}) == ["erfnet"]
+    assert load_model(tmp_path / "r.pt", "erfnet")[0].in_channels == 4
     (tmp_path / "junk.pt").write_bytes(b"x")
     with pytest.raises(UserError, match="junk.pt"):
         pack(tmp_path / "c.pt", [tmp_path / "junk.pt"])

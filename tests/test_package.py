@@ -51,14 +51,14 @@ def test_the_wheel_carries_configs_models_presets_topologies_and_the_checkpoint(
                 for d in ("configs", "sim", "assets/mines", "assets/models") for p in (ROOT / d).rglob("*")
                 if p.is_file()}
     must = ("configs/mine.yaml", "sim/vision60/vision60.xml", "assets/mines/presets/small.yaml",
-            "assets/mines/niosh/sr_edgelist.csv", "assets/models/erfnet_artifacts.pt")
+            "assets/mines/niosh/sr_edgelist.csv", "assets/models/artifact_segmenter.pt")
     assert {f"minequad/data/{m}" for m in must} <= expected
     assert expected <= names, sorted(expected - names)
     assert "minequad/resources.py" in names and "minequad/py.typed" in names
     # Shipped byte for byte (through the source tree's symlinks, not the links themselves).
     z = zipfile.ZipFile(wheel)
-    assert z.read("minequad/data/assets/models/erfnet_artifacts.pt") == (
-        ROOT / "assets" / "models" / "erfnet_artifacts.pt").read_bytes()
+    assert z.read("minequad/data/assets/models/artifact_segmenter.pt") == (
+        ROOT / "assets" / "models" / "artifact_segmenter.pt").read_bytes()
 
 
 def test_resources_name_repository_paths_and_refuse_what_is_not_shipped():
@@ -101,4 +101,4 @@ def test_the_installed_wheel_generates_a_preset_mine_and_explores_it_from_elsewh
             "from minequad.artifacts.segment import Segmenter; "
             "Segmenter(C().checkpoint); print(C().checkpoint)")
     assert r.returncode == 0, r.stderr
-    assert Path(r.stdout.strip()) == site / "minequad" / "data" / "assets" / "models" / "erfnet_artifacts.pt"
+    assert Path(r.stdout.strip()) == site / "minequad" / "data" / "assets" / "models" / "artifact_segmenter.pt"

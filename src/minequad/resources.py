@@ -53,7 +53,7 @@ def niosh_dir() -> Path:
 
 
 def model_path(name: str) -> Path:
-    """A trained network's weights, ``assets/models/<name>``, e.g. ``model_path("erfnet_artifacts.pt")``."""
+    """A trained network's weights, ``assets/models/<name>``, e.g. ``model_path("artifact_segmenter.pt")``."""
     return resource("assets", "models", name)
 
 

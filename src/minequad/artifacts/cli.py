@@ -248,14 +248,24 @@ def detect(
 
 @app.command()
 def pack(
-    sources: Annotated[list[Path], typer.Argument(help="Checkpoints to merge (later ones win).")],
+    sources: Annotated[list[str], typer.Argument(help="Checkpoints to merge (later ones win); "
+                                                      "FILE@VARIANT=NAME stores FILE's VARIANT as NAME.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write.")],
 ) -> None:
     """Merge models trained separately (e.g. ours and the RGB baseline) into one checkpoint."""
     from minequad.artifacts.segment import pack as run
 
-    for s in sources:
-        if not s.is_file():
-            raise UserError(f"{s}: no such checkpoint")
-    names = run(out, list(sources))
+    paths, rename = [], {}
+    for item in sources:
+        path, _, spec = item.partition("@")
+        p = Path(path)
+        if not p.is_file():
+            raise UserError(f"{p}: no such checkpoint")
+        if spec:
+            old, eq, new = spec.partition("=")
+            if not eq or not old or not new:
+                raise UserError(f"{item}: want FILE@VARIANT=NAME")
+            rename.setdefault(p, {})[old] = new
+        paths.append(p)
+    names = run(out, paths, rename)
     console.print(f"wrote {out}: {', '.join(names)} ({out.stat().st_size / 1e6:.2f} MB)")

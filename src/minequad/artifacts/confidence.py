@@ -89,10 +89,21 @@ class Calibration:
 
 
 def save(path: Path, models: dict[str, Calibration], meta: dict | None = None) -> None:
-    """Calibrations by detector variant into one file."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({"format": FORMAT, "features": list(FEATURES), "meta": meta or {},
-                                      "models": {v: c.to_json() for v, c in models.items()}}, indent=1))
+    """Calibrations by detector variant into one file; the file's other variants are kept."""
+    path = Path(path)
+    keep = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+            if old.get("format") == FORMAT and old.get("features") == list(FEATURES):
+                keep = old.get("models", {})
+        except ValueError:
+            pass  # not a calibration: overwritten
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"format": FORMAT, "features": list(FEATURES), "meta": meta or {},
+                               "models": keep | {v: c.to_json() for v, c in models.items()}}, indent=1))
+    tmp.replace(path)
 
 
 def fit(X: np.ndarray, y: np.ndarray, l2: float = 1.0) -> Calibration:

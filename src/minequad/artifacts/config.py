@@ -9,7 +9,7 @@ import pydantic
 from minequad.config import BaseConfig
 from minequad.resources import model_path, resource
 
-DEFAULT_CHECKPOINT = model_path("erfnet_artifacts.pt")
+DEFAULT_CHECKPOINT = model_path("artifact_segmenter.pt")
 DEFAULT_CALIBRATION = resource("assets", "models") / "report_confidence.json"  # may not exist yet
 
 

@@ -120,12 +120,14 @@ class Segmenter:
         return self.logits(rgb, ir).argmax(-3).to(torch.uint8).cpu().numpy()
 
 
-def pack(out: Path, sources: list[Path]) -> list[str]:
-    """Merge the models of several checkpoints into one file (later sources win); variant names."""
+def pack(out: Path, sources: list[Path], rename: dict[Path, dict[str, str]] | None = None) -> list[str]:
+    """Merge the models of several checkpoints into one file (later sources win); variant names.
+    ``rename``: per source, variant -> the name it gets in ``out``."""
     merged: dict[str, Any] = {}
     for src in sources:
         load_model(src, next(iter(_raw(src)["models"]), "rgb_ir"), torch.device("cpu"))  # validates
-        merged.update(_raw(src)["models"])
+        names = (rename or {}).get(src, {})
+        merged.update({names.get(k, k): v for k, v in _raw(src)["models"].items()})
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     torch.save({"format": FORMAT, "classes": list(ARTIFACT_CLASSES), "models": merged}, out)
     return list(merged)
