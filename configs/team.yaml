@@ -40,6 +40,8 @@ basestation:
     endgame_fraction: 0.15   # the run's last part (9 of 60 min): spend the reports held back
     radius_m: 5.0
     min_detections: 2        # a single detection is no candidate
+    # calibration: assets/models/report_confidence.json by default; its Bluetooth model makes each phone
+    # heard a candidate cell phone (null: camera detections only)
   command_post:              # url null: DARPA's surrogate on loopback, scored against the mine (--darpa URL)
     url: null
     token_file: null

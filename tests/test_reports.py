@@ -112,3 +112,20 @@ def test_a_scored_artifact_is_not_reported_again_when_its_clusters_drift_away(po
     clock["t"] = 10  # a new pose graph moves it 6 m: still the artifact that scored
     m.update([cl("robot1", 0, "backpack", [16, 0, 0], 0.8)], 10)
     assert p.reports == 1 and p.score == 1
+
+
+def test_each_phone_heard_is_a_candidate_with_the_signal_models_confidence():
+    from minequad.artifacts.confidence import SignalCalibration
+    from minequad.basestation.node import clusters_of
+    from minequad.basestation.view import RobotView, Snapshot
+    from minequad.messages import BluetoothReport, Pose
+
+    sig = SignalCalibration.fit(np.array([-45.0, -50, -55, -58, -62, -66, -70, -75]),
+                                np.array([1, 1, 1, 0, 1, 0, 0, 0], float))
+    assert sig.probability(-45) > 0.8 > 0.2 > sig.probability(-75)
+    pose = Pose(np.array([30.0, 2.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+    snap = Snapshot(1.0, {"robot1": RobotView("robot1", bluetooth=[(BluetoothReport(1.0, "02:00", -48.0, pose), b"h")])},
+                    [], 5.0)
+    assert clusters_of(snap) == []  # without the signal model: the camera's clusters only
+    (c,) = clusters_of(snap, sig)
+    assert c.type == "cell_phone" and np.allclose(c.position, [30, 2, 0]) and c.confidence == sig.probability(-48)

@@ -57,6 +57,30 @@ def mission_clusters(mine_dir: Path, out: Path, duration_s: float, overrides: li
     return rows
 
 
+def bluetooth_rows(db_path: Path, mine_meta: dict) -> list[dict]:
+    """The phones a finished run's basestation heard (its database at ``db_path``): strongest RSSI and
+    whether the robot was then within the scoring radius of that phone."""
+    from minequad.basestation.scoring import truth_from_mine
+    from minequad.db.config import DatabaseConfig
+    from minequad.db.store import Database
+    from minequad.db.translators import Translators
+
+    truth = truth_from_mine(mine_meta)
+    db = Database(db_path, "basestation")
+    try:
+        tr = Translators(DatabaseConfig().features)
+        out = []
+        for t in db.tables():
+            for row in db.list(table=t, feature="bluetooth", latest_only=True):
+                rep = tr.read(row)
+                ok, d = label("cell_phone", np.asarray(rep.pose.position, float), truth)
+                out.append({"robot": t, "mac": rep.mac, "rssi_dbm": rep.rssi_dbm, "scores": ok,
+                            "error_m": None if not np.isfinite(d) else round(d, 2)})
+        return out
+    finally:
+        db.close()
+
+
 def fit_variant(rows: list[dict], l2: float = 1.0) -> tuple[Calibration, dict]:
     """The calibration of one variant's clusters, and its in-sample reliability and Brier score
     (against the paper's ratio as a probability)."""

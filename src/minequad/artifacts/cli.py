@@ -156,7 +156,7 @@ def calibrate(
     """Fit the reports' confidence on the corpus's validation mines: a mission in each, its clusters
     labelled by the ground truth after the run, a logistic model per detector variant."""
     from minequad.artifacts import confidence
-    from minequad.artifacts.calibrate import fit_variant, mission_clusters, save_rows
+    from minequad.artifacts.calibrate import bluetooth_rows, fit_variant, mission_clusters, save_rows
     from minequad.artifacts.corpus import CorpusMine, generate_mine, split_files
 
     names = [v.strip() for v in variants.split(",") if v.strip()]
@@ -194,6 +194,21 @@ def calibrate(
                               checkpoint=str(checkpoint or "default"))
         console.print(f"{v}: Brier {figures[v]['brier']} (the paper's ratio: {figures[v]['brier_ratio']}); "
                       f"reliability {figures[v]['reliability']}")
+    # phones by their Bluetooth signal: every finished mission's basestation, whichever variant ran it
+    bt = []
+    for part in sorted(work.glob("*/*.jsonl")):
+        db_path = part.with_suffix("") / "db" / "basestation.sqlite"
+        mine_json = work / "mines" / part.stem / "mine.json"
+        if db_path.is_file() and mine_json.is_file():
+            bt += bluetooth_rows(db_path, json.loads(mine_json.read_text()))
+    if len({r["scores"] for r in bt}) == 2:
+        sig = confidence.SignalCalibration.fit(np.array([r["rssi_dbm"] for r in bt]),
+                                               np.array([r["scores"] for r in bt], float))
+        models["bluetooth"] = sig
+        console.print(f"bluetooth: {len(bt)} phones heard, {sum(r['scores'] for r in bt)} within 5 m; "
+                      f"P at -50/-60/-70 dBm: {', '.join(f'{sig.probability(v):.2f}' for v in (-50, -60, -70))}")
+    else:
+        console.print(f"bluetooth: {len(bt)} phones heard, not both outcomes: no Bluetooth calibration")
     confidence.save(out, models, {"command": "minequad artifacts calibrate", "corpus": str(corpus)})
     console.print(f"wrote {out}")
 

@@ -88,7 +88,7 @@ class Calibration:
         return Calibration(np.asarray(m["coef"], float), float(m["intercept"]), dict(m.get("meta", {})))
 
 
-def save(path: Path, models: dict[str, Calibration], meta: dict | None = None) -> None:
+def save(path: Path, models: dict[str, Calibration | SignalCalibration], meta: dict | None = None) -> None:
     """Calibrations by detector variant into one file; the file's other variants are kept."""
     path = Path(path)
     keep = {}
@@ -104,6 +104,41 @@ def save(path: Path, models: dict[str, Calibration], meta: dict | None = None) -
     tmp.write_text(json.dumps({"format": FORMAT, "features": list(FEATURES), "meta": meta or {},
                                "models": keep | {v: c.to_json() for v, c in models.items()}}, indent=1))
     tmp.replace(path)
+
+
+@dataclass
+class SignalCalibration:
+    """P(a phone lies within the scoring radius of where the robot heard it strongest) from that
+    strongest RSSI: the paper finds phones by their Bluetooth signal, which the camera barely sees."""
+
+    coef: float
+    intercept: float
+    meta: dict = field(default_factory=dict)
+
+    def probability(self, rssi_dbm: float) -> float:
+        return float(_sigmoid(np.asarray(self.coef * (rssi_dbm + 60.0) / 10.0 + self.intercept)))
+
+    def to_json(self) -> dict:
+        return {"coef": [round(self.coef, 6)], "intercept": round(self.intercept, 6), "meta": self.meta}
+
+    @staticmethod
+    def fit(rssi: np.ndarray, y: np.ndarray) -> SignalCalibration:
+        c = fit(((np.asarray(rssi, float) + 60.0) / 10.0)[:, None], y, l2=0.1)
+        return SignalCalibration(float(c.coef[0]), c.intercept, c.meta)
+
+    @staticmethod
+    def load(path: Path) -> SignalCalibration | None:
+        """The file's Bluetooth calibration; None if it has none (or there is no file)."""
+        path = Path(path)
+        if not path.is_file():
+            return None
+        try:
+            m = json.loads(path.read_text()).get("models", {}).get("bluetooth")
+        except (OSError, ValueError, AttributeError) as e:
+            raise UserError(f"{path}: not a readable confidence calibration ({e})") from None
+        if not isinstance(m, dict) or len(m.get("coef", [])) != 1:
+            return None
+        return SignalCalibration(float(m["coef"][0]), float(m["intercept"]), dict(m.get("meta", {})))
 
 
 def fit(X: np.ndarray, y: np.ndarray, l2: float = 1.0) -> Calibration:

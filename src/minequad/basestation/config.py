@@ -8,6 +8,7 @@ from typing import Literal
 import pydantic
 
 from minequad.config import BaseConfig
+from minequad.resources import resource
 
 
 class ReportsConfig(BaseConfig):
@@ -21,6 +22,9 @@ class ReportsConfig(BaseConfig):
         0.15, ge=0, le=1, description="the last part of the run (9 of 60 min): spend what is left")
     radius_m: float = pydantic.Field(5.0, gt=0, description="the scoring radius (DARPA: 5 m)")
     min_detections: int = pydantic.Field(2, ge=1, description="a single detection is never a candidate")
+    calibration: Path | None = pydantic.Field(
+        resource("assets", "models") / "report_confidence.json",
+        description="its Bluetooth model makes a candidate phone of each phone heard (None: camera only)")
 
 
 class CommandPostConfig(BaseConfig):

@@ -6,6 +6,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
+from minequad.artifacts.confidence import SignalCalibration
 from minequad.basestation.config import BasestationConfig
 from minequad.basestation.reports import Cluster, ReportManager
 from minequad.basestation.view import Basestation, Snapshot
@@ -13,11 +16,19 @@ from minequad.db.store import Database
 from minequad.runtime import Node
 
 
-def clusters_of(snap: Snapshot) -> list[Cluster]:
-    """The placed artifact rows of a snapshot, as the report manager takes them."""
-    return [Cluster(a.robot, a.report.id, a.report.type, a.position, float(a.report.confidence),
-                    float(a.report.stamp), int(a.report.evidence.get("detections", 1)), a.report.thumbnail)
-            for a in snap.artifacts if a.position is not None]
+def clusters_of(snap: Snapshot, signal: SignalCalibration | None = None) -> list[Cluster]:
+    """The placed artifact rows of a snapshot, as the report manager takes them; with a Bluetooth
+    ``signal`` model, each phone heard too: a cell phone where its robot heard it strongest."""
+    out = [Cluster(a.robot, a.report.id, a.report.type, a.position, float(a.report.confidence),
+                   float(a.report.stamp), int(a.report.evidence.get("detections", 1)), a.report.thumbnail)
+           for a in snap.artifacts if a.position is not None]
+    if signal is not None:
+        for name, v in snap.robots.items():
+            for rep, _ in v.bluetooth:
+                # a device heard counts as more than one detection: one strong reply is evidence enough
+                out.append(Cluster(name, f"{name}/bt/{rep.mac}", "cell_phone", np.asarray(rep.pose.position, float),
+                                   signal.probability(rep.rssi_dbm), float(rep.stamp), 2))
+    return out
 
 
 class BasestationNode(Node):
@@ -32,6 +43,8 @@ class BasestationNode(Node):
         self.base = Basestation(db, None if mine is None else mine.meta, self.cfg)
         self.recorder = recorder
         self.reports = reports
+        cal = self.cfg.reports.calibration
+        self.signal = SignalCalibration.load(cal) if reports is not None and cal is not None else None
         self.snapshot: Snapshot | None = None
         self.acks = 0
         if recorder is not None and mine is not None:
@@ -42,7 +55,7 @@ class BasestationNode(Node):
         snap = self.base.snapshot(now)
         self.acks += self.base.ack_shown(snap)
         if self.reports is not None:
-            self.reports.update(clusters_of(snap), now, over)
+            self.reports.update(clusters_of(snap, self.signal), now, over)
         if self.recorder is not None:
             self.recorder.snapshot(snap, self.base, reports=self.reports)
         self.snapshot = snap
