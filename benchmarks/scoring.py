@@ -16,7 +16,9 @@
    ``precision`` = score / reports, ``mean_error_m`` of the scored reports. Baseline in the same run:
    the same stream of clusters (every basestation refresh of the mission, replayed) submitted the way
    a flood does it, every cluster in the order it appears, under the same budget, to a second command
-   post with the same ground truth, budget and clock.
+   post with the same ground truth, budget and clock; and, to measure the holding back, the live
+   policy without it (everything from the floor confidence at once), and the live policy itself
+   replayed (it must score what it scored live).
 
 Targets: precision >= 0.6; score >= 0.7 x artifacts_seen; never above budget; score above the
 baseline's. Prints one JSON object as its last line.
@@ -102,30 +104,44 @@ def mission(mine_dir: Path, out: Path, duration: float, overrides: list[str]) ->
         tm.run(team, duration)
         rep = tm.report(team)
         history = team.base.reports.history
-        # the baseline: the same clusters at the same times, every one in the order it appears
-        clock = {"t": 0.0}
-        post = CommandPost(truth_from_mine(team.mine.meta), team.darpa.post.budget, duration,
-                           clock=lambda: clock["t"])
-        server = serve(post, "baseline")
-        client = CommandPostClient(server.url, "baseline")
-        t0 = team.t0
-        base = ReportManager(command_post_submitter(client), post.budget, duration,
-                             ReportsConfig(policy="every_cluster"))
-        for clusters, t, over in history:
-            clock["t"] = t - t0
-            base.update(clusters, t, over)
-        client.close()
-        server.close()
+        live = team.base.reports.cfg
+        truth = truth_from_mine(team.mine.meta)
+        # the same clusters at the same times under other policies, each to its own command post
+        replays = {name: replay(history, truth, team.darpa.post.budget, duration, team.t0, cfg)
+                   for name, cfg in (("baseline", ReportsConfig(policy="every_cluster")),
+                                     ("no_holding_back", live.model_copy(
+                                         update={"submit_confidence": live.floor_confidence})),
+                                     ("ranked_replayed", live))}
     finally:
         team.close()
-    errs = [e["error_m"] for e in post.log if e["scored"]]
-    return {"mine": mine_dir.name, "sim_s": rep["sim_s"], "wall_s": rep["wall_s"], "budget": rep["budget"],
-            "artifacts_in_mine": rep["artifacts_in_mine"], "artifacts_seen": rep["artifacts_seen"],
-            "reports_submitted": rep["reports_submitted"], "score": rep["score"], "precision": rep["precision"],
-            "mean_error_m": rep["mean_error_m"], "clusters": rep["basestation"]["reports"],
-            "clusters_scoring": rep["basestation"]["clusters_scoring"],
-            "baseline_reports": post.reports, "baseline_score": post.score,
-            "baseline_mean_error_m": round(float(np.mean(errs)), 2) if errs else None}
+    out = {"mine": mine_dir.name, "sim_s": rep["sim_s"], "wall_s": rep["wall_s"], "budget": rep["budget"],
+           "artifacts_in_mine": rep["artifacts_in_mine"], "artifacts_seen": rep["artifacts_seen"],
+           "reports_submitted": rep["reports_submitted"], "score": rep["score"], "precision": rep["precision"],
+           "mean_error_m": rep["mean_error_m"], "clusters": rep["basestation"]["reports"],
+           "clusters_scoring": rep["basestation"]["clusters_scoring"]}
+    for name, post in replays.items():
+        errs = [e["error_m"] for e in post.log if e["scored"]]
+        out[f"{name}_score"], out[f"{name}_reports"] = post.score, post.reports
+        out[f"{name}_mean_error_m"] = round(float(np.mean(errs)), 2) if errs else None
+    return out
+
+
+def replay(history: list, truth: list, budget: int, duration: float, t0: float, cfg: ReportsConfig) -> CommandPost:
+    """A report manager of policy ``cfg`` fed a mission's recorded updates, reporting over HTTP to a
+    command post of its own (same truth, budget and run clock); that command post, once done."""
+    clock = {"t": 0.0}
+    post = CommandPost(truth, budget, duration, clock=lambda: clock["t"])
+    server = serve(post, "replay")
+    client = CommandPostClient(server.url, "replay")
+    try:
+        m = ReportManager(command_post_submitter(client), budget, duration, cfg)
+        for clusters, t, over in history:
+            clock["t"] = t - t0
+            m.update(clusters, t, over)
+    finally:
+        client.close()
+        server.close()
+    return post
 
 
 def main() -> None:
@@ -158,8 +174,9 @@ def main() -> None:
         r = mission(_mine(work, name), work / "runs" / f"{name}_{time.time_ns()}", args.duration, overrides)
         print(json.dumps(r), flush=True)
         missions.append(r)
-    tot = {k: sum(m[k] for m in missions) for k in ("artifacts_seen", "reports_submitted", "score", "budget",
-                                                   "baseline_score", "baseline_reports")}
+    tot = {k: sum(m[k] for m in missions) for k in (
+        "artifacts_seen", "reports_submitted", "score", "budget", "baseline_score", "baseline_reports",
+        "no_holding_back_score", "no_holding_back_reports", "ranked_replayed_score")}
     errs = [m["mean_error_m"] for m in missions if m["mean_error_m"] is not None]
     out = {
         "precision": round(tot["score"] / tot["reports_submitted"], 3) if tot["reports_submitted"] else None,
@@ -169,6 +186,9 @@ def main() -> None:
         "baseline_score": tot["baseline_score"], "baseline_reports": tot["baseline_reports"],
         "baseline_precision": round(tot["baseline_score"] / tot["baseline_reports"], 3)
         if tot["baseline_reports"] else None,
+        "no_holding_back_score": tot["no_holding_back_score"],
+        "no_holding_back_reports": tot["no_holding_back_reports"],
+        "replay_equals_live": tot["ranked_replayed_score"] == tot["score"],
         "score_per_seen": round(tot["score"] / tot["artifacts_seen"], 3) if tot["artifacts_seen"] else None,
         "never_above_budget": all(m["reports_submitted"] <= m["budget"] for m in missions),
         "miou": seg["rgb_ir"]["miou"], "miou_rgb_only": seg["rgb"]["miou"],

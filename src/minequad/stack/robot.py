@@ -48,6 +48,7 @@ if TYPE_CHECKING:  # the node classes pull in numba, GTSAM and torch: imported w
 log = logging.getLogger(__name__)
 
 PERCEPTION_ONLY = "PERCEPTION_ONLY"
+OPTIONAL_STREAMS = frozenset({"thermal"})  # a node that reads them runs without them
 
 
 def artifact_node_class(cfg: RunConfig) -> tuple[Any | None, str]:
@@ -89,7 +90,10 @@ def sim_sensors(cfg: RunConfig, radio: bool = False) -> Any:
     """The simulated sensors of a run: ``cfg.sim`` with what :func:`build_robot`'s nodes read switched on.
     With artifacts on, stereo depth is matched at the network's input size (its only reader; a quarter
     of the full-size SGBM time) unless ``sim.stereo.depth_size`` is set."""
-    sensors = cfg.sim.only(needed_streams(cfg, radio=radio))
+    # the Boson is optional to the artifact node (it runs the RGB-only model without it): switched off
+    # in the config, it stays off
+    streams = [s for s in needed_streams(cfg, radio=radio) if s not in OPTIONAL_STREAMS or cfg.sim.stream_config(s).enabled]
+    sensors = cfg.sim.only(streams)
     if cfg.artifacts.enabled and sensors.stereo.depth_size is None:
         sensors.stereo.depth_size = cfg.artifacts.segmenter.size
     return sensors
