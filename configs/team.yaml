@@ -36,7 +36,8 @@ basestation:
     policy: ranked           # ranked: merged, by calibrated confidence; every_cluster: the flood (baseline)
     merge_m: 4.0             # clusters of one type this near, from any robot: one artifact
     submit_confidence: 0.5   # submitted at once from this confidence
-    floor_confidence: 0.15   # in the endgame, the best of the rest down to this
+    floor_confidence: 0.15   # below submit_confidence, the best down to this, at the budget's pace:
+    pace_slack: 0.1          #   at most budget x (elapsed fraction + pace_slack) reports by then
     endgame_fraction: 0.15   # the run's last part (9 of 60 min): spend the reports held back
     radius_m: 5.0
     min_detections: 2        # a single detection is no candidate

@@ -49,11 +49,15 @@ def test_merge_joins_robots_on_one_artifact_and_keeps_types_apart():
 
 
 def test_choose_holds_back_low_confidence_until_the_endgame():
-    cfg = ReportsConfig(submit_confidence=0.5, floor_confidence=0.15, endgame_fraction=0.2)
+    cfg = ReportsConfig(submit_confidence=0.5, floor_confidence=0.15, endgame_fraction=0.2, pace_slack=0.0)
     cands = merge([cl("robot1", 0, "backpack", [10, 0, 0], 0.7), cl("robot1", 1, "drill", [30, 2, 0], 0.3),
                    cl("robot1", 2, "survivor", [50, 0, 0], 0.1)], 4.0)
-    assert [c.type for c in choose(cands, [], 10, t=10, run_s=100, cfg=cfg)] == ["backpack"]
-    assert [c.type for c in choose(cands, [], 10, t=85, run_s=100, cfg=cfg)] == ["backpack", "drill"]
+    # at 10 % of the run the pace allows 1 of 10 reports: the strong one has it
+    assert [c.type for c in choose(cands, [], 10, t=10, run_s=100, cfg=cfg, budget=10)] == ["backpack"]
+    assert [c.type for c in choose(cands, [], 10, t=30, run_s=100, cfg=cfg, budget=10)] == ["backpack", "drill"]
+    # with 8 of 10 spent by then, the pace holds the doubtful one back until the endgame
+    assert [c.type for c in choose(cands, [], 2, t=30, run_s=100, cfg=cfg, budget=10)] == ["backpack"]
+    assert [c.type for c in choose(cands, [], 2, t=85, run_s=100, cfg=cfg, budget=10)] == ["backpack", "drill"]
     assert [c.type for c in choose(cands, [], 1, t=85, run_s=100, cfg=cfg)] == ["backpack"]  # budget
     # covered: a scored report within merge_m, a failed one within the scoring radius
     done = [Submission(5, "backpack", np.array([12.0, 0, 0]), 0.7, [], True),

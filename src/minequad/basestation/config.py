@@ -18,6 +18,8 @@ class ReportsConfig(BaseConfig):
     merge_m: float = pydantic.Field(4.0, gt=0, description="clusters of one type this near: one artifact")
     submit_confidence: float = pydantic.Field(0.5, ge=0, le=1, description="submitted at once from here")
     floor_confidence: float = pydantic.Field(0.15, ge=0, le=1, description="never submitted below this")
+    pace_slack: float = pydantic.Field(
+        0.1, ge=0, le=1, description="below submit_confidence: at most budget x (elapsed fraction + this)")
     endgame_fraction: float = pydantic.Field(
         0.15, ge=0, le=1, description="the last part of the run (9 of 60 min): spend what is left")
     radius_m: float = pydantic.Field(5.0, gt=0, description="the scoring radius (DARPA: 5 m)")

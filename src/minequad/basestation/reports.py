@@ -6,8 +6,11 @@ believes in: the same type within ``merge_m``, from any robot, at their newest p
 by calibrated confidence and submits through the command post:
 
 - at once, a candidate whose confidence reaches ``submit_confidence``;
-- in the run's last ``endgame_fraction`` (or when the mission is over), the best of the rest, down
-  to ``floor_confidence``, while reports are left: budget held back early is spent late.
+- below that, down to ``floor_confidence``, the best ones as the budget's pace allows: by time t no
+  more than ``budget x (t / run + pace_slack)`` reports in all, so that early doubtful candidates
+  cannot spend what later, better ones need;
+- in the run's last ``endgame_fraction`` (or when the mission is over), the best of the rest down to
+  the floor while reports are left: budget held back early is spent late.
 
 It never spends two reports on what it believes is one artifact: a candidate within ``merge_m`` of
 a report of its type that scored is that artifact, and one within the scoring radius of a report
@@ -125,17 +128,26 @@ def believed_reported(cand: Candidate, done: list[Submission], cfg: ReportsConfi
 
 def choose(cands: list[Candidate], done: list[Submission], left: int, t: float, run_s: float,
            cfg: ReportsConfig, over: bool = False, forced: set[str] = frozenset(),
-           forbidden: set[str] = frozenset()) -> list[Candidate]:
-    """The candidates to submit now, best first (at most ``left``)."""
+           forbidden: set[str] = frozenset(), budget: int | None = None) -> list[Candidate]:
+    """The candidates to submit now, best first (at most ``left``): the forced ones, every one from
+    ``submit_confidence``, and below it, down to ``floor_confidence``, as many as the budget's pace
+    allows (``budget`` x the run's elapsed fraction + ``pace_slack`` used in all; all that is left in
+    the endgame)."""
     if left <= 0:
         return []
     open_ = [c for c in cands if c.key not in forbidden and not believed_reported(c, done, cfg)
              and (c.key in forced or sum(m.detections for m in c.members) >= cfg.min_detections)]
     open_.sort(key=lambda c: (c.key not in forced, -c.confidence, c.key))
+    strong = [c for c in open_ if c.key in forced or c.confidence >= cfg.submit_confidence]
+    weak = [c for c in open_ if c not in strong and c.confidence >= cfg.floor_confidence]
+    budget = left if budget is None else budget
     endgame = over or t >= run_s * (1.0 - cfg.endgame_fraction)
-    bar = cfg.floor_confidence if endgame else cfg.submit_confidence
-    pick = [c for c in open_ if c.key in forced or c.confidence >= bar]
-    return pick[:left]
+    if endgame:
+        room = left
+    else:
+        used = budget - left
+        room = int(np.floor(budget * min(1.0, t / run_s + cfg.pace_slack))) - used - len(strong)
+    return (strong + weak[:max(room, 0)])[:left]
 
 
 # ---------------------------------------------------------------- the manager
@@ -212,7 +224,7 @@ class ReportManager:
         else:
             self.candidates = merge(clusters, cfg.merge_m)
             picks = choose(self.candidates, self.submissions, self.left, t, self.run_s, cfg, over,
-                           self.forced, self.forbidden)
+                           self.forced, self.forbidden, self.budget)
         out = []
         for cand in picks:
             if self.left <= 0:
