@@ -133,3 +133,10 @@ def test_each_phone_heard_is_a_candidate_with_the_signal_models_confidence():
     assert clusters_of(snap) == []  # without the signal model: the camera's clusters only
     (c,) = clusters_of(snap, sig)
     assert c.type == "cell_phone" and np.allclose(c.position, [30, 2, 0]) and c.confidence == sig.probability(-48)
+
+
+def test_choose_with_several_strong_and_weak_candidates_of_one_type():
+    cfg = ReportsConfig(submit_confidence=0.5, floor_confidence=0.15, pace_slack=0.0)
+    cands = merge([cl("robot1", i, "drill", [20.0 * i, 0, 0], p) for i, p in enumerate((0.9, 0.6, 0.3, 0.2))], 4.0)
+    got = choose(cands, [], 10, t=30, run_s=100, cfg=cfg, budget=10)
+    assert [round(c.confidence, 1) for c in got] == [0.9, 0.6, 0.3]  # 3 of 10 by 30 % of the run

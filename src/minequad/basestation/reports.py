@@ -34,7 +34,7 @@ from minequad.basestation.config import ReportsConfig
 log = logging.getLogger(__name__)
 
 
-@dataclass
+@dataclass(eq=False)
 class Cluster:
     """One robot's cluster as the basestation sees it (an artifact row, placed)."""
 
@@ -48,7 +48,7 @@ class Cluster:
     thumbnail: bytes = b""
 
 
-@dataclass
+@dataclass(eq=False)
 class Candidate:
     type: str
     position: np.ndarray
@@ -65,7 +65,7 @@ class Candidate:
         return best.thumbnail
 
 
-@dataclass
+@dataclass(eq=False)
 class Submission:
     stamp: float
     type: str
@@ -139,7 +139,8 @@ def choose(cands: list[Candidate], done: list[Submission], left: int, t: float, 
              and (c.key in forced or sum(m.detections for m in c.members) >= cfg.min_detections)]
     open_.sort(key=lambda c: (c.key not in forced, -c.confidence, c.key))
     strong = [c for c in open_ if c.key in forced or c.confidence >= cfg.submit_confidence]
-    weak = [c for c in open_ if c not in strong and c.confidence >= cfg.floor_confidence]
+    chosen = {id(c) for c in strong}  # by identity: candidates hold arrays
+    weak = [c for c in open_ if id(c) not in chosen and c.confidence >= cfg.floor_confidence]
     budget = left if budget is None else budget
     endgame = over or t >= run_s * (1.0 - cfg.endgame_fraction)
     if endgame:
