@@ -116,7 +116,8 @@ def mission(mine_dir: Path, out: Path, duration: float, overrides: list[str]) ->
         team.close()
     out = {"mine": mine_dir.name, "sim_s": rep["sim_s"], "wall_s": rep["wall_s"], "budget": rep["budget"],
            "artifacts_in_mine": rep["artifacts_in_mine"], "artifacts_seen": rep["artifacts_seen"],
-           "reports_submitted": rep["reports_submitted"], "score": rep["score"], "precision": rep["precision"],
+           "reports_submitted": rep["reports_submitted"], "score": rep["score"],
+           "precision": rep["precision"],
            "mean_error_m": rep["mean_error_m"], "clusters": rep["basestation"]["reports"],
            "clusters_scoring": rep["basestation"]["clusters_scoring"]}
     for name, post in replays.items():
@@ -126,7 +127,8 @@ def mission(mine_dir: Path, out: Path, duration: float, overrides: list[str]) ->
     return out
 
 
-def replay(history: list, truth: list, budget: int, duration: float, t0: float, cfg: ReportsConfig) -> CommandPost:
+def replay(history: list, truth: list, budget: int, duration: float, t0: float,
+           cfg: ReportsConfig) -> CommandPost:
     """A report manager of policy ``cfg`` fed a mission's recorded updates, reporting over HTTP to a
     command post of its own (same truth, budget and run clock); that command post, once done."""
     clock = {"t": 0.0}
@@ -169,7 +171,8 @@ def main() -> None:
     missions = []
     # the robots leave 10 s apart, each with time to get back
     overrides = ["team.robots=[{start_delay_s: 0, time_limit_s: 60, turns: [L, R]}, "
-                 "{start_delay_s: 10, time_limit_s: 50, turns: [R, L]}, {start_delay_s: 20, time_limit_s: 40}]"]
+                 "{start_delay_s: 10, time_limit_s: 50, turns: [R, L]}, "
+                 "{start_delay_s: 20, time_limit_s: 40}]"]
     for name in [m.strip() for m in args.mines.split(",") if m.strip()]:
         r = mission(_mine(work, name), work / "runs" / f"{name}_{time.time_ns()}", args.duration, overrides)
         print(json.dumps(r), flush=True)
@@ -192,9 +195,11 @@ def main() -> None:
         "score_per_seen": round(tot["score"] / tot["artifacts_seen"], 3) if tot["artifacts_seen"] else None,
         "never_above_budget": all(m["reports_submitted"] <= m["budget"] for m in missions),
         "miou": seg["rgb_ir"]["miou"], "miou_rgb_only": seg["rgb"]["miou"],
-        "miou_peer": next((seg[v]["miou"] for v in variants if arch[v] == "lraspp" and seg[v]["in_channels"] == 4),
+        "miou_peer": next((seg[v]["miou"] for v in variants
+                           if arch[v] == "lraspp" and seg[v]["in_channels"] == 4),
                           None),
-        "miou_erfnet": next((seg[v]["miou"] for v in variants if arch[v] == "erfnet" and seg[v]["in_channels"] == 4),
+        "miou_erfnet": next((seg[v]["miou"] for v in variants
+                             if arch[v] == "erfnet" and seg[v]["in_channels"] == 4),
                             None),
         "robot_runs": arch["rgb_ir"],
         "ms_per_frame": {v: seg[v]["ms_per_frame"] for v in variants},

@@ -227,7 +227,8 @@ def test_pack_merges_variants(tmp_path):
     assert pack(tmp_path / "ab.pt", [tmp_path / "a.pt", tmp_path / "b.pt"]) == ["rgb_ir", "rgb"]
     assert load_model(tmp_path / "ab.pt", "rgb")[0].in_channels == 3
     assert load_model(tmp_path / "ab.pt", "rgb_ir")[1] == {"v": "a"}
-    assert pack(tmp_path / "r.pt", [tmp_path / "a.pt"], {tmp_path / "a.pt": {"rgb_ir": "erfnet"}}) == ["erfnet"]
+    assert pack(tmp_path / "r.pt", [tmp_path / "a.pt"],
+                {tmp_path / "a.pt": {"rgb_ir": "erfnet"}}) == ["erfnet"]
     assert load_model(tmp_path / "r.pt", "erfnet")[0].in_channels == 4
     (tmp_path / "junk.pt").write_bytes(b"x")
     with pytest.raises(UserError, match="junk.pt"):
@@ -344,7 +345,8 @@ def test_confidence_fit_is_calibrated_on_its_data_and_files_are_checked(tmp_path
     assert confidence.brier(p, y) < confidence.brier(np.full(len(y), y.mean()), y)
     for b in confidence.reliability(p, y):  # calibrated in sample: each bin near the diagonal
         assert b["n"] < 20 or abs(b["predicted"] - b["observed"]) < 0.15, b
-    assert cal.probability({"detections": 25, "frames": 24}, "drill") > cal.probability({"detections": 1}, "drill")
+    assert (cal.probability({"detections": 25, "frames": 24}, "drill")
+            > cal.probability({"detections": 1}, "drill"))
     path = tmp_path / "cal.json"
     confidence.save(path, {"rgb_ir": cal})
     back = confidence.Calibration.load(path, "rgb_ir")

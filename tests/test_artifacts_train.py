@@ -14,11 +14,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+from minequad.artifacts import train as training  # noqa: E402
+from minequad.artifacts.corpus import SEEDS, TEST_PRESETS, corpus_mines, random_config  # noqa: E402
 from minequad.artifacts.dataset import Frames, render_mine  # noqa: E402
 from minequad.artifacts.evaluate import iou  # noqa: E402
 from minequad.artifacts.segment import Segmenter, save_checkpoint  # noqa: E402
-from minequad.artifacts import train as training  # noqa: E402
-from minequad.artifacts.corpus import SEEDS, TEST_PRESETS, corpus_mines, random_config  # noqa: E402
 from minequad.artifacts.train import augment, class_weights, train  # noqa: E402
 
 
@@ -67,7 +67,8 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 def test_cli_bad_input(tmp_path):
     r = _cli("train", "--corpus", str(tmp_path / "none"), "--out", str(tmp_path / "m.pt"))
-    assert r.returncode == 2 and "none" in r.stderr and "no train mines" in r.stderr and "Traceback" not in r.stderr
+    assert (r.returncode == 2 and "none" in r.stderr and "no train mines" in r.stderr
+            and "Traceback" not in r.stderr)
     for split in ("train", "val"):
         (tmp_path / "c" / split).mkdir(parents=True)
         (tmp_path / "c" / split / f"{split}1.npz").write_bytes(b"junk")

@@ -101,4 +101,5 @@ def test_the_installed_wheel_generates_a_preset_mine_and_explores_it_from_elsewh
             "from minequad.artifacts.segment import Segmenter; "
             "Segmenter(C().checkpoint); print(C().checkpoint)")
     assert r.returncode == 0, r.stderr
-    assert Path(r.stdout.strip()) == site / "minequad" / "data" / "assets" / "models" / "artifact_segmenter.pt"
+    assert Path(r.stdout.strip()) == (
+        site / "minequad" / "data" / "assets" / "models" / "artifact_segmenter.pt")

@@ -37,8 +37,10 @@ def post():
 
 
 def test_merge_joins_robots_on_one_artifact_and_keeps_types_apart():
-    cands = merge([cl("robot1", 0, "backpack", [10.5, 0, 0], 0.6), cl("robot2", 0, "backpack", [9.0, 1, 0], 0.5),
-                   cl("robot1", 1, "backpack", [10.0, 0.5, 0], 0.3), cl("robot1", 2, "drill", [10, 0, 0], 0.9)],
+    cands = merge([cl("robot1", 0, "backpack", [10.5, 0, 0], 0.6),
+                   cl("robot2", 0, "backpack", [9.0, 1, 0], 0.5),
+                   cl("robot1", 1, "backpack", [10.0, 0.5, 0], 0.3),
+                   cl("robot1", 2, "drill", [10, 0, 0], 0.9)],
                   merge_m=4.0)
     assert sorted(c.type for c in cands) == ["backpack", "drill"]
     bp = next(c for c in cands if c.type == "backpack")
@@ -54,10 +56,12 @@ def test_choose_holds_back_low_confidence_until_the_endgame():
                    cl("robot1", 2, "survivor", [50, 0, 0], 0.1)], 4.0)
     # at 10 % of the run the pace allows 1 of 10 reports: the strong one has it
     assert [c.type for c in choose(cands, [], 10, t=10, run_s=100, cfg=cfg, budget=10)] == ["backpack"]
-    assert [c.type for c in choose(cands, [], 10, t=30, run_s=100, cfg=cfg, budget=10)] == ["backpack", "drill"]
+    assert ([c.type for c in choose(cands, [], 10, t=30, run_s=100, cfg=cfg, budget=10)]
+            == ["backpack", "drill"])
     # with 8 of 10 spent by then, the pace holds the doubtful one back until the endgame
     assert [c.type for c in choose(cands, [], 2, t=30, run_s=100, cfg=cfg, budget=10)] == ["backpack"]
-    assert [c.type for c in choose(cands, [], 2, t=85, run_s=100, cfg=cfg, budget=10)] == ["backpack", "drill"]
+    assert ([c.type for c in choose(cands, [], 2, t=85, run_s=100, cfg=cfg, budget=10)]
+            == ["backpack", "drill"])
     assert [c.type for c in choose(cands, [], 1, t=85, run_s=100, cfg=cfg)] == ["backpack"]  # budget
     # covered: a scored report within merge_m, a failed one within the scoring radius
     done = [Submission(5, "backpack", np.array([12.0, 0, 0]), 0.7, [], True),
@@ -90,7 +94,8 @@ def test_manager_never_spends_two_reports_on_one_artifact(post):
 
 def test_every_cluster_baseline_spends_the_budget_on_duplicates_and_stops_at_it(post):
     p, client, clock = post
-    m = ReportManager(command_post_submitter(client), budget=4, run_s=100.0, cfg=ReportsConfig(policy="every_cluster"))
+    m = ReportManager(command_post_submitter(client), budget=4, run_s=100.0,
+                      cfg=ReportsConfig(policy="every_cluster"))
     cls = [cl("robot1", i, "backpack", [10 + 0.1 * i, 0, 0], 0.8, stamp=i) for i in range(5)]
     cls.append(cl("robot2", 9, "survivor", [50, 0, 0], 0.9, stamp=9))
     clock["t"] = 10
@@ -128,15 +133,19 @@ def test_each_phone_heard_is_a_candidate_with_the_signal_models_confidence():
                                 np.array([1, 1, 1, 0, 1, 0, 0, 0], float))
     assert sig.probability(-45) > 0.8 > 0.2 > sig.probability(-75)
     pose = Pose(np.array([30.0, 2.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
-    snap = Snapshot(1.0, {"robot1": RobotView("robot1", bluetooth=[(BluetoothReport(1.0, "02:00", -48.0, pose), b"h")])},
+    snap = Snapshot(1.0, {"robot1": RobotView("robot1",
+                                              bluetooth=[(BluetoothReport(1.0, "02:00", -48.0, pose),
+                                                          b"h")])},
                     [], 5.0)
     assert clusters_of(snap) == []  # without the signal model: the camera's clusters only
     (c,) = clusters_of(snap, sig)
-    assert c.type == "cell_phone" and np.allclose(c.position, [30, 2, 0]) and c.confidence == sig.probability(-48)
+    assert (c.type == "cell_phone" and np.allclose(c.position, [30, 2, 0])
+            and c.confidence == sig.probability(-48))
 
 
 def test_choose_with_several_strong_and_weak_candidates_of_one_type():
     cfg = ReportsConfig(submit_confidence=0.5, floor_confidence=0.15, pace_slack=0.0)
-    cands = merge([cl("robot1", i, "drill", [20.0 * i, 0, 0], p) for i, p in enumerate((0.9, 0.6, 0.3, 0.2))], 4.0)
+    cands = merge([cl("robot1", i, "drill", [20.0 * i, 0, 0], p)
+                   for i, p in enumerate((0.9, 0.6, 0.3, 0.2))], 4.0)
     got = choose(cands, [], 10, t=30, run_s=100, cfg=cfg, budget=10)
     assert [round(c.confidence, 1) for c in got] == [0.9, 0.6, 0.3]  # 3 of 10 by 30 % of the run

@@ -238,7 +238,8 @@ def test_a_run_with_artifacts_matches_stereo_at_the_network_size():
     assert sim_sensors(full).stereo.depth_size == (672, 376)  # the user's choice stands
     assert on.thermal.enabled  # the RGB + IR model reads the Boson
     # a robot without one: the Boson switched off stays off (the node runs its RGB-only model)
-    assert not sim_sensors(RunConfig.model_validate({"artifacts": True, "sim": {"thermal": {"enabled": False}}})
+    assert not sim_sensors(RunConfig.model_validate({"artifacts": True,
+                                                     "sim": {"thermal": {"enabled": False}}})
                            ).thermal.enabled
     # what the stack cannot run without is switched on whatever the file says
     assert sim_sensors(RunConfig.model_validate({"sim": {"lidar": {"enabled": False}}})).lidar.enabled

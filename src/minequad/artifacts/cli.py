@@ -70,7 +70,8 @@ def corpus(
 
 @app.command()
 def train(
-    corpus: Annotated[Path, typer.Option(help="Corpus from `artifacts corpus`: trains on train/, selects on val/.")],
+    corpus: Annotated[Path, typer.Option(help="Corpus from `artifacts corpus`: trains on train/, "
+                                              "selects on val/.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write.")],
     variants: Annotated[str, typer.Option(help="Comma list: rgb_ir (RGB + IR), rgb (RGB only).")] = "rgb_ir",
     iters: Annotated[int, typer.Option(help="Training iterations per variant.")] = 1000,
@@ -107,8 +108,8 @@ def train(
     if bad or not names:
         raise UserError(f"--variants: unknown {', '.join(bad) or '(empty)'}; known: rgb_ir, rgb")
     if iters < 1 or not 0 < width <= 2 or val_every < 1 or val_frames < 1:
-        raise UserError(f"--iters {iters}, --val-every {val_every} and --val-frames {val_frames} must be >= 1 "
-                        f"and --width {width} in (0, 2]")
+        raise UserError(f"--iters {iters}, --val-every {val_every} and --val-frames {val_frames} "
+                        f"must be >= 1 and --width {width} in (0, 2]")
     if loss not in LOSSES:
         raise UserError(f"--loss {loss!r}: known {', '.join(LOSSES)}")
     if arch not in ARCHS:
@@ -124,8 +125,8 @@ def train(
     for v in names:
         start, before = load_model(init, v, torch.device("cpu")) if init is not None else (None, None)
         if start is not None and (start.width != width or type(start).__name__.lower() != arch):
-            raise UserError(f"{init}: model {v!r} is {type(start).__name__} of width {start.width}, not --arch "
-                            f"{arch} --width {width}")
+            raise UserError(f"{init}: model {v!r} is {type(start).__name__} of width {start.width}, "
+                            f"not --arch {arch} --width {width}")
         state = out.with_name(f"{out.name}.{v}.state")
         net, record = run(frames, chans[v], width, iters, seed=seed, init=start, val=val, val_every=val_every,
                           loss=loss, augmented=augment, state=state, arch=arch)
@@ -177,7 +178,8 @@ def calibrate(
             if not part.is_file():
                 mine_dir = work / "mines" / rec["name"]
                 if not (mine_dir / "mine.json").is_file():
-                    generate_mine(CorpusMine(rec["name"], rec["split"], rec["preset"], rec["config"]), mine_dir)
+                    generate_mine(CorpusMine(rec["name"], rec["split"], rec["preset"], rec["config"]),
+                                  mine_dir)
                 extra = [] if v == "rgb_ir" else ["sim.thermal.enabled=false"]
                 run_dir = work / v / rec["name"]
                 if run_dir.exists():
@@ -206,7 +208,8 @@ def calibrate(
                                                np.array([r["scores"] for r in bt], float))
         models["bluetooth"] = sig
         console.print(f"bluetooth: {len(bt)} phones heard, {sum(r['scores'] for r in bt)} within 5 m; "
-                      f"P at -50/-60/-70 dBm: {', '.join(f'{sig.probability(v):.2f}' for v in (-50, -60, -70))}")
+                      "P at -50/-60/-70 dBm: "
+                      f"{', '.join(f'{sig.probability(v):.2f}' for v in (-50, -60, -70))}")
     else:
         console.print(f"bluetooth: {len(bt)} phones heard, not both outcomes: no Bluetooth calibration")
     confidence.save(out, models, {"command": "minequad artifacts calibrate", "corpus": str(corpus)})

@@ -81,7 +81,8 @@ class Calibration:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise UserError(f"{path}: not a {FORMAT} file")
         if d.get("features") != list(FEATURES):
-            raise UserError(f"{path}: fitted on features {d.get('features')}, this stack has {list(FEATURES)}")
+            raise UserError(f"{path}: fitted on features {d.get('features')}, "
+                            f"this stack has {list(FEATURES)}")
         m = d.get("models", {}).get(variant)
         if not isinstance(m, dict) or len(m.get("coef", [])) != len(FEATURES):
             raise UserError(f"{path}: no calibration for the {variant!r} detector")
@@ -151,7 +152,8 @@ def fit(X: np.ndarray, y: np.ndarray, l2: float = 1.0) -> Calibration:
         z = X @ w[:-1] + w[-1]
         p = _sigmoid(z)
         eps = 1e-12
-        f = -np.mean(y * np.log(p + eps) + (1 - y) * np.log(1 - p + eps)) + 0.5 * l2 * w[:-1] @ w[:-1] / len(y)
+        f = (-np.mean(y * np.log(p + eps) + (1 - y) * np.log(1 - p + eps))
+             + 0.5 * l2 * w[:-1] @ w[:-1] / len(y))
         g = np.append(X.T @ (p - y) / len(y) + l2 * w[:-1] / len(y), np.mean(p - y))
         return float(f), g
 

@@ -18,9 +18,8 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
-
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -166,7 +165,8 @@ class ArtifactNode(Node):
 
     def _bluetooth_m(self, p_map: np.ndarray) -> float:
         """Distance from ``p_map`` to the nearest phone heard (where the robot heard it strongest)."""
-        d = [float(np.linalg.norm(np.asarray(r.pose.position, float) - p_map)) for r in self.phones.best.values()]
+        d = [float(np.linalg.norm(np.asarray(r.pose.position, float) - p_map))
+             for r in self.phones.best.values()]
         return min(d) if d else 1e3
 
     def map_position(self, rep: ArtifactReport) -> np.ndarray:

@@ -56,7 +56,8 @@ def save_checkpoint(path: Path, models: dict[str, dict[str, Any]]) -> None:
     for name, m in models.items():
         net: ERFNet = m["model"]
         out["models"][name] = {
-            "arch": ARCHS_BY_CLASS[type(net).__name__], "in_channels": net.in_channels, "width": net.width, "num_classes": net.num_classes,
+            "arch": ARCHS_BY_CLASS[type(net).__name__], "in_channels": net.in_channels, "width": net.width,
+            "num_classes": net.num_classes,
             "state": {k: (v.half() if v.is_floating_point() else v) for k, v in net.state_dict().items()},
             "meta": m["meta"],
         }
@@ -84,7 +85,8 @@ def load_model(path: Path, variant: str = "rgb_ir", dev: torch.device | None = N
         raise UserError(f"{path}: no model {variant!r} (has {', '.join(models) or 'none'})")
     m = models[variant]
     try:
-        net = make_net(m.get("arch", "erfnet"), int(m["num_classes"]), int(m["in_channels"]), float(m["width"]))
+        net = make_net(m.get("arch", "erfnet"), int(m["num_classes"]), int(m["in_channels"]),
+                       float(m["width"]))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in m["state"].items()})
     except (KeyError, RuntimeError, ValueError, TypeError) as e:
         raise UserError(f"{path}: model {variant!r} does not fit its network ({str(e)[:120]})") from None

@@ -30,7 +30,7 @@ import torch
 from torch.nn import functional as F
 
 from minequad.artifacts.dataset import Frames
-from minequad.artifacts.erfnet import ERFNet, device
+from minequad.artifacts.erfnet import device
 from minequad.artifacts.segment import make_net, normalise
 from minequad.messages import ARTIFACT_CLASSES
 
@@ -73,7 +73,8 @@ def _motion_blur(img: np.ndarray, length: int, angle: float) -> np.ndarray:
     k = np.zeros((length, length), np.float32)
     c = length // 2
     d = np.array([np.cos(angle), np.sin(angle)]) * c
-    cv2.line(k, (int(round(c - d[0])), int(round(c - d[1]))), (int(round(c + d[0])), int(round(c + d[1]))), 1.0)
+    cv2.line(k, (int(round(c - d[0])), int(round(c - d[1]))),
+             (int(round(c + d[0])), int(round(c + d[1]))), 1.0)
     return cv2.filter2D(img, -1, k / max(float(k.sum()), 1.0), borderType=cv2.BORDER_REFLECT)
 
 
@@ -105,7 +106,8 @@ def augment(rgb: np.ndarray, ir: np.ndarray, lab: np.ndarray, rng: np.random.Gen
         lab[m] = 0
     for _ in range(int(rng.random() < 0.4) + int(rng.random() < 0.15)):  # distractors: hard negatives
         m = _blob((h, w), rng, (0.04, 0.2)) & (lab == 0)
-        hue = rng.choice([rng.uniform(0, 30), rng.uniform(150, 180), rng.uniform(90, 130)])  # red-yellow, blue
+        # red-yellow, blue
+        hue = rng.choice([rng.uniform(0, 30), rng.uniform(150, 180), rng.uniform(90, 130)])
         hsv = np.uint8([[[hue, rng.uniform(150, 255), rng.uniform(60, 230)]]])
         rgb[m] = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
         if rng.random() < 0.25:  # a warm pipe, a motor: warm but no survivor
@@ -265,7 +267,8 @@ def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int =
         x, y = batch(frames, batch_size, crop, rng, use_ir, by_class=by_class, augmented=augmented)
         out = net(torch.from_numpy(x).to(dev))
         target = torch.from_numpy(y).to(dev)
-        step_loss = balanced_loss(out, target) if loss == "balanced" else F.cross_entropy(out, target, weight=w)
+        step_loss = (balanced_loss(out, target) if loss == "balanced"
+                     else F.cross_entropy(out, target, weight=w))
         opt.zero_grad()
         step_loss.backward()
         opt.step()
@@ -280,8 +283,8 @@ def train(frames: Frames, in_channels: int = 4, width: float = 0.5, iters: int =
     if best[2] is not None:
         net.load_state_dict(best[2])
     net.eval()
-    record = {"arch": arch, "iters": iters, "batch_size": batch_size, "crop": list(crop), "lr": lr, "seed": seed,
-              "width": width, "in_channels": in_channels, "loss": loss, "augmented": augmented,
+    record = {"arch": arch, "iters": iters, "batch_size": batch_size, "crop": list(crop), "lr": lr,
+              "seed": seed, "width": width, "in_channels": in_channels, "loss": loss, "augmented": augmented,
               "class_weights": weights.tolist() if loss == "weighted" else None,
               "loss_first": float(np.mean(losses[:20])), "loss_last": float(np.mean(losses[-20:])),
               "cpu_s": cpu_before + time.process_time() - t0, "frames": len(frames), "device": dev.type,

@@ -35,7 +35,8 @@ class CommandPostConfig(BaseConfig):
 
     url: str | None = pydantic.Field(None, description="a command post's base URL (None: the surrogate)")
     token_file: Path | None = pydantic.Field(None, description="its bearer token, for url")
-    budget: int | None = pydantic.Field(None, ge=1, description="the surrogate's reports (None: 2 per artifact)")
+    budget: int | None = pydantic.Field(
+        None, ge=1, description="the surrogate's reports (None: 2 per artifact)")
 
 
 class BasestationConfig(BaseConfig):

@@ -26,7 +26,8 @@ def clusters_of(snap: Snapshot, signal: SignalCalibration | None = None) -> list
         for name, v in snap.robots.items():
             for rep, _ in v.bluetooth:
                 # a device heard counts as more than one detection: one strong reply is evidence enough
-                out.append(Cluster(name, f"{name}/bt/{rep.mac}", "cell_phone", np.asarray(rep.pose.position, float),
+                out.append(Cluster(name, f"{name}/bt/{rep.mac}", "cell_phone",
+                                   np.asarray(rep.pose.position, float),
                                    signal.probability(rep.rssi_dbm), float(rep.stamp), 2))
     return out
 

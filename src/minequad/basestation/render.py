@@ -211,19 +211,23 @@ class Recorder:
         """The reports to the command post: a table with their results, each one's thumbnail."""
         rr, rec = self.rr, self.rec
         subs = reports.submissions
-        lines = [f"## command post: score {reports.score}, {reports.budget - reports.left} of {reports.budget} "
-                 "reports", "", "| # | t (s) | type | confidence | result |", "|---|---|---|---|---|"]
+        lines = [f"## command post: score {reports.score}, {reports.budget - reports.left} "
+                 f"of {reports.budget} reports", "", "| # | t (s) | type | confidence | result |",
+                 "|---|---|---|---|---|"]
         for i, sub in enumerate(subs, 1):
-            res = "**scored**" if sub.scored else (sub.status or "no point") if sub.scored is not None else sub.status
+            res = ("**scored**" if sub.scored else (sub.status or "no point") if sub.scored is not None
+                   else sub.status)
             lines.append(f"| {i} | {sub.stamp:.0f} | {sub.type} | {sub.confidence:.2f} | {res} |")
         rec.log("reports/list", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN))
         for i, sub in enumerate(subs[self._posted:], self._posted + 1):
             x, y, z = sub.position
-            rec.log("reports/log", rr.TextLog(f"report {i}: {sub.type} at ({x:.1f}, {y:.1f}, {z:.1f}) conf "
-                                              f"{sub.confidence:.2f}: {'SCORED' if sub.scored else sub.status}"))
+            rec.log("reports/log",
+                    rr.TextLog(f"report {i}: {sub.type} at ({x:.1f}, {y:.1f}, {z:.1f}) conf "
+                               f"{sub.confidence:.2f}: {'SCORED' if sub.scored else sub.status}"))
             if sub.thumbnail:  # one entity: the timeline shows each report's view when it was made
                 rec.log("reports/thumbnail", rr.EncodedImage(contents=sub.thumbnail, media_type="image/jpeg"))
             rec.log(f"topdown/reports/{i:03d}", rr.Points2D(_td(sub.position), radii=1.5,
-                                                            colors=[(60, 220, 60) if sub.scored else (230, 60, 60)],
+                                                            colors=[(60, 220, 60) if sub.scored
+                                                                    else (230, 60, 60)],
                                                             labels=[f"#{i} {sub.type}"]))
         self._posted = len(subs)

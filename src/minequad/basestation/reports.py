@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from minequad.basestation.config import ReportsConfig

@@ -19,7 +19,8 @@ class Match:
 
 
 def score(
-    reports: list[tuple[str, np.ndarray]], truth: list[tuple[str, np.ndarray]], radius_m: float = rules.RADIUS_M
+    reports: list[tuple[str, np.ndarray]], truth: list[tuple[str, np.ndarray]],
+    radius_m: float = rules.RADIUS_M
 ) -> list[Match]:
     """Reports in the order they were made (first come, first scored), each (type, position), against
     the ground truth (type, position)."""

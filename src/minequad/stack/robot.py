@@ -92,7 +92,8 @@ def sim_sensors(cfg: RunConfig, radio: bool = False) -> Any:
     of the full-size SGBM time) unless ``sim.stereo.depth_size`` is set."""
     # the Boson is optional to the artifact node (it runs the RGB-only model without it): switched off
     # in the config, it stays off
-    streams = [s for s in needed_streams(cfg, radio=radio) if s not in OPTIONAL_STREAMS or cfg.sim.stream_config(s).enabled]
+    streams = [s for s in needed_streams(cfg, radio=radio)
+               if s not in OPTIONAL_STREAMS or cfg.sim.stream_config(s).enabled]
     sensors = cfg.sim.only(streams)
     if cfg.artifacts.enabled and sensors.stereo.depth_size is None:
         sensors.stereo.depth_size = cfg.artifacts.segmenter.size

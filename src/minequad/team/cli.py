@@ -107,7 +107,8 @@ def command(
                                      "loopback, scored against the mine).", metavar="URL"),
     ] = None,
     darpa_token_file: Annotated[
-        Path | None, typer.Option("--darpa-token-file", help="The command post's bearer token (with --darpa).")
+        Path | None,
+        typer.Option("--darpa-token-file", help="The command post's bearer token (with --darpa)."),
     ] = None,
 ) -> None:
     """Deploy robots one by one into a mine; their databases sync to the basestation over the radio, and
@@ -134,7 +135,8 @@ def command(
     cfg = apply_cli(cfg, n, turns, time_limits, start_delays)
     if darpa is not None or darpa_token_file is not None:
         if darpa is None or darpa_token_file is None:
-            raise UserError("--darpa and --darpa-token-file go together (the command post's URL and its token)")
+            raise UserError("--darpa and --darpa-token-file go together "
+                            "(the command post's URL and its token)")
         pc = cfg.basestation.command_post.model_copy(update={"url": darpa, "token_file": darpa_token_file})
         cfg = cfg.model_copy(update={"basestation": cfg.basestation.model_copy(update={"command_post": pc})})
     for name in (
@@ -223,8 +225,9 @@ def command(
     console.print(json.dumps(short), highlight=False)
     for sub in (rep.get("report_manager") or {}).get("submissions", []):
         x, y, z = sub["position"]
-        console.print(f"  report at {sub['stamp']:.0f} s: {sub['type']} ({x:.1f}, {y:.1f}, {z:.1f}) confidence "
-                      f"{sub['confidence']:.2f}: {'scored' if sub['scored'] else sub['status'] or 'no point'}",
+        console.print(f"  report at {sub['stamp']:.0f} s: {sub['type']} ({x:.1f}, {y:.1f}, {z:.1f}) "
+                      f"confidence {sub['confidence']:.2f}: "
+                      f"{'scored' if sub['scored'] else sub['status'] or 'no point'}",
                       highlight=False)
     console.print(
         f"[green]wrote[/] {out / 'report.json'}" + ("" if rrd is None else f", {rrd}"), highlight=False

@@ -274,7 +274,8 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
         manager = None
         if darpa is not None:
             budget = int(darpa.client.status()["remaining_reports"])
-            manager = ReportManager(command_post_submitter(darpa.client), budget, run_s, cfg.basestation.reports)
+            manager = ReportManager(command_post_submitter(darpa.client), budget, run_s,
+                                    cfg.basestation.reports)
         base = BasestationNode(base_db.db, mine, cfg.basestation, recorder, manager)
         ex = Executor(be)
         ex.add(base, start=t0 + cfg.basestation.refresh_s)
