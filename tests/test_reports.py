@@ -45,8 +45,8 @@ def test_merge_joins_robots_on_one_artifact_and_keeps_types_apart():
     assert sorted(c.type for c in cands) == ["backpack", "drill"]
     bp = next(c for c in cands if c.type == "backpack")
     assert len(bp.members) == 3
-    # two robots are two witnesses (noisy-OR of each robot's best); robot1's second cluster adds nothing
-    assert bp.confidence == pytest.approx(1 - 0.4 * 0.5)
+    # its best member's confidence: two robots seeing one thing with one detector are not independent
+    assert bp.confidence == pytest.approx(0.6)
     assert 9.0 < bp.position[0] < 10.5
 
 

@@ -88,8 +88,9 @@ class Submission:
 def merge(clusters: list[Cluster], merge_m: float) -> list[Candidate]:
     """Candidates from clusters: most confident first, each cluster joins the nearest candidate of its
     type within ``merge_m`` (else starts one). A candidate's position is its members' confidence-weighted
-    mean; its confidence combines robots as independent witnesses (1 - prod(1 - p_robot), p_robot the
-    robot's best cluster of it: one robot's clusters of one artifact are not independent)."""
+    mean; its confidence is its best member's. (Not robots as independent witnesses, 1 - prod(1 - p):
+    the robots run one detector on one scene, so a rock that fools one fools the others; on a test
+    mission that rule sent three robots' shared false positives over the floor.)"""
     out: list[Candidate] = []
     for c in sorted(clusters, key=lambda c: (-c.confidence, c.id)):
         best, best_d = None, merge_m
@@ -104,10 +105,7 @@ def merge(clusters: list[Cluster], merge_m: float) -> list[Candidate]:
         best.members.append(c)
         w = np.array([max(m.confidence, 1e-3) for m in best.members])
         best.position = (np.stack([m.position for m in best.members]) * w[:, None]).sum(0) / w.sum()
-        per_robot: dict[str, float] = {}
-        for m in best.members:
-            per_robot[m.robot] = max(per_robot.get(m.robot, 0.0), m.confidence)
-        best.confidence = float(1.0 - np.prod([1.0 - p for p in per_robot.values()]))
+        best.confidence = max(m.confidence for m in best.members)
     return out
 
 
