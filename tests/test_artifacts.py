@@ -235,11 +235,14 @@ def test_pack_merges_variants(tmp_path):
         pack(tmp_path / "c.pt", [tmp_path / "junk.pt"])
 
 
-def test_segmenter_runs_the_folded_net_equal_to_the_eager_one():
-    """The committed network with its batch norms folded, channels_last, gives the eager ERFNet's scores."""
-    seg = Segmenter(DEFAULT_CHECKPOINT)
-    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in seg.model.modules()) == 3  # the downsamplers'
-    eager, _ = load_model(DEFAULT_CHECKPOINT, dev=seg.device)
+@pytest.mark.parametrize(("variant", "batch_norms"), [("erfnet_rgb_ir", 3), ("rgb_ir", None)])
+def test_segmenter_runs_the_folded_net_equal_to_the_eager_one(variant, batch_norms):
+    """The committed networks as the segmenter runs them (ERFNet's batch norms folded; channels_last)
+    give the eager network's scores."""
+    seg = Segmenter(DEFAULT_CHECKPOINT, variant)
+    if batch_norms is not None:  # ERFNet: only the downsamplers' stay (they follow a concat)
+        assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in seg.model.modules()) == batch_norms
+    eager, _ = load_model(DEFAULT_CHECKPOINT, variant, dev=seg.device)
     w, h = SegmenterConfig().size
     rng = np.random.default_rng(0)  # dark, smooth images with warm and cold patches, two to a batch
     rgb = np.stack([cv2.resize(rng.integers(0, 90, (h // 8, w // 8, 3), dtype=np.uint8), (w, h))
@@ -252,8 +255,9 @@ def test_segmenter_runs_the_folded_net_equal_to_the_eager_one():
     assert float((got - ref).abs().max()) < 1e-3
     assert float((got.argmax(1) == ref.argmax(1)).float().mean()) >= 0.999
     assert len(np.unique(seg.predict(rgb, ir))) > 1  # not one class everywhere: the test means something
-    with pytest.raises(ValueError, match="multiples of 8"):
-        seg.predict(rgb[0, :h - 4], ir[0, :h - 4])
+    if batch_norms is not None:  # ERFNet's decoder needs sizes that halve three times
+        with pytest.raises(ValueError, match="multiples of 8"):
+            seg.predict(rgb[0, :h - 4], ir[0, :h - 4])
 
 
 def _reference_clusters(events, cfg):
