@@ -74,7 +74,7 @@ class Submission:
     confidence: float
     members: list[str]
     scored: bool | None = None  # None: the command post refused it or did not answer
-    status: str = ""  # the command post's report_status, or why it failed
+    status: str = ""  # "scored", "no point", or why the command post did not answer
     thumbnail: bytes = b""
 
     def summary(self) -> dict:
@@ -172,7 +172,7 @@ def command_post_submitter(client) -> Submit:
             if e.status == REFUSED_STATUS:
                 raise Closed(e.detail) from None
             return None, str(e)
-        return r.scored, f"{r.raw.get('report_status', '')} {r.score_change:+d}".strip()
+        return r.scored, "scored" if r.scored else "no point"
 
     return submit
 
