@@ -220,3 +220,17 @@ def test_basestation_cli_renders_a_database_directory(tmp_path):
     r = _cli("basestation", "--db", str(tmp_path / "nowhere"), "--rrd", str(rrd))
     assert r.returncode == 2 and "no basestation.sqlite there" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_report_keeps_the_thumbnail_an_older_version_carried(base_db):
+    robot = Robot("robot2", base_db)
+    at = np.array([10.0, 0.0, 0.0])
+    robot.write(ArtifactReport("robot2/a1", "drill", at, 5.0, 0.4, thumbnail=b"jpeg1"))
+    robot.write(ArtifactReport("robot2/a1", "drill", np.array([10.2, 0.0, 0.0]), 6.0, 0.6))  # no new view
+    base = Basestation(base_db, None)
+    (a,) = base.snapshot(7.0).artifacts
+    assert a.report.confidence == 0.6 and a.report.thumbnail == b"jpeg1"
+    robot.write(ArtifactReport("robot2/a1", "drill", at, 8.0, 0.7, thumbnail=b"jpeg2"))
+    robot.write(ArtifactReport("robot2/a1", "drill", np.array([10.2, 0.0, 0.0]), 9.0, 0.8))
+    (a,) = base.snapshot(10.0).artifacts
+    assert a.report.thumbnail == b"jpeg2"

@@ -170,7 +170,8 @@ def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
     # each report carries its cluster's evidence and a JPEG of its largest view
     rep = max(node.reports.values(), key=lambda r: r.evidence["detections"])
     assert rep.evidence["detections"] >= 2 and rep.evidence["frames"] >= 1 and "ir_max_c" in rep.evidence
-    img = cv2.imdecode(np.frombuffer(rep.thumbnail, np.uint8), cv2.IMREAD_COLOR)
+    _, jpeg = node.views[int(rep.id.split("/a")[1])]  # sent with the version that first had this view
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and max(img.shape[:2]) == cfg.thumbnail_px
 
 

@@ -77,6 +77,7 @@ class ArtifactNode(Node):
         self.detections: list[tuple[float, int, np.ndarray]] = []  # (stamp, class, map position) for scoring
         self.frames = 0
         self.views: dict[int, tuple[int, bytes]] = {}  # cluster -> (pixels, JPEG) of its largest view
+        self._sent_view: dict[int, int] = {}  # cluster -> pixels of the view its last report carried
         self.infer_s: list[float] = []
         self._stereo: StereoFrame | None = None
         self._thermal: list[ThermalImage] = []
@@ -155,9 +156,14 @@ class ArtifactNode(Node):
                 ev["bluetooth_m"] = self._bluetooth_m(c.position)
             typ = ARTIFACT_CLASSES[c.class_id]
             conf = c.confidence if self.calibration is None else self.calibration.probability(ev, typ)
+            # the JPEG goes once per better view, not in every version (the basestation keeps the last)
+            px, jpeg = self.views.get(c.index, (0, b""))
+            if self._sent_view.get(c.index) == px:
+                jpeg = b""
+            self._sent_view[c.index] = px
             rep = ArtifactReport(id=f"{self.robot}/a{c.index}", type=typ, position=np.asarray(rel, float),
                                  stamp=float(stereo.stamp), confidence=float(conf), keyframe=int(kf),
-                                 evidence=ev, thumbnail=self.views.get(c.index, (0, b""))[1])
+                                 evidence=ev, thumbnail=jpeg)
             self.reports[rep.id] = rep
             self.bus.publish(topics.ARTIFACT_REPORT.of(self.robot), rep)
             out.append(rep)

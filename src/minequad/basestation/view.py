@@ -12,6 +12,7 @@ points with the beam angles each keyframe row carries (the robot's own LiDAR's).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from typing import Any
@@ -185,6 +186,8 @@ class Basestation:
         self.truth = truth_from_mine(mine_meta) if mine_meta else []
         self._depth: dict[bytes, np.ndarray] = {}
         self._projections: dict[bytes, Any] = {}
+        # (table, report id) -> (the newest version looked at, the newest JPEG up to it)
+        self._thumbs: dict[tuple[str, str], tuple[bytes | None, bytes]] = {}
 
     def projection(self, kf: Keyframe) -> Any:
         """The projection of the LiDAR image ``kf`` was cut from: its own beam angles, as the robot
@@ -226,6 +229,7 @@ class Basestation:
         for row in db.list(table=name, feature="artifact", latest_only=True):
             rep = self._decode(row)
             if rep is not None:
+                rep = self._with_thumbnail(name, row, rep)
                 v.artifacts.append(
                     PlacedArtifact(name, rep, place(rep, v.poses), row.hash, db.is_acked(row.hash))
                 )
@@ -242,6 +246,25 @@ class Basestation:
         rows = db.list(table=name)
         v.rows, v.bytes = len(rows), sum(len(r.data) for r in rows)
         return v
+
+    def _with_thumbnail(self, table: str, row: Any, rep: ArtifactReport) -> ArtifactReport:
+        """``rep`` (the newest version, ``row``) with the newest thumbnail of its report: a robot sends
+        one only when its view improves, so newer versions may carry none. Versions are read back
+        only as far as the last one looked at."""
+        key = (table, rep.id)
+        seen, jpeg = self._thumbs.get(key, (None, b""))
+        if rep.thumbnail:
+            jpeg = rep.thumbnail
+        elif seen != row.hash:
+            for r in reversed(self.db.versions(table, "artifact", rep.id)):
+                if r.hash == seen:
+                    break
+                o = self._decode(r)
+                if o is not None and o.thumbnail:
+                    jpeg = o.thumbnail
+                    break
+        self._thumbs[key] = (row.hash, jpeg)
+        return dataclasses.replace(rep, thumbnail=jpeg) if jpeg and not rep.thumbnail else rep
 
     def snapshot(self, stamp: float = 0.0) -> Snapshot:
         robots = {t: self.read_robot(t) for t in self.db.tables() if t != self.db.basestation}
