@@ -187,13 +187,8 @@ class ReportManager:
         self.forbidden: set[str] = set()
         self._sent_ids: set[str] = set()  # every_cluster: the clusters already submitted
         self.exhausted = False  # the command post refused for budget or time
-        self.history: list[tuple[list[Cluster], float, bool]] | None = None  # [] to keep every update's input
-
-    def replay(self, history: list[tuple[list[Cluster], float, bool]]) -> None:
-        """Run the updates another manager saw (its ``history``): the same clusters at the same times,
-        for comparing policies on one mission."""
-        for clusters, t, over in history:
-            self.update(clusters, t, over)
+        # [] to keep every update's input (a benchmark replays them under other policies)
+        self.history: list[tuple[list[Cluster], float, bool]] | None = None
 
     @property
     def left(self) -> int:
