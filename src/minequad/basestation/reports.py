@@ -92,20 +92,26 @@ def merge(clusters: list[Cluster], merge_m: float) -> list[Candidate]:
     the robots run one detector on one scene, so a rock that fools one fools the others; on a test
     mission that rule sent three robots' shared false positives over the floor.)"""
     out: list[Candidate] = []
+    by_type: dict[str, tuple[list[Candidate], list[np.ndarray]]] = {}  # candidates, their positions
+    sums: dict[int, tuple[float, np.ndarray]] = {}  # id(candidate) -> (sum of weights, of weighted points)
     for c in sorted(clusters, key=lambda c: (-c.confidence, c.id)):
-        best, best_d = None, merge_m
-        for cand in out:
-            if cand.type == c.type:
-                d = float(np.linalg.norm(cand.position - c.position))
-                if d <= best_d:
-                    best, best_d = cand, d
-        if best is None:
-            best = Candidate(c.type, c.position.copy(), 0.0)
+        cands, pos = by_type.setdefault(c.type, ([], []))
+        j = -1
+        if pos:
+            d = np.linalg.norm(np.asarray(pos) - c.position, axis=1)
+            j = int(np.argmin(d)) if float(d.min()) <= merge_m else -1
+        if j < 0:
+            best = Candidate(c.type, c.position.copy(), c.confidence)  # the most confident comes first
+            cands.append(best)
+            pos.append(best.position)
             out.append(best)
+            j = len(cands) - 1
+        best = cands[j]
         best.members.append(c)
-        w = np.array([max(m.confidence, 1e-3) for m in best.members])
-        best.position = (np.stack([m.position for m in best.members]) * w[:, None]).sum(0) / w.sum()
-        best.confidence = max(m.confidence for m in best.members)
+        w = max(c.confidence, 1e-3)
+        sw, swp = sums.get(id(best), (0.0, np.zeros(3)))
+        sums[id(best)] = (sw + w, swp + w * c.position)
+        best.position = pos[j] = sums[id(best)][1] / sums[id(best)][0]
     return out
 
 
