@@ -144,18 +144,18 @@ def test_stereo_depth_at_the_network_size_is_the_full_size_depth_downsampled(min
     assert np.median(err / dz) < 1.0 and (err > 3 * dz).mean() < 0.05
 
 
-def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
-    """With the stereo depth a run with artifacts on gets, walking past a survivor: a survivor report
-    within 5 m of it (the committed network never saw this mine)."""
+def _walk_past_a_survivor(mine_dir, streams):
+    """An ArtifactNode (default config) on a robot with only ``streams``, walked past a survivor, with
+    stereo depth at the network's size as a run with artifacts on gets it: (node, meta, artifact, cfg)."""
     from minequad.artifacts.config import ArtifactsConfig
-    from minequad.artifacts.evaluate import node_reports, walk_past
+    from minequad.artifacts.evaluate import walk_past
     from minequad.artifacts.node import ArtifactNode
     from minequad.runtime import Bus
 
     meta = load_mine(mine_dir).meta
     i = next(j for j, a in enumerate(meta["artifacts"]) if a["type"] == "survivor" and "drift" in a)
     cfg = ArtifactsConfig()
-    sensors = SimBackendConfig().only(["stereo", "thermal", "segmentation"])
+    sensors = SimBackendConfig().only(streams)
     sensors.stereo.depth_size = cfg.segmenter.size
     b = SimBackend.from_mine(mine_dir, 1, "kinematic", sensors)
     try:
@@ -163,6 +163,15 @@ def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
         walk_past(mine_dir, [node], b, [i])
     finally:
         b.close()
+    return node, meta, i, cfg
+
+
+def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
+    """With the stereo depth a run with artifacts on gets, walking past a survivor: a survivor report
+    within 5 m of it (the committed network never saw this mine)."""
+    from minequad.artifacts.evaluate import node_reports
+
+    node, meta, i, cfg = _walk_past_a_survivor(mine_dir, ["stereo", "thermal", "segmentation"])
     truth = np.asarray(meta["artifacts"][i]["position"], float)
     near = [np.linalg.norm(p - truth) for t, p, _ in node_reports(node) if t == "survivor"]
     assert near and min(near) < 5.0, near
@@ -176,22 +185,7 @@ def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
 
 
 def test_artifact_node_runs_rgb_only_without_a_thermal_camera(mine_dir):
-    from minequad.artifacts.config import ArtifactsConfig
-    from minequad.artifacts.evaluate import walk_past
-    from minequad.artifacts.node import ArtifactNode
-    from minequad.runtime import Bus
-
-    meta = load_mine(mine_dir).meta
-    i = next(j for j, a in enumerate(meta["artifacts"]) if a["type"] == "survivor" and "drift" in a)
-    cfg = ArtifactsConfig()
-    sensors = SimBackendConfig().only(["stereo", "segmentation"])  # no Boson
-    sensors.stereo.depth_size = cfg.segmenter.size
-    b = SimBackend.from_mine(mine_dir, 1, "kinematic", sensors)
-    try:
-        node = ArtifactNode(b, "robot1", Bus(), cfg)
-        walk_past(mine_dir, [node], b, [i])
-    finally:
-        b.close()
+    node, *_ = _walk_past_a_survivor(mine_dir, ["stereo", "segmentation"])  # no Boson
     assert node.variant == "rgb" and not node.segmenter.uses_ir and "RGB only" in node.note
     assert node.frames > 10  # it segments every frame: no waiting for a thermal image that never comes
     assert all("ir_max_c" not in r.evidence for r in node.reports.values())
