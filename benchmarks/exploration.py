@@ -29,6 +29,22 @@ base. Scored against the mine's ground-truth topology (minequad.exploration.grou
 - rtf: simulated over wall-clock seconds of the whole stack (rtf_cpu: over process CPU seconds, for
   a machine shared with other work).
 
+Closed-loop coverage (``--parts coverage,team``), beyond the paper: the robot keeps a global frontier
+memory and walks to the nearest remembered frontier when its local choice runs out, returns when the
+way home would outlast its time limit, and a team shares frontiers, claims and trails through the
+database (minequad.exploration.frontiers, .team):
+
+- single robot, ``--coverage-mines`` unseen random mines (seeds 5001..; loops and dead ends) plus
+  NIOSH EX, ``--coverage-limit`` seconds, ours against the paper's behaviour (``global_frontiers`` and
+  ``time_aware_return`` off) in the same run, same mines, same seeds and turn specs:
+  ``coverage_fraction`` (drift centreline walked within ``--coverage-radius`` m, over the mine's
+  total), ``time_used_fraction`` (from the go until back at base, or the run's end, over the limit:
+  the time put to work rather than spent standing at base; ``explore_fraction`` is the time until
+  heading home), ``rtb_success_rate`` (at base within the limit + ``--coverage-slack`` s);
+- team: 3 robots (the paper's staggered deployment and turn specs), ``--team-duration`` seconds on
+  ``--team-mines`` random mines (seeds 5101..), ours against the same robots without shared
+  frontiers (``team_frontiers`` off): union walked coverage and redundancy (sum over robots / union).
+
 Sizing, to run in minutes on 2 cores: small mines (``--length-m``, default 200 m, generated once
 and cached under ``--cache``), a short time limit (default 30 s: enough to reach and pass the first
 junction, which the generator puts ~12 m from the staging area), missions two at a time
@@ -82,6 +98,183 @@ def mission(job: dict) -> dict:
     down, _ = m.mine.rock_scene.cast(o, np.tile([0.0, 0.0, -1.0], (3, 1)))
     rep["floor_in_ray_mesh_at_start"] = bool(np.isfinite(down).all())
     return rep
+
+
+def drift_length(graph) -> float:
+    import numpy as np
+
+    return float(sum(np.linalg.norm(np.diff(np.asarray(e["polyline"], float)[:, :2], axis=0), axis=1).sum()
+                     for _, _, e in graph.edges(data=True)))
+
+
+def coverage_job(job: dict) -> dict:
+    """One robot, ours or the paper's behaviour, until back at base or the run's end."""
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
+    import numpy as np
+
+    from minequad.exploration import groundtruth as gt
+    from minequad.exploration import mission as mi
+    from minequad.runconfig import RunConfig
+
+    ours = job["variant"] == "ours"
+    cfg = RunConfig.model_validate({
+        "sim": {"seed": job["seed"], "fidelity": "kinematic"},
+        "mission": {"exploration": {"global_frontiers": ours, "time_aware_return": ours}},
+    })
+    m = mi.build(Path(job["mine"]), job["time_limit"], job["turns"], cfg)
+    mi.run(m, job["duration"])
+    rep = mi.explore_report(m)
+    m.close()
+    g = m.mine.graph()
+    true = np.array(m.trace.true, float).reshape(-1, 4)[:, :3]
+    walked, _ = gt.walked(g, [true], job["radius"])
+    total = drift_length(g)
+    go = rep["explore_started_s"] or 0.0
+    t_end = m.trace.t[-1] if m.trace.t else go
+    first = {}
+    for s in rep["states"]:
+        first.setdefault(s["state"], s)
+    home_at = first["MOVEBASE"]["t"] if "MOVEBASE" in first else t_end
+    base_at = first["ATBASE"]["t"] if "ATBASE" in first else None
+    limit = job["time_limit"]
+    events = [e["event"] for e in rep["events"]]
+    return {
+        "name": job["name"],
+        "variant": job["variant"],
+        "turns": job["turns"],
+        "coverage_fraction": round(walked / total, 3),
+        "walked_m": round(walked, 1),
+        "total_m": round(total, 1),
+        "explore_fraction": round((home_at - go) / limit, 3),
+        "time_used_fraction": round(((base_at if base_at is not None else t_end) - go) / limit, 3),
+        "returned": bool(rep["returned_to_base"] and base_at is not None
+                         and base_at - go <= limit + job["slack"]),
+        "back_at_s": None if base_at is None else round(base_at - go, 1),
+        "return_reason": first["MOVEBASE"]["reason"] if "MOVEBASE" in first else None,
+        "frontiers_visited": sum(e.startswith("at frontier") for e in events),
+        "frontier_walks": sum("heading for frontier" in e for e in events),
+        "dead_ends": sum("untraversable" in e or "no traversable" in e for e in events),
+        "falls": rep["falls"],
+        "rtf": rep["rtf"],
+        "sim_s": rep["sim_s"],
+    }
+
+
+def team_job(job: dict) -> dict:
+    """One `minequad team` run (3 robots, their own processes' worth of stack in one), ours or without
+    shared frontiers."""
+    env = {**os.environ, "COLUMNS": "200", "OPENBLAS_NUM_THREADS": "1"}
+    out = Path(job["out"])
+    r = subprocess.run(
+        [sys.executable, "-m", "minequad.cli", "team", "--mine", job["mine"], "--out", str(out),
+         "--robots", "3", "--duration", str(job["duration"]), "--turns", job["turns"],
+         "--start-delays", job["delays"], "--time-limits", job["limits"], "--workers", "0",
+         "--set", "artifacts=false",
+         "--set", f"mission.exploration.team_frontiers={str(job['variant'] == 'ours').lower()}"],
+        capture_output=True, text=True, env=env, timeout=job["duration"] * 20,
+    )
+    if r.returncode:
+        sys.exit(f"team run {out} failed: {r.stderr.strip()[-800:]}")
+    from minequad.worlds import load_mine
+
+    rep = json.loads((out / "report.json").read_text())
+    total = drift_length(load_mine(Path(job["mine"])).graph())
+    return {
+        "name": job["name"],
+        "variant": job["variant"],
+        "team_coverage_fraction": round(rep["walked_union_m"] / total, 3),
+        "walked_union_m": rep["walked_union_m"],
+        "walked_redundancy": rep["walked_redundancy"],
+        "total_m": round(total, 1),
+        "returned": {k: v["returned_to_base"] for k, v in rep["robots"].items()},
+        "turns_taken": {k: "".join(v["turns_taken"]) for k, v in rep["robots"].items()},
+        "rtf": rep["rtf"],
+        "wall_s": rep["wall_s"],
+    }
+
+
+def coverage_parts(args, parts: set[str]) -> dict:
+    """The closed-loop coverage figures (single robot and team), ours against the baselines."""
+    import numpy as np
+
+    rng = np.random.default_rng(args.seed + 17)
+    out: dict = {}
+    t0 = time.perf_counter()
+    if "coverage" in parts:
+        jobs = []
+        mines = [(f"random_{int(args.coverage_length_m)}_{5001 + i}",
+                  ["--seed", str(5001 + i), "--length-m", str(args.coverage_length_m)], 5001 + i)
+                 for i in range(args.coverage_mines)]
+        if not args.no_niosh:
+            mines.append(("niosh-ex", ["--preset", "niosh-ex"], args.seed))
+        for name, gen, seed in mines:
+            d = ensure_mine(args.cache, name, gen)
+            turns = [str(t) for t in rng.choice(["L", "R"], 2)]
+            for variant in ("ours", "paper"):
+                jobs.append({"name": name, "mine": str(d), "seed": seed, "turns": turns, "variant": variant,
+                             "time_limit": args.coverage_limit, "slack": args.coverage_slack,
+                             "radius": args.coverage_radius,
+                             "duration": args.go_at + args.coverage_limit * args.coverage_run_factor})
+        with ProcessPoolExecutor(args.workers) as pool:
+            res = list(pool.map(coverage_job, jobs))
+        for r in res:
+            print(json.dumps({"coverage_mission": r}), file=sys.stderr)
+        ours = [r for r in res if r["variant"] == "ours"]
+        paper = [r for r in res if r["variant"] == "paper"]
+        mean = lambda rs, k: round(float(np.mean([r[k] for r in rs])), 3)  # noqa: E731
+        unfinished = [r for r in ours if r["coverage_fraction"] < 0.95]
+        out.update({
+            "coverage_fraction": mean(ours, "coverage_fraction"),
+            "baseline_coverage_fraction": mean(paper, "coverage_fraction"),
+            "coverage_ratio": ratio(sum(r["walked_m"] for r in ours), sum(r["walked_m"] for r in paper)),
+            "coverage_ratio_per_mine": [ratio(o["walked_m"], p["walked_m"]) for o, p in zip(ours, paper,
+                                                                                          strict=True)],
+            "time_used_fraction": mean(unfinished or ours, "time_used_fraction"),
+            "baseline_time_used_fraction": mean(paper, "time_used_fraction"),
+            "explore_fraction": mean(ours, "explore_fraction"),
+            "baseline_explore_fraction": mean(paper, "explore_fraction"),
+            "rtb_success_rate": ratio(sum(r["returned"] for r in ours), len(ours)),
+            "baseline_rtb_success_rate": ratio(sum(r["returned"] for r in paper), len(paper)),
+            "coverage_missions": len(ours),
+            "coverage_limit_s": args.coverage_limit,
+            "coverage_wall_s": round(time.perf_counter() - t0, 1),
+        })
+    if "team" in parts:
+        t1 = time.perf_counter()
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        jobs = []
+        for i in range(args.team_mines):
+            s = 5101 + i
+            d = ensure_mine(args.cache, f"random_{int(args.coverage_length_m)}_{s}",
+                            ["--seed", str(s), "--length-m", str(args.coverage_length_m)])
+            for variant in ("ours", "unshared"):
+                jobs.append({"name": d.name, "mine": str(d), "variant": variant, "turns": args.team_turns,
+                             "delays": args.team_delays, "limits": args.team_limits,
+                             "duration": args.team_duration,
+                             "out": str(args.cache / f"team-{stamp}-{s}-{variant}")})
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(args.workers) as pool:
+            res = list(pool.map(team_job, jobs))
+        for r in res:
+            print(json.dumps({"team_mission": r}), file=sys.stderr)
+        ours = [r for r in res if r["variant"] == "ours"]
+        base = [r for r in res if r["variant"] == "unshared"]
+        out.update({
+            "team_coverage_fraction": round(float(np.mean([r["team_coverage_fraction"] for r in ours])), 3),
+            "team_baseline_coverage_fraction": round(float(np.mean([r["team_coverage_fraction"]
+                                                                    for r in base])), 3),
+            "team_coverage_ratio": ratio(sum(r["walked_union_m"] for r in ours),
+                                         sum(r["walked_union_m"] for r in base)),
+            "team_redundancy": round(float(np.mean([r["walked_redundancy"] or 0 for r in ours])), 3),
+            "team_baseline_redundancy": round(float(np.mean([r["walked_redundancy"] or 0 for r in base])), 3),
+            "team_returned": f"{sum(sum(r['returned'].values()) for r in ours)}/{3 * len(ours)}",
+            "team_duration_s": args.team_duration,
+            "team_wall_s": round(time.perf_counter() - t1, 1),
+        })
+    return out
 
 
 def approach_scores(
@@ -276,7 +469,26 @@ def main() -> None:
     ap.add_argument("--go-at", type=float, default=1.0, help="the operator's go (mission.go_at_s)")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/minequad_bench/exploration"))
     ap.add_argument("--out", type=Path, default=None, help="write every mission's report here")
+    ap.add_argument("--parts", default="junctions,coverage,team",
+                    help="comma-separated: junctions (branches, turns, return), coverage, team")
+    ap.add_argument("--coverage-mines", type=int, default=6)
+    ap.add_argument("--coverage-length-m", type=float, default=400.0)
+    ap.add_argument("--coverage-limit", type=float, default=420.0)
+    ap.add_argument("--coverage-slack", type=float, default=60.0, help="returned: within limit + this")
+    ap.add_argument("--coverage-run-factor", type=float, default=1.5,
+                    help="each run lasts at most this x the limit (the paper's robot returns only after it)")
+    ap.add_argument("--coverage-radius", type=float, default=5.0,
+                    help="walked: drift centreline within this of the path")
+    ap.add_argument("--team-mines", type=int, default=3)
+    ap.add_argument("--team-duration", type=float, default=600.0)
+    ap.add_argument("--team-turns", default="L,R;R,L;")
+    ap.add_argument("--team-delays", default="0,30,60")
+    ap.add_argument("--team-limits", default="570,540,510")
     args = ap.parse_args()
+    parts = set(args.parts.split(","))
+    if "junctions" not in parts:
+        print(json.dumps({"benchmark": "exploration", **coverage_parts(args, parts)}))
+        return
 
     import numpy as np
 
@@ -390,6 +602,7 @@ def main() -> None:
             (args.out / f"{r['name']}.json").write_text(json.dumps(r, indent=1, default=float))
     explore_min = sum(min(r["time_limit_s"], r["sim_s"]) for r in reports) / 60.0
     niosh = next((r for r in reports if r["name"] == "niosh-ex"), None)
+    cover = coverage_parts(args, parts)
     out = {
         "missions": len(reports),
         # Branch detection over every junction of every mine (open-loop approaches) and the junctions
@@ -438,7 +651,11 @@ def main() -> None:
         "workers": args.workers,
         "time_limit_s": args.time_limit,
         "length_m": args.length_m,
+        **cover,
         "targets": {
+            "time_used_fraction": 0.9,
+            "coverage_ratio": 2.0,
+            "team_coverage_ratio": 1.5,
             "branch_precision": 0.9,
             "branch_recall": 0.9,
             "turn_compliance": 0.95,

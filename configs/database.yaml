@@ -36,5 +36,7 @@ features:                          # feature name -> translator, priority (highe
   bluetooth: {translator: bluetooth, priority: 180}
   status: {translator: status, priority: 150}
   mission: {translator: mission, priority: 150}     # state machine state, time limit, turns
+  frontier: {translator: frontier, priority: 140}   # frontiers seen, not taken, and the claim
+  trail: {translator: trail, priority: 120}         # the drifts walked, for teammates to avoid
   pose_graph: {translator: pose_graph, priority: 100}
   keyframe: {translator: keyframe, priority: 50}

@@ -37,6 +37,28 @@ exploration:
     follow_tunnel_deg: 35.0
     breadcrumb_m: 2.0
     mapper_timeout_s: 2.0
+  # Beyond the paper: out of local choices the robot walks the keyframe graph to the nearest frontier
+  # it saw and did not take (false: it returns, as in the paper); it returns when the way home would
+  # outlast its time limit; teammates share frontiers, claims and trails through the database.
+  global_frontiers: true
+  time_aware_return: true
+  team_frontiers: true
+  frontiers:
+    persist_s: 1.0             # a track kept this long, not followed, becomes a frontier
+    lookahead_m: 8.0           # its point: this far into the tunnel from where it was last seen
+    merge_m: 5.0               # a new one this near an open one (and within merge_deg) is that one
+    merge_deg: 45.0
+    cover_m: 4.0               # a trail point (own or a teammate's) this near covers it
+    trail_m: 1.0               # trail point spacing
+    trail_chunk: 25            # trail points per database row
+    min_speed_mps: 0.3         # the way home: measured mean speed, at least this,
+    return_factor: 1.15        # ... times this,
+    return_margin_s: 10.0      # ... plus this
+    explore_min_s: 20.0        # a frontier is chosen only with this much exploring left there
+    goal_reach_m: 2.5
+    refused_cycles: 15         # planner refusals in a row on the way: untraversable
+    progress_s: 40.0           # no 2 m of progress this long on the way: unreachable
+    team_rate_hz: 1.0
 mapping: true
 go_at_s: 1.0
 linger_s: 1.0

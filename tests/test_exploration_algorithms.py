@@ -286,7 +286,7 @@ def test_cost_too_high_marks_untraversable_takes_next_then_returns():
     for _ in range(3):
         ex.planner_status(False)
     d = ex.step(0.1, [a, b], [], 0.0, xy)
-    assert ex.current == 1 and 0 in ex.blocked_ids and not d.return_to_base
+    assert ex.current == 1 and 0 in ex.blocked_ids and not d.exhausted
     # The same tunnel re-tracked under a new id is still the blocked one.
     a2 = _track(5, 12.0)
     ex.step(0.2, [a2, b], [a2], 0.0, xy)
@@ -295,7 +295,7 @@ def test_cost_too_high_marks_untraversable_takes_next_then_returns():
     for _ in range(3):
         ex.planner_status(False)
     d = ex.step(0.3, [a2, b], [], 0.0, xy)
-    assert d.return_to_base and d.reason == "no traversable frontier left"
+    assert d.exhausted and d.reason == "no traversable frontier left"
 
 
 def test_parse_turns():

@@ -2,7 +2,9 @@
 
 The drift is built here from boxes: 19 m along +x into a cross drift (a T). The mapper is killed
 mid-run; the robot must keep exploring on its own local planner and tunnel tracks without its trunk
-touching a wall, say so in its state, and (slow test) come home over its breadcrumb trail.
+touching a wall, say so in its state, and (slow test) come home over its breadcrumb trail. Both arms
+of the cross drift end in rock: sent left, the robot must remember the right arm it did not take and
+walk there from the dead end instead of going home (the paper's behaviour, kept as an option).
 """
 
 import numpy as np
@@ -60,9 +62,9 @@ def kill(ex, dead: set[int]) -> None:
     ex.robot.exploration.event(ex.backend.clock.now(), "mapper killed")
 
 
-def mission(time_limit: float, turns):
+def mission(time_limit: float, turns, cfg: RunConfig | None = None):
     world = World(tee_arena(), [RobotSpec("robot1", "kinematic", seed=1)])
-    cfg = RunConfig()
+    cfg = cfg or RunConfig()
     be = SimBackend(world, SimBackendConfig(seed=3).only(needed_streams(cfg)))
     return mi.assemble(be, time_limit, turns, cfg)
 
@@ -118,3 +120,41 @@ def test_mapper_killed_the_robot_takes_the_left_branch_and_comes_home_on_breadcr
     assert r.sm.state is State.ATBASE
     assert np.hypot(*m.trace.true[-1][:2]) < 3.0
     assert worst[0] > 0.05
+
+
+def until(m, done, limit_s: float, step_s: float = 2.0) -> bool:
+    t = 0.0
+    while t < limit_s:
+        mi.run(m, step_s)
+        t += step_s
+        if done():
+            return True
+    return False
+
+
+def test_from_the_dead_end_of_the_left_arm_the_robot_walks_to_the_right_arm_it_remembered():
+    m = mission(300.0, ["L"])
+    r = m.robot
+    ys = lambda: np.array([p[1] for p in m.trace.true])  # noqa: E731
+    assert until(m, lambda: ys().max() > 5.0 and ys()[-1] < -4.0, 120.0)
+    ex = r.exploration
+    assert ex.explorer.taken == ["L"] and r.sm.state is State.EXPLORE
+    events = [e for _, e in ex.events]
+    assert any("heading for frontier" in e for e in events)
+    assert any(e.startswith("at frontier") for e in events)
+    # the right arm was remembered at the junction, in the map frame, pointing -y
+    right = [f for f in ex.memory.items.values() if np.sin(f.bearing) < -0.7]
+    assert right and 14.0 < right[0].seen_from[0] < 20.0
+    m.close()
+
+
+@pytest.mark.slow
+def test_the_papers_behaviour_goes_home_from_the_dead_end():
+    cfg = RunConfig.model_validate({"mission": {"exploration": {"global_frontiers": False}}})
+    m = mission(300.0, ["L"], cfg)
+    r = m.robot
+    assert until(m, lambda: r.sm.state is not State.EXPLORE, 120.0)
+    assert r.sm.log[-1].reason == "no traversable frontier left"
+    ys = np.array([p[1] for p in m.trace.true])
+    assert ys.min() > -2.0  # never went into the right arm
+    m.close()

@@ -14,6 +14,7 @@ from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
 from minequad.db.translators import Translators
 from minequad.db.writers import MapWriter, ReportWriter
+from minequad.exploration import groundtruth as gt
 from minequad.geometry import pose_to_matrix
 from minequad.mapping import export
 from minequad.mapping.posegraph import PoseGraph
@@ -100,9 +101,9 @@ def test_walked_counts_each_drift_once_for_robots_that_follow_each_other():
     down = np.column_stack([np.linspace(0, 20, 41), np.zeros(41), np.zeros(41)])
     left = np.column_stack([np.full(31, 20.0), np.linspace(0, 30, 31), np.zeros(31)])
     right = left * [1, -1, 1]
-    same, each = tm.walked(g, [down, down, down])
+    same, each = gt.walked(g, [down, down, down])
     assert same == each[0] and sum(each) == 3 * same  # three robots, one drift
-    apart, each = tm.walked(g, [np.vstack([down, left]), np.vstack([down, right])])
+    apart, each = gt.walked(g, [np.vstack([down, left]), np.vstack([down, right])])
     assert apart > same + 50 and apart < sum(each)
 
 

@@ -419,3 +419,45 @@ ARTIFACT_CLASSES: tuple[str, ...] = (
 
 SensorMessage = (LidarScan | Imu | TofDepth | OdomPose | StereoFrame | ThermalImage
                  | SegmentationImage | BluetoothScan | LinkQuality)
+
+
+@dataclass(frozen=True)
+class FrontierSet:
+    """A robot's global frontier memory (map frame, :mod:`minequad.exploration.frontiers`): every
+    frontier it has seen and not taken, with its status ("open", "covered", "untraversable",
+    "unreachable"), and its claim: the frontier it is walking to (-1: none). Teammates read it from the
+    database so that they do not go where it is going."""
+
+    stamp: float
+    ids: np.ndarray  # (K,) int
+    xy: np.ndarray  # (K, 2)
+    bearing: np.ndarray  # (K,) into the tunnel [rad]
+    status: tuple[str, ...] = ()
+    claim: int = -1
+
+    def __post_init__(self) -> None:
+        _check_array("FrontierSet.ids", self.ids, 1, "iu")
+        _check_array("FrontierSet.xy", self.xy, 2, "f", (len(self.ids), 2))
+        _check_array("FrontierSet.bearing", self.bearing, 1, "f", (len(self.ids),))
+        if len(self.status) != len(self.ids):
+            raise ValueError(f"FrontierSet.status: {len(self.status)} statuses for {len(self.ids)} frontiers")
+
+    def open_xy(self) -> np.ndarray:
+        return self.xy[[s == "open" for s in self.status]].reshape(-1, 2)
+
+    def claim_xy(self) -> np.ndarray | None:
+        k = np.nonzero(self.ids == self.claim)[0]
+        return self.xy[k[0]] if self.claim >= 0 and len(k) else None
+
+
+@dataclass(frozen=True)
+class Trail:
+    """The ``index``-th stretch of a robot's walked trail (map frame, points ``trail_m`` apart): the
+    drifts it has covered. A stretch is rewritten (a new version) until it is full."""
+
+    stamp: float
+    index: int
+    points: np.ndarray  # (N, 2)
+
+    def __post_init__(self) -> None:
+        _check_array("Trail.points", self.points, 2, "f", (None, 2))

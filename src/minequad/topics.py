@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, Pose, PoseGraph
+from minequad.messages import ArtifactReport, BluetoothReport, FrontierSet, Keyframe, Pose, PoseGraph, Trail
 
 
 @dataclass(frozen=True)
@@ -54,10 +54,14 @@ ARTIFACT_REPORT = Topic("artifacts/report", ArtifactReport)
 """An artifact detection (re-published with the same id when it changes)."""
 ARTIFACT_BLUETOOTH = Topic("artifacts/bluetooth", BluetoothReport)
 """The strongest signal heard so far from one phone."""
+EXPLORATION_FRONTIERS = Topic("exploration/frontiers", FrontierSet)
+"""The global frontier memory and the robot's claim, when they change."""
+EXPLORATION_TRAIL = Topic("exploration/trail", Trail)
+"""The stretch of the walked trail that grew (map frame)."""
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     MAP_POSE, MAP_KEYFRAME, MAP_POSE_GRAPH, PLANNER_D_DES, PLANNER_STATUS, OPERATOR_COMMAND,
-    ARTIFACT_REPORT, ARTIFACT_BLUETOOTH)}
+    ARTIFACT_REPORT, ARTIFACT_BLUETOOTH, EXPLORATION_FRONTIERS, EXPLORATION_TRAIL)}
 
 
 def check(topic: str, message: Any) -> None:

@@ -3,7 +3,9 @@ graphs with the detections, trajectories, and a status monitor per robot.
 
 Two spaces show the same map: ``world`` (3-D) and ``topdown`` (x right, y up: the operator's plan
 view), plus ``status/<robot>`` documents and a ``detections`` log. The mine's drifts and ground-truth
-artifacts are drawn in grey when the mine is known (simulation).
+artifacts are drawn in grey when the mine is known (simulation). Each robot's global frontiers (open in
+its colour, closed ones greyer), its claim (an arrow from its pose estimate) and its walked trail are
+drawn in both spaces.
 """
 
 from __future__ import annotations
@@ -12,13 +14,26 @@ from pathlib import Path
 
 import numpy as np
 
-from minequad.basestation.view import Basestation, Snapshot
+from minequad.basestation.view import Basestation, RobotView, Snapshot, path_length
 
 COLOURS = [(240, 120, 30), (40, 150, 240), (90, 200, 70), (210, 80, 210), (240, 210, 40), (40, 210, 200)]
+GREY = (140, 140, 140)
+MAP_Z = 0.0  # height of the 2-D map-frame rows (frontiers, trail) in the 3-D view: they carry none
 
 
 def colour(i: int) -> tuple[int, int, int]:
     return COLOURS[i % len(COLOURS)]
+
+
+def mix(c: tuple[int, int, int], other: tuple[int, int, int], w: float) -> tuple[int, int, int]:
+    """``c`` moved a fraction ``w`` towards ``other``."""
+    return tuple(int(round((1 - w) * a + w * b)) for a, b in zip(c, other, strict=True))
+
+
+def _xyz(xy: np.ndarray) -> np.ndarray:
+    """Map-frame xy -> 3-D points at :data:`MAP_Z`."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    return np.column_stack([xy, np.full(len(xy), MAP_Z)])
 
 
 def _td(p: np.ndarray) -> np.ndarray:
@@ -49,6 +64,11 @@ def status_text(name: str, v) -> str:
         f"- at basestation: {len(v.keyframes)} keyframes, {len(v.artifacts)} artifacts, "
         f"{len(v.bluetooth)} phones, {v.rows} rows / {v.bytes / 1e3:.0f} kB"
     ]
+    if v.frontiers is not None or len(v.trail):
+        f = v.frontiers
+        n = 0 if f is None else len(f.open_xy())
+        claim = f"f{f.claim}" if f is not None and f.claim >= 0 else "-"
+        lines += [f"- frontiers: {n} open, claim {claim}; trail {path_length(v.trail):.0f} m"]
     return "\n".join(lines)
 
 
@@ -193,6 +213,8 @@ class Recorder:
                     f"topdown/robots/{name}/bluetooth",
                     rr.Points2D(_td(pos), radii=0.8, colors=[c], labels=labels),
                 )
+            self.frontiers(name, v, c)
+            self.trail(name, v, c)
             rec.log(f"status/{name}", rr.TextDocument(status_text(name, v), media_type=rr.MediaType.MARKDOWN))
         s = snap.summary()
         if reports is not None:
@@ -206,6 +228,54 @@ class Recorder:
                 media_type=rr.MediaType.MARKDOWN,
             ),
         )
+
+    def frontiers(self, name: str, v: RobotView, c: tuple[int, int, int]) -> None:
+        """Open frontiers in the robot's colour, closed ones greyer and smaller (labelled with their
+        status), the claim as an arrow from the robot's pose estimate. Logged, empty too, whenever a set
+        is known: a frontier that closes or a claim that is released must not linger on screen."""
+        fs = v.frontiers
+        if fs is None:
+            return
+        rr, rec = self.rr, self.rec
+        is_open = np.array([s == "open" for s in fs.status], bool)
+        parts = (("open", is_open, 0.6, c), ("closed", ~is_open, 0.35, mix(c, GREY, 0.7)))
+        for part, m, radius, col in parts:
+            pts = _xyz(fs.xy[m])
+            labels = [f"f{i}" if part == "open" else f"f{i} {s}"
+                      for i, s, k in zip(fs.ids, fs.status, m, strict=True) if k]
+            rec.log(f"world/robots/{name}/frontiers/{part}",
+                    rr.Points3D(pts, radii=radius, colors=[col], labels=labels))
+            rec.log(f"topdown/robots/{name}/frontiers/{part}",
+                    rr.Points2D(_td(pts), radii=2 * radius, colors=[col], labels=labels))
+        self._claim(name, v, c)
+
+    def _claim(self, name: str, v: RobotView, c: tuple[int, int, int]) -> None:
+        rr, rec = self.rr, self.rec
+        to = v.frontiers.claim_xy()
+        # from the pose estimate it reports; a robot whose status has not arrived: from its trail's end
+        here = (np.asarray(v.status.pose.position, float) if v.status is not None
+                else _xyz(v.trail[-1])[0] if len(v.trail) else None)
+        paths = (f"world/robots/{name}/frontiers/claim", f"topdown/robots/{name}/frontiers/claim")
+        if to is None or here is None:
+            for path in paths:
+                rec.log(path, rr.Clear(recursive=False))
+            return
+        to = _xyz(to)[0]
+        label = [f"claim f{v.frontiers.claim}"]
+        rec.log(paths[0], rr.Arrows3D(origins=[here], vectors=[to - here], colors=[c], radii=0.08,
+                                      labels=label))
+        rec.log(paths[1], rr.Arrows2D(origins=_td(here), vectors=_td(to) - _td(here), colors=[c],
+                                      radii=0.2, labels=label))
+
+    def trail(self, name: str, v: RobotView, c: tuple[int, int, int]) -> None:
+        """The drifts the robot has walked: a wide, paler strip under its trajectory."""
+        if len(v.trail) < 2:
+            return
+        rr, rec = self.rr, self.rec
+        pts, col = _xyz(v.trail), mix(c, (255, 255, 255), 0.4)
+        rec.log(f"world/robots/{name}/trail", rr.LineStrips3D([pts], colors=[col], radii=0.1))
+        rec.log(f"topdown/robots/{name}/trail", rr.LineStrips2D([_td(pts)], colors=[col], radii=0.3,
+                                                                draw_order=10.0))
 
     def submissions(self, reports) -> None:
         """The reports to the command post: a table with their results, each one's thumbnail."""

@@ -7,7 +7,8 @@ the same way: an ``ArtifactReport`` is relative to its keyframe (``keyframe = -1
 a report moves with its keyframe when the robot's map is re-optimised. Each robot's mapper starts at
 the backend's initial pose (the staging-area pose: what DARPA's gate calibration gives a real team),
 so its map frame is the mine frame and reports score directly against ``mine.json``. Depths become
-points with the beam angles each keyframe row carries (the robot's own LiDAR's).
+points with the beam angles each keyframe row carries (the robot's own LiDAR's). Each robot's newest
+global frontier set (with its claim) and its walked trail are 2-D map-frame rows, shown as they came.
 """
 
 from __future__ import annotations
@@ -26,7 +27,16 @@ from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
 from minequad.db.translators import DecodeError, Translators
 from minequad.geometry import pose_to_matrix
-from minequad.messages import ArtifactReport, BluetoothReport, Keyframe, MissionStatus, PoseGraph, RobotState
+from minequad.messages import (
+    ArtifactReport,
+    BluetoothReport,
+    FrontierSet,
+    Keyframe,
+    MissionStatus,
+    PoseGraph,
+    RobotState,
+    Trail,
+)
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +99,17 @@ def topological_graph(graph: PoseGraph | None, poses: dict[int, np.ndarray]) -> 
     return g
 
 
+def join_trail(stretches: list[Trail]) -> np.ndarray:
+    """The walked trail (N,2): the stretches' points in index order (each the newest version)."""
+    parts = [t.points for t in sorted(stretches, key=lambda t: t.index)]
+    return np.concatenate(parts).reshape(-1, 2) if parts else np.zeros((0, 2))
+
+
+def path_length(points: np.ndarray) -> float:
+    """Sum of a polyline's segment lengths."""
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+
+
 def keyframe_steps(kf: Keyframe, full: tuple[int, int], shape: tuple[int, int]) -> tuple[int, int]:
     """The keyframe's row and column steps: as recorded in its row, else inferred from the PNG shape."""
     if kf.row_step > 0 and kf.col_step > 0:
@@ -119,6 +140,8 @@ class RobotView:
     status: RobotState | None = None
     mission: MissionStatus | None = None
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    frontiers: FrontierSet | None = None  # the newest global frontier set and its claim
+    trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # map frame, walked drifts
     rows: int = 0
     bytes: int = 0
 
@@ -152,6 +175,9 @@ class Snapshot:
                     "rows": v.rows,
                     "bytes": v.bytes,
                     "state": None if v.mission is None else v.mission.label,
+                    "frontiers_open": 0 if v.frontiers is None else len(v.frontiers.open_xy()),
+                    "claim": None if v.frontiers is None or v.frontiers.claim < 0 else v.frontiers.claim,
+                    "trail_m": round(path_length(v.trail), 1),
                 }
                 for n, v in self.robots.items()
             },
@@ -243,6 +269,10 @@ class Basestation:
             v.trajectory = np.array([s.pose.position for s in states], float)
         row = db.latest(name, "mission")
         v.mission = self._decode(row) if row is not None else None
+        row = db.latest(name, "frontier")
+        v.frontiers = self._decode(row) if row is not None else None
+        stretches = (self._decode(r) for r in db.list(table=name, feature="trail", latest_only=True))
+        v.trail = join_trail([t for t in stretches if t is not None])
         rows = db.list(table=name)
         v.rows, v.bytes = len(rows), sum(len(r.data) for r in rows)
         return v

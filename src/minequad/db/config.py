@@ -67,6 +67,9 @@ class DatabaseConfig(BaseConfig):
         "bluetooth": FeatureConfig(translator="bluetooth", priority=180),
         "status": FeatureConfig(translator="status", priority=150),
         "mission": FeatureConfig(translator="mission", priority=150),
+        # below the reports, above the map: a teammate that knows where one is going splits the mine
+        "frontier": FeatureConfig(translator="frontier", priority=140),
+        "trail": FeatureConfig(translator="trail", priority=120),
         "pose_graph": FeatureConfig(translator="pose_graph", priority=100),
         "keyframe": FeatureConfig(translator="keyframe", priority=50),
     }

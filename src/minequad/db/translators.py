@@ -25,12 +25,14 @@ from minequad.messages import (
     EDGE_KINDS,
     ArtifactReport,
     BluetoothReport,
+    FrontierSet,
     Keyframe,
     MissionStatus,
     Mode,
     Pose,
     PoseGraph,
     RobotState,
+    Trail,
     Twist,
 )
 
@@ -313,9 +315,39 @@ class MissionTranslator(_JsonTranslator):
                              [str(t) for t in d["turns_taken"]], int(d["keyframes"]))
 
 
+class FrontierTranslator(_JsonTranslator):
+    name, message = "frontier", FrontierSet
+
+    def key(self, msg: FrontierSet) -> str:
+        return ""  # one identity per robot: each change is a new version
+
+    def to_json(self, m: FrontierSet) -> dict[str, Any]:
+        return {"stamp": m.stamp, "ids": m.ids.tolist(), "xy": np.round(m.xy, 2).tolist(),
+                "bearing": np.round(m.bearing, 3).tolist(), "status": list(m.status), "claim": m.claim}
+
+    def from_json(self, d: dict[str, Any]) -> FrontierSet:
+        return FrontierSet(float(d["stamp"]), np.asarray(d["ids"], np.int64).reshape(-1),
+                           np.asarray(d["xy"], float).reshape(-1, 2),
+                           np.asarray(d["bearing"], float).reshape(-1), tuple(str(s) for s in d["status"]),
+                           int(d["claim"]))
+
+
+class TrailTranslator(_JsonTranslator):
+    name, message = "trail", Trail
+
+    def key(self, msg: Trail) -> str:
+        return str(msg.index)  # one identity per stretch: rewritten until full
+
+    def to_json(self, m: Trail) -> dict[str, Any]:
+        return {"stamp": m.stamp, "index": m.index, "points": np.round(m.points, 1).tolist()}
+
+    def from_json(self, d: dict[str, Any]) -> Trail:
+        return Trail(float(d["stamp"]), int(d["index"]), np.asarray(d["points"], float).reshape(-1, 2))
+
+
 TRANSLATORS: dict[str, type[Translator]] = {t.name: t for t in (
     ArtifactTranslator, StatusTranslator, BluetoothTranslator, KeyframeTranslator, PoseGraphTranslator,
-    MissionTranslator)}
+    MissionTranslator, FrontierTranslator, TrailTranslator)}
 
 
 class Translators:

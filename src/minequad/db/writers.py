@@ -8,6 +8,9 @@
 - the robot's status at ``status_rate_hz``: a ``status`` row (:class:`RobotState` with the robot's own
   map-frame pose estimate) and a ``mission`` row (:class:`MissionStatus`: state machine state, elapsed,
   time limit, turns);
+- the exploration node's frontier memory and claim (``{robot}/exploration/frontiers``) -> a ``frontier``
+  row when it changed, and its walked trail (``{robot}/exploration/trail``) -> ``trail`` rows, one
+  identity per stretch, at most every ``period_s`` (teammates read them to split the mine);
 - artifact and Bluetooth reports (``{robot}/artifacts/report`` / ``{robot}/artifacts/bluetooth``)
   -> ``artifact`` / ``bluetooth`` rows, written the moment they arrive (they matter most).
 """
@@ -24,12 +27,14 @@ from minequad.db.translators import Translators
 from minequad.messages import (
     ArtifactReport,
     BluetoothReport,
+    FrontierSet,
     Keyframe,
     PoseGraph,
+    Trail,
 )
 from minequad.runtime import Bus, Node
 
-__all__ = ["MapWriter", "ReportWriter", "StatusWriter"]
+__all__ = ["ExplorationWriter", "MapWriter", "ReportWriter", "StatusWriter"]
 
 
 # ---------------------------------------------------------------- thin nodes
@@ -88,6 +93,36 @@ class StatusWriter(Node):
     def tick(self, now: float) -> None:
         for msg, feature in self.status(now):
             row = self.tr.write(self.db, msg, feature, stamp=now)
+            self.rows += 1
+            self.bytes += len(row.data)
+
+
+class ExplorationWriter(Node):
+    """The newest frontier set and every trail stretch that grew, at most every ``period_s``."""
+
+    name = "exploration_writer"
+    start_offset_s = 0.53
+
+    def __init__(self, bus: Bus, robot: str, db: Database, tr: Translators, period_s: float = 2.0) -> None:
+        self.db, self.tr = db, tr
+        self.rate_hz = 1.0 / period_s
+        self._frontiers: FrontierSet | None = None
+        self._trail: dict[int, Trail] = {}
+        self.rows = 0
+        self.bytes = 0
+        bus.subscribe(topics.EXPLORATION_FRONTIERS.of(robot), lambda m: setattr(self, "_frontiers", m))
+        bus.subscribe(topics.EXPLORATION_TRAIL.of(robot), lambda m: self._trail.__setitem__(m.index, m))
+
+    def tick(self, now: float) -> None:
+        self.flush(now)
+
+    def flush(self, now: float) -> None:
+        msgs: list[tuple[object, str]] = [(t, "trail") for _, t in sorted(self._trail.items())]
+        if self._frontiers is not None:
+            msgs.append((self._frontiers, "frontier"))
+        self._frontiers, self._trail = None, {}
+        for msg, feature in msgs:
+            row = self.tr.write(self.db, msg, feature)
             self.rows += 1
             self.bytes += len(row.data)
 

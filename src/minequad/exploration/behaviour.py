@@ -12,6 +12,11 @@ another one more than ``junction_sep`` away from it must both be frontiers that 
 (no branch past ``turn_min``) the outer branch, at least ``fork_min`` to that side, counts. When the
 planner then reports the branch taken untraversable near where the turn was taken, the turn goes
 back to the front of the queue for the next junction instead of being lost.
+
+Beyond the paper: tunnels in ``avoid`` (walked already, by the robot or a teammate, or claimed by
+one) are taken only when nothing else is left here; the tunnel followed is left for a fresh one at a
+junction. With no traversable frontier left the decision says ``exhausted``: the exploration node then
+walks to a remembered frontier (:mod:`minequad.exploration.frontiers`) or returns to base.
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ class Junction:
 @dataclass
 class Decision:
     bearing: float | None  # desired direction (odometry frame), None = no opinion yet
-    return_to_base: bool = False
+    exhausted: bool = False  # no traversable frontier left here
     reason: str = ""
 
 
@@ -86,6 +91,7 @@ class Explorer:
         self.events: list[tuple[float, str]] = []
         self._since: dict[int, float] = {}  # track id -> since when it has been a candidate, unbroken
         self._pick: tuple[int, float, str, np.ndarray] | None = None  # turn taken: id, bearing, turn, where
+        self._prefer: float | None = None  # the next tunnel picked is the one nearest this (resume)
 
     def set_turns(self, turns: list[str]) -> None:
         """A new mission specification (before the first step: the operator may change it in START)."""
@@ -113,6 +119,12 @@ class Explorer:
             and np.hypot(*(xy - at)) < p.untraversable_radius_m
             for b, at in self.blocked
         )
+
+    def resume(self, bearing: float) -> None:
+        """Local exploration again, heading ``bearing`` (odometry frame): the robot has walked to a
+        remembered frontier; the tunnel nearest that way becomes the current one."""
+        self.current, self.bearing, self._bad, self._pick = None, float(bearing), 0, None
+        self._prefer = float(bearing)
 
     def planner_status(self, ok: bool) -> None:
         """Feed each planner status for the current direction; counts the failures in a row."""
@@ -142,10 +154,11 @@ class Explorer:
         heading: float,
         xy: np.ndarray,
         approach: float | None = None,
+        avoid: frozenset[int] = frozenset(),
     ) -> Decision:
         """``frontiers``: confirmed, non-backtrack tracks alive now; ``new`` those confirmed this update;
         ``approach``: the direction the robot came in by (sides are judged against it; default the
-        current tunnel's direction)."""
+        current tunnel's direction); ``avoid``: ids of tracks into ground already walked or claimed."""
         p = self.params
         xy = np.asarray(xy, float)[:2]
         reason = ""
@@ -226,9 +239,26 @@ class Explorer:
                 nxt = min(side, key=lambda t: abs(float(wrap_angle(t.bearing - pk[1]))))
                 self.current = nxt.id
                 self._pick = (nxt.id, nxt.bearing, pk[2], pk[3])
+        fresh = [t for t in cands if t.id not in avoid]
+        if (
+            self.current in ids
+            and self.current in avoid
+            and self._pick is None
+            and away
+            and any(self._persists(t, now) for t in fresh)
+        ):
+            # The tunnel ahead has been walked (or a teammate is walking it): a fresh one here instead.
+            pick = min((t for t in fresh if self._persists(t, now)),
+                       key=lambda t: abs(float(wrap_angle(t.bearing - ref))))
+            self.current = pick.id
+            rel = np.degrees(wrap_angle(pick.bearing - heading))
+            reason = f"tunnel ahead walked already: taking the one at {rel:+.0f} deg"
+            self.events.append((now, reason))
         if self.current not in ids:
             if cands:
-                pick = min(cands, key=lambda t: abs(float(wrap_angle(t.bearing - ref))))
+                to = ref if self._prefer is None else self._prefer
+                pick = min(fresh or cands, key=lambda t: abs(float(wrap_angle(t.bearing - to))))
+                self._prefer = None
                 self.current = pick.id
                 reason = (
                     reason

@@ -68,13 +68,44 @@ class ReturnConfig(BaseConfig):
     mapper_timeout_s: float = pydantic.Field(2.0, gt=0, description="no mapper pose this long: failed")
 
 
+class FrontierConfig(BaseConfig):
+    """Global frontier memory, the way to the next frontier and the time-aware return
+    (:mod:`minequad.exploration.frontiers`)."""
+
+    persist_s: float = pydantic.Field(1.0, ge=0, description="a track kept this long becomes a frontier")
+    lookahead_m: float = pydantic.Field(8.0, gt=0, description="a frontier's point: this far into the tunnel")
+    merge_m: float = pydantic.Field(5.0, gt=0, description="a new frontier this near an open one is that one")
+    merge_deg: float = pydantic.Field(45.0, gt=0, le=180, description="... and this near in bearing")
+    cover_m: float = pydantic.Field(4.0, gt=0, description="a trail point this near covers a frontier")
+    trail_m: float = pydantic.Field(1.0, gt=0, description="spacing of the trail points (covered drifts)")
+    trail_chunk: int = pydantic.Field(25, ge=2, description="trail points per database row")
+    min_speed_mps: float = pydantic.Field(0.3, gt=0, description="speed assumed at least, for the way home")
+    return_factor: float = pydantic.Field(1.15, ge=1.0, description="the way home takes this x its estimate")
+    return_margin_s: float = pydantic.Field(10.0, ge=0, description="... plus this")
+    explore_min_s: float = pydantic.Field(20.0, ge=0, description="a frontier is worth this much time there")
+    goal_reach_m: float = pydantic.Field(2.5, gt=0, description="at the frontier this near its point")
+    refused_cycles: int = pydantic.Field(15, ge=1, description="planner refusals in a row: untraversable")
+    progress_s: float = pydantic.Field(40.0, gt=0, description="no 2 m of progress this long: unreachable")
+    team_rate_hz: float = pydantic.Field(1.0, gt=0, description="teammates' frontiers read this often")
+
+
 class ExplorationConfig(BaseConfig):
     rate_hz: float = pydantic.Field(10.0, gt=0, description="one update per LiDAR sweep")
+    global_frontiers: bool = pydantic.Field(
+        True, description="out of local choices, walk to the best remaining frontier (false: the paper's "
+        "behaviour, return to base)")
+    time_aware_return: bool = pydantic.Field(
+        True, description="return when the way home would outlast the time limit (false: only once the "
+        "elapsed time passes it, as in the paper)")
+    team_frontiers: bool = pydantic.Field(
+        True, description="share frontiers, claims and trails through the database and avoid teammates' "
+        "ground (needs a database)")
     detection: DetectionConfig = DetectionConfig()
     tracking: TrackingConfig = TrackingConfig()
     backtrack: BacktrackConfig = BacktrackConfig()
     behaviour: BehaviourConfig = BehaviourConfig()
     return_to_base: ReturnConfig = ReturnConfig()
+    frontiers: FrontierConfig = FrontierConfig()
 
     @pydantic.model_validator(mode="after")
     def _check(self) -> ExplorationConfig:

@@ -11,6 +11,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+from scipy.spatial import cKDTree
 
 from minequad.geometry import wrap_angle
 
@@ -255,3 +256,31 @@ def artifacts_seen(meta: dict, rock_scene: Any, cameras: list[np.ndarray], k: An
         dist, _ = rock_scene.cast(np.broadcast_to(t, dirs.shape), dirs, np.maximum(d[cand] - 0.3, 0.05))
         seen |= {int(i) for i, h in zip(cand, dist, strict=True) if not np.isfinite(h)}
     return seen
+
+
+def walked(
+    graph: nx.Graph, paths: list[np.ndarray], radius_m: float = 3.0, step_m: float = 1.0
+) -> tuple[float, list[float]]:
+    """Metres of drift centreline each robot walked (came within ``radius_m`` of, in plan), and of the
+    union: where "explored" counts what a robot saw, this counts where it went, so robots that follow
+    one another down the same drift add nothing here."""
+    pts = []
+    for _, _, e in graph.edges(data=True):
+        poly = np.asarray(e["polyline"], float)[:, :2]
+        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        q = np.arange(0.0, s[-1] + 1e-9, step_m)
+        pts.append(np.column_stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])]))
+    pts = np.concatenate(pts) if pts else np.zeros((0, 2))
+    union = np.zeros(len(pts), bool)
+    each = []
+    for p in paths:
+        p = np.asarray(p, float).reshape(len(p), -1)[:, :2]
+        if len(p) == 0 or len(pts) == 0:
+            each.append(0.0)
+            continue
+        d, _ = cKDTree(p).query(pts, distance_upper_bound=radius_m)
+        hit = np.isfinite(d)
+        union |= hit
+        each.append(float(hit.sum()) * step_m)
+    return float(union.sum()) * step_m, each

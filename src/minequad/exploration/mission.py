@@ -194,6 +194,9 @@ def report(r: RobotNodes, tr: Trace, mine: Any, cfg: RunConfig, sim_s: float, wa
         if r.mapper is None
         else {"poses": r.mapper_link.poses, **{k: v for k, v in r.mapper.stats().items()}},
         "return_frame": node.nav_frame or None,
+        "frontiers": [f.as_dict() for f in node.memory.items.values()],
+        "trail_points": len(node.trail),
+        "path_xy": np.round(true[:, :2], 1).tolist(),  # the true path, every mission.sample_s
         "backend_cpu_s": {k: round(v, 2) for k, v in getattr(r.backend, "stats", {}).items()},
     }
 

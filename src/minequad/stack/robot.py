@@ -31,7 +31,7 @@ import numpy as np
 from minequad.backend import Backend, Capabilities
 from minequad.db.store import Database
 from minequad.db.translators import MissionStatus, Translators
-from minequad.db.writers import MapWriter, ReportWriter, StatusWriter
+from minequad.db.writers import ExplorationWriter, MapWriter, ReportWriter, StatusWriter
 from minequad.errors import UserError
 from minequad.exploration.state_machine import State, StateMachine
 from minequad.messages import Mode, Pose, RobotState
@@ -142,6 +142,7 @@ class RobotNodes:
     map_writer: MapWriter | None = None
     status_writer: StatusWriter | None = None
     report_writer: ReportWriter | None = None
+    exploration_writer: ExplorationWriter | None = None
     go_at: float | None = None  # the run loop gives the operator's go then (None: wait for one)
     notes: list[str] = field(default_factory=list)
     # what the caller adds around the nodes reports itself here too (the stack's forwarder)
@@ -209,14 +210,16 @@ class RobotNodes:
 
     def written(self) -> dict[str, int]:
         """Rows each writer has put into the store, by feature."""
-        mw, rw = self.map_writer, self.report_writer
+        mw, rw, ew = self.map_writer, self.report_writer, self.exploration_writer
         return {"keyframe": mw.keyframes, "pose_graph": mw.pose_graphs, "status": self.status_writer.rows,
-                "artifact": rw.artifacts, "bluetooth": rw.bluetooth}
+                "artifact": rw.artifacts, "bluetooth": rw.bluetooth, "exploration": ew.rows if ew else 0}
 
     def flush(self, now: float) -> None:
         """What the writers hold goes into the store."""
         if self.map_writer is not None and not self.closed:
             self.map_writer.flush(now)
+            if self.exploration_writer is not None:
+                self.exploration_writer.flush(now)
 
     def close(self) -> None:
         """Stop the nodes that hold threads or sockets (the store and backend belong to the caller)."""
@@ -300,7 +303,14 @@ def build_robot(
         if r.mapper is not None:
             r.mapper_link = MapperLink(bus, name, backend.clock)
         r.sm = StateMachine(time_limit_s, turns, t0)
-        r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link)
+        team = None
+        if db is not None and m.exploration.team_frontiers:
+            from minequad.exploration.team import TeamLink
+
+            st = cfg.database.store
+            team = TeamLink(db, name, Translators(st.features), st.basestation)
+        r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link,
+                                        team)
         nodes += [(r.planner, 0.0), (r.controller, 0.0), (r.exploration, 0.0)]
         r.notes.insert(0, "mobility: planner, controller, exploration")
     else:
@@ -322,6 +332,9 @@ def build_robot(
         r.status_writer = StatusWriter(r.status, db, r.translators, w.status_rate_hz)
         r.report_writer = ReportWriter(bus, name, db, r.translators)
         nodes += [(r.status_writer, stagger_s), (r.map_writer, stagger_s)]
+        if r.exploration is not None and {"frontier", "trail"} <= set(r.translators.features):
+            r.exploration_writer = ExplorationWriter(bus, name, db, r.translators)
+            nodes.append((r.exploration_writer, stagger_s))
     if cfg.operator.enabled:
         gate = LinkGate.from_backend(backend, name, cfg.operator.link_peer) if radio else None
         r.operator = RobotOperatorNode(r, backend=backend if caps.actuation else None, gate=gate,

@@ -390,36 +390,6 @@ def union_explored(mine: Any, paths: list[np.ndarray], range_m: float) -> float:
     return gt.explored_length(mine.graph(), mine.rock_scene, np.concatenate(parts), range_m)
 
 
-def walked(
-    graph: Any, paths: list[np.ndarray], radius_m: float = 3.0, step_m: float = 1.0
-) -> tuple[float, list[float]]:
-    """Metres of drift centreline each robot walked (came within ``radius_m`` of, in plan), and of the
-    union: where "explored" counts what a robot saw, this counts where it went, so robots that follow
-    one another down the same drift add nothing here."""
-    from scipy.spatial import cKDTree
-
-    pts = []
-    for _, _, e in graph.edges(data=True):
-        poly = np.asarray(e["polyline"], float)[:, :2]
-        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        q = np.arange(0.0, s[-1] + 1e-9, step_m)
-        pts.append(np.column_stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])]))
-    pts = np.concatenate(pts) if pts else np.zeros((0, 2))
-    union = np.zeros(len(pts), bool)
-    each = []
-    for p in paths:
-        p = np.asarray(p, float).reshape(len(p), -1)[:, :2]
-        if len(p) == 0 or len(pts) == 0:
-            each.append(0.0)
-            continue
-        d, _ = cKDTree(p).query(pts, distance_upper_bound=radius_m)
-        hit = np.isfinite(d)
-        union |= hit
-        each.append(float(hit.sum()) * step_m)
-    return float(union.sum()) * step_m, each
-
-
 def sync_bytes(node: DatabaseNode) -> dict[str, int]:
     tot = {"sent": 0, "received": 0, "payload": 0, "rows": 0}
     for ch in node.channels.values():
@@ -498,7 +468,7 @@ def report(team: Team) -> dict:
     paths = [parts[r.name]["path"] for r in team.robots]
     explored_sum = sum(robots[r.name]["explored_length_m"] for r in team.robots)
     union = union_explored(team.mine, paths, team.cfg.mission.explored_range_m)
-    walked_union, walked_each = walked(team.mine.graph(), paths)
+    walked_union, walked_each = gt.walked(team.mine.graph(), paths)
     for r, w in zip(team.robots, walked_each, strict=True):
         robots[r.name]["walked_m"] = round(w, 1)
     kf_total = sum(parts[r.name]["written"]["keyframe"] for r in team.robots)

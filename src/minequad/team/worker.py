@@ -173,7 +173,8 @@ class RobotWorker:
 
         n = self.nodes
         rep = mi.report(n, self.trace, self.mine, self.spec.cfg, sim_s, wall_s, self.cpu_s)
-        written = {**n.written(), "bytes": n.map_writer.bytes + n.status_writer.bytes + n.report_writer.bytes}
+        written = {**n.written(), "bytes": n.map_writer.bytes + n.status_writer.bytes + n.report_writer.bytes
+                   + (n.exploration_writer.bytes if n.exploration_writer else 0)}
         cpu = self.cpu()
         return {"rep": rep, "written": written, "sync": sync_bytes(self.db), "go_at_s": n.go_at,
                 "path": np.array(self.trace.true, float).reshape(-1, 4)[:, :3], "cpu_s": cpu.pop("total"),
