@@ -55,7 +55,8 @@ exploration:
     return_factor: 1.15        # ... times this,
     return_margin_s: 10.0      # ... plus this
     explore_min_s: 20.0        # a frontier is chosen only with this much exploring left there
-    goal_reach_m: 2.5
+    goal_reach_m: 1.5          # at a frontier: this near the walked place (keyframe) nearest it,
+    arrive_wait_s: 8.0         # ... then toward it: a tunnel that way in the LiDAR within this, or it is given up
     refused_cycles: 15         # planner refusals in a row on the way: untraversable
     progress_s: 40.0           # no 2 m of progress this long on the way: unreachable
     team_rate_hz: 1.0

@@ -85,7 +85,7 @@ def test_choose_takes_the_nearest_over_the_graph_that_still_gets_home_in_time():
     near_start, middle = mk(0, 4.0), mk(1, 40.0)
     from_here, from_home = fr.graph_lengths(g, here), fr.graph_lengths(g, 0)
     c = fr.choose([near_start, middle], ids, pos, from_here, from_home, 0.0, 1.0, None, P)
-    assert c.frontier is middle and c.distance_m == pytest.approx(20.0 + 8.0)
+    assert c.frontier is middle and c.vertex == 20 and c.distance_m == pytest.approx(20.0 + 8.0)
     assert c.home_m == pytest.approx(40.0 + 8.0)
     # 28 m there at 1 m/s, exploring there, 48 m home at 1 m/s with the margin
     need = 28.0 + P.explore_min_s + 48.0 * P.return_factor + P.return_margin_s
@@ -106,14 +106,13 @@ def test_time_home_uses_the_measured_speed_with_a_floor_and_the_margin():
     assert fr.time_home(30.0, 0.0, P) == pytest.approx(30.0 / P.min_speed_mps * k + m)
 
 
-def test_go_to_node_ends_at_the_goal_point_beyond_the_target_vertex():
+def test_go_to_node_tells_the_metres_left_along_its_path():
     g = line_graph(6)
-    nav = GoToNode(g, 0, 3, 2.5, 2.5, goal=np.array([6.0, 8.0]))
-    assert nav.path[-1] == -1 and np.allclose(nav.pos[-1], [6.0, 8.0])
-    assert nav.remaining(np.array([0.0, 0.0])) == pytest.approx(6.0 + 8.0)
-    s = nav.step(np.array([6.0, 1.0]), np.zeros(0), 0.5)
-    assert s.vertex == -1 and not s.arrived and s.bearing == pytest.approx(np.pi / 2)
-    assert nav.step(np.array([6.0, 6.0]), np.zeros(0), 0.5).arrived
+    nav = GoToNode(g, 0, 3, 2.5, 2.5)
+    assert nav.remaining(np.array([0.0, 1.0])) == pytest.approx(1.0 + 6.0)
+    nav.step(np.array([2.5, 0.0]), np.zeros(0), 0.5)  # vertices 1 and 2 within reach: steering for 3
+    assert nav.i == 3 and nav.remaining(np.array([2.5, 0.0])) == pytest.approx(3.5)
+    assert nav.step(np.array([5.5, 0.0]), np.zeros(0), 0.5).arrived
 
 
 def tracks(*bearings_deg: float) -> list[Track]:

@@ -24,7 +24,8 @@ def command(
     ],
     duration: Annotated[float, typer.Option("--duration", help="Simulated seconds at most.")] = 300.0,
     time_limit: Annotated[
-        float, typer.Option("--time-limit", help="Exploration time before returning (s).")
+        float, typer.Option("--time-limit", help="Mission time (s): the robot heads home when the way "
+                            "back would outlast it (time_aware_return off: exploring time before returning).")
     ] = 120.0,
     turns: Annotated[str, typer.Option("--turns", help="Turn specification, e.g. L,R,R.")] = "",
     fidelity: Annotated[

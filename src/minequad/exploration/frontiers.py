@@ -217,8 +217,8 @@ def time_home(dist_m: float, speed_mps: float, p: FrontierConfig) -> float:
 @dataclass(frozen=True)
 class Choice:
     frontier: Frontier
-    vertex: int  # the keyframe to walk to, nearest to where the frontier was seen
-    distance_m: float  # from here over the graph
+    vertex: int  # the keyframe to walk to: the walked place nearest the frontier
+    distance_m: float  # from here over the graph, to the frontier
     home_m: float  # from the frontier home over the graph
 
 
@@ -232,11 +232,11 @@ def choose(frontiers: list[Frontier], ids: np.ndarray, pos: np.ndarray, from_her
     best: Choice | None = None
     why = {} if why is None else why
     for f in frontiers:
-        gp = locate(ids, pos, f.seen_from)
+        gp = locate(ids, pos, f.xy)
         if gp is None or gp.vertex not in from_here or gp.vertex not in from_home:
             why[f.id] = "off the keyframe graph"
             continue
-        tail = gp.off_m + float(np.hypot(*(f.xy - f.seen_from)))
+        tail = gp.off_m
         d = here_off_m + from_here[gp.vertex] + tail
         home = from_home[gp.vertex] + tail
         if time_left_s is not None:

@@ -105,6 +105,7 @@ class Goal:
     since: float
     best_m: float  # the least distance left so far
     progress_at: float  # when it last shrank by 2 m
+    arrived: float | None = None  # when it got to where the frontier was seen from
 
 
 class ExplorationNode(Node):
@@ -344,8 +345,8 @@ class ExplorationNode(Node):
     def _avoid(self, frontiers: list[Track], yaw: float) -> frozenset[int]:
         """Tracks that lead into walked ground (own or a teammate's trail) or to a teammate's claim."""
         mf = self._map_frame(self.backend.clock.now(), yaw)
-        if mf is None or not frontiers:
-            return frozenset()
+        if mf is None or not frontiers or not (self.cfg.global_frontiers or self.team is not None):
+            return frozenset()  # the paper's behaviour: no memory of where anyone walked
         here, offset = mf
         p = self.cfg.frontiers
         b = wrap_angle(np.array([t.bearing for t in frontiers]) - offset)
@@ -384,9 +385,8 @@ class ExplorationNode(Node):
                             f"{': ' + detail if detail else ''})")
             return False
         try:
-            # to where the frontier was seen from; the tunnel itself is then followed on its track
-            nav = GoToNode(link.graph, gp.vertex, ch.vertex, self.cfg.return_to_base.reach_m, p.goal_reach_m,
-                           goal=ch.frontier.seen_from)
+            # to the walked place nearest the opening; the tunnel is then followed on its track
+            nav = GoToNode(link.graph, gp.vertex, ch.vertex, self.cfg.return_to_base.reach_m, p.goal_reach_m)
         except ValueError:
             self.memory.close(ch.frontier.id, fr.UNREACHABLE, "no path over the keyframe graph")
             return self._next_frontier(now, why)
@@ -420,21 +420,9 @@ class ExplorationNode(Node):
         left = g.nav.remaining(here)
         if left < g.best_m - 2.0:
             g.best_m, g.progress_at = left, now
-        if s.arrived:
-            self.goal, self.claim = None, -1
-            want = float(wrap_angle(f.bearing + offset))
-            seen = [t for t in self.tracker.frontiers()
-                    if abs(float(wrap_angle(t.bearing - want))) < np.radians(p.merge_deg)]
-            if not seen:
-                self.memory.close(f.id, fr.UNTRAVERSABLE, "no tunnel there when the robot came back")
-                why = f"at frontier {f.id}: no tunnel that way"
-                if not self._next_frontier(now, why):
-                    self.sm.return_to_base(now, why)
-                return
-            self.memory.close(f.id, fr.COVERED, self.robot)
-            self.explorer.resume(want)
-            self._direct(want)
-            self.event(now, f"at frontier {f.id}: exploring on from there")
+        if s.arrived or g.arrived is not None:
+            to = f.xy - here
+            self._at_frontier(now, g, f, float(wrap_angle(np.arctan2(to[1], to[0]) + offset)))
             return
         bad = ""
         if self._goto_bad >= p.refused_cycles:
@@ -448,6 +436,31 @@ class ExplorationNode(Node):
                 self.sm.return_to_base(now, bad)
             return
         self._direct(s.bearing + offset)
+
+    def _at_frontier(self, now: float, g: Goal, f: fr.Frontier, want: float) -> None:
+        """At the walked place nearest the frontier, walking on toward it: explore on down the tunnel that
+        way once the LiDAR shows one (a track, or this sweep's far component: a track takes a few sweeps to
+        confirm), else give the frontier up after ``arrive_wait_s``."""
+        p = self.cfg.frontiers
+        if g.arrived is None:
+            g.arrived = now
+        gate = np.radians(p.merge_deg)
+        seen = [t.bearing for t in self.tracker.tracks.values()] + list(self.raw_now)
+        if any(abs(float(wrap_angle(b - want))) < gate for b in seen):
+            self.goal, self.claim = None, -1
+            self.memory.close(f.id, fr.COVERED, self.robot)
+            self.explorer.resume(want)
+            self._direct(want)
+            self.event(now, f"at frontier {f.id}: exploring on from there")
+        elif now - g.arrived > p.arrive_wait_s:
+            self.goal, self.claim = None, -1
+            self.memory.close(f.id, fr.UNTRAVERSABLE, "no tunnel there when the robot came back")
+            saw = ", ".join(f"{np.degrees(wrap_angle(b - want)):+.0f}" for b in seen)
+            why = f"at frontier {f.id}: no tunnel that way (tunnels seen at [{saw}] deg from it)"
+            if not self._next_frontier(now, why):
+                self.sm.return_to_base(now, why)
+        else:
+            self._direct(want)
 
     def _check_time(self, now: float) -> None:
         """Return once the way home (graph distance at the measured speed, with the margin) would

@@ -51,19 +51,14 @@ class Steer:
 
 class GoToNode:
     """Follow a BFS path of a graph to ``target``: move on past a vertex within ``reach_m``, arrived
-    within ``arrive_m`` of the target (``ReturnConfig.reach_m`` / ``base_radius_m``). With ``goal`` (a
-    point beyond the target vertex, e.g. a frontier) the path ends there instead (vertex id -1)."""
+    within ``arrive_m`` of the target (``ReturnConfig.reach_m`` / ``base_radius_m``)."""
 
-    def __init__(self, graph: nx.Graph, source: int, target: int, reach_m: float, arrive_m: float,
-                 goal: np.ndarray | None = None) -> None:
+    def __init__(self, graph: nx.Graph, source: int, target: int, reach_m: float, arrive_m: float) -> None:
         self.graph, self.target = graph, target
         self.path = bfs_path(graph, source, target)
         if not self.path:
             raise ValueError(f"no path from vertex {source} to {target}")
         self.pos = np.array([graph.nodes[i]["position"][:2] for i in self.path], float)
-        if goal is not None:
-            self.path = [*self.path, -1]
-            self.pos = np.vstack([self.pos, np.asarray(goal, float)[:2]])
         self.reach, self.arrive = reach_m, arrive_m
         self.i = 0
 

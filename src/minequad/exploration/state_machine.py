@@ -2,8 +2,9 @@
 
 START: in the staging area, waiting; the operator sets the time limit and the turn specification.
 EXPLORE: on the operator's command; searching for and following tunnels. MOVEBASE: returning, entered
-when the elapsed time passes the limit (which the operator may change while in contact) or when no
-traversable frontier is left. ATBASE: back within reach of the start: the mission is over and the
+when the elapsed time passes the limit (which the operator may change while in contact), when no
+traversable frontier is left, or (``exploration.time_aware_return``) when the exploration node finds
+that the way home would outlast the limit. ATBASE: back within reach of the start: the mission is over and the
 robot stands idle (terminal, until the operator sends it out again). STOP pauses (stand still) and
 ESTOP sits the robot down, both from any state; ``resume`` returns to the state they interrupted.
 Every transition is logged with its time and reason.
