@@ -38,8 +38,8 @@ database (minequad.exploration.frontiers, .team):
   NIOSH EX, ``--coverage-limit`` seconds, ours against the paper's behaviour (``global_frontiers`` and
   ``time_aware_return`` off) in the same run, same mines, same seeds and turn specs:
   ``coverage_fraction`` (drift centreline walked within ``--coverage-radius`` m, over the mine's
-  total), ``time_used_fraction`` (from the go until back at base, or the run's end, over the limit:
-  the time put to work rather than spent standing at base; ``explore_fraction`` is the time until
+  total), ``time_used_fraction`` (from the go until back at base, or the run's end, over the limit,
+  at most 1: the time put to work rather than spent standing at base; ``explore_fraction`` is the time until
   heading home), ``rtb_success_rate`` (at base within the limit + ``--coverage-slack`` s);
 - team: 3 robots (the paper's staggered deployment and turn specs), ``--team-duration`` seconds on
   ``--team-mines`` random mines (seeds 5101..), ours against the same robots without shared
@@ -148,7 +148,7 @@ def coverage_job(job: dict) -> dict:
         "walked_m": round(walked, 1),
         "total_m": round(total, 1),
         "explore_fraction": round((home_at - go) / limit, 3),
-        "time_used_fraction": round(((base_at if base_at is not None else t_end) - go) / limit, 3),
+        "time_used_fraction": round(min(((base_at if base_at is not None else t_end) - go) / limit, 1.0), 3),
         "returned": bool(rep["returned_to_base"] and base_at is not None
                          and base_at - go <= limit + job["slack"]),
         "back_at_s": None if base_at is None else round(base_at - go, 1),
