@@ -41,6 +41,9 @@ database (minequad.exploration.frontiers, .team):
   total), ``time_used_fraction`` (from the go until back at base, or the run's end, over the limit,
   at most 1: the time put to work rather than spent standing at base; ``explore_fraction`` is the time until
   heading home), ``rtb_success_rate`` (at base within the limit + ``--coverage-slack`` s);
+  ``coverage_ratio`` (walked metres, ours over the paper's) over all mines and
+  ``coverage_ratio_dead_end_mines`` over those where the paper's robot gave up at a dead end (on the
+  others it explores up to its limit and walks home after it, late; ours must be back by then);
 - team: 3 robots (the paper's staggered deployment and turn specs), ``--team-duration`` seconds on
   ``--team-mines`` random mines (seeds 5101..), ours against the same robots without shared
   frontiers (``team_frontiers`` off): union walked coverage and redundancy (sum over robots / union).
@@ -195,6 +198,37 @@ def team_job(job: dict) -> dict:
     }
 
 
+def coverage_summary(res: list[dict]) -> dict:
+    """The single-robot figures over the missions of both variants (same mines, same order)."""
+    import numpy as np
+
+    ours = [r for r in res if r["variant"] == "ours"]
+    paper = [r for r in res if r["variant"] == "paper"]
+    mean = lambda rs, k: round(float(np.mean([r[k] for r in rs])), 3) if rs else None  # noqa: E731
+    unfinished = [r for r in ours if r["coverage_fraction"] < 0.95]
+    # the mines where the paper's robot gave up at a dead end (the issue's case) ...
+    dead = [(o, p) for o, p in zip(ours, paper, strict=True)
+            if p["return_reason"] == "no traversable frontier left"]
+    # ... and the others: it explored up to its limit and then walked home (late), ours had to be home
+    return {
+        "coverage_fraction": mean(ours, "coverage_fraction"),
+        "baseline_coverage_fraction": mean(paper, "coverage_fraction"),
+        "coverage_ratio": ratio(sum(r["walked_m"] for r in ours), sum(r["walked_m"] for r in paper)),
+        "coverage_ratio_dead_end_mines": ratio(sum(o["walked_m"] for o, _ in dead),
+                                               sum(p["walked_m"] for _, p in dead)),
+        "dead_end_mines": [o["name"] for o, _ in dead],
+        "coverage_ratio_per_mine": {o["name"]: ratio(o["walked_m"], p["walked_m"])
+                                    for o, p in zip(ours, paper, strict=True)},
+        "time_used_fraction": mean(unfinished or ours, "time_used_fraction"),
+        "baseline_time_used_fraction": mean(paper, "time_used_fraction"),
+        "explore_fraction": mean(ours, "explore_fraction"),
+        "baseline_explore_fraction": mean(paper, "explore_fraction"),
+        "rtb_success_rate": ratio(sum(r["returned"] for r in ours), len(ours)),
+        "baseline_rtb_success_rate": ratio(sum(r["returned"] for r in paper), len(paper)),
+        "coverage_missions": len(ours),
+    }
+
+
 def coverage_parts(args, parts: set[str]) -> dict:
     """The closed-loop coverage figures (single robot and team), ours against the baselines."""
     import numpy as np
@@ -221,23 +255,8 @@ def coverage_parts(args, parts: set[str]) -> dict:
             res = list(pool.map(coverage_job, jobs))
         for r in res:
             print(json.dumps({"coverage_mission": r}), file=sys.stderr)
-        ours = [r for r in res if r["variant"] == "ours"]
-        paper = [r for r in res if r["variant"] == "paper"]
-        mean = lambda rs, k: round(float(np.mean([r[k] for r in rs])), 3)  # noqa: E731
-        unfinished = [r for r in ours if r["coverage_fraction"] < 0.95]
+        out.update(coverage_summary(res))
         out.update({
-            "coverage_fraction": mean(ours, "coverage_fraction"),
-            "baseline_coverage_fraction": mean(paper, "coverage_fraction"),
-            "coverage_ratio": ratio(sum(r["walked_m"] for r in ours), sum(r["walked_m"] for r in paper)),
-            "coverage_ratio_per_mine": [ratio(o["walked_m"], p["walked_m"]) for o, p in zip(ours, paper,
-                                                                                          strict=True)],
-            "time_used_fraction": mean(unfinished or ours, "time_used_fraction"),
-            "baseline_time_used_fraction": mean(paper, "time_used_fraction"),
-            "explore_fraction": mean(ours, "explore_fraction"),
-            "baseline_explore_fraction": mean(paper, "explore_fraction"),
-            "rtb_success_rate": ratio(sum(r["returned"] for r in ours), len(ours)),
-            "baseline_rtb_success_rate": ratio(sum(r["returned"] for r in paper), len(paper)),
-            "coverage_missions": len(ours),
             "coverage_limit_s": args.coverage_limit,
             "coverage_wall_s": round(time.perf_counter() - t0, 1),
         })

@@ -268,6 +268,23 @@ class Recorder:
             segs = [np.array([kg.nodes[a]["position"], kg.nodes[b]["position"]]) for a, b in kg.edges]
             if segs:
                 rec.log("world/keyframes/edges", rr.LineStrips3D(segs, colors=[(60, 160, 240)], radii=0.05))
+            self._frontiers(rec, r, z)
+
+    def _frontiers(self, rec, r: RobotNodes, z: float) -> None:
+        """The global frontier memory (map frame: the mapper starts at the robot's true pose): open
+        ones green, the one walked to white, closed ones red with why."""
+        import rerun as rr
+
+        node = r.exploration
+        fs = list(node.memory.items.values())
+        for part, sel, col in (("open", lambda f: f.status == "open", (60, 220, 60)),
+                               ("closed", lambda f: f.status != "open", (220, 60, 60))):
+            pick = [f for f in fs if sel(f)]
+            pts = np.array([[*f.xy, z] for f in pick], float).reshape(-1, 3)
+            labels = [f"f{f.id}" + ("" if f.status == "open" else f" {f.status}") for f in pick]
+            cols = [(255, 255, 255) if node.goal is not None and f.id == node.goal.frontier else col
+                    for f in pick]
+            rec.log(f"world/frontiers/{part}", rr.Points3D(pts, radii=0.5, colors=cols, labels=labels))
 
     def _scan(
         self, ex: Explore, rec, yaw: float, oyaw: float, R: np.ndarray, off: np.ndarray,
