@@ -177,6 +177,14 @@ def test_two_robots_on_flat_ground_sync_to_the_basestation_and_acks_come_back(tm
             assert rep["ok"] and rep["result"]["applied"] and rep["result"]["state"] == "EXPLORE"
         assert team.robot("robot2").nodes.sm.time_limit == 15.0
         assert post.reports == 1  # refreshes since found nothing new to spend a report on
+        # trails and frontier sets travel like any other row: the basestation shows them, and a
+        # teammate reads the other's walked ground into its own coverage (and so avoids it)
+        tm.run(team, 3.0)
+        for r in team.robots:
+            assert base.list(table=r.name, feature="trail") and base.latest(r.name, "frontier"), r.name
+        assert len(team.base.snapshot.robots["robot1"].trail) >= 1  # (open ground: no tunnel to walk)
+        mate = team.robot("robot2").nodes.exploration
+        assert len(mate.coverage.points("robot1")) >= 1 and "robot1" in mate.team.frontiers
     finally:
         team.close()
         server.close()

@@ -102,10 +102,9 @@ class Goal:
 
     frontier: int
     nav: GoToNode
-    since: float
     best_m: float  # the least distance left so far
     progress_at: float  # when it last shrank by 2 m
-    arrived: float | None = None  # when it got to where the frontier was seen from
+    arrived: float | None = None  # when it got to the keyframe nearest the frontier
 
 
 class ExplorationNode(Node):
@@ -391,7 +390,7 @@ class ExplorationNode(Node):
             self.memory.close(ch.frontier.id, fr.UNREACHABLE, "no path over the keyframe graph")
             return self._next_frontier(now, why)
         d = nav.remaining(here)
-        self.goal = Goal(ch.frontier.id, nav, now, d, now)
+        self.goal = Goal(ch.frontier.id, nav, d, now)
         self.claim, self._goto_bad = ch.frontier.id, 0
         self.event(now, f"{why}; heading for frontier {ch.frontier.id}: {ch.distance_m:.0f} m over "
                         f"{len(nav.path)} vertices, {ch.home_m:.0f} m from home")
