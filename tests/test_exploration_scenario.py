@@ -158,3 +158,15 @@ def test_the_papers_behaviour_goes_home_from_the_dead_end():
     ys = np.array([p[1] for p in m.trace.true])
     assert ys.min() > -2.0  # never went into the right arm
     m.close()
+
+
+def test_the_robot_heads_home_in_time_to_be_back_by_its_time_limit():
+    m = mission(40.0, ["L"])
+    r = m.robot
+    assert until(m, lambda: r.sm.state is State.ATBASE, 60.0)
+    back = next(t for t in r.sm.log if t.target is State.MOVEBASE)
+    assert back.reason.startswith("time to get home")
+    arrived = r.sm.log[-1].stamp - r.sm.started
+    assert arrived <= 40.0 and back.stamp - r.sm.started > 5.0  # back in time, not at once
+    assert max(p[0] for p in m.trace.true) > 3.0  # it did go out
+    m.close()

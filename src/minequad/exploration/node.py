@@ -552,6 +552,8 @@ class ExplorationNode(Node):
             s += " (fallback: breadcrumbs)"
         if self.sm.state is State.EXPLORE and self.goal is not None:
             s += f" (to frontier {self.goal.frontier})"
+        if self.sm.state is State.EXPLORE and self.home_s is not None:
+            s += f" [{self.home_s:.0f} s to get home]"
         if (
             self.mapper is not None
             and self.mapper.pose_at is not None
