@@ -26,6 +26,8 @@ database:
     forward_batch_bytes: 4194304
     retry_after_s: 2.0        # server unreachable: rows wait in the store, sent after this
     channel: {timeout_s: 0.5, retries: 1}
+    pull_min_priority: 120    # teammates' rows this important come back from the server (null: push only)
+    pull_budget_s: 0.1        # the most one pull may take on the stack's executor
 operator:                     # always on for the stack: the basestation's commands
   bind: 127.0.0.1:0           # --operator-bind; beyond loopback it needs token_file
   token_file: null

@@ -127,6 +127,52 @@ def test_rows_wait_in_the_store_while_the_server_is_down(tmp_path):
             server.close()
 
 
+
+def test_the_stack_pulls_its_teammates_news_back_from_its_server_for_exploration(tmp_path):
+    """What the robot's database node synced in from a teammate (frontiers, trail) reaches the stack's
+    store, and so its TeamLink; the teammate's keyframes (below the floor) stay on the server."""
+    from minequad.db.translators import Translators
+    from minequad.messages import FrontierSet, Trail
+
+    generate(["robot1", "robot2", "basestation"], tmp_path / "keys")
+    server = DatabaseNode(DatabaseConfig(node_id="robot1", path=str(tmp_path / "server.sqlite"),
+                                         keys_dir=str(tmp_path / "keys" / "robot1"))).start()
+    tr = Translators(DatabaseConfig().features)
+    mate = Database(None, "robot2")
+    fs = FrontierSet(1.0, np.array([3]), np.array([[5.0, 1.0]]), np.array([0.0]), ("open",), claim=3)
+    tr.write(mate, fs)
+    tr.write(mate, Trail(1.0, 0, np.array([[0.0, 0.0], [1.0, 0.0]])))
+    mate.put("keyframe", b"a teammate's map", priority=50)
+    assert server.db.insert(mate.list(), source="robot2")[0] == 3  # as the radio would bring them
+    cfg = RunConfig.model_validate({"mission": {"mapping": False}, "database": {
+        "store": {"server": server.server.endpoint, "forward_rate_hz": 2.0}}})
+    be = SimBackend(World(drift(), [RobotSpec("robot1", "kinematic", seed=2)]),
+                    SimBackendConfig(seed=5).only(needed_streams(cfg)))
+    stack = RobotStack(be, cfg, db_path=tmp_path / "stack.sqlite", keys_dir=tmp_path / "keys" / "robot1")
+    try:
+        run_for(stack, 1.5)
+        assert stack.forwarder.up and stack.forwarder.rows_pulled == 2
+        assert features(stack.db, "robot2") == {"frontier": 1, "trail": 1}
+        team = stack.nodes.exploration.team
+        assert team is not None and team.frontiers == {}  # nothing read before the robot's go
+        from minequad.exploration.frontiers import Coverage
+
+        cov = Coverage()
+        assert team.poll(cov) and [(m, c.tolist()) for m, c in team.claims()] == [("robot2", [5.0, 1.0])]
+        assert len(cov.points("robot2")) == 2
+        mate.put("keyframe", b"another map", priority=50)
+        tr.write(mate, Trail(2.0, 0, np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])))
+        server.db.insert(mate.list(), source="robot2")
+        run_for(stack, 1.0)
+        assert stack.forwarder.rows_pulled == 3
+        assert features(stack.db, "robot2") == {"frontier": 1, "trail": 2}
+        assert features(server.db, "robot1") == features(stack.db, "robot1")  # and the push goes on
+    finally:
+        stack.close()
+        server.close()
+        mate.close()
+
+
 # ---------------------------------------------------------------- hardware: perception only
 def ouster_feed(tmp_path, speed_mps: float = 2.0, duration_s: float = 5.0):
     """A ray-cast traverse of a rough tunnel as OS-1-32 packets, and the hardware config receiving it."""

@@ -305,7 +305,8 @@ class Channel:
         if len(reply) != 2 or len(reply[0]) != P.LIST_REP.size or len(reply[1]) % HASH_BYTES:
             raise P.ProtocolError(f"{self.peer}: malformed LIST reply")
         until, _, prio, _ = P.LIST_REP.unpack(reply[0])
-        if reply[1] and until > newest.until and prio > max(r.level for r in self._rounds):
+        if (reply[1] and until > newest.until and prio > max(r.level for r in self._rounds)
+                and prio >= self.cfg.min_priority):
             self._rounds.append(_Round(since=newest.until, hint=prio))
 
     def _skip_held(self, r: _Round) -> bool:
@@ -341,6 +342,9 @@ class Channel:
         r.page_prio = lp
         r.after = (lp, ls) if more else None
         r.listed_all = not more
+        if len(blob) and lp < self.cfg.min_priority:  # below the floor, and so is all that follows
+            r.pending.clear()
+            r.after, r.listed_all = None, True
 
     def _fetch(self, r: _Round, stats: SyncStats) -> None:
         batch = [r.pending[i] for i in range(min(self.cfg.batch_rows, len(r.pending)))]

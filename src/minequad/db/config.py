@@ -27,6 +27,9 @@ class ChannelConfig(BaseConfig):
     # under a byte budget a round spans several steps: at each resumption, rows written since it was
     # listed that outrank where it stands are pulled first (a new artifact does not wait for a backlog)
     preempt: bool = True
+    # pull only rows of at least this priority (pages come highest first, so the round ends at the first
+    # page below it and its cursor moves past the rest): a reader that wants the team's news, not its maps
+    min_priority: int = pydantic.Field(0, ge=0, le=255)
 
 
 class LinkConfig(BaseConfig):
@@ -121,3 +124,8 @@ class StoreConfig(BaseConfig):
     forward_batch_bytes: int = pydantic.Field(4 << 20, ge=1024, description="rows per PUT, by size")
     retry_after_s: float = pydantic.Field(2.0, gt=0, description="server unreachable: try again after")
     channel: ChannelConfig = ChannelConfig(timeout_s=0.5, retries=1)  # loopback: fail fast, retry later
+    # The server also holds what the teammates' rows brought in over the radio; the forwarder pulls those of
+    # at least this priority back into the stack's store (frontiers, trails, status, artifacts: not their
+    # keyframes), where exploration's TeamLink reads them. None: push only.
+    pull_min_priority: int | None = pydantic.Field(120, ge=0, le=255)
+    pull_budget_s: float = pydantic.Field(0.1, gt=0, description="time one pull may take on the executor")

@@ -5,6 +5,11 @@ database server that is down or restarting loses nothing: the forwarder keeps th
 up to which the server has acknowledged everything and PUTs what is newer, in sync order (priority
 first). A PUT of a row the server already holds is a no-op there (same hash, same bytes), so
 re-sending after a cut or a restart of either process is safe.
+
+The server also holds the teammates' rows its database node pulled over the radio. After each push
+the forwarder pulls those of at least ``store.pull_min_priority`` back (the team's frontiers, trails,
+status and artifacts; not their keyframes), within ``store.pull_budget_s``, so that exploration's
+:class:`~minequad.exploration.team.TeamLink` sees them in the stack's own store.
 """
 
 from __future__ import annotations
@@ -31,18 +36,29 @@ class Forwarder(Node):
         self.rate_hz = cfg.forward_rate_hz
         keys, ring = load(Path(keys_dir), db.node_id)  # UserError naming the missing key file
         public = ring.public(db.node_id)  # the robot's own server holds the robot's key pair
-        self.channel = Channel(db, db.node_id, cfg.server, keys, public, cfg.channel)
+        floor = cfg.pull_min_priority or 0
+        self.channel = Channel(db, db.node_id, cfg.server, keys, public,
+                               cfg.channel.model_copy(update={"min_priority": floor}))
         self.acked_seq = 0  # every row with seq <= this is on the server
         self.rows_sent = 0
         self.rows_new = 0
+        self.rows_pulled = 0  # teammates' rows pulled back from the server
         self.up: bool | None = None
         self._retry_at = float("-inf")
 
     def tick(self, now: float) -> None:
         if now < self._retry_at:
             return
-        if not self.push():
+        if self.push():
+            self.pull()
+        else:
             self._retry_at = now + self.cfg.retry_after_s
+
+    def pull(self) -> None:
+        """Pull the teammates' news the server holds (see the module docstring); an unfinished pull
+        (budget spent, link cut) resumes at the next one."""
+        if self.cfg.pull_min_priority is not None:
+            self.rows_pulled += self.channel.sync(max_seconds=self.cfg.pull_budget_s).rows_new
 
     def push(self) -> bool:
         """Forward everything new; False when the server could not be reached (try again later)."""
@@ -55,6 +71,8 @@ class Forwarder(Node):
         try:
             for h in hashes:
                 row = self.db.get(h)
+                if row.table != self.db.node_id:  # a teammate's row pulled back from the server
+                    continue
                 if batch and size + len(row.data) > self.cfg.forward_batch_bytes:
                     self._put(batch)
                     batch, size = [], 0

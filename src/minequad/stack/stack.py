@@ -76,7 +76,7 @@ class RobotStack:
     def _forwarded(self) -> dict:
         f = self.forwarder
         return {"forwarded": {"server": self.cfg.database.store.server, "up": f.up, "rows_sent": f.rows_sent,
-                              "acked_seq": f.acked_seq}}
+                              "acked_seq": f.acked_seq, "rows_pulled": f.rows_pulled}}
 
     def summary(self) -> dict:
         """What runs and what it has written (telemetry, the CLI's last line)."""
