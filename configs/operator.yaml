@@ -10,7 +10,8 @@ robot:                               # the robot's end (OperatorNode); also `ope
   max_frame_bytes: 65536             # a longer frame gets a frame_too_large error reply
   max_clients: 16
   max_outbuf_bytes: 1048576          # a client this far behind gets no telemetry until it catches up
-  auth_timeout_s: 5.0                # connections that do not authenticate in time are closed
+  auth_timeout_s: 3.0                # connections that do not authenticate in time are closed
+  max_preauth_per_host: 4            # unauthenticated connections per address (a new one replaces the oldest)
   link_peer: basestation             # LinkGate: the radio peer whose link gates commands in simulation
 basestation:                         # the basestation's end (`minequad operator ...`)
   robots: {}                         # e.g. {robot1: "10.0.0.11:7300", robot2: "10.0.0.12:7300"}

@@ -374,3 +374,83 @@ def test_clients_beyond_max_clients_are_refused_with_a_reply(link):
             OperatorClient(node.endpoint)
     with OperatorClient(node.endpoint) as c:
         assert c.ping()["robot"] == "robot1"
+
+
+# ---------------------------------------------------------------- hostile frames and connections
+def test_a_deeply_nested_frame_before_authentication_is_refused_and_stop_still_works(link):
+    node, sm = link()
+    s, f, hello = raw(node)
+    s.sendall(b"[" * 32_000 + b"]" * 32_000 + b"\n")  # under max_frame_bytes
+    rep = json.loads(f.readline())
+    assert rep["error"]["code"] == "bad_frame" and "nests deeper" in rep["error"]["message"]
+    s.sendall(b'{"v": 1, "id": 1, "cmd": "ping", "args": ' + b"{" * 20 + b"}" * 20 + b"}\n")
+    assert json.loads(f.readline())["error"]["code"] == "bad_frame"
+    s.close()
+    assert node.server.alive
+    with OperatorClient(node.endpoint, TOKEN) as c:
+        assert ok(call(node, c, 1.0, "go"))["state"] == "EXPLORE"
+        assert ok(call(node, c, 2.0, "stop"))["state"] == "STOP"
+    assert pr.decode(b'{"v": 1, "note": "' + b"[" * 1000 + b'"}')["v"] == 1  # brackets in a string
+
+
+def test_an_error_serving_one_connection_closes_it_alone_and_a_dead_server_thread_is_replaced(link):
+    node, sm = link(token=None)
+
+    class Fault(BaseException):  # what no handler expects
+        pass
+
+    def dispatch(req):
+        if req.cmd == "resume":
+            raise ValueError("a bug")
+        if req.cmd == "return_to_base":
+            raise Fault("the thread dies")
+        real(req)
+
+    real, node.server.dispatch = node.server.dispatch, dispatch
+    s, f, _ = raw(node)
+    s.sendall(pr.encode({"v": 1, "id": 1, "cmd": "resume"}))
+    assert f.readline() == b""  # that connection is closed ...
+    s.close()
+    with OperatorClient(node.endpoint) as c:  # ... and the next one served
+        assert ok(call(node, c, 1.0, "status"))["state"] == "START"
+    assert node.server.counters["handler_errors"] == 1 and node.server.alive
+    endpoint = node.endpoint
+    s, f, _ = raw(node)
+    s.sendall(pr.encode({"v": 1, "id": 2, "cmd": "return_to_base"}))
+    assert f.readline() == b""
+    s.close()
+    until(lambda: not node.server.alive)
+    assert "Fault" in node.server.failure
+    with pytest.raises(OSError):  # a dead server closes its port: a launch manager's check fails
+        socket.create_connection(tuple(node.server.address), timeout=2).close()
+    node.tick(2.0)  # the node's watchdog serves the same port again
+    assert node.server.alive and node.endpoint == endpoint and node.counters["link_restarts"] == 1
+    with OperatorClient(node.endpoint) as c:
+        assert ok(call(node, c, 3.0, "estop"))["state"] == "ESTOP"
+
+
+def _pending(host: str, node: OperatorNode) -> socket.socket:
+    s = socket.socket()
+    s.bind((host, 0))
+    s.connect(tuple(node.server.address))
+    assert json.loads(s.makefile("rb").readline())["type"] == "hello"
+    return s
+
+
+def test_unauthenticated_connections_cannot_lock_the_operator_out(link):
+    node, sm = link()
+    cfg = node.server.cfg
+    # One address holding many handshakes open keeps only the newest max_preauth_per_host of them.
+    held = [_pending("127.0.0.2", node) for _ in range(cfg.max_clients + 4)]
+    until(lambda: node.server.counters["preauth_evicted"] == len(held) - cfg.max_preauth_per_host)
+    with OperatorClient(node.endpoint, TOKEN) as c:
+        assert ok(call(node, c, 1.0, "status"))["state"] == "START"
+    # Many addresses filling every slot: a new connection takes the place of a pending handshake.
+    hosts = [f"127.0.0.{k}" for k in range(3, 3 + cfg.max_clients // cfg.max_preauth_per_host)]
+    held += [_pending(h, node) for h in hosts for _ in range(cfg.max_preauth_per_host)]
+    with OperatorClient(node.endpoint, TOKEN) as c:
+        assert ok(call(node, c, 2.0, "go"))["state"] == "EXPLORE"
+        with OperatorClient(node.endpoint, TOKEN) as c2:
+            assert ok(call(node, c2, 3.0, "stop"))["state"] == "STOP"
+    for s in held:
+        s.close()

@@ -18,7 +18,9 @@ class OperatorConfig(BaseConfig):
     max_frame_bytes: int = pydantic.Field(65536, ge=1024, description="longer frames get an error")
     max_clients: int = pydantic.Field(16, ge=1)
     max_outbuf_bytes: int = pydantic.Field(1 << 20, ge=4096, description="telemetry skipped past this")
-    auth_timeout_s: float = pydantic.Field(5.0, gt=0, description="unauthenticated clients dropped after")
+    auth_timeout_s: float = pydantic.Field(3.0, gt=0, description="unauthenticated clients dropped after")
+    max_preauth_per_host: int = pydantic.Field(
+        4, ge=1, description="unauthenticated connections per address; a new one replaces the oldest")
     link_peer: str = pydantic.Field("basestation", description="radio peer the link gate listens to")
 
     @pydantic.model_validator(mode="after")

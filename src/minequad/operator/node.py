@@ -102,7 +102,7 @@ class OperatorNode(Node):
         self.pose_at: float | None = None
         self.now: float | None = None
         self.seq = 0
-        self.counters = {"applied": 0, "refused": 0, "dropped_no_link": 0}
+        self.counters = {"applied": 0, "refused": 0, "dropped_no_link": 0, "link_restarts": 0}
         self._pending: queue.SimpleQueue[Request] = queue.SimpleQueue()
         self._arrived = threading.Event()
         self._workers = ThreadPoolExecutor(max_workers=2, thread_name_prefix=f"operator-launch-{robot}")
@@ -117,6 +117,7 @@ class OperatorNode(Node):
                 f"operator: bind {cfg.bind}: serving beyond loopback needs a token "
                 "(token_file; `minequad operator token --out FILE` makes one)"
             )
+        self._token = token
         try:
             self.server = LinkServer(cfg, robot, token, self._dispatch, self._link_up)
         except (ValueError, OSError) as e:
@@ -125,6 +126,7 @@ class OperatorNode(Node):
             raise UserError(
                 f"operator: bind {cfg.bind}: cannot listen: {getattr(e, 'strerror', None) or e}"
             ) from None
+        self._closed = False
 
     def _link_up(self) -> bool:
         return self.gate is None or self.gate.connected
@@ -168,6 +170,8 @@ class OperatorNode(Node):
     # ------------------------------------------------------------------ the node
     def tick(self, now: float) -> None:
         self.now = now
+        if not self.server.alive and not self._closed:
+            self._restart_server()
         link_up = self.gate is None or self.gate.connected
         while True:
             try:
@@ -183,6 +187,21 @@ class OperatorNode(Node):
         if link_up:
             self.seq += 1
             self.server.push_telemetry(self.telemetry(now), now, self.seq, 0.5 / self.rate_hz)
+
+    def _restart_server(self) -> None:
+        """Watchdog: the serving thread died (its port is closed); serve the same port again, so that
+        STOP and ESTOP stay possible. Requests queued from the dead server's clients get no reply."""
+        old = self.server
+        old.close()
+        cfg = self.cfg.model_copy(update={"bind": old.endpoint})  # the port it had, ephemeral or not
+        try:
+            self.server = LinkServer(cfg, self.robot, self._token, self._dispatch, self._link_up)
+        except OSError as e:
+            log.error("operator: cannot serve %s again (%s); trying at the next tick", cfg.bind, e)
+            self.server = old
+            return
+        self.counters["link_restarts"] += 1
+        log.error("operator: link server restarted on %s after: %s", self.server.endpoint, old.failure)
 
     def no_mission_reason(self) -> str:
         """Why mission commands are refused on an endpoint without a state machine."""
@@ -318,5 +337,6 @@ class OperatorNode(Node):
         return out
 
     def close(self) -> None:
+        self._closed = True
         self.server.close()
         self._workers.shutdown(wait=True, cancel_futures=True)

@@ -27,6 +27,7 @@ import hmac
 import json
 import math
 import os
+import re
 from typing import Any
 
 VERSION = 1
@@ -53,6 +54,10 @@ COMMANDS = MISSION_COMMANDS + LAUNCH_COMMANDS + LINK_COMMANDS
 TURN_WORDS = {"L": "L", "R": "R", "LEFT": "L", "RIGHT": "R"}
 MAX_TURNS = 64
 MAX_ID_CHARS = 64
+# No request nests deeper than a few levels; a bound keeps a hostile frame (tens of thousands of "[")
+# from driving the JSON parser into a RecursionError.
+MAX_DEPTH = 16
+_STRING_OR_BRACKET = re.compile(rb'"(?:[^"\\]|\\.)*"|[\[\]{}]')
 
 
 class ProtocolError(Exception):
@@ -76,15 +81,34 @@ def encode(obj: dict) -> bytes:
 
 def decode(line: bytes) -> dict:
     """One frame (without its newline) -> a JSON object, or ProtocolError("bad_frame")."""
+    if _too_deep(line):
+        raise ProtocolError("bad_frame", f"frame nests deeper than {MAX_DEPTH} levels")
     try:
         obj = json.loads(line.decode("utf-8"), parse_constant=_no_constant)
     except UnicodeDecodeError:
         raise ProtocolError("bad_frame", "frame is not UTF-8") from None
     except ValueError as e:
         raise ProtocolError("bad_frame", f"frame is not JSON: {e}") from None
+    except RecursionError:  # the bound above should make this unreachable
+        raise ProtocolError("bad_frame", "frame nests too deep") from None
     if not isinstance(obj, dict):
         raise ProtocolError("bad_frame", f"frame is a JSON {type(obj).__name__}, not an object")
     return obj
+
+
+def _too_deep(line: bytes) -> bool:
+    if line.count(b"[") + line.count(b"{") <= MAX_DEPTH:
+        return False
+    depth = 0
+    for m in _STRING_OR_BRACKET.finditer(line):  # brackets inside strings do not count
+        t = m.group()
+        if t in (b"[", b"{"):
+            depth += 1
+            if depth > MAX_DEPTH:
+                return True
+        elif t in (b"]", b"}"):
+            depth -= 1
+    return False
 
 
 def _no_constant(name: str) -> None:

@@ -4,7 +4,15 @@ The server reads frames, checks the envelope, authenticates, and hands each vali
 ``dispatch`` callback (the node queues it for its tick, or runs a launch-manager command); replies and
 telemetry go back through per-client output buffers, so a slow or stalled client never blocks the
 robot: its telemetry is skipped while its buffer is full, and it is dropped if even replies pile up.
-A malformed or oversized frame gets an error reply and the connection keeps serving.
+A malformed or oversized frame gets an error reply and the connection keeps serving; an unexpected
+error while handling one connection closes that connection only. Should the thread itself die, it
+closes the listening port (so a launch manager's port check fails and restarts the process) and
+:attr:`LinkServer.alive` turns false (the node's watchdog serves the port again at once).
+
+Clients that have not authenticated yet cannot starve those that have: at most
+``max_preauth_per_host`` of them per address (a new one replaces that address's oldest), and when
+every slot is taken a new connection replaces the oldest pending handshake of the address holding
+most of them; only authenticated clients beyond ``max_clients`` are refused.
 """
 
 from __future__ import annotations
@@ -50,6 +58,10 @@ class _Client:
     next_due: float | None = None
     closing: bool = False
     auth_failures: int = 0
+
+    @property
+    def host(self) -> str:
+        return self.addr.rpartition(":")[0]
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
@@ -98,7 +110,10 @@ class LinkServer:
             "telemetry_skipped": 0,
             "dropped_clients": 0,
             "dropped_no_link": 0,
+            "handler_errors": 0,
+            "preauth_evicted": 0,
         }
+        self.failure: str | None = None  # why the serving thread died, if it did
         self._thread = threading.Thread(target=self._serve, name=f"operator-{robot}", daemon=True)
         self._thread.start()
 
@@ -166,6 +181,11 @@ class LinkServer:
         except (BlockingIOError, OSError):
             pass  # the selector is already due to wake (buffer full) or we are closing
 
+    @property
+    def alive(self) -> bool:
+        """The serving thread runs (False after :meth:`close` too)."""
+        return self._thread.is_alive() and not self._stop.is_set()
+
     def clients(self) -> int:
         with self._lock:
             return sum(1 for c in self._clients.values() if c.authed)
@@ -184,23 +204,46 @@ class LinkServer:
 
     # ------------------------------------------------------------------ the server thread
     def _serve(self) -> None:
-        while not self._stop.is_set():
-            for key, events in self._sel.select(timeout=0.25):
-                if key.data is None:
-                    self._accept()
-                elif key.data == "wake":
-                    try:
-                        while self._wake_r.recv(4096):
+        try:
+            while not self._stop.is_set():
+                for key, events in self._sel.select(timeout=0.25):
+                    if key.data is None:
+                        self._accept()
+                    elif key.data == "wake":
+                        try:
+                            while self._wake_r.recv(4096):
+                                pass
+                        except BlockingIOError:
                             pass
-                    except BlockingIOError:
-                        pass
-                else:
-                    c = key.data
-                    if events & selectors.EVENT_READ:
-                        self._read(c)
-                    if events & selectors.EVENT_WRITE:
-                        self._write(c)
-            self._housekeeping()
+                    else:
+                        self._service(key.data, events)
+                self._housekeeping()
+        except BaseException as e:
+            self.failure = f"{type(e).__name__}: {e}"
+            log.critical("operator: the link's server thread died (%s); closing port %s", self.failure,
+                         self.endpoint)
+        finally:
+            if not self._stop.is_set():  # died: refuse connections rather than hold them unanswered
+                for c in list(self._clients.values()):
+                    self._drop(c)
+                try:
+                    self._sel.unregister(self.sock)
+                except (KeyError, ValueError):
+                    pass
+                self.sock.close()
+
+    def _service(self, c: _Client, events: int) -> None:
+        if c.cid not in self._clients:  # dropped earlier in this select batch
+            return
+        try:
+            if events & selectors.EVENT_READ:
+                self._read(c)
+            if events & selectors.EVENT_WRITE and c.cid in self._clients:
+                self._write(c)
+        except Exception:  # a bug met by one client's frames costs that client its connection, no more
+            self.counters["handler_errors"] += 1
+            log.exception("operator: error serving %s; closing its connection", c.addr)
+            self._drop(c)
 
     def _accept(self) -> None:
         try:
@@ -210,8 +253,18 @@ class LinkServer:
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         peer = f"{addr[0]}:{addr[1]}"
+        if self.token is not None:
+            mine = self._pending_handshakes(addr[0])
+            if len(mine) >= self.cfg.max_preauth_per_host:
+                self._evict(mine[0])
         if len(self._clients) >= self.cfg.max_clients:
             self._drop_hung_up()
+        if len(self._clients) >= self.cfg.max_clients and self.token is not None:
+            pending = self._pending_handshakes()
+            if pending:  # a handshake never keeps an authenticated client's slot
+                hosts = [c.host for c in pending]
+                worst = max(hosts, key=hosts.count)
+                self._evict(next(c for c in pending if c.host == worst))
         if len(self._clients) >= self.cfg.max_clients:
             err = pr.reply(None, error=pr.ProtocolError("busy", f"at most {self.cfg.max_clients} clients"))
             try:
@@ -379,6 +432,16 @@ class LinkServer:
                 self._sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if pending else 0), c)
             except (KeyError, ValueError, OSError):
                 self._drop(c)
+
+    def _pending_handshakes(self, host: str | None = None) -> list[_Client]:
+        """Unauthenticated clients (of ``host``), oldest first."""
+        pending = (c for c in self._clients.values() if not c.authed and host in (None, c.host))
+        return sorted(pending, key=lambda c: c.connected_at)
+
+    def _evict(self, c: _Client) -> None:
+        self.counters["preauth_evicted"] += 1
+        log.info("operator: %s made room for a new connection before authenticating; closed", c.addr)
+        self._drop(c)
 
     def _drop_hung_up(self) -> None:
         """Drop the clients whose peer has closed: their EOF may come later in the same select batch as
