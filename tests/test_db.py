@@ -111,6 +111,63 @@ def test_a_row_corrupted_on_disk_is_not_served(tmp_path, caplog):
     assert "fails verification" in caplog.text
 
 
+def _rot(p, hash_: bytes) -> None:
+    """Flip a byte of one stored row's bytes, as bit rot would."""
+    con = sqlite3.connect(p)
+    raw = bytearray(con.execute("SELECT raw FROM rows WHERE hash=?", (hash_,)).fetchone()[0])
+    raw[len(raw) // 2] ^= 0x01
+    con.execute("UPDATE rows SET raw=? WHERE hash=?", (bytes(raw), hash_))
+    con.commit()
+    con.close()
+
+
+def test_bit_rot_in_the_newest_row_is_quarantined_and_the_node_keeps_writing(tmp_path):
+    p = tmp_path / "r.sqlite"
+    db = Database(p, "robot1")
+    db.put("s", b"v1")
+    newest = db.put("s", b"v2")  # the newest version of its identity, and the newest row
+    base = Database(None, "basestation")  # a peer that had pulled both
+    base.insert(db.list(), source="robot1")
+    ack = base.ack(newest.hash)
+    db.insert([ack], source="basestation", progress=("basestation", 1))
+    db.close()
+    _rot(p, newest.hash)
+    db = Database(p, "robot1")
+    assert not db.has(newest.hash) and db.max_seq == 3
+    again = db.put("s", b"v3")  # neither its seq nor its version is reused
+    assert again.version == 3 and db.seq(again.hash) == 4
+    assert db.put("other", b"x").version == 1
+    assert db.peer_since("basestation") == 0  # every peer is listed afresh, to fetch the row again
+    con = sqlite3.connect(p)
+    (n, raw), = con.execute("SELECT count(*), raw FROM quarantine").fetchall()
+    con.close()
+    assert n == 1 and raw != encode(newest)  # the damaged bytes are kept, not served
+    # The copy a peer holds comes back (an own-table row we did write); an invented one does not.
+    forged = make_row("robot1", "s", "", 9, DataType.BINARY, 0, 0.0, b"never written")
+    new, rejected = db.insert([newest, forged], source="basestation")
+    assert new == 1 and [r.hash for r, _ in rejected] == [forged.hash] and db.has(newest.hash)
+    assert [r.data for r in db.versions("robot1", "s")] == [b"v1", b"v2", b"v3"]
+    db.close()
+    db = Database(p, "robot1")  # and after another restart all of it verifies
+    assert db.has(newest.hash) and db.head("robot1", "s") == 3 and db.max_seq == 6
+    db.close()
+
+
+def test_a_rotten_ack_is_written_again_at_a_new_version(tmp_path):
+    p = tmp_path / "b.sqlite"
+    robot, base = Database(None, "robot1"), Database(p, "basestation")
+    r = robot.put("artifact", b"x")
+    base.insert([r], source="robot1")
+    first = base.ack(r.hash)
+    base.close()
+    _rot(p, first.hash)
+    base = Database(p, "basestation")
+    assert not base.is_acked(r.hash)
+    second = base.ack(r.hash)
+    assert second.version == 2 and base.is_acked(r.hash)
+    base.close()
+
+
 def test_table_rules():
     robot, base = Database(None, "robot1"), Database(None, "basestation")
     r = robot.put("artifact", b"x")

@@ -334,3 +334,29 @@ def test_local_puts_survive_sigkill(tmp_path):
     db = Database(tmp_path / "r.sqlite", "robot1")
     have = {h.hex() for h in db.hashes()}
     assert set(printed) <= have and len(have) >= 200
+
+
+def test_a_row_quarantined_for_bit_rot_comes_back_from_a_peer_at_the_next_sync(keys, serve, tmp_path):
+    import sqlite3
+
+    p = tmp_path / "r1.sqlite"
+    robot, base = Database(p, "robot1"), Database(None, "basestation")
+    fill(robot, 20, 3)
+    srv = serve(base)
+    ch = channel(keys, robot, "basestation", srv.endpoint)
+    base.insert(robot.list(), source="robot1")  # the basestation had pulled them all
+    assert ch.sync().completed and robot.peer_since("basestation") > 0
+    ch.close()
+    robot.close()
+    victim = max(base.list(table="robot1"), key=lambda r: r.version)
+    con = sqlite3.connect(p)
+    con.execute("UPDATE rows SET raw=substr(raw, 1, length(raw) - 1) || x'00' WHERE hash=?", (victim.hash,))
+    con.commit()
+    con.close()
+    robot = Database(p, "robot1")
+    assert not robot.has(victim.hash)
+    ch = channel(keys, robot, "basestation", srv.endpoint)
+    st = ch.sync()
+    assert st.completed and st.rows_new == 1 and robot.has(victim.hash) and same_tables(robot, base)
+    ch.close()
+    robot.close()

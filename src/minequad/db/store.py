@@ -9,6 +9,11 @@ new row.
 ``seq`` is this node's local insertion counter. Peers page through our rows by
 ``(priority descending, seq ascending)`` and remember the ``seq`` they have
 fully pulled, so a sync only lists what is new.
+
+A stored row that fails verification at start-up (bit rot) is moved, bytes intact, to the
+``quarantine`` table; its ``seq`` and its identity's version stay taken (never reused: peers'
+cursors and copies name them), and every peer is listed from the start at the next sync, so the
+row comes back from whichever peer holds it.
 """
 
 from __future__ import annotations
@@ -48,6 +53,10 @@ CREATE TABLE IF NOT EXISTS rows (
 );
 CREATE TABLE IF NOT EXISTS peers (peer TEXT PRIMARY KEY, since_seq INTEGER NOT NULL);
 CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS quarantine (
+    seq INTEGER PRIMARY KEY, hash BLOB, tbl TEXT, feature TEXT, key TEXT, version INTEGER,
+    raw BLOB NOT NULL, reason TEXT NOT NULL
+);
 """
 
 
@@ -92,23 +101,49 @@ class Database:
         self._by_prio: list[list[tuple[int, bytes]]] = [[] for _ in range(256)]  # seq-sorted per priority
         self._acked: set[bytes] = set()
         self._seq = 0
+        self._floor: dict[tuple[str, str, str], int] = {}  # versions held by quarantined rows
+        self._quarantined: set[bytes] = set()  # their hashes, until a peer sends them again
         self._sync_mode = self._mode_now = synchronous
         self._load()
 
     # ---------------------------------------------------------------- loading
     def _load(self) -> None:
-        bad = 0
-        for seq, raw in self._sql.execute("SELECT seq, raw FROM rows ORDER BY seq"):
+        bad = []
+        # CAST: a cell whose type rotted to TEXT still reads as bytes (and then fails verification)
+        for seq, raw in self._sql.execute("SELECT seq, CAST(raw AS BLOB) FROM rows ORDER BY seq"):
             try:
                 row = decode(raw)
             except RowError as e:
-                bad += 1
-                log.error("%s: stored row seq=%d fails verification (%s); kept on disk, not served",
-                          self.path, seq, e)
+                bad.append((seq, str(e)))
+                log.error("%s: stored row seq=%d fails verification (%s); quarantined, to be fetched again "
+                          "from a peer", self.path, seq, e)
                 continue
             self._index(row, bytes(raw), seq)
         if bad:
-            log.error("%s: %d stored rows failed verification", self.path, bad)
+            self._quarantine(bad)
+        for seq, h, t, f, k, v in self._sql.execute(
+                "SELECT seq, hash, tbl, feature, key, version FROM quarantine"):
+            self._seq = max(self._seq, seq)
+            if isinstance(v, int) and isinstance(t, str) and isinstance(f, str) and isinstance(k, str):
+                ident = (t, f, k)
+                self._floor[ident] = max(self._floor.get(ident, 0), v)
+            if isinstance(h, bytes) and h not in self._raw:
+                self._quarantined.add(h)
+
+    def _quarantine(self, bad: list[tuple[int, str]]) -> None:
+        cur = self._sql.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        try:
+            for seq, why in bad:
+                cur.execute("INSERT OR REPLACE INTO quarantine SELECT seq, hash, tbl, feature, key, version, "
+                            "raw, ? FROM rows WHERE seq=?", (why, seq))
+                cur.execute("DELETE FROM rows WHERE seq=?", (seq,))
+            cur.execute("DELETE FROM peers")  # list every peer from the start: one of them holds the row
+            cur.execute("COMMIT")
+        except BaseException:
+            cur.execute("ROLLBACK")
+            raise
+        log.error("%s: %d stored rows failed verification and were quarantined", self.path, len(bad))
 
     def _index(self, row: Row, raw: bytes, seq: int) -> None:
         h = row.hash
@@ -127,7 +162,8 @@ class Database:
         if self.node_id == self.basestation and feature == ACK_FEATURE:
             raise Rejected(f"feature {ACK_FEATURE!r} is reserved for acks; use Database.ack()")
         with self._lock:
-            version = self.head(self.node_id, feature, key) + 1
+            ident = (self.node_id, feature, key)
+            version = max(self.head(*ident), self._floor.get(ident, 0)) + 1
             row = make_row(self.node_id, feature, key, version, dtype, priority,
                            time.time() if stamp is None else stamp, data)
             self._commit([row])
@@ -144,7 +180,8 @@ class Database:
             existing = self._versions.get((self.node_id, ACK_FEATURE, hash_.hex()))
             if existing:
                 return self.get(existing[min(existing)])
-            row = make_row(self.node_id, ACK_FEATURE, hash_.hex(), 1, DataType.ACK, 255,
+            version = self._floor.get((self.node_id, ACK_FEATURE, hash_.hex()), 0) + 1  # 1 unless damaged
+            row = make_row(self.node_id, ACK_FEATURE, hash_.hex(), version, DataType.ACK, 255,
                            time.time() if stamp is None else stamp, hash_, ack=True)
             self._commit([row])
         return row
@@ -160,7 +197,7 @@ class Database:
             if have != encode(row):
                 raise Rejected(f"hash {row.hex} already stored with other content (collision or forgery)")
             return False
-        if source is not None and row.table == self.node_id:
+        if source is not None and row.table == self.node_id and row.hash not in self._quarantined:
             raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
         other = self._versions.get(row.identity, {}).get(row.version)
         if other is not None:
@@ -227,6 +264,7 @@ class Database:
             raise
         for s, r, raw in zip(seqs, rows, raws, strict=True):
             self._index(r, raw, s)
+            self._quarantined.discard(r.hash)
 
     # ---------------------------------------------------------------- reading
     def get(self, hash_: bytes) -> Row | None:
