@@ -153,6 +153,30 @@ def test_bit_rot_in_the_newest_row_is_quarantined_and_the_node_keeps_writing(tmp
     db.close()
 
 
+def test_a_store_has_one_writer_and_readers_never_write(tmp_path):
+    p = tmp_path / "r.sqlite"
+    db = Database(p, "robot1")
+    row = db.put("s", b"x")
+    with pytest.raises(UserError, match="in use by another writer"):
+        Database(p, "robot1")
+    ro = Database(p, "robot1", read_only=True)
+    assert ro.get(row.hash).data == b"x"
+    with pytest.raises(UserError, match="read-only"):
+        ro.put("s", b"y")
+    ro.close()
+    db.put("s", b"z")  # the writer is untouched
+    db.close()
+    Database(p, "robot1").close()  # free again once closed
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    with pytest.raises(UserError, match="not a minequad database"):
+        Database(empty, "robot1", read_only=True)
+    assert empty.stat().st_size == 0
+    with pytest.raises(UserError, match="no database there"):
+        Database(tmp_path / "missing.sqlite", "robot1", read_only=True)
+    assert not (tmp_path / "missing.sqlite").exists()
+
+
 def test_a_rotten_ack_is_written_again_at_a_new_version(tmp_path):
     p = tmp_path / "b.sqlite"
     robot, base = Database(None, "robot1"), Database(p, "basestation")

@@ -102,6 +102,11 @@ def test_cli_put_through_a_server_then_sync(tmp_path, keydir):
         h = r.output.split()[0]
         r = runner.invoke(app, ["db", "sync", "-c", base_cfg, "--peer", "robot1", "--endpoint", endpoint])
         assert r.exit_code == 0 and "1 new rows" in r.output, r.output
+        # The server holds robot1's store: a second writer is refused in one line, a reader is served.
+        r = runner.invoke(app, ["db", "put", "-c", robot_cfg, "--feature", "note", "--data", "{}"])
+        assert isinstance(r.exception, UserError) and "in use by another writer" in str(r.exception)
+        r = runner.invoke(app, ["db", "list", "-c", robot_cfg])
+        assert r.exit_code == 0 and h in r.output, r.output
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(10)

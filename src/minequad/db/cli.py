@@ -136,7 +136,7 @@ def ack(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
     if cfg.node_id != cfg.basestation:
         raise UserError(f"ack: only the basestation ({cfg.basestation!r}) may ack; this is {cfg.node_id!r}")
     if endpoint is None:
-        db = _open(cfg)
+        db = _open(cfg, read_only=False)
         try:
             row = db.ack(h)
         except Rejected as e:
@@ -168,10 +168,10 @@ def _hash(text: str) -> bytes:
     return h
 
 
-def _open(cfg: DatabaseConfig) -> Database:
+def _open(cfg: DatabaseConfig, read_only: bool = True) -> Database:
     if not Path(cfg.resolved_path()).exists():
         raise UserError(f"{cfg.resolved_path()}: no database (node {cfg.node_id!r} never ran here)")
-    return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+    return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, read_only=read_only)
 
 
 @app.command()

@@ -19,6 +19,7 @@ row comes back from whichever peer holds it.
 from __future__ import annotations
 
 import bisect
+import fcntl
 import hashlib
 import logging
 import sqlite3
@@ -70,31 +71,29 @@ class Database:
     ``path=None`` keeps it in memory only (tests of the rules); a path makes it
     durable. ``node_id`` names the table this node owns; ``basestation`` the
     node allowed to acknowledge rows.
+
+    A store has one writer: opening a file that another process (or another Database) holds for
+    writing is a UserError, because each holds the rows and the next ``seq`` in memory and two would
+    clash. ``read_only`` opens an existing store to read it (``db get``/``db list`` beside a running
+    server); it never creates or changes the file.
     """
 
     def __init__(self, path: str | Path | None, node_id: str, basestation: str = "basestation",
-                 synchronous: str = "FULL") -> None:
+                 synchronous: str = "FULL", read_only: bool = False) -> None:
         if synchronous not in ("OFF", "NORMAL", "FULL", "EXTRA"):
             raise UserError(f"database.synchronous: expected OFF/NORMAL/FULL/EXTRA, got {synchronous!r}")
         self.node_id = node_id
         self.basestation = basestation
         self.path = Path(path) if path is not None else None
+        self.read_only = read_only and self.path is not None
         self._lock = threading.RLock()
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._holder = None
+        self._sql = None
         try:
-            self._sql = sqlite3.connect(str(self.path) if self.path else ":memory:", check_same_thread=False,
-                                        isolation_level=None)
-            self._sql.execute("PRAGMA journal_mode=WAL")
-            self._sql.execute(f"PRAGMA synchronous={synchronous}")
-            self._sql.executescript(_SCHEMA)
-        except sqlite3.DatabaseError as e:
-            raise UserError(f"{self.path}: not a minequad database: {e}") from None
-        owner = self._sql.execute("SELECT v FROM meta WHERE k='node_id'").fetchone()
-        if owner is None:
-            self._sql.execute("INSERT INTO meta VALUES ('node_id', ?)", (node_id,))
-        elif owner[0] != node_id:
-            raise UserError(f"{self.path}: database belongs to node {owner[0]!r}, not {node_id!r}")
+            self._open(synchronous)
+        except BaseException:
+            self.close()
+            raise
         self._raw: dict[bytes, bytes] = {}
         self._meta: dict[bytes, tuple[str, str, str, int, int, int]] = {}  # hash -> t, f, k, ver, prio, seq
         self._versions: dict[tuple[str, str, str], dict[int, bytes]] = {}
@@ -105,6 +104,41 @@ class Database:
         self._quarantined: set[bytes] = set()  # their hashes, until a peer sends them again
         self._sync_mode = self._mode_now = synchronous
         self._load()
+
+    def _open(self, synchronous: str) -> None:
+        if self.path is not None and self.read_only:
+            if not self.path.is_file():
+                raise UserError(f"{self.path}: no database there")
+            try:
+                self._sql = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, check_same_thread=False,
+                                            isolation_level=None)
+                names = {r[0] for r in self._sql.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            except sqlite3.DatabaseError as e:
+                raise UserError(f"{self.path}: not a minequad database: {e}") from None
+            if not {"rows", "meta", "peers"} <= names:
+                raise UserError(f"{self.path}: not a minequad database (no rows table)")
+        else:
+            if self.path is not None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._holder = open(self.path, "ab")  # noqa: SIM115 - held open as long as the lock
+                try:
+                    fcntl.flock(self._holder.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    raise UserError(f"{self.path}: in use by another writer (a running `minequad db serve` "
+                                    "or stack holds it); go through its server, or stop it first") from None
+            try:
+                self._sql = sqlite3.connect(str(self.path) if self.path else ":memory:",
+                                            check_same_thread=False, isolation_level=None)
+                self._sql.execute("PRAGMA journal_mode=WAL")
+                self._sql.execute(f"PRAGMA synchronous={synchronous}")
+                self._sql.executescript(_SCHEMA)
+            except sqlite3.DatabaseError as e:
+                raise UserError(f"{self.path}: not a minequad database: {e}") from None
+        owner = self._sql.execute("SELECT v FROM meta WHERE k='node_id'").fetchone()
+        if owner is None and not self.read_only:
+            self._sql.execute("INSERT INTO meta VALUES ('node_id', ?)", (self.node_id,))
+        elif owner is not None and owner[0] != self.node_id:
+            raise UserError(f"{self.path}: database belongs to node {owner[0]!r}, not {self.node_id!r}")
 
     # ---------------------------------------------------------------- loading
     def _load(self) -> None:
@@ -119,8 +153,10 @@ class Database:
                           "from a peer", self.path, seq, e)
                 continue
             self._index(row, bytes(raw), seq)
-        if bad:
+        if bad and not self.read_only:
             self._quarantine(bad)
+        if not self._sql.execute("SELECT 1 FROM sqlite_master WHERE name='quarantine'").fetchone():
+            return  # a store from before quarantine, opened read-only
         for seq, h, t, f, k, v in self._sql.execute(
                 "SELECT seq, hash, tbl, feature, key, version FROM quarantine"):
             self._seq = max(self._seq, seq)
@@ -244,6 +280,8 @@ class Database:
     def _commit(self, rows: list[Row], progress: tuple[str, int] | None = None, durable: bool = True) -> None:
         if not rows and progress is None:
             return
+        if self.read_only:
+            raise UserError(f"{self.path}: opened read-only; nothing written")
         raws = [encode(r) for r in rows]
         seqs = range(self._seq + 1, self._seq + 1 + len(rows))
         cur = self._sql.cursor()
@@ -370,4 +408,8 @@ class Database:
 
     def close(self) -> None:
         with self._lock:
-            self._sql.close()
+            if self._sql is not None:
+                self._sql.close()
+            if self._holder is not None:
+                self._holder.close()  # and with it the lock
+                self._holder = None
