@@ -132,5 +132,8 @@ def test_cli_ack_through_the_running_basestation(tmp_path, keydir):
             r = runner.invoke(app, ["db", "ack", "-c", cfg, row.hex, "--endpoint", base.server.endpoint])
             assert r.exit_code == 0, r.output
         assert base.db.is_acked(row.hash) and len(base.db.list(feature="ack")) == 1
+        r = runner.invoke(app, ["db", "ack", "-c", cfg, "0123456789ab", "--endpoint", base.server.endpoint])
+        assert isinstance(r.exception, UserError) and "cannot ack unknown row" in str(r.exception)
+        assert len(base.db.list(feature="ack")) == 1
     finally:
         base.close()
