@@ -137,3 +137,21 @@ def test_cli_ack_through_the_running_basestation(tmp_path, keydir):
         assert len(base.db.list(feature="ack")) == 1
     finally:
         base.close()
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["put", "--feature", "", "--data", "x"], "feature name must be 1..255 bytes"),
+    (["put", "--feature", "f" * 300, "--data", "x"], "feature name must be 1..255 bytes, got 300"),
+    (["put", "--feature", "f", "--key", "k" * 70_000, "--data", "x"], "key longer than 65535"),
+    (["put", "--feature", "f", "--dtype", "1", "--data", "not json"], "the data is not JSON"),
+    (["put", "--feature", "f", "--data", "x", "--endpoint", "notanendpoint"], "expected tcp://HOST:PORT"),
+    (["sync", "--peer", "basestation", "--endpoint", "tcp://127.0.0.1:1"], "no answer"),
+    (["serve", "--set", "server.bind=garbage"], "cannot serve there"),
+    (["list"], "no database"),
+])
+def test_bad_db_commands_say_what_is_wrong_and_write_nothing(tmp_path, keydir, args, says):
+    cfg = _yaml(tmp_path, keydir, "robot1")
+    extra = ["--set", "channel.timeout_s=0.2", "--set", "channel.retries=1"] if args[0] == "sync" else []
+    r = runner.invoke(app, ["db", *args, "-c", cfg, *extra])
+    assert isinstance(r.exception, UserError) and says in str(r.exception), (r.output, r.exception)
+    assert not list(tmp_path.glob("*.sqlite*"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import sys
 import threading
@@ -19,7 +20,7 @@ from minequad.db.channel import Channel, LinkDown
 from minequad.db.config import DatabaseConfig
 from minequad.db.keys import generate, load
 from minequad.db.protocol import RemoteError
-from minequad.db.row import ACK_FEATURE, DataType, make_row
+from minequad.db.row import ACK_FEATURE, DataType, RowError, make_row
 from minequad.db.store import Database, Rejected
 from minequad.errors import UserError
 
@@ -34,9 +35,15 @@ def _cfg(config: Path | None, overrides: list[str]) -> DatabaseConfig:
     return load_config(DatabaseConfig, config, overrides or [])
 
 
+def _checked(endpoint: str, what: str = "--endpoint") -> str:
+    if not re.fullmatch(r"tcp://(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9.\-]+):\d{1,5}", endpoint):
+        raise UserError(f"{what} {endpoint!r}: expected tcp://HOST:PORT, e.g. tcp://10.0.0.11:5600")
+    return endpoint
+
+
 def _endpoint(cfg: DatabaseConfig, peer: str, endpoint: str | None) -> str:
     if endpoint:
-        return endpoint
+        return _checked(endpoint)
     for p in cfg.peers:
         if p.id == peer:
             return p.endpoint
@@ -57,10 +64,20 @@ def keys(nodes: Annotated[str, typer.Option(help="Comma-separated node ids, e.g.
 @app.command()
 def serve(config: Config = None, set_: Sets = None) -> None:
     """Run a database node: the server plus a sync channel to every configured peer."""
+    import zmq
+
     from minequad.db.node import DatabaseNode
 
     cfg = _cfg(config, set_)
-    node = DatabaseNode(cfg).start()
+    path = Path(cfg.resolved_path())
+    fresh = not path.exists()
+    try:
+        node = DatabaseNode(cfg).start()
+    except zmq.ZMQError as e:
+        if fresh:  # the store this run just made, empty: leave nothing behind
+            for p in (path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")):
+                p.unlink(missing_ok=True)
+        raise UserError(f"server.bind {cfg.server.bind!r}: cannot serve there: {e}") from None
     print(f"serving {cfg.node_id} on {node.server.endpoint}", flush=True)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -102,6 +119,17 @@ def put(feature: Annotated[str, typer.Option(help="Feature name.")],
         priority = cfg.features[feature].priority if feature in cfg.features else 100
     if not 0 <= priority <= 255 or not 0 <= dtype <= 255:
         raise UserError("--priority and --dtype must be 0..255")
+    if dtype == DataType.JSON:
+        try:
+            json.loads(payload)
+        except ValueError as e:
+            raise UserError(f"--dtype {dtype} (JSON): the data is not JSON: {e}") from None
+    try:  # every rule a row obeys, before any file is touched
+        make_row(cfg.node_id, feature, key, 1, dtype, priority, 0.0, payload)
+    except RowError as e:
+        raise UserError(f"put: {e} (--feature {feature[:40]!r}, --key of {len(key)} characters)") from None
+    if endpoint is not None:
+        _checked(endpoint)
     if endpoint is None:
         db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
         try:
@@ -145,7 +173,7 @@ def ack(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
             db.close()
     else:
         k, ring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
-        ch = Channel(Database(None, cfg.node_id, cfg.basestation), cfg.node_id, endpoint, k,
+        ch = Channel(Database(None, cfg.node_id, cfg.basestation), cfg.node_id, _checked(endpoint), k,
                      ring.public(cfg.node_id), cfg.channel)
         try:
             row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), 1, DataType.ACK, 255, time.time(), h, ack=True)
@@ -222,8 +250,17 @@ def sync(peer: Annotated[str, typer.Option(help="Node id to pull from.")],
     """Pull everything new from one peer into this node's database file, once."""
     cfg = _cfg(config, set_)
     k, ring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
+    at = _endpoint(cfg, peer, endpoint)
+    probe = Channel(Database(None, cfg.node_id, cfg.basestation), peer, at, k, ring.public(peer), cfg.channel)
+    try:  # before the store is opened (or created): a peer that is down, or refuses our key
+        probe.ping()
+    except (LinkDown, RemoteError) as e:
+        raise UserError(f"{peer} at {at}: no answer ({e}); is it running, and does it hold our public key "
+                        f"({cfg.node_id})?") from None
+    finally:
+        probe.close()
     db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
-    ch = Channel(db, peer, _endpoint(cfg, peer, endpoint), k, ring.public(peer), cfg.channel)
+    ch = Channel(db, peer, at, k, ring.public(peer), cfg.channel)
     try:
         st = ch.sync()
     finally:

@@ -35,7 +35,11 @@ class DatabaseNode(Node):
             keys, keyring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
         self.keys, self.keyring = keys, keyring
         self.db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
-        self.server = DatabaseServer(self.db, keys, keyring, cfg.server)
+        try:
+            self.server = DatabaseServer(self.db, keys, keyring, cfg.server)
+        except BaseException:  # e.g. its port is taken: the store is not left locked
+            self.db.close()
+            raise
         self.channels: dict[str, Channel] = {}
         self._ticked: dict[str, float] = {}  # peer -> time of its last step (the byte budget's dt)
         for p in cfg.peers:
