@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import struct
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
@@ -78,7 +79,7 @@ def unpack_arrays(data: bytes) -> dict[str, np.ndarray]:
             ndim = mv[o]
             shape = struct.unpack_from(f"<{ndim}I", mv, o + 1)
             o += 1 + 4 * ndim
-            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            nbytes = math.prod(shape) * dt.itemsize  # Python ints: a hostile shape cannot wrap to 0
             if o + nbytes > len(mv):
                 raise DecodeError(f"array {name!r} runs past the end")
             out[name] = np.frombuffer(mv[o:o + nbytes], dtype=dt).reshape(shape).copy()
@@ -86,7 +87,9 @@ def unpack_arrays(data: bytes) -> dict[str, np.ndarray]:
         if o != len(mv):
             raise DecodeError("trailing bytes after the arrays")
         return out
-    except (struct.error, IndexError, UnicodeDecodeError, TypeError) as e:
+    except DecodeError:
+        raise
+    except (struct.error, IndexError, UnicodeDecodeError, TypeError, ValueError) as e:  # ValueError: dtype
         raise DecodeError(f"malformed array container: {e}") from None
 
 
@@ -387,4 +390,11 @@ class Translators:
         if row.dtype != t.dtype:
             raise DecodeError(f"row {row.hex}: data type {row.dtype}, "
                               f"feature {row.feature!r} expects {t.dtype}")
-        return t.decode(row.data)
+        try:
+            return t.decode(row.data)
+        except DecodeError:
+            raise
+        except (ValueError, KeyError, TypeError, AttributeError, IndexError, OverflowError,
+                RecursionError) as e:
+            # the data came from another node: whatever shape it has, it is refused, never a crash
+            raise DecodeError(f"row {row.hex} ({row.table}/{row.feature}): {type(e).__name__}: {e}") from None

@@ -168,9 +168,27 @@ def _matrix(value: Any, source: str, name: str) -> np.ndarray:
     if not np.all(np.isfinite(m)) or not np.allclose(m[3], [0, 0, 0, 1]):
         raise UserError(f"{source}: {name}: not a homogeneous transform")
     r = m[:3, :3]
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: inf, and so not orthonormal
+        orthonormal = np.allclose(r @ r.T, np.eye(3), atol=1e-3)
+    if not orthonormal:
         raise UserError(f"{source}: {name}: rotation part is not orthonormal")
     return m
+
+
+def _int(value: Any, source: str, name: str) -> int:
+    try:
+        if isinstance(value, bool) or isinstance(value, float) and not value.is_integer():
+            raise ValueError
+        return int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise UserError(f"{source}: {name}: {value!r} is not an integer") from None
+
+
+def _section(doc: dict[str, Any], name: str, source: str) -> dict[str, Any]:
+    sect = doc.get(name, {})
+    if not isinstance(sect, dict):
+        raise UserError(f"{source}: {name}: expected an object, got {type(sect).__name__}")
+    return sect
 
 
 def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> OusterMetadata:
@@ -180,15 +198,17 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
             doc = json.loads(doc)
         except json.JSONDecodeError as e:
             raise UserError(f"{source}:{e.lineno}: invalid JSON: {e.msg}") from None
+        except RecursionError:
+            raise UserError(f"{source}: invalid JSON: nested too deep") from None
     if not isinstance(doc, dict):
         raise UserError(f"{source}: expected a JSON object")
     nested = "beam_intrinsics" in doc
-    beam = doc.get("beam_intrinsics", doc) if nested else doc
-    cfgp = doc.get("config_params", {}) if nested else doc
-    info = doc.get("sensor_info", {}) if nested else doc
-    lidar_i = doc.get("lidar_intrinsics", {}) if nested else doc
-    imu_i = doc.get("imu_intrinsics", {}) if nested else doc
-    fmt = doc.get("lidar_data_format", {}) if nested else doc.get("data_format", {})
+    beam = _section(doc, "beam_intrinsics", source) if nested else doc
+    cfgp = _section(doc, "config_params", source) if nested else doc
+    info = _section(doc, "sensor_info", source) if nested else doc
+    lidar_i = _section(doc, "lidar_intrinsics", source) if nested else doc
+    imu_i = _section(doc, "imu_intrinsics", source) if nested else doc
+    fmt = _section(doc, "lidar_data_format" if nested else "data_format", source)
     pre = lambda sect: f"{sect}." if nested else ""  # noqa: E731
 
     mode = cfgp.get("lidar_mode", info.get("mode"))
@@ -206,7 +226,8 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
     if profile != "LEGACY":
         raise UserError(f"{source}: config_params.udp_profile_lidar: {profile!r}; only the LEGACY packet "
                         f"format is implemented (set it on the sensor: udp_profile_lidar LEGACY)")
-    if int(fmt.get("columns_per_packet", COLUMNS_PER_PACKET)) != COLUMNS_PER_PACKET:
+    cpp = _int(fmt.get("columns_per_packet", COLUMNS_PER_PACKET), source, "columns_per_packet")
+    if cpp != COLUMNS_PER_PACKET:
         raise UserError(f"{source}: columns_per_packet: {fmt['columns_per_packet']}; "
                         f"the legacy format has 16")
 
@@ -224,7 +245,7 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
     if np.any(np.abs(alt) >= 90) or np.any(np.abs(az) >= 30):
         raise UserError(f"{source}: {where}beam angles out of range (|altitude| < 90, |azimuth| < 30 deg)")
     ppc = fmt.get("pixels_per_column")
-    if ppc is not None and int(ppc) != len(alt):
+    if ppc is not None and _int(ppc, source, "pixels_per_column") != len(alt):
         raise UserError(f"{source}: pixels_per_column: {ppc}, but {len(alt)} beam angles")
     try:
         origin = float(_field(beam, "lidar_origin_to_beam_origin_mm", source, where))
@@ -241,7 +262,7 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
 
     def _port(key: str) -> int | None:
         v = cfgp.get(key)
-        return int(v) if v not in (None, "") else None
+        return _int(v, source, f"{pre('config_params')}{key}") if v not in (None, "") else None
 
     return OusterMetadata(columns, rate, alt, az, origin, l2s, i2s, serial=str(info.get("prod_sn", "")),
                           firmware=str(info.get("build_rev", "")), udp_port_lidar=_port("udp_port_lidar"),
