@@ -399,6 +399,11 @@ def test_breadcrumb_trail_is_a_chain_back_to_the_start():
     g = bc.graph()
     assert nx.is_path(g, list(range(g.number_of_nodes()))) and g.number_of_nodes() >= 5
     assert bfs_path(g, g.number_of_nodes() - 1, 0) == list(range(g.number_of_nodes()))[::-1]
+    assert Breadcrumbs(2.0).length_home(np.zeros(2)) is None
+    trail = sum(g.edges[e]["length_m"] for e in g.edges)
+    assert bc.length_home(bc.points[-1]) == pytest.approx(trail)
+    assert bc.length_home(bc.points[-1] + [0.0, 1.0]) == pytest.approx(trail + 1.0)
+    assert bc.length_home(np.array([0.5, -0.5])) == pytest.approx(np.hypot(0.5, 0.5))  # near the start
 
 
 def test_ekf_motion_model_keeps_a_side_branch_one_track_while_walking_past():

@@ -170,3 +170,15 @@ def test_the_robot_heads_home_in_time_to_be_back_by_its_time_limit():
     assert arrived <= 40.0 and back.stamp - r.sm.started > 5.0  # back in time, not at once
     assert max(p[0] for p in m.trace.true) > 3.0  # it did go out
     m.close()
+
+
+def test_without_a_mapper_the_robot_heads_home_in_time_on_its_breadcrumbs():
+    m = mission(40.0, ["L"], RunConfig.model_validate({"mission": {"mapping": False}}))
+    r = m.robot
+    assert until(m, lambda: r.sm.state is State.ATBASE, 60.0)
+    back = next(t for t in r.sm.log if t.target is State.MOVEBASE)
+    assert back.reason.startswith("time to get home")
+    assert r.exploration.nav_frame == "odom"
+    assert r.sm.log[-1].stamp - r.sm.started <= 40.0 and back.stamp - r.sm.started > 5.0
+    assert max(p[0] for p in m.trace.true) > 3.0
+    m.close()

@@ -237,7 +237,7 @@ class ExplorationNode(Node):
                         if dec.bearing is not None
                         else (self.d_des if self.d_des is not None else yaw)
                     )
-            self._check_time(now)
+            self._check_time(now, xy)
         if sm.state is not State.EXPLORE and (self.goal is not None or self.claim >= 0):
             self.goal, self.claim = None, -1
         self._publish(now)
@@ -461,17 +461,23 @@ class ExplorationNode(Node):
         else:
             self._direct(want)
 
-    def _check_time(self, now: float) -> None:
+    def _check_time(self, now: float, xy: np.ndarray) -> None:
         """Return once the way home (graph distance at the measured speed, with the margin) would
-        outlast what is left of the time limit."""
-        if not self.cfg.time_aware_return or self.sm.state is not State.EXPLORE or not self._mapper_ok(now):
+        outlast what is left of the time limit. Without a mapper (none, or failed) the distance is
+        that of retracing the breadcrumbs (odometry ``xy``), as the fallback return would."""
+        if not self.cfg.time_aware_return or self.sm.state is not State.EXPLORE:
             return
-        link = self.mapper
-        gp = fr.locate(link.ids, link.pos, link.pose.position[:2])
-        home = link.home_lengths() if gp is not None else {}
-        if gp is None or gp.vertex not in home:
-            return
-        d = gp.off_m + home[gp.vertex]
+        if self._mapper_ok(now):
+            link = self.mapper
+            gp = fr.locate(link.ids, link.pos, link.pose.position[:2])
+            home = link.home_lengths() if gp is not None else {}
+            if gp is None or gp.vertex not in home:
+                return
+            d = gp.off_m + home[gp.vertex]
+        else:
+            d = self.crumbs.length_home(xy)
+            if d is None:
+                return
         self.home_s = fr.time_home(d, self.speed(now), self.cfg.frontiers)
         left = self.sm.time_limit - self.sm.elapsed(now)
         if self.home_s >= left:

@@ -103,6 +103,16 @@ class Breadcrumbs:
         self.points.append(xy)
         return True
 
+    def length_home(self, xy: np.ndarray) -> float | None:
+        """How far retracing the trail home is from ``xy``: to its nearest crumb, then along the chain
+        (what the fallback return walks); None before the first crumb."""
+        if not self.points:
+            return None
+        pts = np.asarray(self.points)
+        i = int(np.argmin(np.hypot(*(pts - np.asarray(xy, float)[:2]).T)))
+        along = float(np.hypot(*np.diff(pts[:i + 1], axis=0).T).sum()) if i else 0.0
+        return along + float(np.hypot(*(pts[i] - np.asarray(xy, float)[:2])))
+
     def graph(self) -> nx.Graph:
         g = nx.Graph()
         for i, p in enumerate(self.points):
