@@ -79,6 +79,11 @@ def test_config_error_names_file_line_and_field(tmp_path):
     f.write_text("name: [unclosed\n")
     with pytest.raises(UserError, match=r"c.yaml:\d+: invalid YAML"):
         load_config(_Cfg, f)
+    f.write_bytes(b"name: r2\nplanner: {}\n# caf\xe9\n")  # Latin-1, not UTF-8
+    with pytest.raises(UserError, match=r"c.yaml:3: not UTF-8 text \(byte 0xe9\)"):
+        load_config(_Cfg, f)
+    f.write_bytes(b"\xef\xbb\xbfname: r3\n")  # what some editors write first
+    assert load_config(_Cfg, f).name == "r3"
 
 
 class _FakeBackend(Backend):

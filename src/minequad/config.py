@@ -54,9 +54,15 @@ def read_yaml(path: Path) -> tuple[Any, str]:
     """Parse a YAML file; a syntax error becomes a UserError with its line."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as e:
         raise UserError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        text = data.decode("utf-8-sig")  # YAML is UTF-8; an editor's byte-order mark is harmless
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise UserError(f"{path}:{line}: not UTF-8 text (byte 0x{data[e.start]:02x}); save it as UTF-8") \
+            from None
     try:
         return yaml.safe_load(text), text
     except yaml.YAMLError as e:

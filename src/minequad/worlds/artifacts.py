@@ -12,6 +12,7 @@ import networkx as nx
 import numpy as np
 import trimesh
 
+from minequad.errors import UserError
 from minequad.worlds.topology import ARTIFACT_TYPES
 
 RED, BLACK, ORANGE = (0.78, 0.05, 0.04, 1), (0.05, 0.05, 0.05, 1), (0.95, 0.4, 0.05, 1)
@@ -160,7 +161,9 @@ def plan_artifacts(net, rng: np.random.Generator, types: list[str], targets: lis
             corner = (s < 10 and deg[d.a] >= 3) or (lengths[i] - s < 10 and deg[d.b] >= 3)
             cand.append((i, float(s), float(pd), corner))
     if not cand:
-        raise ValueError("no drift long enough for artifacts")
+        raise UserError("no drift is long enough for artifacts: one of at least 9 m, not ending in the "
+                        "staging area (node 1), is needed (or ask for none: no --artifacts, "
+                        "--set n_artifacts=0)")
     C = np.array([(c[0], c[1], c[2], c[3]) for c in cand])
     if targets is None:
         far = C[:, 2].max()

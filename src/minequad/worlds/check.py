@@ -6,11 +6,60 @@ from pathlib import Path
 
 import networkx as nx
 import numpy as np
+import pydantic
 import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from minequad.worlds.mine import Mine, load_mine
 from minequad.worlds.network import Drift, crossings
+from minequad.worlds.topology import ArtifactType, Point
+
+
+class _Edge(pydantic.BaseModel):
+    """What the check reads of a ``mine.json`` drift (other keys are not its business)."""
+
+    id: int
+    from_: int = pydantic.Field(alias="from")
+    to: int
+    length_m: pydantic.FiniteFloat
+    width_m: pydantic.FiniteFloat
+    polyline: list[Point] = pydantic.Field(min_length=2)
+
+
+class _Artifact(pydantic.BaseModel):
+    id: int
+    type: ArtifactType
+    position: Point
+
+
+class _Start(pydantic.BaseModel):
+    position: Point
+
+
+class _Meta(pydantic.BaseModel):
+    edges: list[_Edge] = pydantic.Field(min_length=1)
+    artifacts: list[_Artifact] = []
+    start: _Start
+
+
+def meta_problems(path: Path, meta: object, most: int = 10) -> list[str]:
+    """One line per field of ``mine.json`` the check cannot use (missing, wrong type, unknown artifact)."""
+    try:
+        _Meta.model_validate(meta)
+    except pydantic.ValidationError as e:
+        out = []
+        for err in e.errors()[:most]:
+            loc = tuple(err["loc"])
+            while len(loc) > 2 and isinstance(loc[-1], int):  # the field, not pydantic's index into it
+                loc = loc[:-1]
+            msg = err["msg"].removeprefix("Value error, ")
+            if loc and loc[-1] in ("position", "polyline"):
+                msg = f"expected [x, y, z] in metres ({msg})"
+            out.append(f"{path}: {'.'.join(str(p) for p in loc) or '(top level)'}: {msg}")
+        if e.error_count() > most:
+            out.append(f"{path}: {e.error_count() - most} more fields like these")
+        return out
+    return []
 
 
 def sphere_dirs(n: int = 48) -> np.ndarray:
@@ -59,7 +108,11 @@ def check_mine(path: Path | str, spacing_m: float = 8.0) -> list[str]:
     problems: list[str] = []
     mine = load_mine(path)
     meta = mine.meta
+    if bad := meta_problems(path / "mine.json", meta):
+        return bad
     V, F = mine.vertices, mine.faces
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3 or not len(F):
+        return [f"{path / 'mesh.npz'}: vertices and faces must be non-empty N x 3 arrays"]
     if F.min() < 0 or F.max() >= len(V):
         return [f"{path / 'mesh.npz'}: faces index vertices that do not exist"]
     if not (len(mine.face_material) == len(F) == len(mine.face_instance)):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 import json
 import time
+import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,11 +40,20 @@ from minequad.worlds.layout import layout_topology
 from minequad.worlds.mjcf import Box, Disc, HField, textured_mesh, world_xml
 from minequad.worlds.network import Network, find_conflicts
 from minequad.worlds.random_mine import grow_mine
-from minequad.worlds.topology import ARTIFACT_TYPES, FLOOR_TYPES, read_artifacts, read_edgelist
+from minequad.worlds.topology import (
+    ARTIFACT_TYPES,
+    FLOOR_TYPES,
+    MAX_ARTIFACTS,
+    MAX_TOTAL_LENGTH_M,
+    read_artifacts,
+    read_edgelist,
+)
 
 MATERIALS: tuple[str, ...] = ("rock", *FLOOR_TYPES, "track", *ARTIFACT_TYPES)
 ROCK, TRACK = 0, MATERIALS.index("track")
 PRESET_DIR = presets_dir()
+MAX_SEED = 2**32 - 1
+MIN_LENGTH_M = 20.0  # of a random mine: the staging drift and a little more
 
 
 class Preset(BaseConfig):
@@ -76,8 +87,8 @@ def load_preset(name: str) -> tuple[Path | None, Path | None, dict]:
 class MineConfig(BaseConfig):
     """How mines are generated (``configs/mine.yaml``)."""
 
-    seed: int = 0
-    length_m: float = pydantic.Field(1000.0, gt=20)
+    seed: int = pydantic.Field(0, ge=0, le=MAX_SEED)
+    length_m: float = pydantic.Field(1000.0, gt=MIN_LENGTH_M, le=MAX_TOTAL_LENGTH_M)
     voxel_m: float = pydantic.Field(0.4, ge=0.1, le=1.0)
     wall_m: float = pydantic.Field(1.0, ge=0.0)  # rock kept between neighbouring drifts
     rough_m: float = pydantic.Field(0.12, ge=0.0, le=0.4)
@@ -88,7 +99,7 @@ class MineConfig(BaseConfig):
     ramp_m: float = pydantic.Field(3.0, ge=0.0)  # height relief of laid-out courses
     hfield_res_m: float = pydantic.Field(0.1, ge=0.02, le=0.5)
     chunk_m: float = pydantic.Field(6.0, ge=1.0)
-    n_artifacts: int = pydantic.Field(20, ge=0)
+    n_artifacts: int = pydantic.Field(20, ge=0, le=MAX_ARTIFACTS)
     staging_radius_m: float = pydantic.Field(8.0, ge=3.0)
     friction: dict[str, float] = {"concrete": 1.0, "gravel": 0.9, "rail": 0.8, "ruts": 0.9,
                                   "mud": 0.35, "rubble": 0.8}
@@ -519,7 +530,6 @@ def _collision(model: FloorModel, cfg: MineConfig):
 def write_npz(path: Path, **arrays: np.ndarray) -> None:
     """Like np.savez_compressed, but byte-identical for identical arrays (fixed zip timestamps)."""
     import io
-    import zipfile
 
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
         for name, arr in arrays.items():
@@ -533,8 +543,10 @@ def write_npz(path: Path, **arrays: np.ndarray) -> None:
 def write_mine(b: Built, out: Path, full_mesh_collision: bool = False) -> Path:
     """Write mine.json, mesh.npz, world.xml and assets into ``out``."""
     out = Path(out)
+    # allow_nan=False: a NaN would be written as a token JSON readers refuse; fail before making anything
+    meta = json.dumps(b.meta, indent=1, allow_nan=False) + "\n"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "mine.json").write_text(json.dumps(b.meta, indent=1) + "\n")
+    (out / "mine.json").write_text(meta)
     write_npz(out / "mesh.npz", vertices=b.vertices, faces=b.faces, face_material=b.face_material,
               face_instance=b.face_instance)
     visual = {}
@@ -599,11 +611,14 @@ def load_mine(path: Path | str) -> Mine:
         meta = json.loads((path / "mine.json").read_text())
     except OSError as e:
         raise UserError(f"{path / 'mine.json'}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{path / 'mine.json'}: not UTF-8 text") from None
     except json.JSONDecodeError as e:
         raise UserError(f"{path / 'mine.json'}:{e.lineno}: invalid JSON: {e.msg}") from None
     try:
         with np.load(path / "mesh.npz") as z:
             arrays = {k: z[k] for k in ("vertices", "faces", "face_material", "face_instance")}
-    except (OSError, KeyError, ValueError) as e:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        # a truncated or damaged file: BadZipFile or EOFError (empty) or zlib.error (bad deflate data)
         raise UserError(f"{path / 'mesh.npz'}: cannot read: {e}") from None
     return Mine(path, meta, **arrays)

@@ -13,8 +13,10 @@ mistake raises :class:`UserError` naming ``file:line: field``.
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import networkx as nx
 import pydantic
@@ -25,6 +27,14 @@ from minequad.errors import UserError
 FLOOR_TYPES: tuple[str, ...] = ("concrete", "gravel", "rail", "ruts", "mud", "rubble")
 ARTIFACT_TYPES: tuple[str, ...] = ("fire_extinguisher", "backpack", "drill", "cell_phone", "survivor")
 HEADER = ("FROM", "TO", "LENGTH", "NOTES")
+# Size bounds, so a typo (a length of 1e9) is refused instead of filling the memory or running for days.
+# The NIOSH courses are about 2 km of drifts, 90 drifts and 20 artifacts within 400 m of their origin.
+# A random 5 km mine with 200 artifacts takes about 40 s; laying out 150 listed drifts about a minute, and
+# the layout grows steeply with the drift count (250 drifts: over 8 minutes).
+MAX_TOTAL_LENGTH_M = 5000.0
+MAX_DRIFTS = 150
+MAX_ARTIFACTS = 200
+MAX_POSITION_M = 2000.0
 
 
 @dataclass
@@ -79,13 +89,24 @@ def parse_floor(notes: str, path: Path, line: int) -> str | None:
     return None
 
 
+def read_text(path: Path) -> str:
+    """A UTF-8 text file, without the byte-order mark spreadsheets write; other encodings are refused."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise UserError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise UserError(f"{path}:{line}: not UTF-8 text (byte 0x{data[e.start]:02x}); save it as UTF-8") \
+            from None
+
+
 def read_edgelist(path: Path | str) -> Topology:
     """Parse and validate an edge list; the graph must be connected and contain nodes 1 and 2."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read: {e.strerror}") from None
+    text = read_text(path)
     rows = list(csv.reader(text.splitlines()))
     if not rows:
         raise UserError(f"{path}:1: header: empty file, expected {','.join(HEADER)}")
@@ -94,6 +115,7 @@ def read_edgelist(path: Path | str) -> Topology:
         raise UserError(f"{path}:1: header: expected {','.join(HEADER)}, got {','.join(rows[0])!r}")
     edges: list[TopoEdge] = []
     seen: dict[tuple[int, int], int] = {}
+    total = 0.0
     for ln, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
@@ -110,6 +132,12 @@ def read_edgelist(path: Path | str) -> Topology:
             raise UserError(f"{path}:{ln}: LENGTH: not a number: {row[2].strip()!r}") from None
         if not (length > 0) or length != length or length == float("inf"):
             raise UserError(f"{path}:{ln}: LENGTH: must be a positive number of metres, got {row[2].strip()}")
+        total += length
+        if total > MAX_TOTAL_LENGTH_M:
+            raise UserError(f"{path}:{ln}: LENGTH: drifts total {total:.0f} m up to this line, more than the "
+                            f"{MAX_TOTAL_LENGTH_M:.0f} m a mine may have")
+        if len(edges) == MAX_DRIFTS:
+            raise UserError(f"{path}:{ln}: row: more than {MAX_DRIFTS} drifts")
         key = (min(a, b), max(a, b))
         if key in seen:
             raise UserError(f"{path}:{ln}: FROM,TO: duplicate edge {a}-{b} "
@@ -133,22 +161,35 @@ def read_edgelist(path: Path | str) -> Topology:
     return topo
 
 
-class _ArtifactItem(pydantic.BaseModel):
-    model_config = pydantic.ConfigDict(extra="allow")
-    type: str
-    position: tuple[float, float, float]
+def _known_type(v: str) -> str:
+    if v not in ARTIFACT_TYPES:
+        raise ValueError(f"unknown artifact type {v!r} (known: {', '.join(ARTIFACT_TYPES)})")
+    return v
 
-    @pydantic.field_validator("type")
+
+# for pydantic models of artifact lists and of mine.json
+ArtifactType = Annotated[str, pydantic.AfterValidator(_known_type)]
+Point = tuple[pydantic.FiniteFloat, pydantic.FiniteFloat, pydantic.FiniteFloat]
+
+
+class _ArtifactItem(pydantic.BaseModel):
+    model_config = pydantic.ConfigDict(extra="forbid")
+    type: ArtifactType
+    position: Point
+
+    @pydantic.field_validator("position")
     @classmethod
-    def _known(cls, v: str) -> str:
-        if v not in ARTIFACT_TYPES:
-            raise ValueError(f"unknown artifact type {v!r} (known: {', '.join(ARTIFACT_TYPES)})")
+    def _near(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if (d := math.hypot(*v)) > MAX_POSITION_M:
+            raise ValueError(f"{d:.0f} m from the course origin, more than {MAX_POSITION_M:.0f} m")
         return v
 
 
 class _ArtifactFile(pydantic.BaseModel):
-    model_config = pydantic.ConfigDict(extra="allow")
-    artifacts: list[_ArtifactItem] = pydantic.Field(min_length=1)
+    model_config = pydantic.ConfigDict(extra="forbid")
+    frame_id: str | None = None  # in the DARPA SubT files; not used here
+    marker_color: list[float] | None = None
+    artifacts: list[_ArtifactItem] = pydantic.Field(min_length=1, max_length=MAX_ARTIFACTS)
 
 
 @dataclass
@@ -160,6 +201,7 @@ class ArtifactSpec:
 def read_artifacts(path: Path | str) -> list[ArtifactSpec]:
     """Parse a DARPA artifact list (``artifacts: [{type, position: [x, y, z]}]``)."""
     path = Path(path)
+    read_text(path)  # refuses a non-UTF-8 file with its line before YAML sees it
     raw, text = read_yaml(path)
     if not isinstance(raw, dict):
         raise UserError(f"{path}:1: artifacts: expected a mapping with an 'artifacts' list")
@@ -174,7 +216,10 @@ def read_artifacts(path: Path | str) -> list[ArtifactSpec]:
         line = yaml_line(text, loc)
         fieldname = ".".join(str(p) for p in loc)
         msg = first["msg"].removeprefix("Value error, ")
-        if fieldname.endswith("position"):
+        if first["type"] == "extra_forbidden":
+            known = _ArtifactItem.model_fields if len(loc) > 1 else _ArtifactFile.model_fields
+            msg = f"unknown field (known: {', '.join(known)})"
+        elif fieldname.endswith("position"):
             msg = f"expected [x, y, z] in metres ({msg})"
         raise UserError(f"{path}:{line or 1}: {fieldname}: {msg}") from None
     return [ArtifactSpec(a.type, tuple(float(c) for c in a.position)) for a in parsed.artifacts]
