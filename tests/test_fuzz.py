@@ -82,27 +82,26 @@ def test_operator_requests_of_any_shape_are_checked_or_refused_by_field(cmd, rid
 VALID_ROW = encode(make_row("robot1", "artifact", "a1", 3, DataType.JSON, 200, 12.5, b'{"type": "survivor"}'))
 
 
-@FUZZ
-@given(st.one_of(st.binary(max_size=200), damage.map(lambda d: flip(VALID_ROW, *d))))
-def test_rows_of_any_bytes_verify_or_are_refused(raw):
-    try:
-        row = decode(raw)
-    except RowError:
-        return
-    assert encode(row) == raw  # whatever verifies is exactly what was sent
-
-
 ARRAYS = pack_arrays({"xy": np.arange(6, dtype=np.float64).reshape(3, 2), "ids": np.arange(3)})
+# a valid sample to damage, the decoder, the one error it may raise, what a decoded value must satisfy
+BLOBS = {
+    "row": (VALID_ROW, decode, RowError, lambda raw, row: encode(row) == raw),  # verified = what was sent
+    "arrays": (ARRAYS, unpack_arrays, DecodeError,
+               lambda raw, out: all(isinstance(a, np.ndarray) for a in out.values())),
+}
 
 
+@pytest.mark.parametrize("kind", sorted(BLOBS))
 @FUZZ
-@given(st.one_of(st.binary(max_size=200), damage.map(lambda d: flip(ARRAYS, *d))))
-def test_array_containers_of_any_bytes_unpack_or_are_refused(data):
+@given(data=st.data())
+def test_rows_and_array_containers_of_any_bytes_decode_or_are_refused(kind, data):
+    valid, decoder, error, holds = BLOBS[kind]
+    raw = data.draw(st.one_of(st.binary(max_size=200), damage.map(lambda d: flip(valid, *d))))
     try:
-        out = unpack_arrays(data)
-    except DecodeError:
+        out = decoder(raw)
+    except error:
         return
-    assert all(isinstance(a, np.ndarray) for a in out.values())
+    assert holds(raw, out)
 
 
 TR = Translators(DatabaseConfig().features)
