@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from minequad.basestation.render import Recorder
-from minequad.basestation.view import Basestation, join_trail, path_length
+from minequad.basestation.view import Basestation, join_trail
 from minequad.db.config import DatabaseConfig
 from minequad.db.row import DataType
 from minequad.db.store import Database
 from minequad.db.translators import Translators
+from minequad.geometry import polyline_length
 from minequad.messages import FrontierSet, Mode, Pose, RobotState, Trail
 
 TR = Translators(DatabaseConfig().features)
@@ -93,7 +94,7 @@ def test_a_robot_without_frontier_rows_has_none_and_an_empty_trail(base_db):
     assert v.frontiers is None and v.trail.shape == (0, 2)
     s = snap.summary()["robots"]["robot2"]
     assert (s["frontiers_open"], s["claim"], s["trail_m"]) == (0, None, 0.0)
-    assert join_trail([]).shape == (0, 2) and path_length(np.zeros((1, 2))) == 0.0
+    assert join_trail([]).shape == (0, 2) and polyline_length(np.zeros((1, 2))) == 0.0
 
 
 def test_a_corrupt_frontier_or_trail_row_is_logged_and_skipped(base_db, caplog):

@@ -21,6 +21,12 @@ def wrap_angle(a):
     return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
 
 
+def polyline_length(points: np.ndarray) -> float:
+    """Sum of the segment lengths of a polyline (N, D); 0 for fewer than two points."""
+    p = np.asarray(points, float)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
 # ---------------------------------------------------------------- quaternions (w, x, y, z)
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion (w, x, y, z)."""

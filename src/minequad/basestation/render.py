@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from minequad.basestation.view import Basestation, RobotView, Snapshot, path_length
+from minequad.basestation.view import Basestation, RobotView, Snapshot
+from minequad.geometry import polyline_length
 
 COLOURS = [(240, 120, 30), (40, 150, 240), (90, 200, 70), (210, 80, 210), (240, 210, 40), (40, 210, 200)]
 GREY = (140, 140, 140)
@@ -68,7 +69,7 @@ def status_text(name: str, v) -> str:
         f = v.frontiers
         n = 0 if f is None else len(f.open_xy())
         claim = f"f{f.claim}" if f is not None and f.claim >= 0 else "-"
-        lines += [f"- frontiers: {n} open, claim {claim}; trail {path_length(v.trail):.0f} m"]
+        lines += [f"- frontiers: {n} open, claim {claim}; trail {polyline_length(v.trail):.0f} m"]
     return "\n".join(lines)
 
 

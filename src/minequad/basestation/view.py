@@ -26,7 +26,7 @@ from minequad.basestation.scoring import Match, score, truth_from_mine
 from minequad.db.config import DatabaseConfig
 from minequad.db.store import Database
 from minequad.db.translators import DecodeError, Translators
-from minequad.geometry import pose_to_matrix
+from minequad.geometry import polyline_length, pose_to_matrix
 from minequad.messages import (
     ArtifactReport,
     BluetoothReport,
@@ -105,11 +105,6 @@ def join_trail(stretches: list[Trail]) -> np.ndarray:
     return np.concatenate(parts).reshape(-1, 2) if parts else np.zeros((0, 2))
 
 
-def path_length(points: np.ndarray) -> float:
-    """Sum of a polyline's segment lengths."""
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
-
-
 def keyframe_steps(kf: Keyframe, full: tuple[int, int], shape: tuple[int, int]) -> tuple[int, int]:
     """The keyframe's row and column steps: as recorded in its row, else inferred from the PNG shape."""
     if kf.row_step > 0 and kf.col_step > 0:
@@ -177,7 +172,7 @@ class Snapshot:
                     "state": None if v.mission is None else v.mission.label,
                     "frontiers_open": 0 if v.frontiers is None else len(v.frontiers.open_xy()),
                     "claim": None if v.frontiers is None or v.frontiers.claim < 0 else v.frontiers.claim,
-                    "trail_m": round(path_length(v.trail), 1),
+                    "trail_m": round(polyline_length(v.trail), 1),
                 }
                 for n, v in self.robots.items()
             },

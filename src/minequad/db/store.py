@@ -99,6 +99,7 @@ class Database:
         self._versions: dict[tuple[str, str, str], dict[int, bytes]] = {}
         self._by_prio: list[list[tuple[int, bytes]]] = [[] for _ in range(256)]  # seq-sorted per priority
         self._acked: set[bytes] = set()
+        self._tables: set[str] = set()  # kept as rows come: a reader polls it every second
         self._seq = 0
         self._floor: dict[tuple[str, str, str], int] = {}  # versions held by quarantined rows
         self._quarantined: set[bytes] = set()  # their hashes, until a peer sends them again
@@ -187,6 +188,7 @@ class Database:
         self._meta[h] = (row.table, row.feature, row.key, row.version, row.priority, seq)
         self._versions.setdefault(row.identity, {})[row.version] = h
         self._by_prio[row.priority].append((seq, h))
+        self._tables.add(row.table)
         if row.ack:
             self._acked.add(row.data)
         self._seq = max(self._seq, seq)
@@ -350,7 +352,7 @@ class Database:
         return hash_ in self._acked
 
     def tables(self) -> list[str]:
-        return sorted({m[0] for m in self._meta.values()})
+        return sorted(self._tables)
 
     def hashes(self) -> set[bytes]:
         return set(self._raw)

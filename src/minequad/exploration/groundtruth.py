@@ -264,13 +264,7 @@ def walked(
     """Metres of drift centreline each robot walked (came within ``radius_m`` of, in plan), and of the
     union: where "explored" counts what a robot saw, this counts where it went, so robots that follow
     one another down the same drift add nothing here."""
-    pts = []
-    for _, _, e in graph.edges(data=True):
-        poly = np.asarray(e["polyline"], float)[:, :2]
-        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        q = np.arange(0.0, s[-1] + 1e-9, step_m)
-        pts.append(np.column_stack([np.interp(q, s, poly[:, 0]), np.interp(q, s, poly[:, 1])]))
+    pts = [_resample(np.asarray(e["polyline"], float)[:, :2], step_m) for _, _, e in graph.edges(data=True)]
     pts = np.concatenate(pts) if pts else np.zeros((0, 2))
     union = np.zeros(len(pts), bool)
     each = []

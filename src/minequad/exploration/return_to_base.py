@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
-from minequad.geometry import wrap_angle
+from minequad.geometry import polyline_length, wrap_angle
 
 
 def bfs_path(graph: nx.Graph, source: int, target: int) -> list[int]:
@@ -64,8 +64,8 @@ class GoToNode:
 
     def remaining(self, xy: np.ndarray) -> float:
         """Metres left along the path from ``xy``."""
-        seg = np.hypot(*np.diff(self.pos[self.i :], axis=0).T).sum() if self.i < len(self.pos) - 1 else 0.0
-        return float(np.hypot(*(self.pos[self.i] - np.asarray(xy, float)[:2])) + seg)
+        to_next = float(np.hypot(*(self.pos[self.i] - np.asarray(xy, float)[:2])))
+        return to_next + polyline_length(self.pos[self.i :])
 
     def step(self, xy: np.ndarray, tunnels: np.ndarray, angle_threshold: float) -> Steer:
         """``tunnels``: bearings of detected tunnels in the graph's frame."""
@@ -110,8 +110,7 @@ class Breadcrumbs:
             return None
         pts = np.asarray(self.points)
         i = int(np.argmin(np.hypot(*(pts - np.asarray(xy, float)[:2]).T)))
-        along = float(np.hypot(*np.diff(pts[:i + 1], axis=0).T).sum()) if i else 0.0
-        return along + float(np.hypot(*(pts[i] - np.asarray(xy, float)[:2])))
+        return polyline_length(pts[:i + 1]) + float(np.hypot(*(pts[i] - np.asarray(xy, float)[:2])))
 
     def graph(self) -> nx.Graph:
         g = nx.Graph()

@@ -28,7 +28,6 @@ class TeamLink:
         self.frontiers: dict[str, FrontierSet] = {}
         self._heads: dict[tuple[str, str, str], int] = {}  # identity -> version read
         self._next: dict[str, int] = {}  # teammate -> the first trail stretch not yet complete
-        self.rows_read = 0
 
     def teammates(self) -> list[str]:
         return [t for t in self.db.tables() if t not in (self.robot, self.basestation)]
@@ -46,7 +45,6 @@ class TeamLink:
         except (DecodeError, KeyError) as e:
             log.warning("%s: teammate row %s/%s/%s unreadable (%s); ignored", self.robot, *ident, e)
             return None
-        self.rows_read += 1
         return msg
 
     def poll(self, coverage: Coverage) -> bool:

@@ -16,7 +16,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from minequad.geometry import wrap_angle
+from minequad.geometry import polyline_length, wrap_angle
 from minequad.sensors.raycast import MeshScene
 
 
@@ -39,10 +39,6 @@ class TunnelPath:
     length_m: float
     bends: float  # total heading change / 90 degrees
     polyline: np.ndarray  # (K, 3)
-
-
-def _polyline_length(p: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
 def count_bends(polyline: np.ndarray, spacing_m: float = 4.0, bend_rad: float = np.pi / 2) -> float:
@@ -123,7 +119,7 @@ class TunnelNetwork:
         best: tuple[float, np.ndarray] | None = None
         if ka == kb:
             sub = self._sub(ka, sa, sb)
-            best = (_polyline_length(sub), sub)
+            best = (polyline_length(sub), sub)
         ua, va, _, ca = self.edges[ka]
         ub, vb, _, cb = self.edges[kb]
         for na, sna in ((ua, 0.0), (va, ca[-1])):

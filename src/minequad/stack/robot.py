@@ -280,6 +280,7 @@ def build_robot(
     if name not in backend.robots():
         raise UserError(f"robot: {name!r} is not on the backend (robots: {', '.join(backend.robots())})")
     caps = backend.capabilities(name)
+    tr = Translators(cfg.database.store.features) if db is not None else None
     r = RobotNodes(name, backend, bus, executor, cfg, caps, backend.extrinsics(name), backend.clock.now(),
                    go_at=go_at)
     t0, m = r.t0, cfg.mission
@@ -307,8 +308,7 @@ def build_robot(
         if db is not None and m.exploration.team_frontiers:
             from minequad.exploration.team import TeamLink
 
-            st = cfg.database.store
-            team = TeamLink(db, name, Translators(st.features), st.basestation)
+            team = TeamLink(db, name, tr, cfg.database.store.basestation)
         r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link,
                                         team)
         nodes += [(r.planner, 0.0), (r.controller, 0.0), (r.exploration, 0.0)]
@@ -327,7 +327,7 @@ def build_robot(
     log.info("%s: %s", name, note)
     if db is not None:
         w = cfg.database.writers
-        r.db, r.translators = db, Translators(cfg.database.store.features)
+        r.db, r.translators = db, tr
         r.map_writer = MapWriter(bus, name, db, r.translators, w.pose_graph_period_s)
         r.status_writer = StatusWriter(r.status, db, r.translators, w.status_rate_hz)
         r.report_writer = ReportWriter(bus, name, db, r.translators)
