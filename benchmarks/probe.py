@@ -50,7 +50,7 @@ class Case:
 SETUP = """
 from pathlib import Path
 from minequad.db import keys
-keys.generate(["robot1", "basestation"], Path("keys"))
+keys.generate(["robot1", "robot2", "basestation"], Path("keys"))
 Path("r1.yaml").write_text("node_id: robot1\\npath: r1.sqlite\\nkeys_dir: keys/robot1\\n"
                            "link: {kind: always}\\n")
 Path("base.yaml").write_text("node_id: basestation\\npath: base.sqlite\\nkeys_dir: keys/basestation\\n"
@@ -186,6 +186,24 @@ def catalogue(only: set[str]) -> list[Case]:
                 print("OK")
             finally:
                 ch.close(); base.close()
+        """),
+        Case("a teammate relays a row it invented for a third node's table", "db", script="""
+            from minequad.db.config import DatabaseConfig
+            from minequad.db.node import DatabaseNode
+            from minequad.db.row import make_row
+            always = {"kind": "always"}
+            r1 = DatabaseNode(DatabaseConfig(node_id="robot1", path="r1.sqlite", keys_dir="keys/robot1",
+                                             link=always)).start()
+            base = DatabaseNode(DatabaseConfig(node_id="basestation", path="base.sqlite",
+                                               keys_dir="keys/basestation", link=always)).start()
+            try:
+                forged = make_row("robot2", "artifact", "x", 1, 1, 200, 1.0, b'{"type": "survivor"}')
+                r1.db.insert([forged])  # robot1 is authenticated, and malicious: its own store
+                base.add_peer("robot1", r1.server.endpoint)
+                base.tick(1.0)
+                print("FAIL stored it" if base.db.has(forged.hash) else "OK")
+            finally:
+                base.close(); r1.close()
         """),
         # ------------------------------------------------ operator link
         Case("deeply nested JSON before authentication, then STOP", "operator", script="""

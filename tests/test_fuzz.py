@@ -21,6 +21,7 @@ from minequad.config import parse_override
 from minequad.darpa.server import BadRequest, parse_report
 from minequad.db.config import DatabaseConfig
 from minequad.db.row import DataType, RowError, decode, encode, make_row
+from minequad.db.signing import Signer
 from minequad.db.translators import DecodeError, Translators, pack_arrays, unpack_arrays
 from minequad.errors import UserError
 from minequad.operator import protocol as pr
@@ -80,12 +81,15 @@ def test_operator_requests_of_any_shape_are_checked_or_refused_by_field(cmd, rid
 
 # ---------------------------------------------------------------- database rows and translators
 VALID_ROW = encode(make_row("robot1", "artifact", "a1", 3, DataType.JSON, 200, 12.5, b'{"type": "survivor"}'))
+SIGNED_ROW = encode(make_row("robot1", "artifact", "a1", 3, DataType.JSON, 200, 12.5, b'{"type": "survivor"}',
+                             signer=Signer(bytes(range(32)))))
 
 
 ARRAYS = pack_arrays({"xy": np.arange(6, dtype=np.float64).reshape(3, 2), "ids": np.arange(3)})
 # a valid sample to damage, the decoder, the one error it may raise, what a decoded value must satisfy
 BLOBS = {
     "row": (VALID_ROW, decode, RowError, lambda raw, row: encode(row) == raw),  # verified = what was sent
+    "signed_row": (SIGNED_ROW, decode, RowError, lambda raw, row: encode(row) == raw),
     "arrays": (ARRAYS, unpack_arrays, DecodeError,
                lambda raw, out: all(isinstance(a, np.ndarray) for a in out.values())),
 }

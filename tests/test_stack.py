@@ -138,7 +138,7 @@ def test_the_stack_pulls_its_teammates_news_back_from_its_server_for_exploration
     server = DatabaseNode(DatabaseConfig(node_id="robot1", path=str(tmp_path / "server.sqlite"),
                                          keys_dir=str(tmp_path / "keys" / "robot1"))).start()
     tr = Translators(DatabaseConfig().features)
-    mate = Database(None, "robot2")
+    mate = Database(None, "robot2", signer=load(tmp_path / "keys" / "robot2", "robot2")[0].signer)
     fs = FrontierSet(1.0, np.array([3]), np.array([[5.0, 1.0]]), np.array([0.0]), ("open",), claim=3)
     tr.write(mate, fs)
     tr.write(mate, Trail(1.0, 0, np.array([[0.0, 0.0], [1.0, 0.0]])))

@@ -3,12 +3,13 @@
 Modules: ``row`` (the message of Table I, its encoding and 48-bit hash),
 ``store`` (:class:`Database`: every row in memory, persisted in SQLite WAL),
 ``server`` (:class:`DatabaseServer`: ZeroMQ REP + CurveZMQ, table rules),
-``channel`` (:class:`Channel`: the client-driven pull with Lazy Pirate
-retries, in priority order, within a byte budget per step), ``link`` (link
-monitors with hysteresis; the radio's bandwidth), ``translators`` (robot
-messages <-> rows), ``node`` (:class:`DatabaseNode`: all of it for one
-node; ``add_peer``; each tick's budget = bandwidth x dt), ``keys`` (CurveZMQ
-key pairs), ``linkproxy`` (a byte-counting, cuttable TCP relay for tests and
+``signing`` (Ed25519 row signatures), ``channel`` (:class:`Channel`: the
+client-driven pull with Lazy Pirate retries, in priority order, within a
+byte budget per step), ``link`` (link monitors with hysteresis; the radio's
+bandwidth), ``translators`` (robot messages <-> rows), ``node``
+(:class:`DatabaseNode`: all of it for one node; ``add_peer``; each tick's
+budget = bandwidth x dt), ``keys`` (CurveZMQ key pairs and signing keys),
+``linkproxy`` (a byte-counting, cuttable TCP relay for tests and
 benchmarks), ``cli`` (``minequad db``).
 
 Usage::
@@ -39,15 +40,17 @@ keys in its keyring and knows which node each request comes from, and an
 eavesdropper or a man in the middle without a node's secret key can neither
 read nor alter traffic. The 48-bit hash is an integrity check against
 corruption (bit rot on disk, bugs, a peer's damaged copy), not an
-authenticity proof: anyone can compute it. Rows relayed through a third node
-are therefore trusted as far as that node is: an authenticated but
-malicious node could invent rows for a third node's table, fake acks (rows
-of the base's table) included, though never rows that contradict ones the
-receiver already holds (same identity + version) and never rows of the
-receiver's own table.
-Closing that gap needs per-row signatures by the owner (e.g. Ed25519, 64
-bytes per row); it is not implemented. Keys are provisioned by the operator
-(``minequad db keys``); a lost robot's key must be removed from the keyrings.
+authenticity proof: anyone can compute it. Authorship is the owner's Ed25519
+signature on each row (``signing``, 64 bytes per row, row format 2): a row
+that arrives from a peer is stored only if its table's owner signed it, so an
+authenticated but malicious node can no longer invent rows for a third node's
+table, fake acks (rows of the base's table) included. Unsigned rows (format 1:
+written before signatures, or by a node without a signing key) still read, and
+are accepted only from their owner itself on its own channel; a node whose
+keyring holds no signing keys at all trusts each channel as before. What a
+signature cannot stop: a malicious node may withhold rows it relays, and a
+node's stolen keys sign as that node. Keys are provisioned by the operator
+(``minequad db keys``); a lost robot's keys must be removed from the keyrings.
 """
 
 from minequad.db.channel import Channel, LinkDown, SyncStats

@@ -53,7 +53,8 @@ def _endpoint(cfg: DatabaseConfig, peer: str, endpoint: str | None) -> str:
 @app.command()
 def keys(nodes: Annotated[str, typer.Option(help="Comma-separated node ids, e.g. basestation,robot1.")],
          out: Annotated[Path, typer.Option(help="Writes OUT/<node>/.")] = Path("out/keys")) -> None:
-    """Generate one CurveZMQ key pair per node and each node's directory of public keys."""
+    """Generate each node's CurveZMQ key pair and Ed25519 signing key, and its directory of public keys
+    (over a directory from before signing keys: add the signing keys, keep the CurveZMQ pairs)."""
     names = [n.strip() for n in nodes.split(",") if n.strip()]
     if not names:
         raise UserError("--nodes: give at least one node id")
@@ -131,7 +132,7 @@ def put(feature: Annotated[str, typer.Option(help="Feature name.")],
     if endpoint is not None:
         _checked(endpoint)
     if endpoint is None:
-        db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+        db = _store(cfg)
         try:
             row = db.put(feature, payload, key=key, dtype=dtype, priority=priority)
         except Rejected as e:
@@ -145,7 +146,8 @@ def put(feature: Annotated[str, typer.Option(help="Feature name.")],
                      cfg.channel)
         try:
             version = ch.head(cfg.node_id, feature, key) + 1
-            row = make_row(cfg.node_id, feature, key, version, dtype, priority, time.time(), payload)
+            row = make_row(cfg.node_id, feature, key, version, dtype, priority, time.time(), payload,
+                           signer=k.signer)
             ch.put([row])
         except (LinkDown, RemoteError) as e:
             raise UserError(f"put via {endpoint}: {e}") from None
@@ -176,7 +178,8 @@ def ack(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
         ch = Channel(Database(None, cfg.node_id, cfg.basestation), cfg.node_id, _checked(endpoint), k,
                      ring.public(cfg.node_id), cfg.channel)
         try:
-            row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), 1, DataType.ACK, 255, time.time(), h, ack=True)
+            row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), 1, DataType.ACK, 255, time.time(), h, ack=True,
+                           signer=k.signer)
             if ch.head(cfg.node_id, ACK_FEATURE, h.hex()) == 0:
                 ch.put([row])
         except (LinkDown, RemoteError) as e:
@@ -199,7 +202,19 @@ def _hash(text: str) -> bytes:
 def _open(cfg: DatabaseConfig, read_only: bool = True) -> Database:
     if not Path(cfg.resolved_path()).exists():
         raise UserError(f"{cfg.resolved_path()}: no database (node {cfg.node_id!r} never ran here)")
-    return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, read_only=read_only)
+    if read_only:
+        return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, read_only=True)
+    return _store(cfg)
+
+
+def _store(cfg: DatabaseConfig) -> Database:
+    """The node's store to write; it signs with the node's key when the node has its keys here."""
+    keys_dir = Path(cfg.resolved_keys_dir())
+    if not (keys_dir / f"{cfg.node_id}.key_secret").exists():
+        return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+    k, ring = load(keys_dir, cfg.node_id)
+    return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, signer=k.signer,
+                    verifier=ring.verifier)
 
 
 @app.command()
@@ -259,7 +274,8 @@ def sync(peer: Annotated[str, typer.Option(help="Node id to pull from.")],
                         f"({cfg.node_id})?") from None
     finally:
         probe.close()
-    db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+    db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, signer=k.signer,
+                  verifier=ring.verifier)
     ch = Channel(db, peer, at, k, ring.public(peer), cfg.channel)
     try:
         st = ch.sync()

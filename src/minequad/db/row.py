@@ -10,7 +10,12 @@ Wire / disk layout (little endian)::
 
     u8 format | u8 dtype | u8 priority | u8 ack | f64 stamp | u32 version
     | u8 len(table) | u8 len(feature) | u16 len(key) | u32 len(data)
-    | table | feature | key | data | hash[6]
+    | table | feature | key | data | [signature[64]] | hash[6]
+
+Format 2 rows carry the owner's Ed25519 signature over everything before it
+(:mod:`minequad.db.signing`); format 1 rows (written before signatures, or by
+a node without a signing key) have none and still read. The hash covers the
+signature too, so bit rot anywhere in a stored row is caught when it loads.
 
 The Ack of Table I: only the basestation may set it, and a robot may write
 only its own table. So an ack is a row of the basestation's own table
@@ -29,8 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minequad.db.signing import SIGNATURE_BYTES, Signer
+
 HASH_BYTES = 6
-FORMAT = 1
+FORMAT = 1  # unsigned
+FORMAT_SIGNED = 2
 ACK_FEATURE = "ack"
 _PERSON = b"minequad.db.v1"
 _HEADER = struct.Struct("<BBBBdIBBHI")
@@ -68,6 +76,7 @@ class Row:
     ack: bool
     data: bytes
     hash: bytes
+    signature: bytes = b""  # the owner's Ed25519 signature (format 2); empty: an unsigned row
 
     @property
     def identity(self) -> tuple[str, str, str]:
@@ -77,9 +86,14 @@ class Row:
     def hex(self) -> str:
         return self.hash.hex()
 
+    def signed_body(self) -> bytes:
+        """What the signature signs: the encoded row up to its signature."""
+        return _body(self.table, self.feature, self.key, self.version, self.dtype, self.priority, self.stamp,
+                     self.ack, self.data, FORMAT_SIGNED)
+
 
 def _body(table: str, feature: str, key: str, version: int, dtype: int, priority: int, stamp: float,
-          ack: bool, data: bytes) -> bytes:
+          ack: bool, data: bytes, fmt: int = FORMAT) -> bytes:
     t, f, k = table.encode(), feature.encode(), key.encode()
     if not t or len(t) > 255:
         raise RowError(f"table name must be 1..255 bytes, got {len(t)}")
@@ -93,24 +107,26 @@ def _body(table: str, feature: str, key: str, version: int, dtype: int, priority
         raise RowError(f"version must be 1..2^32-1, got {version}")
     if not math.isfinite(stamp):
         raise RowError("stamp must be finite")
-    head = _HEADER.pack(FORMAT, dtype, priority, int(bool(ack)), float(stamp), version,
+    head = _HEADER.pack(fmt, dtype, priority, int(bool(ack)), float(stamp), version,
                         len(t), len(f), len(k), len(data))
     return b"".join((head, t, f, k, data))
 
 
 def make_row(table: str, feature: str, key: str, version: int, dtype: int, priority: int, stamp: float,
-             data: bytes, ack: bool = False) -> Row:
-    """Build a row and compute its hash."""
+             data: bytes, ack: bool = False, signer: Signer | None = None) -> Row:
+    """Build a row, signed by ``signer`` (the table owner's key) when given, and compute its hash."""
     data = bytes(data)
-    body = _body(table, feature, key, version, int(dtype), int(priority), stamp, ack, data)
+    fmt = FORMAT if signer is None else FORMAT_SIGNED
+    body = _body(table, feature, key, version, int(dtype), int(priority), stamp, ack, data, fmt)
+    sig = b"" if signer is None else signer.sign(body)
     return Row(table, feature, key, version, int(dtype), int(priority), float(stamp), bool(ack), data,
-               digest(body))
+               digest(body + sig), sig)
 
 
 def encode(row: Row) -> bytes:
     body = _body(row.table, row.feature, row.key, row.version, row.dtype, row.priority, row.stamp,
-                 row.ack, row.data)
-    return body + row.hash
+                 row.ack, row.data, FORMAT_SIGNED if row.signature else FORMAT)
+    return body + row.signature + row.hash
 
 
 def decode(raw: bytes | memoryview, max_bytes: int | None = None) -> Row:
@@ -122,14 +138,15 @@ def decode(raw: bytes | memoryview, max_bytes: int | None = None) -> Row:
     if n < HEADER_BYTES + HASH_BYTES:
         raise RowError(f"row of {n} bytes is shorter than a header")
     fmt, dtype, prio, ack, stamp, version, lt, lf, lk, ld = _HEADER.unpack_from(raw)
-    if fmt != FORMAT:
+    if fmt not in (FORMAT, FORMAT_SIGNED):
         raise RowError(f"unknown row format {fmt}")
     if ack not in (0, 1):
         raise RowError("ack flag must be 0 or 1")
     end = HEADER_BYTES + lt + lf + lk + ld
-    if end + HASH_BYTES != n:
-        raise RowError(f"row lengths add up to {end + HASH_BYTES} bytes, frame has {n}")
-    if digest(raw[:end]) != raw[end:]:
+    signed = end + (SIGNATURE_BYTES if fmt == FORMAT_SIGNED else 0)
+    if signed + HASH_BYTES != n:
+        raise RowError(f"row lengths add up to {signed + HASH_BYTES} bytes, frame has {n}")
+    if digest(raw[:signed]) != raw[signed:]:
         raise RowError("hash mismatch")
     if not math.isfinite(stamp) or version == 0 or lt == 0 or lf == 0:
         raise RowError("invalid stamp, version or empty name")
@@ -141,7 +158,8 @@ def decode(raw: bytes | memoryview, max_bytes: int | None = None) -> Row:
     except UnicodeDecodeError:
         raise RowError("names are not UTF-8") from None
     data = bytes(raw[o + lt + lf + lk:end])
-    return Row(table, feature, key, version, dtype, prio, stamp, bool(ack), data, bytes(raw[end:]))
+    return Row(table, feature, key, version, dtype, prio, stamp, bool(ack), data, bytes(raw[signed:]),
+               bytes(raw[end:signed]))
 
 
 def check_rules(row: Row, basestation: str) -> None:

@@ -217,6 +217,7 @@ class DatabaseServer:
         with self.db._lock:
             for r in rows:
                 self.db.check(r, None)  # all or nothing: every rule first, then one transaction
+                self.db.authenticate(r, peer)
                 if r.ack and not self.db.has(r.data):  # as Database.ack refuses it locally
                     raise Rejected(f"cannot ack unknown row {r.data.hex()}")
             new, rejected = self.db.insert(rows, source=None)

@@ -10,6 +10,13 @@ new row.
 ``(priority descending, seq ascending)`` and remember the ``seq`` they have
 fully pulled, so a sync only lists what is new.
 
+Rows carry their owner's Ed25519 signature when the owner has a signing key (``signer``). A row
+that arrives from a peer is stored only if it is its owner's: signed by the table's owner (the
+``verifier`` holds their public keys), or unsigned but sent by the owner itself over its
+authenticated channel (a node from before signatures). So a malicious but authenticated peer can no
+longer relay rows it invented for a third node's table, acks included. A node whose keyring holds no
+signing keys at all trusts each channel as before.
+
 A stored row that fails verification at start-up (bit rot) is moved, bytes intact, to the
 ``quarantine`` table; its ``seq`` and its identity's version stay taken (never reused: peers'
 cursors and copies name them), and every peer is listed from the start at the next sync, so the
@@ -39,6 +46,7 @@ from minequad.db.row import (
     encode,
     make_row,
 )
+from minequad.db.signing import Signer, Verifier
 from minequad.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -76,14 +84,20 @@ class Database:
     writing is a UserError, because each holds the rows and the next ``seq`` in memory and two would
     clash. ``read_only`` opens an existing store to read it (``db get``/``db list`` beside a running
     server); it never creates or changes the file.
+
+    ``signer`` signs the rows this node writes; ``verifier`` checks those that arrive (see the module
+    docstring).
     """
 
     def __init__(self, path: str | Path | None, node_id: str, basestation: str = "basestation",
-                 synchronous: str = "FULL", read_only: bool = False) -> None:
+                 synchronous: str = "FULL", read_only: bool = False, signer: Signer | None = None,
+                 verifier: Verifier | None = None) -> None:
         if synchronous not in ("OFF", "NORMAL", "FULL", "EXTRA"):
             raise UserError(f"database.synchronous: expected OFF/NORMAL/FULL/EXTRA, got {synchronous!r}")
         self.node_id = node_id
         self.basestation = basestation
+        self.signer = signer
+        self.verifier = verifier if verifier is not None else Verifier()
         self.path = Path(path) if path is not None else None
         self.read_only = read_only and self.path is not None
         self._lock = threading.RLock()
@@ -203,7 +217,7 @@ class Database:
             ident = (self.node_id, feature, key)
             version = max(self.head(*ident), self._floor.get(ident, 0)) + 1
             row = make_row(self.node_id, feature, key, version, dtype, priority,
-                           time.time() if stamp is None else stamp, data)
+                           time.time() if stamp is None else stamp, data, signer=self.signer)
             self._commit([row])
         return row
 
@@ -220,7 +234,7 @@ class Database:
                 return self.get(existing[min(existing)])
             version = self._floor.get((self.node_id, ACK_FEATURE, hash_.hex()), 0) + 1  # 1 unless damaged
             row = make_row(self.node_id, ACK_FEATURE, hash_.hex(), version, DataType.ACK, 255,
-                           time.time() if stamp is None else stamp, hash_, ack=True)
+                           time.time() if stamp is None else stamp, hash_, ack=True, signer=self.signer)
             self._commit([row])
         return row
 
@@ -237,11 +251,26 @@ class Database:
             return False
         if source is not None and row.table == self.node_id and row.hash not in self._quarantined:
             raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
+        if source is not None:
+            self.authenticate(row, source)
         other = self._versions.get(row.identity, {}).get(row.version)
         if other is not None:
             raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} already stored with another "
                            f"hash ({other.hex()} vs {row.hex})")
         return True
+
+    def authenticate(self, row: Row, source: str) -> None:
+        """Raise :class:`Rejected` unless ``row``, sent by peer ``source``, is its table owner's."""
+        if row.signature and self.verifier.knows(row.table):
+            if not self.verifier.verify(row.table, row.signature, row.signed_body()):
+                raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} from {source!r}: its "
+                               f"signature is not by {row.table!r} (forged or damaged)")
+            return
+        if source == row.table or not self.verifier or row.hash in self._quarantined:
+            return  # the owner itself on its authenticated channel; a keyring without signing keys
+        why = "unsigned" if not row.signature else "signed with a key not in our keyring"
+        raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version}: {source!r} relayed a row of "
+                       f"{row.table!r} {why}; only rows their owner signed travel through a third node")
 
     def insert(self, rows: Iterable[Row], source: str | None = None,
                progress: tuple[str, int] | None = None) -> tuple[int, list[tuple[Row, str]]]:

@@ -15,12 +15,11 @@ status and artifacts; not their keyframes), within ``store.pull_budget_s``, so t
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 from minequad.db import protocol as P
 from minequad.db.channel import Channel, LinkDown
 from minequad.db.config import StoreConfig
-from minequad.db.keys import load
+from minequad.db.keys import Keyring, NodeKeys
 from minequad.db.store import Database, Rejected
 from minequad.runtime import Node
 
@@ -31,10 +30,9 @@ class Forwarder(Node):
     name = "db_forward"
     start_offset_s = 0.52
 
-    def __init__(self, db: Database, cfg: StoreConfig, keys_dir: Path) -> None:
+    def __init__(self, db: Database, cfg: StoreConfig, keys: NodeKeys, ring: Keyring) -> None:
         self.db, self.cfg = db, cfg
         self.rate_hz = cfg.forward_rate_hz
-        keys, ring = load(Path(keys_dir), db.node_id)  # UserError naming the missing key file
         public = ring.public(db.node_id)  # the robot's own server holds the robot's key pair
         floor = cfg.pull_min_priority or 0
         self.channel = Channel(db, db.node_id, cfg.server, keys, public,

@@ -16,6 +16,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from minequad.db.keys import load
 from minequad.db.store import Database
 from minequad.runconfig import RunConfig
 from minequad.runtime import Bus, Executor
@@ -39,18 +40,23 @@ class RobotStack:
         name, st = cfg.stack.robot, cfg.database.store
         try:
             path = Path(db_path) if db_path is not None else Path(st.path.format(robot=name))
+            keys = None  # the robot's keys: the forwarder's channel, and the signature on every row
+            if st.server is not None:
+                keys = load(Path(keys_dir) if keys_dir is not None else Path(st.keys_dir.format(robot=name)),
+                            name)
             if name in be.robots():
-                self.db = Database(path, name, st.basestation, st.synchronous)
+                self.db = Database(path, name, st.basestation, st.synchronous,
+                                   signer=keys[0].signer if keys else None,
+                                   verifier=keys[1].verifier if keys else None)
             on = cfg.model_copy(update={"operator": cfg.operator.model_copy(update={"enabled": True})})
             self.nodes = build_robot(
                 be, name, on, self.bus, self.executor, time_limit_s=cfg.stack.time_limit_s,
                 turns=list(cfg.stack.turns), db=self.db, strict=False,
                 go_at=None if cfg.stack.auto_go_s is None else be.clock.now() + cfg.stack.auto_go_s)
-            if st.server is not None:
+            if keys is not None:
                 from minequad.stack.forward import Forwarder
 
-                keys = Path(keys_dir) if keys_dir is not None else Path(st.keys_dir.format(robot=name))
-                self.forwarder = Forwarder(self.db, st, keys)
+                self.forwarder = Forwarder(self.db, st, *keys)
                 self.executor.add(self.forwarder, start=self.nodes.t0 + self.forwarder.start_offset_s)
                 self.nodes.reporters.append(self._forwarded)
                 self.nodes.notes.append(f"database: {path} -> {st.server}")

@@ -240,7 +240,7 @@ def build(mine_dir: Path | None, cfg: RunConfig, out: Path, n_robots: int | None
     for sub in ("keys", "db"):
         if (out / sub).exists():
             raise UserError(f"--out: {out / sub} exists (an earlier run); choose a new run directory")
-    generate([*names, BASESTATION], out / "keys")
+    generate([*names, BASESTATION], out / "keys", seed=cfg.sim.seed)  # a seeded run: the same row bytes
     step_s = cfg.team.step_s
     bind = None
     if ray is not None:
