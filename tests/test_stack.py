@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from arenas import drift  # noqa: E402
 from minequad import topics
 from minequad.backends.hardware.replay import send_paced  # noqa: E402
 from minequad.backends.sim import SimBackend, SimBackendConfig  # noqa: E402
@@ -30,7 +31,6 @@ from minequad.runconfig import RunConfig  # noqa: E402
 from minequad.stack import loop  # noqa: E402
 from minequad.stack.robot import artifact_node_class, needed_streams, sim_sensors  # noqa: E402
 from minequad.stack.stack import RobotStack  # noqa: E402
-from test_operator_scenario import drift  # noqa: E402
 
 
 def features(db: Database, table: str = "robot1") -> dict[str, int]:

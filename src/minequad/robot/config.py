@@ -29,6 +29,8 @@ class GaitConfig(BaseConfig):
     sit_height: float = pydantic.Field(0.2, description="m, trunk height when sitting")
     raibert_gain: float = pydantic.Field(0.15, ge=0, description="s, foot placement feedback on velocity")
     mode_ramp: float = pydantic.Field(1.2, gt=0, description="s, sit <-> stand transition")
+    # an emergency stop folds the legs at once: the robot is down within half a second of the command
+    estop_ramp: float = pydantic.Field(0.3, gt=0, description="s, stand -> sit on ESTOP")
 
 
 class DynamicConfig(BaseConfig):

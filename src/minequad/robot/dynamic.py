@@ -152,7 +152,8 @@ class DynamicRobot(SimRobot):
                     self.walking = False
         target_h = gc.sit_height if sitting else gc.stand_height
         if not self.walking:
-            step = (gc.stand_height - gc.sit_height) / gc.mode_ramp * dt
+            ramp = gc.estop_ramp if self.mode == Mode.ESTOP else gc.mode_ramp
+            step = (gc.stand_height - gc.sit_height) / ramp * dt
             self.height_des += np.clip(target_h - self.height_des, -step, step)
 
         # --- outer loop on the measured twist (integrates only once the smoothed command has settled)

@@ -131,7 +131,8 @@ class KinematicRobot(SimRobot):
 
         sitting = self.mode in (Mode.SIT, Mode.ESTOP)
         target_h = gc.sit_height if sitting else gc.stand_height
-        step = (gc.stand_height - gc.sit_height) / gc.mode_ramp * h
+        ramp = gc.estop_ramp if self.mode == Mode.ESTOP else gc.mode_ramp
+        step = (gc.stand_height - gc.sit_height) / ramp * h
         self.height += min(step, max(-step, target_h - self.height))
         walking = self.mode == Mode.WALK and abs(self.height - gc.stand_height) < 0.02
         if walking:
