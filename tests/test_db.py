@@ -133,9 +133,10 @@ def test_bit_rot_in_the_newest_row_is_quarantined_and_the_node_keeps_writing(tmp
     db.close()
     _rot(p, newest.hash)
     db = Database(p, "robot1")
-    assert not db.has(newest.hash) and db.max_seq == 3
+    first = db.epoch << 32  # this incarnation numbers its rows from here
+    assert not db.has(newest.hash) and db.max_seq == first + 3
     again = db.put("s", b"v3")  # neither its seq nor its version is reused
-    assert again.version == 3 and db.seq(again.hash) == 4
+    assert again.version == 3 and db.seq(again.hash) == first + 4
     assert db.put("other", b"x").version == 1
     assert db.peer_since("basestation") == 0  # every peer is listed afresh, to fetch the row again
     con = sqlite3.connect(p)
@@ -149,7 +150,7 @@ def test_bit_rot_in_the_newest_row_is_quarantined_and_the_node_keeps_writing(tmp
     assert [r.data for r in db.versions("robot1", "s")] == [b"v1", b"v2", b"v3"]
     db.close()
     db = Database(p, "robot1")  # and after another restart all of it verifies
-    assert db.has(newest.hash) and db.head("robot1", "s") == 3 and db.max_seq == 6
+    assert db.has(newest.hash) and db.head("robot1", "s") == first + 3 and db.max_seq == first + 6
     db.close()
 
 

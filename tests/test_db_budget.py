@@ -121,7 +121,9 @@ def test_cuts_during_budgeted_rounds_resend_at_most_one_row_each(keys, serve):
 def _nodes(tmp, keys_dir, run: str, link: LinkConfig):
     nodes = {}
     for n in ("robot1", "basestation"):
-        cfg = DatabaseConfig(node_id=n, path=str(tmp / run / f"{n}.sqlite"), synchronous="NORMAL", link=link)
+        # epoch 0 for both runs, as a simulated mission's stores: a store's epoch is in its rows' bytes
+        cfg = DatabaseConfig(node_id=n, path=str(tmp / run / f"{n}.sqlite"), synchronous="NORMAL", link=link,
+                             epoch=0)
         k, ring = dbkeys.load(keys_dir / n, n)
         nodes[n] = DatabaseNode(cfg, k, ring).start()
     nodes["basestation"].add_peer("robot1", nodes["robot1"].server.endpoint)

@@ -99,7 +99,7 @@ def test_a_put_with_a_bad_signature_is_refused_by_the_server(keys, serve):
 
 def test_unsigned_rows_from_before_signatures_still_read_and_come_from_their_owner(keys, serve, tmp_path):
     # a store written by a node without a signing key (format 1) opens, reads and serves
-    old = Database(tmp_path / "robot1.sqlite", "robot1")
+    old = Database(tmp_path / "robot1.sqlite", "robot1", epoch=0)  # as a store made before epochs
     legacy = old.put("artifact", b'{"type": "drill"}', key="d1", priority=200)
     assert encode(legacy)[0] == 1
     old.close()

@@ -82,7 +82,7 @@ def test_operator_requests_of_any_shape_are_checked_or_refused_by_field(cmd, rid
 # ---------------------------------------------------------------- database rows and translators
 VALID_ROW = encode(make_row("robot1", "artifact", "a1", 3, DataType.JSON, 200, 12.5, b'{"type": "survivor"}'))
 SIGNED_ROW = encode(make_row("robot1", "artifact", "a1", 3, DataType.JSON, 200, 12.5, b'{"type": "survivor"}',
-                             signer=Signer(bytes(range(32)))))
+                             signer=Signer(bytes(range(32))), epoch=220_000_000))
 
 
 ARRAYS = pack_arrays({"xy": np.arange(6, dtype=np.float64).reshape(3, 2), "ids": np.arange(3)})

@@ -21,13 +21,18 @@ Usage::
 
 Rules and how they are checked
 ------------------------------
-- A row's identity is ``(table, feature, key)``; a put writes version n+1.
-  Versions are separate rows with separate hashes; nothing is erased.
+- A row's identity is ``(table, feature, key)``; a put writes the next
+  version. Versions are separate rows with separate hashes; nothing is erased.
+  Each store is one incarnation of its node (``epoch``, its creation time):
+  versions are ordered by ``epoch << 32 | version`` and a new incarnation (a
+  wiped disk) writes above all the earlier ones, so it never clashes with the
+  copies its peers hold.
 - Only a table's owner writes it. Locally, :meth:`Database.put` writes only
   ``node_id``'s table. Over the wire, ``PUT`` is accepted only for rows whose
   table is the CurveZMQ-authenticated peer's own. On pull, a node refuses
-  rows of its own table that it does not already hold, and any second row
-  claiming an existing identity + version.
+  rows of its own table that it does not already hold unless it signed them
+  (an earlier incarnation's rows coming back), and any second row claiming
+  an existing identity + version.
 - Only the basestation acks: an ack is a row of the basestation's table
   (feature ``ack``, ``ack=True``, data = the acked row's hash); a row with
   ``ack=True`` anywhere else is refused wherever it arrives. Robots learn of

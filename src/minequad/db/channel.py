@@ -215,7 +215,19 @@ class Channel:
         return P.U32.unpack(reply[0])[0]
 
     def head(self, table: str, feature: str, key: str = "") -> int:
-        return P.U32.unpack(self.request([P.HEAD, table.encode(), feature.encode(), key.encode()])[0])[0]
+        """The peer's newest rank of an identity (0: none)."""
+        return self._head(table, feature, key)[0]
+
+    def next_version(self, table: str, feature: str, key: str = "") -> tuple[int, int]:
+        """``(epoch, version)`` the peer's store would write next for an identity of its own table."""
+        epoch, version = divmod(self._head(table, feature, key)[1], 2**32)
+        return epoch, max(version, 1)
+
+    def _head(self, table: str, feature: str, key: str) -> tuple[int, int]:
+        reply = self.request([P.HEAD, table.encode(), feature.encode(), key.encode()])
+        if len(reply) != 1 or len(reply[0]) != P.HEAD_REP.size:
+            raise P.ProtocolError(f"{self.peer}: malformed HEAD reply")
+        return P.HEAD_REP.unpack(reply[0])
 
     def step(self, max_bytes: float | None = None) -> SyncStats | None:
         """Sync if the link monitor says the link is good (call periodically), moving at most

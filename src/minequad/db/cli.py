@@ -145,9 +145,9 @@ def put(feature: Annotated[str, typer.Option(help="Feature name.")],
         ch = Channel(Database(None, cfg.node_id, cfg.basestation), target, endpoint, k, ring.public(target),
                      cfg.channel)
         try:
-            version = ch.head(cfg.node_id, feature, key) + 1
+            epoch, version = ch.next_version(cfg.node_id, feature, key)
             row = make_row(cfg.node_id, feature, key, version, dtype, priority, time.time(), payload,
-                           signer=k.signer)
+                           signer=k.signer, epoch=epoch)
             ch.put([row])
         except (LinkDown, RemoteError) as e:
             raise UserError(f"put via {endpoint}: {e}") from None
@@ -178,8 +178,9 @@ def ack(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
         ch = Channel(Database(None, cfg.node_id, cfg.basestation), cfg.node_id, _checked(endpoint), k,
                      ring.public(cfg.node_id), cfg.channel)
         try:
-            row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), 1, DataType.ACK, 255, time.time(), h, ack=True,
-                           signer=k.signer)
+            epoch, version = ch.next_version(cfg.node_id, ACK_FEATURE, h.hex())
+            row = make_row(cfg.node_id, ACK_FEATURE, h.hex(), version, DataType.ACK, 255, time.time(), h,
+                           ack=True, signer=k.signer, epoch=epoch)
             if ch.head(cfg.node_id, ACK_FEATURE, h.hex()) == 0:
                 ch.put([row])
         except (LinkDown, RemoteError) as e:
@@ -211,10 +212,10 @@ def _store(cfg: DatabaseConfig) -> Database:
     """The node's store to write; it signs with the node's key when the node has its keys here."""
     keys_dir = Path(cfg.resolved_keys_dir())
     if not (keys_dir / f"{cfg.node_id}.key_secret").exists():
-        return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous)
+        return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, epoch=cfg.epoch)
     k, ring = load(keys_dir, cfg.node_id)
     return Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, signer=k.signer,
-                    verifier=ring.verifier)
+                    verifier=ring.verifier, epoch=cfg.epoch)
 
 
 @app.command()
@@ -229,7 +230,8 @@ def get(hash_: Annotated[str, typer.Argument(metavar="HASH", help="12 hex digits
         if row is None:
             raise UserError(f"HASH {hash_}: no such row")
         meta = {"hash": row.hex, "table": row.table, "feature": row.feature, "key": row.key,
-                "version": row.version, "dtype": row.dtype, "priority": row.priority, "stamp": row.stamp,
+                "version": row.version, "epoch": row.epoch, "signed": bool(row.signature),
+                "dtype": row.dtype, "priority": row.priority, "stamp": row.stamp,
                 "ack": row.ack, "acked": db.is_acked(row.hash), "bytes": len(row.data)}
         if out is not None:
             out.write_bytes(row.data)
@@ -275,7 +277,7 @@ def sync(peer: Annotated[str, typer.Option(help="Node id to pull from.")],
     finally:
         probe.close()
     db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous, signer=k.signer,
-                  verifier=ring.verifier)
+                  verifier=ring.verifier, epoch=cfg.epoch)
     ch = Channel(db, peer, at, k, ring.public(peer), cfg.channel)
     try:
         st = ch.sync()

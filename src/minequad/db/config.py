@@ -60,6 +60,9 @@ class DatabaseConfig(BaseConfig):
     path: str = "out/db/{node_id}.sqlite"
     synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
     keys_dir: str = "out/keys/{node_id}"  # written by `minequad db keys`
+    # the incarnation a new store starts (its versions and numbering go above epoch << 32, so a node whose
+    # disk was wiped never clashes with what its peers hold); None: the wall clock's seconds since 2020
+    epoch: int | None = pydantic.Field(None, ge=0, le=2**31 - 1)
     sync_rate_hz: float = pydantic.Field(1.0, gt=0)
     server: ServerConfig = ServerConfig()
     channel: ChannelConfig = ChannelConfig()
@@ -113,6 +116,7 @@ class StoreConfig(BaseConfig):
     # FULL: every row survives a power cut once written (an fsync per put, ~5-12 ms here, on the
     # executor's thread); NORMAL survives a crash of the stack only, the server has them a forward later.
     synchronous: Literal["NORMAL", "FULL", "EXTRA"] = "FULL"
+    epoch: int | None = pydantic.Field(None, ge=0, le=2**31 - 1, description="as database.epoch")
     features: dict[str, FeatureConfig] = DatabaseConfig().features
     # The robot's database node (`minequad db serve`, the launch manager's `database` subsystem) owns
     # its own SQLite file; a minequad Database indexes its file when it opens it, so a second process

@@ -35,7 +35,7 @@ class DatabaseNode(Node):
             keys, keyring = load(Path(cfg.resolved_keys_dir()), cfg.node_id)
         self.keys, self.keyring = keys, keyring
         self.db = Database(cfg.resolved_path(), cfg.node_id, cfg.basestation, cfg.synchronous,
-                           signer=keys.signer, verifier=keyring.verifier)
+                           signer=keys.signer, verifier=keyring.verifier, epoch=cfg.epoch)
         try:
             self.server = DatabaseServer(self.db, keys, keyring, cfg.server)
         except BaseException:  # e.g. its port is taken: the store is not left locked

@@ -9,7 +9,10 @@ LIST     ``[<QQBBQI since, until, has_after, prio,        ``[<QBBQ until, more, 
 GET      ``[hashes 6*n]``                                ``[row, row, ...]`` the first rows asked for,
                                                          up to the server's reply size limit
 PUT      ``[row, row, ...]`` rows of the caller's table   ``[<I new>]`` (all or nothing)
-HEAD     ``[table, feature, key]``                       ``[<I newest version, 0 if none>]``
+HEAD     ``[table, feature, key]``                       ``[<QQ newest rank (0 if none), next rank>]``
+                                                         (rank: ``epoch << 32 | version``; the next
+                                                         rank of the server's own table is above its
+                                                         incarnation's epoch)
 STAT     ``[]``                                          ``[json of server counters]``
 =======  ==============================================  =================================================
 """
@@ -25,6 +28,7 @@ OK, ERR = b"OK", b"ERR"
 LIST_REQ = struct.Struct("<QQBBQI")
 LIST_REP = struct.Struct("<QBBQ")
 U64 = struct.Struct("<Q")
+HEAD_REP = struct.Struct("<QQ")
 U32 = struct.Struct("<I")
 
 

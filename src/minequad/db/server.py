@@ -146,7 +146,11 @@ class DatabaseServer:
             if cmd == P.HEAD:
                 self._nargs(cmd, args, 3)
                 t, f, k = (str(a, "utf-8") for a in args)
-                return [P.OK, P.U32.pack(self.db.head(t, f, k))]
+                newest = self.db.head(t, f, k)
+                if t == self.db.node_id:
+                    epoch, version = self.db.next_version(f, k)
+                    return [P.OK, P.HEAD_REP.pack(newest, epoch << 32 | version)]
+                return [P.OK, P.HEAD_REP.pack(newest, newest + 1)]
             if cmd == P.STAT:
                 self._nargs(cmd, args, 0)
                 return [P.OK, json.dumps(self.counters()).encode()]

@@ -6,6 +6,14 @@ other tables arrive through :meth:`Database.insert` from a sync channel and
 are verified first. Rows are never erased; a new version of an identity is a
 new row.
 
+Each store is one incarnation of its node, named by its ``epoch`` (its creation time in seconds
+since 2020, kept in ``meta``): the node's versions are allocated above ``epoch << 32`` (rank, see
+:mod:`minequad.db.row`) and so are its ``seq`` numbers. A robot whose disk was wiped starts a new
+store with a later epoch: its new rows never clash with the versions its teammates and the
+basestation hold, and their sync cursors (below the new numbering) list everything it writes. Its
+own rows signed before the wipe come back from any peer that holds them. A store made before
+epochs has epoch 0 and numbers as it always did.
+
 ``seq`` is this node's local insertion counter. Peers page through our rows by
 ``(priority descending, seq ascending)`` and remember the ``seq`` they have
 fully pulled, so a sync only lists what is new.
@@ -38,6 +46,7 @@ from pathlib import Path
 from minequad.db.row import (
     ACK_FEATURE,
     HASH_BYTES,
+    MAX_EPOCH,
     DataType,
     Row,
     RowError,
@@ -50,6 +59,13 @@ from minequad.db.signing import Signer, Verifier
 from minequad.errors import UserError
 
 log = logging.getLogger(__name__)
+
+EPOCH_BASE = 1577836800  # 2020-01-01 UTC: epochs are seconds since then
+
+
+def new_epoch() -> int:
+    """The epoch of a store created now (the wall clock; a robot's clock must not run backwards)."""
+    return min(max(int(time.time()) - EPOCH_BASE, 1), MAX_EPOCH)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS rows (
@@ -86,12 +102,13 @@ class Database:
     server); it never creates or changes the file.
 
     ``signer`` signs the rows this node writes; ``verifier`` checks those that arrive (see the module
-    docstring).
+    docstring). ``epoch`` is the incarnation a new store starts (default: :func:`new_epoch` for a file,
+    0 in memory); an existing store keeps its own.
     """
 
     def __init__(self, path: str | Path | None, node_id: str, basestation: str = "basestation",
                  synchronous: str = "FULL", read_only: bool = False, signer: Signer | None = None,
-                 verifier: Verifier | None = None) -> None:
+                 verifier: Verifier | None = None, epoch: int | None = None) -> None:
         if synchronous not in ("OFF", "NORMAL", "FULL", "EXTRA"):
             raise UserError(f"database.synchronous: expected OFF/NORMAL/FULL/EXTRA, got {synchronous!r}")
         self.node_id = node_id
@@ -103,8 +120,9 @@ class Database:
         self._lock = threading.RLock()
         self._holder = None
         self._sql = None
+        self.epoch = 0
         try:
-            self._open(synchronous)
+            self._open(synchronous, epoch)
         except BaseException:
             self.close()
             raise
@@ -120,7 +138,7 @@ class Database:
         self._sync_mode = self._mode_now = synchronous
         self._load()
 
-    def _open(self, synchronous: str) -> None:
+    def _open(self, synchronous: str, epoch: int | None) -> None:
         if self.path is not None and self.read_only:
             if not self.path.is_file():
                 raise UserError(f"{self.path}: no database there")
@@ -150,10 +168,19 @@ class Database:
             except sqlite3.DatabaseError as e:
                 raise UserError(f"{self.path}: not a minequad database: {e}") from None
         owner = self._sql.execute("SELECT v FROM meta WHERE k='node_id'").fetchone()
-        if owner is None and not self.read_only:
-            self._sql.execute("INSERT INTO meta VALUES ('node_id', ?)", (self.node_id,))
-        elif owner is not None and owner[0] != self.node_id:
+        if owner is not None and owner[0] != self.node_id:
             raise UserError(f"{self.path}: database belongs to node {owner[0]!r}, not {self.node_id!r}")
+        stored = self._sql.execute("SELECT v FROM meta WHERE k='epoch'").fetchone()
+        if stored is not None:
+            self.epoch = int(stored[0])
+        elif owner is None and not self.read_only:  # a new store: a new incarnation
+            self.epoch = (0 if self.path is None else new_epoch()) if epoch is None else int(epoch)
+            if not 0 <= self.epoch <= MAX_EPOCH:
+                raise UserError(f"database epoch must be 0..{MAX_EPOCH}, got {self.epoch}")
+            self._sql.execute("INSERT INTO meta VALUES ('node_id', ?), ('epoch', ?)",
+                              (self.node_id, str(self.epoch)))
+        elif not self.read_only:  # a store from before epochs: it goes on numbering as it did
+            self._sql.execute("INSERT INTO meta VALUES ('epoch', '0')")
 
     # ---------------------------------------------------------------- loading
     def _load(self) -> None:
@@ -199,8 +226,8 @@ class Database:
     def _index(self, row: Row, raw: bytes, seq: int) -> None:
         h = row.hash
         self._raw[h] = raw
-        self._meta[h] = (row.table, row.feature, row.key, row.version, row.priority, seq)
-        self._versions.setdefault(row.identity, {})[row.version] = h
+        self._meta[h] = (row.table, row.feature, row.key, row.rank, row.priority, seq)
+        self._versions.setdefault(row.identity, {})[row.rank] = h
         self._by_prio[row.priority].append((seq, h))
         self._tables.add(row.table)
         if row.ack:
@@ -214,12 +241,19 @@ class Database:
         if self.node_id == self.basestation and feature == ACK_FEATURE:
             raise Rejected(f"feature {ACK_FEATURE!r} is reserved for acks; use Database.ack()")
         with self._lock:
-            ident = (self.node_id, feature, key)
-            version = max(self.head(*ident), self._floor.get(ident, 0)) + 1
+            epoch, version = self.next_version(feature, key)
             row = make_row(self.node_id, feature, key, version, dtype, priority,
-                           time.time() if stamp is None else stamp, data, signer=self.signer)
+                           time.time() if stamp is None else stamp, data, signer=self.signer, epoch=epoch)
             self._commit([row])
         return row
+
+    def next_version(self, feature: str, key: str = "") -> tuple[int, int]:
+        """``(epoch, version)`` of the next version of our own ``(feature, key)``: above every version
+        held, quarantined, or written by an earlier incarnation of this node."""
+        ident = (self.node_id, feature, key)
+        rank = max(self.head(*ident), self._floor.get(ident, 0), self.epoch << 32) + 1
+        epoch, version = divmod(rank, 2**32)
+        return epoch, max(version, 1)
 
     def ack(self, hash_: bytes, stamp: float | None = None) -> Row:
         """Basestation only: record that row ``hash_`` reached the operator."""
@@ -232,9 +266,10 @@ class Database:
             existing = self._versions.get((self.node_id, ACK_FEATURE, hash_.hex()))
             if existing:
                 return self.get(existing[min(existing)])
-            version = self._floor.get((self.node_id, ACK_FEATURE, hash_.hex()), 0) + 1  # 1 unless damaged
+            epoch, version = self.next_version(ACK_FEATURE, hash_.hex())
             row = make_row(self.node_id, ACK_FEATURE, hash_.hex(), version, DataType.ACK, 255,
-                           time.time() if stamp is None else stamp, hash_, ack=True, signer=self.signer)
+                           time.time() if stamp is None else stamp, hash_, ack=True, signer=self.signer,
+                           epoch=epoch)
             self._commit([row])
         return row
 
@@ -249,15 +284,22 @@ class Database:
             if have != encode(row):
                 raise Rejected(f"hash {row.hex} already stored with other content (collision or forgery)")
             return False
-        if source is not None and row.table == self.node_id and row.hash not in self._quarantined:
+        if (source is not None and row.table == self.node_id and row.hash not in self._quarantined
+                and not self._ours(row)):
             raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
         if source is not None:
             self.authenticate(row, source)
-        other = self._versions.get(row.identity, {}).get(row.version)
+        other = self._versions.get(row.identity, {}).get(row.rank)
         if other is not None:
-            raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} already stored with another "
-                           f"hash ({other.hex()} vs {row.hex})")
+            raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} (epoch {row.epoch}) already "
+                           f"stored with another hash ({other.hex()} vs {row.hex})")
         return True
+
+    def _ours(self, row: Row) -> bool:
+        """A row of our table that we signed: one an earlier incarnation of this node wrote (a wiped disk),
+        coming back from a peer."""
+        return (bool(row.signature) and self.verifier.knows(self.node_id)
+                and self.verifier.verify(self.node_id, row.signature, row.signed_body()))
 
     def authenticate(self, row: Row, source: str) -> None:
         """Raise :class:`Rejected` unless ``row``, sent by peer ``source``, is its table owner's."""
@@ -297,14 +339,14 @@ class Database:
                         new.append(row)
                         seen.add(row.hash)
                         # a later row in this batch may conflict with this one
-                        self._versions.setdefault(row.identity, {}).setdefault(row.version, row.hash)
+                        self._versions.setdefault(row.identity, {}).setdefault(row.rank, row.hash)
                 except Rejected as e:
                     rejected.append((row, str(e)))
                     log.warning("%s: rejected row %s from %s: %s", self.node_id, row.hex, source, e)
             for row in new:  # undo the provisional version claims; _commit indexes for real
                 v = self._versions[row.identity]
-                if v.get(row.version) == row.hash:
-                    del v[row.version]
+                if v.get(row.rank) == row.hash:
+                    del v[row.rank]
             self._commit(new, progress, durable=source is None)
         return len(new), rejected
 
@@ -314,7 +356,8 @@ class Database:
         if self.read_only:
             raise UserError(f"{self.path}: opened read-only; nothing written")
         raws = [encode(r) for r in rows]
-        seqs = range(self._seq + 1, self._seq + 1 + len(rows))
+        first = max(self._seq, self.epoch << 32) + 1  # an incarnation numbers above the ones before it
+        seqs = range(first, first + len(rows))
         cur = self._sql.cursor()
         mode = self._sync_mode if durable else "NORMAL"
         if mode != self._mode_now:
@@ -323,7 +366,7 @@ class Database:
         cur.execute("BEGIN IMMEDIATE")
         try:
             cur.executemany("INSERT INTO rows VALUES (?,?,?,?,?,?,?,?)",
-                            [(s, r.hash, r.table, r.feature, r.key, r.version, r.priority, raw)
+                            [(s, r.hash, r.table, r.feature, r.key, r.rank, r.priority, raw)
                              for s, r, raw in zip(seqs, rows, raws, strict=True)])
             if progress is not None:
                 cur.execute("INSERT OR REPLACE INTO peers VALUES (?, ?)", progress)
@@ -365,7 +408,7 @@ class Database:
         return m[4], m[5]
 
     def head(self, table: str, feature: str, key: str = "") -> int:
-        """Newest version number of an identity, 0 if none."""
+        """Rank (``epoch << 32 | version``) of the newest version of an identity, 0 if none."""
         v = self._versions.get((table, feature, key))
         return max(v) if v else 0
 

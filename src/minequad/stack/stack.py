@@ -47,7 +47,7 @@ class RobotStack:
             if name in be.robots():
                 self.db = Database(path, name, st.basestation, st.synchronous,
                                    signer=keys[0].signer if keys else None,
-                                   verifier=keys[1].verifier if keys else None)
+                                   verifier=keys[1].verifier if keys else None, epoch=st.epoch)
             on = cfg.model_copy(update={"operator": cfg.operator.model_copy(update={"enabled": True})})
             self.nodes = build_robot(
                 be, name, on, self.bus, self.executor, time_limit_s=cfg.stack.time_limit_s,

@@ -31,6 +31,7 @@ def node_config(node_id: str, out: Path, cfg: NetworkConfig) -> DatabaseConfig:
         sync_rate_hz=cfg.sync_rate_hz,
         channel=cfg.channel,
         link=cfg.link,
+        epoch=0,  # a simulated mission is each node's one incarnation: a seeded run writes the same bytes
     )
 
 
