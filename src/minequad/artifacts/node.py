@@ -65,9 +65,14 @@ class ArtifactNode(Node):
         self.segmenter = segmenter or Segmenter(cfg.segmenter.checkpoint, self.variant,
                                                 threads=cfg.segmenter.threads)
         self.calibration = load_calibration(cfg.calibration, self.variant)
-        self.note = (f"artifacts: on ({Path(cfg.segmenter.checkpoint).name}, "
-                     f"{'RGB + IR' if self.segmenter.uses_ir else 'RGB only: no thermal camera'}; confidence "
-                     f"{'calibrated' if self.calibration is not None else 'uncalibrated (the paper ratio)'})")
+        conf = 'calibrated' if self.calibration is not None else 'uncalibrated (the paper ratio)'
+        if "stereo" in streams:
+            self.note = (f"artifacts: on ({Path(cfg.segmenter.checkpoint).name}, "
+                         f"{'RGB + IR' if self.segmenter.uses_ir else 'RGB only: no thermal camera'}; "
+                         f"confidence {conf})")
+        else:  # what it can still find, said as it is: a status that claims detection would be a lie
+            self.note = ("artifacts: Bluetooth phones only (no stereo camera on this backend; "
+                         f"confidence {conf})")
         self.rig = Rig.from_extrinsics(backend.extrinsics(robot))  # the sim's sites or the robot's mounts
         self.poses = localize.PoseBuffer()
         self.keyframes: dict[int, np.ndarray] = {}

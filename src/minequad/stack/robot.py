@@ -317,6 +317,8 @@ def build_robot(
         r.notes.insert(0, f"mobility: off, perception only ({caps.actuation_reason})")
         log.warning("%s: perception only: %s", name, caps.actuation_reason)
     cls, note = artifact_node_class(cfg)
+    if cls is not None and not {"stereo", "bluetooth"} & caps.streams:
+        cls, note = None, "artifacts: off (no stereo camera and no Bluetooth on this backend: nothing to see)"
     if cfg.artifacts.enabled and cls is None and strict:
         raise UserError(f"artifacts.enabled: true, but {note}")
     if cls is not None:
