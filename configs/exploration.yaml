@@ -60,6 +60,10 @@ exploration:
     refused_cycles: 15         # planner refusals in a row on the way: untraversable
     progress_s: 40.0           # no 2 m of progress this long on the way: unreachable
     team_rate_hz: 1.0
+  recovery:                    # after a fall (the mainboard's fall flag): the mission state does not change
+    settle_s: 1.0              # lie still this long, then stand up (Mode.STAND)
+    retry_s: 4.0               # still down: stand up again after this (on its side it may never get up)
+    stand_s: 2.0               # up: stand this long, then the mission's mode again
 mapping: true
 go_at_s: 1.0
 linger_s: 1.0

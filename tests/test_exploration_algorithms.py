@@ -479,3 +479,21 @@ def test_configs_exploration_yaml_is_the_defaults():
 
     yaml = Path(__file__).resolve().parents[1] / "configs" / "exploration.yaml"
     assert load_config(MissionConfig, yaml).model_dump() == MissionConfig().model_dump()
+
+
+def test_fall_recovery_lies_still_stands_up_retries_and_hands_back():
+    from minequad.exploration.config import RecoveryConfig
+    from minequad.exploration.recovery import FallRecovery
+
+    rec = FallRecovery(RecoveryConfig(settle_s=1.0, retry_s=4.0, stand_s=2.0))
+    assert rec.step(0.0, False).hold is False and not rec.active
+    first = rec.step(10.0, True)
+    assert first.hold and not first.stand and first.event.startswith("fell (fall 1)")
+    assert not rec.step(10.5, True).stand  # settling
+    assert rec.step(11.0, True).stand  # then the stand-up
+    assert not rec.step(12.0, True).stand and rec.step(15.0, True).stand  # still down: again after retry_s
+    assert rec.tries == 2
+    up = [rec.step(t, False) for t in (15.5, 16.5, 17.6)]
+    assert up[0].hold and up[1].hold and not up[2].hold and up[2].resume and "7.6 s down" in up[2].event
+    assert not rec.active and rec.falls == 1
+    assert rec.step(20.0, True).event.startswith("fell (fall 2)")

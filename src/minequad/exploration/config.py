@@ -90,6 +90,14 @@ class FrontierConfig(BaseConfig):
     team_rate_hz: float = pydantic.Field(1.0, gt=0, description="teammates' frontiers read this often")
 
 
+class RecoveryConfig(BaseConfig):
+    """Getting up after a fall (:mod:`minequad.exploration.recovery`)."""
+
+    settle_s: float = pydantic.Field(1.0, ge=0, description="lie still this long before standing up")
+    retry_s: float = pydantic.Field(4.0, gt=0, description="still down: try standing up again after this")
+    stand_s: float = pydantic.Field(2.0, ge=0, description="stand this long before walking on")
+
+
 class ExplorationConfig(BaseConfig):
     rate_hz: float = pydantic.Field(10.0, gt=0, description="one update per LiDAR sweep")
     global_frontiers: bool = pydantic.Field(
@@ -107,6 +115,7 @@ class ExplorationConfig(BaseConfig):
     behaviour: BehaviourConfig = BehaviourConfig()
     return_to_base: ReturnConfig = ReturnConfig()
     frontiers: FrontierConfig = FrontierConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
 
     @pydantic.model_validator(mode="after")
     def _check(self) -> ExplorationConfig:

@@ -32,6 +32,7 @@ from minequad.exploration import tunnels as tu
 from minequad.exploration.behaviour import Explorer
 from minequad.exploration.config import ExplorationConfig
 from minequad.exploration.ekf import BearingTracker, Track
+from minequad.exploration.recovery import FallRecovery
 from minequad.exploration.return_to_base import Breadcrumbs, GoToNode, nearest_vertex
 from minequad.exploration.state_machine import State, StateMachine
 from minequad.geometry import wrap_angle
@@ -148,6 +149,7 @@ class ExplorationNode(Node):
         self.raw_now: list[float] = []  # this sweep's candidates (odometry frame), before tracking
         self.frontiers_now: list[float] = []  # bearings (odometry frame) of the frontiers, after suppression
         self._mode_for: State | None = None
+        self.recovery = FallRecovery(cfg.recovery)
         # global frontiers, the way home in time, the team (map frame)
         self.team = team if cfg.team_frontiers else None  # TeamLink
         self.memory = fr.FrontierMemory(cfg.frontiers)
@@ -196,6 +198,8 @@ class ExplorationNode(Node):
             # the turn specification as the operator left it at go (it can change only in START)
             self._started = True
             self.explorer.set_turns(sm.turns)
+        if self._recover(now):
+            return
         self._apply_mode()
         if self.body is None:
             return
@@ -294,6 +298,20 @@ class ExplorationNode(Node):
             self.bus.publish(
                 topics.PLANNER_D_DES.of(self.robot), np.array([np.cos(self.d_des), np.sin(self.d_des)])
             )
+
+    def _recover(self, now: float) -> bool:
+        """After a fall: True while the robot is down or getting up (nothing else is commanded). Not
+        while the operator holds it (STOP, ESTOP): standing it up is then the operator's call."""
+        if self.sm.state in (State.STOP, State.ESTOP) and not self.recovery.active:
+            return False
+        step = self.recovery.step(now, self.backend.state(self.robot).fallen)
+        if step.event:
+            self.event(now, step.event)
+        if step.stand:
+            self.backend.set_mode(self.robot, Mode.STAND)
+        if step.resume:
+            self._mode_for = None  # the mission's mode again, at this cycle
+        return step.hold
 
     def _apply_mode(self) -> None:
         if self._mode_for is not self.sm.state:
@@ -554,6 +572,8 @@ class ExplorationNode(Node):
     @property
     def state_label(self) -> str:
         s = self.sm.state.value
+        if self.recovery.active:
+            s += " [fallen: getting up]"
         if self.sm.state is State.MOVEBASE and self.nav_frame == "odom":
             s += " (fallback: breadcrumbs)"
         if self.sm.state is State.EXPLORE and self.goal is not None:
