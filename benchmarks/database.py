@@ -2,6 +2,7 @@
 
 Measures, in one run:
 
+- sync of 10k small rows unsigned and signed (Ed25519, every signature verified on arrival);
 - sync of 1k / 10k / 50k mixed rows (small status/artifact records, pose
   graphs, ~50 kB keyframe PNGs) and of 10k small rows from a server running
   in its own process (``minequad db serve``) into a durable SQLite client:
@@ -65,8 +66,9 @@ def keyframe_png(rng: np.random.Generator) -> bytes:
     return buf.tobytes()
 
 
-def make_rows(n: int, seed: int, mix: str, table: str = "robot1"):
-    """Rows as a robot writes them: 90 % small, 8 % pose-graph-sized, 2 % keyframes (mix='mixed')."""
+def make_rows(n: int, seed: int, mix: str, table: str = "robot1", signer=None):
+    """Rows as a robot writes them: 90 % small, 8 % pose-graph-sized, 2 % keyframes (mix='mixed');
+    signed by ``signer`` (the table owner's Ed25519 key) when given."""
     rng = random.Random(seed)
     nrng = np.random.default_rng(seed)
     pngs = [keyframe_png(nrng) for _ in range(8)] if mix != "small" else []
@@ -85,7 +87,7 @@ def make_rows(n: int, seed: int, mix: str, table: str = "robot1"):
             data = json.dumps({"i": i, "x": rng.random(), "pad": "p" * rng.randint(20, 200)}).encode()
         key = str(rng.randrange(50))
         v = versions[(feat, key)] = versions.get((feat, key), 0) + 1
-        rows.append(make_row(table, feat, key, v, dtype, prio, float(i), data))
+        rows.append(make_row(table, feat, key, v, dtype, prio, float(i), data, signer=signer))
     return rows
 
 
@@ -118,8 +120,11 @@ class ServerProcess:
         self.proc.wait(10)
 
 
-def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig, repeats: int = 1) -> dict:
-    """Sync ``rows`` from a server process into a fresh durable client, ``repeats`` times; the median run."""
+def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig, repeats: int = 1,
+               verify: bool = False) -> dict:
+    """Sync ``rows`` from a server process into a fresh durable client, ``repeats`` times; the median run.
+    ``verify``: the client checks every row's signature against the keyring (as every node does once
+    its keyring holds signing keys)."""
     src = tmp / f"src_{name}.sqlite"
     if not src.exists():
         fill_file(src, rows)
@@ -127,7 +132,8 @@ def timed_sync(tmp: Path, keys, name: str, rows, cfg: ChannelConfig, repeats: in
     kb, ring = keys["basestation"]
     runs = []
     for i in range(repeats):
-        dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}_{i}.sqlite", "basestation")
+        dst = Database(tmp / f"dst_{name}_{cfg.batch_rows}_{i}.sqlite", "basestation",
+                       verifier=ring.verifier if verify else None)
         ch = Channel(dst, "robot1", srv.endpoint, kb, ring.public("robot1"), cfg)
         ch.ping()  # connect and handshake before the clock starts
         st = ch.sync()
@@ -367,6 +373,12 @@ def main() -> None:
         small = make_rows(10_000, 1, "small")
         out["sync_small_10k"] = timed_sync(tmp, keys, "small10k", small, default, repeats=3)
         out["sync_small_10k_batched"] = timed_sync(tmp, keys, "small10k", small, batched, repeats=3)
+        # the same rows signed by robot1 (64 bytes more each), every signature checked on arrival
+        signed = make_rows(10_000, 1, "small", signer=keys["robot1"][0].signer)
+        out["sync_small_10k_signed"] = timed_sync(tmp, keys, "small10k_signed", signed, default, repeats=3,
+                                                  verify=True)
+        out["sync_small_10k_signed_batched"] = timed_sync(tmp, keys, "small10k_signed", signed, batched,
+                                                          repeats=3, verify=True)
         for n in (1000, 10_000, args.big):
             rows = make_rows(n, 2, "mixed")
             out[f"sync_mixed_{n}"] = timed_sync(tmp, keys, f"mixed{n}", rows, default,
@@ -390,6 +402,8 @@ def main() -> None:
     summary = {
         "sync_10k_s": out["sync_small_10k"]["seconds"],
         "sync_10k_batched_s": out["sync_small_10k_batched"]["seconds"],
+        "sync_10k_signed_s": out["sync_small_10k_signed"]["seconds"],
+        "sync_10k_signed_batched_s": out["sync_small_10k_signed_batched"]["seconds"],
         "sync_mixed_10k_s": out["sync_mixed_10000"]["seconds"],
         f"sync_mixed_{args.big // 1000}k_s": out[f"sync_mixed_{args.big}"]["seconds"],
         f"sync_mixed_{args.big // 1000}k_mb_per_s": out[f"sync_mixed_{args.big}"]["mb_per_s"],

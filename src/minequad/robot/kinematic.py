@@ -77,6 +77,7 @@ class KinematicRobot(SimRobot):
         self._robot_mask = np.zeros(m.ngeom, dtype=bool)
         self._robot_mask[self.geom_ids] = True
         self._fallen_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self._tolerance = PENETRATION  # trunk-in-rock accepted in a step (more only while working out of it)
         self._qpos, self._qvel, self._quat = np.zeros(19), np.zeros(18), np.zeros(4)
         self._write(p, R, d.qpos[self.jq].copy(), np.zeros(3), np.zeros(3))
 
@@ -151,19 +152,27 @@ class KinematicRobot(SimRobot):
                 break
             p, R, q = self._pose(xy, yaw, plane, walking, v_act)
             self._write_pose(p, R, q)
-            normal = self._penetration()
-            if normal is None:
+            normal, depth = self._penetration()
+            if depth <= self._tolerance:
                 ok = True
+                # in the rock already (see below): from here on no deeper than this, so it works its way out
+                self._tolerance = max(PENETRATION, depth)
                 break
-            # slide along the rock: drop the part of the motion that goes into it
+            # slide along the rock: drop the part of the motion that goes into it, and step off it by what
+            # the turn (a corner swinging into the wall) pressed in beyond that, as contact would push
             n = normal[:2] / max(float(np.hypot(normal[0], normal[1])), 1e-9)
-            delta = delta - min(0.0, float(delta @ n)) * n
+            into = -min(0.0, float(delta @ n))
+            delta = delta + into * n + max(0.0, depth - into - self._tolerance + 1e-4) * n
         if not ok:  # stay where we were; the twist dies on the rock
             xy, yaw = self.xy, self.yaw
             plane, _ = self._ground(xy, yaw)
             p, R, q = self._pose(xy, yaw, plane, walking, (0.0, 0.0, 0.0))
             self.v[:] = 0.0
             self._write_pose(p, R, q)
+            # Standing still still bobs and tilts with the gait and the ground, and can press a trunk
+            # corner into the rock beside it; then every step would be refused and the robot would stand
+            # there for good (a contact solver would push it out). Allow what it is in, never deeper.
+            self._tolerance = max(PENETRATION, self._penetration()[1])
         ax, ay, aw = (xy[0] - self.xy[0]) / h, (xy[1] - self.xy[1]) / h, (yaw - self.yaw) / h
         cy, sy = math.cos(yaw), math.sin(yaw)
         self._twist_meas = np.array([cy * ax + sy * ay, -sy * ax + cy * ay, aw])
@@ -235,23 +244,24 @@ class KinematicRobot(SimRobot):
         q = K.inverse(self.legs, feet @ Rrp).ravel()  # heading frame -> trunk frame: undo roll and pitch only
         return p, R, q
 
-    def _penetration(self) -> np.ndarray | None:
-        """Contact normal of the deepest trunk/payload penetration into the scene, or None."""
+    def _penetration(self) -> tuple[np.ndarray | None, float]:
+        """Contact normal and depth (m) of the deepest trunk/payload penetration into the scene; (None, 0)
+        when the trunk touches nothing."""
         m, d = self.world.model, self.world.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
         if d.ncon == 0:
-            return None
+            return None, 0.0
         con = d.contact
         g1, g2, dist = con.geom1, con.geom2, con.dist
         mine1, mine2 = self._check_mask[g1], self._check_mask[g2]
         other1, other2 = self._robot_mask[g1], self._robot_mask[g2]
-        hit = ((mine1 & ~other2) | (mine2 & ~other1)) & (dist < -PENETRATION)
+        hit = ((mine1 & ~other2) | (mine2 & ~other1)) & (dist < 0.0)
         if not np.any(hit):
-            return None
+            return None, 0.0
         k = int(np.flatnonzero(hit)[np.argmin(dist[hit])])
         n = con.frame[k, :3].copy()  # from geom1 to geom2: make it point from the rock to the robot
-        return n if mine2[k] else -n
+        return (n if mine2[k] else -n), float(-dist[k])
 
     def _write_pose(self, p, R, q) -> None:
         d = self.world.data
