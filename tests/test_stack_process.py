@@ -48,6 +48,18 @@ def stored_rows(path) -> int:
         con.close()
 
 
+def keyframe_rows(path) -> int:
+    """Keyframe rows committed in a store, read by a second connection while its writer runs (WAL)."""
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return con.execute("SELECT count(*) FROM rows WHERE feature='keyframe'").fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.OperationalError:
+        return 0
+
+
 def until(pred, timeout_s: float, what: str, step_s: float = 0.1):
     deadline = time.monotonic() + timeout_s
     while not (got := pred()):
@@ -168,17 +180,7 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
             first = p.stdout.readline()
             assert "operator link on" in first and "perception only" in first, first
 
-            def keyframes() -> int:
-                try:
-                    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1.0)
-                    try:
-                        return con.execute("SELECT count(*) FROM rows WHERE feature='keyframe'").fetchone()[0]
-                    finally:
-                        con.close()
-                except sqlite3.OperationalError:
-                    return 0
-
-            until(lambda: keyframes() >= 2, 30.0, "no keyframe rows from the replayed sweeps")
+            until(lambda: keyframe_rows(db) >= 2, 30.0, "no keyframe rows from the replayed sweeps")
             p.send_signal(signal.SIGTERM)
             out, _ = p.communicate(timeout=30)
         finally:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import shutil
 import signal
-import sqlite3
 import subprocess
 import sys
 import threading
@@ -29,7 +28,7 @@ pytest.importorskip("mujoco")
 from minequad.db.keys import generate  # noqa: E402
 from minequad.operator import OperatorClient  # noqa: E402
 from test_stack import ouster_feed, play  # noqa: E402
-from test_stack_process import free_port, udp_bound, until  # noqa: E402
+from test_stack_process import free_port, keyframe_rows, udp_bound, until  # noqa: E402
 
 pytestmark = pytest.mark.scenario
 
@@ -64,17 +63,6 @@ def deployment(tmp_path: Path) -> tuple[Path, dict]:
     return d, {"op_port": op_port, "lidar_port": lidar_port, "imu_port": imu_port, "events": events}
 
 
-def keyframes(path: Path) -> int:
-    try:
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1.0)
-        try:
-            return con.execute("SELECT count(*) FROM rows WHERE feature='keyframe'").fetchone()[0]
-        finally:
-            con.close()
-    except sqlite3.OperationalError:
-        return 0
-
-
 def test_the_shipped_launch_config_brings_the_robot_up_against_emulated_devices(tmp_path):
     d, dev = deployment(tmp_path)
     halt = threading.Event()
@@ -98,7 +86,7 @@ def test_the_shipped_launch_config_brings_the_robot_up_against_emulated_devices(
 
             until(up, 90.0, "the database and the stack never both came up", step_s=0.5)
             # the stack's keyframes reach the robot's database server (through the forwarder's PUTs)
-            until(lambda: keyframes(d / "out" / "db" / "robot1.sqlite") >= 2, 60.0,
+            until(lambda: keyframe_rows(d / "out" / "db" / "robot1.sqlite") >= 2, 60.0,
                   "no keyframe reached the robot's database", step_s=0.5)
             subs = {s["name"]: s for s in c.subsystems()}
             for n in ("database", "stack"):
