@@ -172,7 +172,10 @@ class Database:
             raise UserError(f"{self.path}: database belongs to node {owner[0]!r}, not {self.node_id!r}")
         stored = self._sql.execute("SELECT v FROM meta WHERE k='epoch'").fetchone()
         if stored is not None:
-            self.epoch = int(stored[0])
+            try:
+                self.epoch = int(stored[0])
+            except (TypeError, ValueError):
+                raise UserError(f"{self.path}: damaged meta table (epoch {stored[0]!r})") from None
         elif owner is None and not self.read_only:  # a new store: a new incarnation
             self.epoch = (0 if self.path is None else new_epoch()) if epoch is None else int(epoch)
             if not 0 <= self.epoch <= MAX_EPOCH:
