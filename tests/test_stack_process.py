@@ -60,6 +60,16 @@ def keyframe_rows(path) -> int:
         return 0
 
 
+def stop(p: subprocess.Popen, halt: threading.Event, th: threading.Thread | None) -> None:
+    """Teardown of a test that fed a child process a replay: stop the replay, then the child if it lives."""
+    halt.set()
+    if th is not None:
+        th.join()
+    if p.poll() is None:
+        p.kill()
+        p.communicate()
+
+
 def until(pred, timeout_s: float, what: str, step_s: float = 0.1):
     deadline = time.monotonic() + timeout_s
     while not (got := pred()):
@@ -184,12 +194,7 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
             p.send_signal(signal.SIGTERM)
             out, _ = p.communicate(timeout=30)
         finally:
-            halt.set()
-            if th is not None:
-                th.join()
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+            stop(p, halt, th)
     log = (tmp_path / "stderr.log").read_text()
     assert p.returncode == 0 and "Traceback" not in log, log[-2000:]
     assert "RealSense T265: no driver" in log  # odom: warned about, not fatal (missing_streams: warn)

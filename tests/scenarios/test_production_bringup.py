@@ -28,7 +28,7 @@ pytest.importorskip("mujoco")
 from minequad.db.keys import generate  # noqa: E402
 from minequad.operator import OperatorClient  # noqa: E402
 from test_stack import ouster_feed, play  # noqa: E402
-from test_stack_process import free_port, keyframe_rows, udp_bound, until  # noqa: E402
+from test_stack_process import free_port, keyframe_rows, stop, udp_bound, until  # noqa: E402
 
 pytestmark = pytest.mark.scenario
 
@@ -104,12 +104,7 @@ def test_the_shipped_launch_config_brings_the_robot_up_against_emulated_devices(
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
     finally:
-        halt.set()
-        if th is not None:
-            th.join()
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
+        stop(p, halt, th)
         err.close()
     manager_log = (tmp_path / "launch.stderr").read_text()
     assert p.returncode == 0 and "Traceback" not in manager_log, manager_log[-3000:]

@@ -41,7 +41,7 @@ from minequad.db import protocol as P
 from minequad.db.config import ChannelConfig
 from minequad.db.keys import NodeKeys
 from minequad.db.link import LinkMonitor
-from minequad.db.row import HASH_BYTES, Row, RowError, decode, encode
+from minequad.db.row import HASH_BYTES, Row, RowError, decode, encode, split_rank
 from minequad.db.store import Database
 
 log = logging.getLogger(__name__)
@@ -220,8 +220,7 @@ class Channel:
 
     def next_version(self, table: str, feature: str, key: str = "") -> tuple[int, int]:
         """``(epoch, version)`` the peer's store would write next for an identity of its own table."""
-        epoch, version = divmod(self._head(table, feature, key)[1], 2**32)
-        return epoch, max(version, 1)
+        return split_rank(self._head(table, feature, key)[1])
 
     def _head(self, table: str, feature: str, key: str) -> tuple[int, int]:
         reply = self.request([P.HEAD, table.encode(), feature.encode(), key.encode()])

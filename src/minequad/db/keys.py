@@ -110,6 +110,7 @@ def generate(nodes: list[str], out: Path, seed: int | None = None) -> dict[str, 
     seeds = {n: os.urandom(SEED_BYTES) if seed is None else
              hashlib.blake2b(f"{seed}/{n}".encode(), digest_size=SEED_BYTES, person=b"minequad.sim").digest()
              for n in nodes}
+    publics = {m: z85.encode(Signer(seeds[m]).public) + b"\n" for m in nodes}
     dirs = {}
     for n in nodes:
         d = out / n
@@ -120,7 +121,7 @@ def generate(nodes: list[str], out: Path, seed: int | None = None) -> dict[str, 
             os.chmod(path, 0o600)
         for m in nodes:
             (d / "public" / f"{m}.key").write_bytes(certs[m][0])
-            (d / "public" / f"{m}.sign").write_bytes(z85.encode(Signer(seeds[m]).public) + b"\n")
+            (d / "public" / f"{m}.sign").write_bytes(publics[m])
         dirs[n] = d
     return dirs
 

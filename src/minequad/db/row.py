@@ -130,6 +130,12 @@ def _body(table: str, feature: str, key: str, version: int, dtype: int, priority
     return b"".join((head, t, f, k, data))
 
 
+def split_rank(rank: int) -> tuple[int, int]:
+    """``(epoch, version)`` of a rank (version 0 does not exist: the first version of that epoch)."""
+    epoch, version = divmod(rank, 2**32)
+    return epoch, max(version, 1)
+
+
 def make_row(table: str, feature: str, key: str, version: int, dtype: int, priority: int, stamp: float,
              data: bytes, ack: bool = False, signer: Signer | None = None, epoch: int = 0) -> Row:
     """Build a row of incarnation ``epoch``, signed by ``signer`` (the table owner's key) when given, and

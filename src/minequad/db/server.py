@@ -147,10 +147,8 @@ class DatabaseServer:
                 self._nargs(cmd, args, 3)
                 t, f, k = (str(a, "utf-8") for a in args)
                 newest = self.db.head(t, f, k)
-                if t == self.db.node_id:
-                    epoch, version = self.db.next_version(f, k)
-                    return [P.OK, P.HEAD_REP.pack(newest, epoch << 32 | version)]
-                return [P.OK, P.HEAD_REP.pack(newest, newest + 1)]
+                nxt = self.db.next_rank(f, k) if t == self.db.node_id else newest + 1
+                return [P.OK, P.HEAD_REP.pack(newest, nxt)]
             if cmd == P.STAT:
                 self._nargs(cmd, args, 0)
                 return [P.OK, json.dumps(self.counters()).encode()]

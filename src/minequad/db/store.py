@@ -54,6 +54,7 @@ from minequad.db.row import (
     decode,
     encode,
     make_row,
+    split_rank,
 )
 from minequad.db.signing import Signer, Verifier
 from minequad.errors import UserError
@@ -250,13 +251,15 @@ class Database:
             self._commit([row])
         return row
 
-    def next_version(self, feature: str, key: str = "") -> tuple[int, int]:
-        """``(epoch, version)`` of the next version of our own ``(feature, key)``: above every version
-        held, quarantined, or written by an earlier incarnation of this node."""
+    def next_rank(self, feature: str, key: str = "") -> int:
+        """Rank of the next version of our own ``(feature, key)``: above every version held, quarantined,
+        or written by an earlier incarnation of this node."""
         ident = (self.node_id, feature, key)
-        rank = max(self.head(*ident), self._floor.get(ident, 0), self.epoch << 32) + 1
-        epoch, version = divmod(rank, 2**32)
-        return epoch, max(version, 1)
+        return max(self.head(*ident), self._floor.get(ident, 0), self.epoch << 32) + 1
+
+    def next_version(self, feature: str, key: str = "") -> tuple[int, int]:
+        """``(epoch, version)`` of :meth:`next_rank`."""
+        return split_rank(self.next_rank(feature, key))
 
     def ack(self, hash_: bytes, stamp: float | None = None) -> Row:
         """Basestation only: record that row ``hash_`` reached the operator."""
@@ -287,22 +290,18 @@ class Database:
             if have != encode(row):
                 raise Rejected(f"hash {row.hex} already stored with other content (collision or forgery)")
             return False
-        if (source is not None and row.table == self.node_id and row.hash not in self._quarantined
-                and not self._ours(row)):
-            raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
         if source is not None:
+            # a row of our own table from a peer: one we lost (quarantined) or one we signed (an earlier
+            # incarnation's, a wiped disk); authenticate checks that signature
+            if (row.table == self.node_id and row.hash not in self._quarantined
+                    and not (row.signature and self.verifier.knows(self.node_id))):
+                raise Rejected(f"{source!r} sent a row of our own table {row.table!r} that we never wrote")
             self.authenticate(row, source)
         other = self._versions.get(row.identity, {}).get(row.rank)
         if other is not None:
             raise Rejected(f"{row.table}/{row.feature}/{row.key} v{row.version} (epoch {row.epoch}) already "
                            f"stored with another hash ({other.hex()} vs {row.hex})")
         return True
-
-    def _ours(self, row: Row) -> bool:
-        """A row of our table that we signed: one an earlier incarnation of this node wrote (a wiped disk),
-        coming back from a peer."""
-        return (bool(row.signature) and self.verifier.knows(self.node_id)
-                and self.verifier.verify(self.node_id, row.signature, row.signed_body()))
 
     def authenticate(self, row: Row, source: str) -> None:
         """Raise :class:`Rejected` unless ``row``, sent by peer ``source``, is its table owner's."""
