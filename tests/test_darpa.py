@@ -196,6 +196,8 @@ def test_401_bad_or_missing_token(server, auth):
     ({"x": 0, "y": 0, "z": 10**400, "type": "Drill"}, "z", "finite"),
     ({"x": 0, "y": 0, "z": 0, "type": "rock"}, "type", "Backpack, Cell Phone, Drill, Fire Extinguisher"),
     ({"x": 0, "y": 0, "z": 0, "type": "drill"}, "type", "unknown artifact type"),
+    ({"x": 0, "y": 0, "z": 0, "type": ["Drill"]}, "type", "unknown artifact type"),
+    ({"x": 0, "y": 0, "z": 0, "type": {"a": 1}}, "type", "unknown artifact type"),
     ([1, 2, 3], "body", "JSON object"),
 ])
 def test_422_names_the_field(http, post, body, field, words):

@@ -60,7 +60,7 @@ def parse_report(body: bytes) -> tuple[float, float, float, str]:
     typ = obj.get("type")
     if typ is None:
         raise BadRequest(422, "type: missing", "type")
-    if typ not in rules.OUR_TYPES:
+    if not isinstance(typ, str) or typ not in rules.OUR_TYPES:  # a list or object is unhashable
         raise BadRequest(422, f"type: unknown artifact type {str(typ)[:40]!r}; expected one of: "
                               + ", ".join(rules.OUR_TYPES), "type")
     return xyz[0], xyz[1], xyz[2], typ
