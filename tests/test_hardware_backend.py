@@ -58,7 +58,7 @@ def test_config_errors_and_relative_paths(tmp_path):
 
 def only(**devices) -> HardwareConfig:
     cfg = HardwareConfig()
-    for name in ("ouster", "hc05", "zed"):
+    for name in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, name).enabled = name in devices
         for k, v in devices.get(name, {}).items():
             setattr(getattr(cfg, name), k, v)

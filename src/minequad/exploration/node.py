@@ -169,7 +169,11 @@ class ExplorationNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: OdomPose) -> None:
-        self.body = cloud.compose(msg.pose, self._t265_inv)
+        self.on_body(msg.stamp, cloud.compose(msg.pose, self._t265_inv))
+
+    def on_body(self, stamp: float, body: Pose) -> None:
+        """The body's pose in the odometry frame (from the T265, or the mapper without one)."""
+        self.body = body
 
     def _on_status(self, st: Any) -> None:
         if self.sm.state is not State.EXPLORE or self.d_des is None:

@@ -196,3 +196,12 @@ def configuration_space_torch(G, cfg: PlannerConfig, device: str | None = None):
     rk = gk.numel() // 2
     x = F.conv2d(F.pad(x, (rk, rk, 0, 0), mode="replicate"), gk.view(1, 1, 1, -1)).reshape(C.shape)
     return torch.where(above, C, x)
+
+
+def lidar_blind_radius(lidar_height_m: float, lowest_elevation_rad: float) -> float:
+    """How far from the robot the LiDAR's lowest beam first meets flat ground: inside it, a robot with
+    no ToF camera sees no ground at all, so :func:`fill_blind` must reach at least this far for it to
+    plan a first step from a standstill."""
+    if lowest_elevation_rad >= 0 or lidar_height_m <= 0:
+        return float("inf")
+    return float(lidar_height_m / np.tan(-lowest_elevation_rad))

@@ -112,7 +112,11 @@ class PlannerNode(Node):
         self.d_des = np.asarray(d_des, dtype=float)[:2]
 
     def _on_odom(self, msg: OdomPose) -> None:
-        self.poses.add(msg.stamp, cloud.compose(msg.pose, self._t265_inv))
+        self.on_body(msg.stamp, cloud.compose(msg.pose, self._t265_inv))
+
+    def on_body(self, stamp: float, body: Pose) -> None:
+        """The body's pose in the odometry frame at ``stamp`` (from the T265, or the mapper without one)."""
+        self.poses.add(stamp, body)
 
     def tick(self, now: float) -> None:
         body = self.poses.latest()

@@ -22,11 +22,14 @@ from minequad.stack.robot import RobotNodes
 
 def advance(executor: Executor, robots: Sequence[RobotNodes], t: float, t_next: float) -> None:
     """Run ``executor`` from ``t`` to ``t_next``, giving each robot whose ``go_at`` falls in between its
-    go at that instant."""
+    go at that instant; a go already due (on a wall clock the stack took longer to build than its
+    ``auto_go_s``) is given at ``t``."""
     for r in sorted(robots, key=lambda r: float("inf") if r.go_at is None else r.go_at):
-        if r.go_at is not None and t - 1e-9 < r.go_at <= t_next:
-            executor.run_until(r.go_at)
-            r.go(r.go_at)
+        if r.go_at is not None and r.go_at <= t_next and not r.go_given:
+            at = max(r.go_at, t)
+            executor.run_until(at)
+            r.go(at)
+            r.go_given = True
     executor.run_until(t_next)
 
 

@@ -144,6 +144,7 @@ class RobotNodes:
     report_writer: ReportWriter | None = None
     exploration_writer: ExplorationWriter | None = None
     go_at: float | None = None  # the run loop gives the operator's go then (None: wait for one)
+    go_given: bool = False  # the run loop gave it
     notes: list[str] = field(default_factory=list)
     # what the caller adds around the nodes reports itself here too (the stack's forwarder)
     reporters: list[Callable[[], dict]] = field(default_factory=list)
@@ -254,6 +255,52 @@ class RobotOperatorNode(OperatorNode):
         return out
 
 
+def no_tof_planner(backend: Backend, name: str, r: RobotNodes, cfg: RunConfig) -> Any:
+    """The planner config, with ``blind_radius`` widened to the LiDAR's ground blind zone on a backend
+    without the ToF cameras (the robot while the pico flexx has no driver): only ToF sees the ground
+    near the feet, and unknown ground all round would leave no first step to take."""
+    from minequad.planning.cspace import lidar_blind_radius
+
+    pc = cfg.mission.planner
+    if {"tof_left", "tof_right"} & r.capabilities.streams or "lidar" not in r.capabilities.streams:
+        return pc
+    mount = r.extrinsics["lidar"]
+    lowest = float(np.min(backend.beam_geometry(name).elevations))
+    need = lidar_blind_radius(cfg.robot.gait.stand_height + float(mount.position[2]), lowest) + pc.cell
+    if need <= pc.blind_radius or not np.isfinite(need):
+        return pc
+    r.notes.append(f"planner: no ToF cameras: blind_radius {need:.2f} m (the LiDAR's ground blind zone)")
+    return pc.model_copy(update={"blind_radius": round(need, 2)})
+
+
+class MapperOdometry:
+    """The planner's and the explorer's odometry from the mapper, on a backend with no ``odom`` stream
+    (the robot while it has no T265): the body pose is the mapper's pose of each sweep (world from
+    LiDAR at the sweep start) times the LiDAR mount's inverse, stamped at that sweep's first column.
+    It subscribes to the LiDAR before the mapper does, so it has seen a sweep's stamp when the pose
+    of that sweep is published."""
+
+    def __init__(self, backend: Backend, bus: Bus, robot: str, lidar_mount: Pose, sinks: list[Any]) -> None:
+        from minequad import topics
+        from minequad.planning import cloud
+
+        self._compose, self._lidar_inv = cloud.compose, cloud.inverse(lidar_mount)
+        self.sinks = sinks
+        self.sweep_start: float | None = None
+        backend.subscribe(robot, "lidar", self._on_scan)
+        bus.subscribe(topics.MAP_POSE.of(robot), self._on_pose)
+
+    def _on_scan(self, scan: Any) -> None:
+        self.sweep_start = float(scan.column_stamps[0])
+
+    def _on_pose(self, pose: Pose) -> None:
+        if self.sweep_start is None:
+            return
+        body = self._compose(pose, self._lidar_inv)
+        for s in self.sinks:
+            s.on_body(self.sweep_start, body)
+
+
 def build_robot(
     backend: Backend,
     name: str,
@@ -289,8 +336,15 @@ def build_robot(
     if caps.actuation:
         from minequad.planning.node import ControllerNode, PlannerNode
 
-        r.planner = PlannerNode(backend, name, r.extrinsics, m.planner, bus)
+        r.planner = PlannerNode(backend, name, r.extrinsics, no_tof_planner(backend, name, r, cfg), bus)
         r.controller = ControllerNode(r.planner)
+    odometry = None
+    if caps.actuation and "odom" not in caps.streams and m.mapping:
+        odometry = MapperOdometry(backend, bus, name, r.extrinsics["lidar"], [r.planner])
+        r.notes.append("odometry: the mapper's (no odom stream on this backend)")
+    elif caps.actuation and "odom" not in caps.streams:
+        r.notes.append("odometry: none (no odom stream and mission.mapping: false): the robot will not move")
+        log.warning("%s: no odometry: no odom stream and mapping off; the planner cannot run", name)
     if m.mapping:
         from minequad.mapping.node import MappingNode
 
@@ -311,6 +365,8 @@ def build_robot(
             team = TeamLink(db, name, tr, cfg.database.store.basestation)
         r.exploration = ExplorationNode(backend, name, r.extrinsics, r.sm, m.exploration, bus, r.mapper_link,
                                         team)
+        if odometry is not None:
+            odometry.sinks.append(r.exploration)
         nodes += [(r.planner, 0.0), (r.controller, 0.0), (r.exploration, 0.0)]
         r.notes.insert(0, "mobility: planner, controller, exploration")
     else:

@@ -7,9 +7,10 @@ nodes see the same single-threaded callbacks as in simulation. A device that doe
 its timeout at start-up, or stops, is a ``UserError`` naming it and its address.
 
 Streams with no driver here are refused by name at ``subscribe`` (:data:`NO_DRIVER`, from the
-sensor registry :data:`minequad.backend.SENSORS`), and so is
-actuation: the Vision 60 mainboard's UDP twist/mode protocol is not public, so ``send_twist``,
-``set_mode`` and ``state`` raise :class:`DriverMissing` instead of dropping commands.
+sensor registry :data:`minequad.backend.SENSORS`). Actuation goes to the Vision 60 mainboard over
+MBLink (:mod:`.mblink`): ``send_twist``, ``set_mode`` and ``state`` are its driver's; with the mainboard
+switched off in the config they raise :class:`DriverMissing` instead of dropping commands, and the
+stack runs perception only.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import pydantic
 
 from minequad.backend import SENSOR_SITES, SENSORS, Backend, Capabilities, NoDriver, check_stream
 from minequad.backends.hardware.hc05 import Hc05Driver
+from minequad.backends.hardware.mblink import MainboardConfig, MainboardDriver
 from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, fetch_metadata_tcp, load_metadata
 from minequad.backends.hardware.zed import RESOLUTIONS, ZedDriver, load_zed_calibration
 from minequad.clock import WallClock
@@ -117,6 +119,7 @@ class HardwareConfig(BaseConfig):
     ouster: OusterConfig = OusterConfig()
     hc05: Hc05Config = Hc05Config()
     zed: ZedConfig = ZedConfig()
+    mainboard: MainboardConfig = MainboardConfig()  # the Vision 60 over MBLink: twist, behaviours, state
     extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
     # World-from-body at the start where one is known (e.g. DARPA's gate calibration); None: unknown.
     initial_pose: Extrinsic | None = None
@@ -127,12 +130,13 @@ NO_DRIVER: dict[str, str] = {n: s.hardware.reason for n, s in SENSORS.items()
 """Streams the hardware backend has no driver for, and why (from :data:`minequad.backend.SENSORS`)."""
 STREAM_DEVICE: dict[str, str] = {n: s.hardware for n, s in SENSORS.items() if isinstance(s.hardware, str)}
 """The device delivering each stream that has a driver."""
-MAINBOARD = ("Vision 60 mainboard: no driver; Ghost Robotics' UDP twist/mode protocol is not public, so "
-             "actuation and the mainboard's state are not available on the hardware backend")
+MAINBOARD_OFF = ("the Vision 60 mainboard is switched off in the config (mainboard.enabled: false): no "
+                 "actuation, perception only")
 
 
 def device_enabled(cfg: HardwareConfig, device: str) -> bool:
-    """Whether ``device`` (ouster, hc05, zed) is switched on; ``zed.stereo.enabled: false`` also turns
+    """Whether ``device`` (ouster, hc05, zed, mainboard) is switched on; ``zed.stereo.enabled: false``
+    also turns
     the camera off."""
     on = bool(getattr(cfg, device).enabled)
     return on and cfg.zed.stereo.enabled if device == "zed" else on
@@ -143,7 +147,7 @@ class DriverMissing(UserError):
 
 
 class HardwareBackend(Backend):
-    """One real robot: sensors out on wall time; actuation refused until a mainboard driver exists."""
+    """One real robot: sensors out on wall time, twist and behaviours to its mainboard."""
 
     def __init__(self, config: HardwareConfig | None = None, wait: bool = True) -> None:
         self.cfg = cfg = config or HardwareConfig()
@@ -173,6 +177,8 @@ class HardwareBackend(Backend):
                 z = cfg.zed
                 cal = load_zed_calibration(z.calibration, z.stereo.resolution)
                 self.drivers["zed"] = ZedDriver(z.device, cal, z.stereo, self.clock.now, self._emit)
+            if cfg.mainboard.enabled:
+                self.drivers["mainboard"] = MainboardDriver(cfg.mainboard, self.clock.now)
             for d in self.drivers.values():
                 d.start()
             if wait:
@@ -214,7 +220,8 @@ class HardwareBackend(Backend):
 
     def capabilities(self, robot: str) -> Capabilities:
         self._check_robot(robot)
-        return Capabilities(False, MAINBOARD, frozenset(self.available_streams()))
+        on = "mainboard" in self.drivers
+        return Capabilities(on, "" if on else MAINBOARD_OFF, frozenset(self.available_streams()))
 
     def extrinsics(self, robot: str) -> dict[str, Pose]:
         """Every sensor's body-from-sensor pose, from the config (``extrinsics``)."""
@@ -251,17 +258,21 @@ class HardwareBackend(Backend):
             raise err
         log.warning("%s; nothing will be delivered (missing_streams: warn)", err)
 
-    def send_twist(self, robot: str, twist: Twist) -> None:
+    def _mainboard(self, robot: str, what: str) -> MainboardDriver:
         self._check_robot(robot)
-        raise DriverMissing(f"send_twist: {MAINBOARD}")
+        mb = self.drivers.get("mainboard")
+        if mb is None:
+            raise DriverMissing(f"{what}: {MAINBOARD_OFF}")
+        return mb
+
+    def send_twist(self, robot: str, twist: Twist) -> None:
+        self._mainboard(robot, "send_twist").command(twist)
 
     def set_mode(self, robot: str, mode: Mode) -> None:
-        self._check_robot(robot)
-        raise DriverMissing(f"set_mode: {MAINBOARD}")
+        self._mainboard(robot, "set_mode").set_mode(mode)
 
     def state(self, robot: str) -> RobotState:
-        self._check_robot(robot)
-        raise DriverMissing(f"state: {MAINBOARD}")
+        return self._mainboard(robot, "state").state()
 
     def advance(self, t: float) -> None:
         """Wait until wall time ``t``, delivering messages as they arrive (at once if ``t`` is past)."""
@@ -296,6 +307,12 @@ class HardwareBackend(Backend):
         for name, d in self.drivers.items():
             if d.error is not None:
                 raise UserError(f"{name} {d.address}: stopped: {d.error}")
+        mb = self.drivers.get("mainboard")
+        if mb is not None and mb.counters.last_telemetry_s is not None:
+            silent = now - mb.counters.last_telemetry_s
+            if silent > self.cfg.mainboard.timeout_s:
+                raise UserError(f"mainboard {mb.address}: no telemetry for {silent:.1f} s "
+                                f"(mainboard.timeout_s: {self.cfg.mainboard.timeout_s:g})")
         o = self.drivers.get("ouster")
         if o is not None and o.counters.last_packet_s is not None:
             silent = now - o.counters.last_packet_s

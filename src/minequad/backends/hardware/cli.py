@@ -14,7 +14,6 @@ from rich.console import Console
 from rich.table import Table
 
 from minequad.backends.hardware.backend import (
-    MAINBOARD,
     NO_DRIVER,
     STREAM_DEVICE,
     HardwareBackend,
@@ -22,6 +21,7 @@ from minequad.backends.hardware.backend import (
     device_enabled,
     load_hardware_config,
 )
+from minequad.backends.hardware.mblink import tilt_deg
 from minequad.errors import UserError
 from minequad.resources import config_path
 
@@ -29,7 +29,8 @@ app = typer.Typer(help="The real robot: probe devices, record them, replay recor
                   pretty_exceptions_enable=False, add_completion=False)
 
 DEFAULT_CONFIG = config_path("hardware.yaml")
-DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)"}
+DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)",
+           "mainboard": "Vision 60 mainboard (MBLink)"}
 ConfigOpt = Annotated[Path | None, typer.Option("--config", show_default=False,
                                                  help="Hardware YAML (default: configs/hardware.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a setting: key.path=value.")]
@@ -44,6 +45,9 @@ def _address(cfg: HardwareConfig, dev: str) -> str:
     if dev == "ouster":
         o = cfg.ouster
         return f"{o.host} (UDP {o.lidar_port}/{o.imu_port})"
+    if dev == "mainboard":
+        m = cfg.mainboard
+        return f"{m.host} (UDP {m.command_port}, telemetry on {m.telemetry_port})"
     return str(getattr(cfg, dev).device)
 
 
@@ -61,6 +65,13 @@ def _details(dev: str, be: HardwareBackend, counts: Counter[str], seconds: float
     if dev == "hc05":
         c = d.counters
         return f"{rates}; firmware {d.version or '?'}; {c.replies} replies, {c.garbage_lines} noise lines"
+    if dev == "mainboard":
+        st = d.mainboard
+        batt = "?" if st.battery_v is None else f"{st.battery_v:.1f} V"
+        rate = (d.counters.telemetry - packets0) / seconds
+        return (f"{rate:.0f} telemetry messages/s; {d.state().mode.value}, "
+                f"estop {'on' if st.estop else 'off'}, "
+                f"battery {batt}, tilt {tilt_deg(st.quaternion):.0f} deg")
     c = d.counters
     return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed"
 
@@ -92,7 +103,8 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
             be.wait_ready()
             for s in be.available_streams():
                 be.subscribe(cfg.robot, s, lambda m, s=s, c=counts: c.update([s]))
-            packets0 = be.drivers[dev].counters.lidar_packets if dev == "ouster" else 0
+            c0 = be.drivers[dev].counters
+            packets0 = c0.lidar_packets if dev == "ouster" else c0.telemetry if dev == "mainboard" else 0
             be.advance(be.clock.now() + seconds)
             table.add_row(label, _address(cfg, dev), "[green]answered[/]",
                           _details(dev, be, counts, seconds, packets0))
@@ -105,7 +117,6 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
     for label, stream in (("pmd pico flexx x2", "tof_left"), ("RealSense T265", "odom"),
                           ("FLIR Boson", "thermal"), ("Rajant radio", "link")):
         table.add_row(label, "", "[yellow]no driver[/]", NO_DRIVER[stream])
-    table.add_row("Vision 60 mainboard", "", "[yellow]no driver[/]", MAINBOARD)
     console.print(table)
     if failed:
         raise typer.Exit(1)
@@ -204,3 +215,52 @@ def replay(scans: Annotated[Path, typer.Option("--scans", help="minequad-scans-1
     n = send(rec, meta, host, lidar_port, imu_port, speed)
     Console().print(f"sent {n} packets ({rec.n_sweeps} sweeps) to {host} in {time.monotonic() - t0:.1f} s; "
                     f"metadata in {metadata_out}")
+
+
+@app.command()
+def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `minequad mine generate`.")],
+            duration: Annotated[float | None, typer.Option(
+                "--duration", help="Seconds of wall time (default: until SIGINT/SIGTERM).")] = None,
+            robot: Annotated[str, typer.Option("--robot", help="The robot's name.")] = "robot1",
+            links: Annotated[Path, typer.Option(
+                "--links", help="Folder for the device links (hc05 -> its pseudo-terminal).")] = Path(
+                "/tmp/minequad-emulator"),
+            bind: Annotated[str, typer.Option("--bind", help="Address the devices listen on.")] = "127.0.0.1",
+            config: Annotated[Path | None, typer.Option(
+                "--config", "-c", help="Run config YAML for the simulator (sim section).")] = None,
+            set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")
+                            ] = None,
+            ) -> None:
+    """Run a simulated robot in a mine behind its real device protocols on loopback (MBLink mainboard,
+    OS-1 over TCP 7501 + UDP 7502/7503, HC-05 on a pty) for `stack run --backend hardware --hardware-config
+    configs/hardware-emulated.yaml`; prints one JSON line of what the robot did when it stops."""
+    import signal
+    import threading
+
+    from minequad.backends.hardware.emulator import Emulator, EmulatorPorts
+    from minequad.runconfig import load_run_config
+    from minequad.stack.robot import sim_backend
+    from minequad.worlds import load_mine
+
+    if duration is not None and not duration > 0:
+        raise UserError(f"--duration {duration}: must be positive")
+    cfg = load_run_config("stack", config, set_)
+    world = load_mine(mine)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    be = sim_backend(cfg, [robot], world, streams=["lidar", "imu", "bluetooth"])
+    emu = None
+    try:
+        emu = Emulator(be, robot, EmulatorPorts(bind=bind), hc05_link=links / "hc05")
+        p = emu.ports
+        print(f"emulating {robot} in {mine}: mainboard udp {p.bind}:{emu.mainboard.port} (telemetry to "
+              f"{p.upstream_net}.<_UPST_ADDRESS>:{p.telemetry}), OS-1 tcp {p.bind}:{emu.os1.tcp_port} -> udp "
+              f"{emu.os1.dest}:{p.os1_lidar}/{p.os1_imu}, HC-05 {links / 'hc05'} -> {emu.hc05.path}",
+              flush=True)
+        emu.run(duration, stop)
+    finally:
+        if emu is not None:
+            print(json.dumps(emu.summary()), flush=True)
+            emu.close()
+        be.close()
