@@ -8,6 +8,7 @@ import socket
 import struct
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -367,10 +368,10 @@ def test_clock_map_least_delay_drift_and_reset():
 class Fw1Sensor(threading.Thread):
     """The TCP command port (7501) of a FW 1.x OS-1: one text command per line, one reply line each."""
 
-    def __init__(self, garbage: bool = False):
+    def __init__(self, garbage: bool = False, replies: dict | None = None):
         super().__init__(daemon=True)
         doc = metadata_doc(np.deg2rad(ALT), 2048, 10, AZ, 12.163, nested=False)
-        self.replies = {
+        self.replies = replies or {
             "get_sensor_info": {"prod_sn": "991900123456", "build_rev": "v1.13.0", "status": "RUNNING",
                                 "prod_line": "OS-1-64"},
             "get_beam_intrinsics": {k: doc[k] for k in ("beam_altitude_angles", "beam_azimuth_angles",
@@ -415,6 +416,28 @@ def test_fetch_metadata_from_fw1_tcp_commands():
     assert (m.columns, m.rate_hz, m.beams) == (2048, 10, 64)
     assert m.serial == "991900123456" and m.firmware == "v1.13.0" and m.udp_port_lidar == 7502
     np.testing.assert_allclose(m.azimuth_deg, AZ)
+
+
+def test_fetch_metadata_of_a_real_fw112_sensor_over_tcp():
+    """The replies of the real FW 1.12 OS-1-64 that ouster-sdk saved (one section per command)."""
+    path = Path(__file__).parent / "data" / "ouster" / "1_12_os1-991913000010-64.json"
+    doc = json.loads(path.read_text())
+    replies = {cmd: doc[k] for cmd, k in zip(ouster.TCP_COMMANDS, ouster.TCP_SECTIONS, strict=True)}
+    dev = Fw1Sensor(replies=replies)
+    dev.start()
+    try:
+        m = ouster.fetch_metadata_tcp("127.0.0.1", dev.port, timeout_s=2.0)
+    finally:
+        dev.join(timeout=2)
+        dev.close()
+    assert dev.seen == list(ouster.TCP_COMMANDS)
+    assert (m.columns, m.rate_hz, m.beams, m.firmware, m.prod_line) == (1024, 10, 64, "v1.12.0", "OS-1-64")
+    assert m.serial == "991913000010" and m.udp_port_lidar == 60823
+    assert m.beam_origin_mm == 12.163 and m.defaults == ("lidar_origin_to_beam_origin_mm",)
+    np.testing.assert_array_equal(m.altitude_deg, doc["beam_intrinsics"]["beam_altitude_angles"])
+    np.testing.assert_array_equal(m.lidar_to_sensor.reshape(-1),
+                                  doc["lidar_intrinsics"]["lidar_to_sensor_transform"])
+    assert m.geometry.azimuths[0] == pytest.approx(np.pi)
 
 
 def test_fetch_metadata_tcp_errors():

@@ -19,8 +19,9 @@ An IMU packet is 48 bytes: u64 system / accelerometer / gyroscope timestamps
 Beam geometry comes from the metadata JSON the sensor serves (``GET
 /api/v1/sensor/metadata`` on FW 2.x; on FW 1.x the JSON replies to the text
 commands ``get_sensor_info``, ``get_beam_intrinsics``, ``get_imu_intrinsics``,
-``get_lidar_intrinsics``, ``get_config_param active`` on TCP port 7501, merged
-flat as Ouster's example client saves them): ``beam_altitude_angles``, ``beam_azimuth_angles`` (deg),
+``get_lidar_intrinsics``, ``get_config_param active`` on TCP port 7501, one
+section each, as ouster-sdk saves them) or a saved file of any firmware from
+1.12 on (:func:`parse_metadata`): ``beam_altitude_angles``, ``beam_azimuth_angles`` (deg),
 ``lidar_origin_to_beam_origin_mm``, ``lidar_to_sensor_transform``,
 ``imu_to_sensor_transform`` (row-major 4x4, mm). Following Ouster's
 ``make_xyz_lut``, beam ``u`` of measurement id ``m`` points at azimuth
@@ -140,6 +141,8 @@ class OusterMetadata:
     firmware: str = ""
     udp_port_lidar: int | None = None
     udp_port_imu: int | None = None
+    prod_line: str = ""
+    defaults: tuple[str, ...] = ()  # fields the metadata lacked, filled with ouster-sdk's defaults
 
     @property
     def beams(self) -> int:
@@ -184,15 +187,79 @@ def _int(value: Any, source: str, name: str) -> int:
         raise UserError(f"{source}: {name}: {value!r} is not an integer") from None
 
 
+# Defaults for fields a metadata file may lack, as ouster-sdk fills them in (ouster_core/src/metadata.cpp,
+# sensor_info.cpp at ouster-sdk 46b7bce): its DEFAULT_LIDAR_TO_SENSOR (the OS-1's 180 deg turn about z,
+# lidar 36.18 mm above the base) and DEFAULT_IMU_TO_SENSOR, row-major, mm.
+DEFAULT_LIDAR_TO_SENSOR = (-1.0, 0, 0, 0, 0, -1.0, 0, 0, 0, 0, 1.0, 36.18, 0, 0, 0, 1.0)
+DEFAULT_IMU_TO_SENSOR = (1.0, 0, 0, 6.253, 0, 1.0, 0, -11.775, 0, 0, 1.0, 7.645, 0, 0, 0, 1.0)
+GEN1_BEAM_ORIGIN_MM = 12.163
+# Sections of the nested layout (FW 2.x; also the FW 1.x command replies as ouster-sdk saves them).
+NESTED_SECTIONS = ("sensor_info", "beam_intrinsics", "imu_intrinsics", "lidar_intrinsics", "config_params",
+                   "lidar_data_format")
+# FW 1.12/1.13 have no lidar_data_format command: a saved file holds the sensor's error reply ("error:
+# Command not recognized.") there, which means "absent".
+_OPTIONAL_SECTIONS = ("lidar_data_format", "data_format")
+
+
+def default_beam_origin_mm(prod_line: str, firmware: str) -> float:
+    """Beam-origin offset (mm) for metadata without ``lidar_origin_to_beam_origin_mm`` (FW < 2.0, reduced).
+
+    ouster-sdk's ``default_lidar_origin_to_beam_origin``: 27.67 for an OS-0, 13.762 for an OS-2, 15.806 for
+    an OS-1 and 12.163 ("default for gen 1") for an unknown product (the reduced format). One exception:
+    an OS-1 on FW 1.x is a gen-1 unit, which reports 12.163 once on FW 2.0 (the same OS-1-64, serial
+    991913000010, in tests/data/ouster: 1_13_... without the field, 2_0_0_... with 12.163), where the SDK
+    would take the gen-2 OS-1's 15.806 from the product line.
+    """
+    if prod_line.startswith("OS-0-"):
+        return 27.67
+    if prod_line.startswith("OS-2-"):
+        return 13.762
+    if prod_line.startswith("OS-1-") and not firmware.startswith("v1."):
+        return 15.806
+    return GEN1_BEAM_ORIGIN_MM
+
+
 def _section(doc: dict[str, Any], name: str, source: str) -> dict[str, Any]:
+    """``doc[name]`` as an object ({} if absent); a section saved as a JSON string is decoded."""
     sect = doc.get(name, {})
+    if isinstance(sect, str):
+        text = sect.strip()
+        if text.lower().startswith("error") and name in _OPTIONAL_SECTIONS:
+            return {}  # the firmware has no such command (FW 1.x): the section is absent
+        if text.startswith("{"):
+            try:
+                sect = json.loads(text)
+            except (json.JSONDecodeError, RecursionError):
+                raise UserError(f"{source}: {name}: a string that is not a JSON object") from None
+        else:
+            raise UserError(f"{source}: {name}: expected an object, got the string {text[:40]!r}")
     if not isinstance(sect, dict):
         raise UserError(f"{source}: {name}: expected an object, got {type(sect).__name__}")
     return sect
 
 
+def _text(d: dict[str, Any], key: str) -> str:
+    v = d.get(key, "")
+    return v if isinstance(v, str) else str(v)
+
+
 def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> OusterMetadata:
-    """Sensor metadata from the FW 2.x nested JSON (``/api/v1/sensor/metadata``) or the flat legacy file."""
+    """Sensor metadata of any firmware from 1.12 on, in any layout ouster-sdk reads.
+
+    * nested (FW 2.0 .. 3.x ``/api/v1/sensor/metadata``, and FW 1.12/1.13 command replies as ouster-sdk
+      saves them): sections ``sensor_info``, ``beam_intrinsics``, ``lidar_intrinsics``,
+      ``imu_intrinsics``, ``config_params``, ``lidar_data_format``; a section may be a JSON string, and
+      FW 1.x's "error: Command not recognized." for a section it lacks counts as absent;
+    * flat (FW 1.12 .. 1.14 files, and the flat "legacy" files ouster-sdk writes for 2.x/3.x): the same
+      fields at the top level, ``data_format`` for ``lidar_data_format``;
+    * reduced (Ouster Studio / ouster-sdk's ``OS-1-64_sensor_config_reduced.json``): beam angles and
+      ``lidar_mode`` only.
+
+    Fields a file lacks take ouster-sdk's defaults: ``lidar_to_sensor_transform`` and
+    ``imu_to_sensor_transform`` its DEFAULT_LIDAR_TO_SENSOR / DEFAULT_IMU_TO_SENSOR (an OS-1's),
+    ``lidar_origin_to_beam_origin_mm`` :func:`default_beam_origin_mm`; their names are in ``defaults``.
+    Only the LEGACY lidar packet profile is decoded: another ``udp_profile_lidar`` is refused.
+    """
     if isinstance(doc, str):
         try:
             doc = json.loads(doc)
@@ -202,14 +269,16 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
             raise UserError(f"{source}: invalid JSON: nested too deep") from None
     if not isinstance(doc, dict):
         raise UserError(f"{source}: expected a JSON object")
-    nested = "beam_intrinsics" in doc
-    beam = _section(doc, "beam_intrinsics", source) if nested else doc
-    cfgp = _section(doc, "config_params", source) if nested else doc
-    info = _section(doc, "sensor_info", source) if nested else doc
-    lidar_i = _section(doc, "lidar_intrinsics", source) if nested else doc
-    imu_i = _section(doc, "imu_intrinsics", source) if nested else doc
-    fmt = _section(doc, "lidar_data_format" if nested else "data_format", source)
+    nested = any(k in doc for k in NESTED_SECTIONS)
+    if nested:
+        info, beam, imu_i, lidar_i, cfgp, fmt = (_section(doc, k, source) for k in NESTED_SECTIONS)
+    else:
+        info = beam = imu_i = lidar_i = cfgp = doc
+        fmt = _section(doc, "data_format", source)
     pre = lambda sect: f"{sect}." if nested else ""  # noqa: E731
+    fmt_name = "lidar_data_format" if nested else "data_format"
+    prod_line, firmware = _text(info, "prod_line"), _text(info, "build_rev")
+    defaults: list[str] = []
 
     mode = cfgp.get("lidar_mode", info.get("mode"))
     if mode is None:
@@ -222,14 +291,30 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
     if (columns, rate) not in MODES:
         raise UserError(f"{source}: lidar_mode: {mode!r} is not an OS-1 mode "
                         f"({', '.join(f'{w}x{r}' for w, r in sorted(MODES))})")
-    profile = cfgp.get("udp_profile_lidar", "LEGACY")
-    if profile != "LEGACY":
-        raise UserError(f"{source}: config_params.udp_profile_lidar: {profile!r}; only the LEGACY packet "
-                        f"format is implemented (set it on the sensor: udp_profile_lidar LEGACY)")
-    cpp = _int(fmt.get("columns_per_packet", COLUMNS_PER_PACKET), source, "columns_per_packet")
-    if cpp != COLUMNS_PER_PACKET:
-        raise UserError(f"{source}: columns_per_packet: {fmt['columns_per_packet']}; "
-                        f"the legacy format has 16")
+    # FW >= 2.2 states the packet profile in config_params and again in the data format; both must be
+    # LEGACY (FW < 2.2 has only the legacy format and says nothing).
+    for sect, sname in ((cfgp, pre("config_params")), (fmt, f"{fmt_name}.")):
+        profile = sect.get("udp_profile_lidar", "LEGACY")
+        if profile != "LEGACY":
+            raise UserError(f"{source}: {sname}udp_profile_lidar: {profile!r}; only the LEGACY packet "
+                            f"format is implemented (set it on the sensor: udp_profile_lidar LEGACY)")
+        cpp = _int(sect.get("columns_per_packet", COLUMNS_PER_PACKET), source, f"{sname}columns_per_packet")
+        if cpp != COLUMNS_PER_PACKET:
+            raise UserError(f"{source}: {sname}columns_per_packet: {cpp}; the legacy format has 16")
+    cpf = fmt.get("columns_per_frame")
+    if cpf is not None and _int(cpf, source, f"{fmt_name}.columns_per_frame") != columns:
+        raise UserError(f"{source}: {fmt_name}.columns_per_frame: {cpf}, but lidar_mode is {mode!r}")
+    window = fmt.get("column_window")
+    if window is not None:
+        # A sensor with an azimuth window sends only those columns: every sweep would be partial.
+        try:
+            lo, hi = (_int(v, source, f"{fmt_name}.column_window") for v in window)
+        except (TypeError, ValueError):
+            raise UserError(f"{source}: {fmt_name}.column_window: {window!r} is not two column numbers") \
+                from None
+        if (lo, hi) != (0, columns - 1):
+            raise UserError(f"{source}: {fmt_name}.column_window: [{lo}, {hi}]; only whole sweeps "
+                            f"[0, {columns - 1}] are assembled (set azimuth_window [0, 360000])")
 
     where = pre("beam_intrinsics")
     try:
@@ -244,29 +329,41 @@ def parse_metadata(doc: dict[str, Any] | str, source: str = "metadata") -> Ouste
         raise UserError(f"{source}: {where}beam_altitude_angles: NaN or infinite angle")
     if np.any(np.abs(alt) >= 90) or np.any(np.abs(az) >= 30):
         raise UserError(f"{source}: {where}beam angles out of range (|altitude| < 90, |azimuth| < 30 deg)")
+    if np.ptp(alt) == 0:
+        raise UserError(f"{source}: {where}beam_altitude_angles: all {len(alt)} beams at {alt[0]:g} deg")
     ppc = fmt.get("pixels_per_column")
-    if ppc is not None and _int(ppc, source, "pixels_per_column") != len(alt):
-        raise UserError(f"{source}: pixels_per_column: {ppc}, but {len(alt)} beam angles")
-    try:
-        origin = float(_field(beam, "lidar_origin_to_beam_origin_mm", source, where))
-    except (TypeError, ValueError):
-        raise UserError(f"{source}: {where}lidar_origin_to_beam_origin_mm: not a number") from None
+    if ppc is not None and _int(ppc, source, f"{fmt_name}.pixels_per_column") != len(alt):
+        raise UserError(f"{source}: {fmt_name}.pixels_per_column: {ppc}, but {len(alt)} beam angles")
+    if "lidar_origin_to_beam_origin_mm" in beam:
+        try:
+            origin = float(beam["lidar_origin_to_beam_origin_mm"])
+        except (TypeError, ValueError):
+            raise UserError(f"{source}: {where}lidar_origin_to_beam_origin_mm: not a number") from None
+    else:
+        origin = default_beam_origin_mm(prod_line, firmware)
+        defaults.append("lidar_origin_to_beam_origin_mm")
     if not (0 <= origin < 100):
         raise UserError(f"{source}: {where}lidar_origin_to_beam_origin_mm: {origin} outside [0, 100) mm")
-    l2s = _matrix(_field(lidar_i, "lidar_to_sensor_transform", source, pre("lidar_intrinsics")), source,
-                  f"{pre('lidar_intrinsics')}lidar_to_sensor_transform")
+
+    def _transform(sect: dict[str, Any], key: str, sname: str, default: tuple[float, ...]) -> np.ndarray:
+        if key not in sect:
+            defaults.append(key)
+        return _matrix(sect.get(key, default), source, f"{pre(sname)}{key}")
+
+    l2s = _transform(lidar_i, "lidar_to_sensor_transform", "lidar_intrinsics", DEFAULT_LIDAR_TO_SENSOR)
     if not np.allclose(l2s[:3, 2], [0, 0, 1], atol=1e-3):
         raise UserError(f"{source}: lidar_to_sensor_transform: the lidar's z axis must be the sensor's")
-    i2s = _matrix(_field(imu_i, "imu_to_sensor_transform", source, pre("imu_intrinsics")), source,
-                  f"{pre('imu_intrinsics')}imu_to_sensor_transform")
+    i2s = _transform(imu_i, "imu_to_sensor_transform", "imu_intrinsics", DEFAULT_IMU_TO_SENSOR)
 
     def _port(key: str) -> int | None:
         v = cfgp.get(key)
         return _int(v, source, f"{pre('config_params')}{key}") if v not in (None, "") else None
 
-    return OusterMetadata(columns, rate, alt, az, origin, l2s, i2s, serial=str(info.get("prod_sn", "")),
-                          firmware=str(info.get("build_rev", "")), udp_port_lidar=_port("udp_port_lidar"),
-                          udp_port_imu=_port("udp_port_imu"))
+    if defaults:
+        log.info("%s: no %s; using ouster-sdk's defaults", source, ", ".join(defaults))
+    return OusterMetadata(columns, rate, alt, az, origin, l2s, i2s, serial=_text(info, "prod_sn"),
+                          firmware=firmware, udp_port_lidar=_port("udp_port_lidar"),
+                          udp_port_imu=_port("udp_port_imu"), prod_line=prod_line, defaults=tuple(defaults))
 
 
 def load_metadata(path: Path) -> OusterMetadata:
@@ -291,19 +388,22 @@ def fetch_metadata(host: str, port: int = 80, timeout_s: float = 5.0) -> OusterM
     return parse_metadata(body, url)
 
 
+# FW 1.x text commands on TCP port 7501 and the metadata section each reply is saved as (ouster-sdk's FW 1.x
+# client; tests/data/ouster/1_12_os1-991913000010-64.json is such a file).
 TCP_COMMANDS = ("get_sensor_info", "get_beam_intrinsics", "get_imu_intrinsics", "get_lidar_intrinsics",
                 "get_config_param active")
+TCP_SECTIONS = ("sensor_info", "beam_intrinsics", "imu_intrinsics", "lidar_intrinsics", "config_params")
 
 
 def fetch_metadata_tcp(host: str, port: int = 7501, timeout_s: float = 5.0) -> OusterMetadata:
     """Metadata of a FW 1.x sensor from its TCP command port: one text command per line, one JSON reply
-    line each; the replies are merged flat, as Ouster's example client saves them."""
+    line each; each reply is one section of the nested layout, as ouster-sdk saves them."""
     where = f"tcp://{host}:{port}"
     doc: dict[str, Any] = {}
     try:
         with socket.create_connection((host, port), timeout=timeout_s) as sock:
             f = sock.makefile("rwb")
-            for cmd in TCP_COMMANDS:
+            for cmd, section in zip(TCP_COMMANDS, TCP_SECTIONS, strict=True):
                 f.write(cmd.encode("ascii") + b"\n")
                 f.flush()
                 line = f.readline()
@@ -311,11 +411,11 @@ def fetch_metadata_tcp(host: str, port: int = 7501, timeout_s: float = 5.0) -> O
                     raise OSError(f"no reply to {cmd!r}")
                 try:
                     reply = json.loads(line)
-                except json.JSONDecodeError:
+                except (json.JSONDecodeError, RecursionError):
                     raise UserError(f"ouster {where}: {cmd!r} answered {line[:60]!r}, not JSON") from None
                 if not isinstance(reply, dict):
                     raise UserError(f"ouster {where}: {cmd!r} answered {line[:60]!r}, not a JSON object")
-                doc.update(reply)
+                doc[section] = reply
     except (OSError, TimeoutError) as e:
         raise UserError(f"ouster: no metadata from {where} within {timeout_s:g} s ({e}); check the sensor "
                         f"is powered and on the network, or give ouster.metadata (a saved metadata file)") \
