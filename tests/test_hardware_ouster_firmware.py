@@ -326,3 +326,20 @@ def test_real_capture_through_the_driver_over_udp(capture):
     np.testing.assert_array_equal(scan.ranges, ref.ranges)
     np.testing.assert_allclose(np.diff(scan.column_stamps), np.diff(ref.column_stamps), atol=1e-8)
     assert drv.counters.bad_packets == 0 and drv.counters.imu_packets == 1
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in DATA.glob("*.json")))
+def test_every_field_of_every_real_file_of_any_type_parses_or_is_one_line(name):
+    """Each key of the file and of its sections, replaced by a value of each JSON type: never a traceback."""
+    doc = raw(name)
+    paths = [(k,) for k in doc] + [(k, j) for k, v in doc.items() if isinstance(v, dict) for j in v]
+    for path in paths:
+        for value in (None, True, -1, 0.5, "", "x", "error: Command not recognized.", "{", [], [1.0], {}):
+            bad = json.loads(json.dumps(doc))
+            _set(path, value)(bad)
+            try:
+                m = ouster.parse_metadata(bad, name)
+            except UserError as e:
+                assert str(e).startswith(f"{name}: ") and "\n" not in str(e), (path, value)
+                continue
+            assert m.beams >= 2 and m.columns in (512, 1024, 2048), (path, value)
