@@ -7,6 +7,12 @@ real beam azimuth offsets and beam-origin offset); their images are checked equa
 640 packets/s at 1024x10 (1280 at 2048x10 or 1024x20). Latency: the time from the last packet of a
 sweep to its LidarScan, in-process (``feed``) and through a UDP loopback socket into the OusterDriver.
 
+Detector (``detector``): ms per frame of the artifact networks the robot runs, on one core, torch (the
+stack's Segmenter: batch norms folded, channels_last) against ONNX Runtime's CPU provider on the same
+exported network (``minequad artifacts export-onnx``): the same frames, warm, median over the frames.
+``erfnet`` is the RGB-only ERFNet (today's robot: no Boson driver), ``lraspp`` the RGB + IR LR-ASPP (a
+robot with a thermal camera); both paths' logits are checked equal first.
+
 Prints one JSON object as its last line.
 """
 
@@ -132,6 +138,47 @@ def udp_latency(sweeps: list[list[bytes]], meta: ouster.OusterMetadata) -> list[
     return lat
 
 
+def detector(n_frames: int = 20) -> dict[str, object]:
+    """Torch vs ONNX Runtime, one thread each, ms per 336x192 frame (median of ``n_frames``, warm)."""
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from minequad.artifacts.config import DEFAULT_CHECKPOINT, SegmenterConfig
+    from minequad.artifacts.onnx_export import export_model
+    from minequad.artifacts.onnx_runtime import OrtSegmenter
+    from minequad.artifacts.segment import Segmenter
+
+    torch.set_num_threads(1)
+    w, h = SegmenterConfig().size
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 90, (n_frames, h, w, 3), dtype=np.uint8)
+    ir = rng.normal(13.0, 6.0, (n_frames, h, w)).astype(np.float32)
+    out: dict[str, object] = {"frames": n_frames, "size": f"{w}x{h}", "threads": 1}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, variant in (("erfnet", "rgb"), ("lraspp", "rgb_ir")):
+            path = export_model(DEFAULT_CHECKPOINT, variant, Path(tmp) / f"{variant}.onnx", (w, h))
+            segs = {"torch": Segmenter(DEFAULT_CHECKPOINT, variant, threads=1),
+                    "onnxruntime": OrtSegmenter(path, variant, threads=1, size=(w, h))}
+            outs = {k: s.logits(rgb[0], ir[0]).cpu() for k, s in segs.items()}  # also the warm-up
+            diff = float((outs["torch"] - outs["onnxruntime"]).abs().max())
+            assert diff < 1e-3, f"{variant}: onnxruntime and torch differ by {diff}"  # timing the same net
+            out[f"{name}_max_abs_logit_diff"] = float(f"{diff:.2e}")
+            for k, s in segs.items():
+                s.predict(rgb[1], ir[1])
+                times = []
+                for i in range(n_frames):
+                    t0 = time.perf_counter()
+                    s.predict(rgb[i], ir[i])
+                    times.append(time.perf_counter() - t0)
+                out[f"{name}_ms_{k}_1core"] = round(1e3 * statistics.median(times), 2)
+            out[f"{name}_variant"] = variant
+            out[f"{name}_device"] = str(segs["torch"].device)  # CUDA where the machine has it
+            out[f"{name}_onnxruntime_provider"] = segs["onnxruntime"].providers[0]
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(0)
     result: dict[str, object] = {}
@@ -159,6 +206,7 @@ def main() -> None:
             lat = udp_latency(sweeps[:10], meta)
             result[mode]["udp_to_scan_latency_ms_median"] = round(1e3 * statistics.median(lat), 3)
             result[mode]["udp_to_scan_latency_ms_max"] = round(1e3 * max(lat), 3)
+    result["detector"] = detector()
     print(json.dumps({"benchmark": "hardware", **result}))
 
 

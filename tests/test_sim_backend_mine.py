@@ -144,17 +144,18 @@ def test_stereo_depth_at_the_network_size_is_the_full_size_depth_downsampled(min
     assert np.median(err / dz) < 1.0 and (err > 3 * dz).mean() < 0.05
 
 
-def _walk_past_a_survivor(mine_dir, streams):
+def _walk_past_a_survivor(mine_dir, streams, overrides=()):
     """An ArtifactNode (default config) on a robot with only ``streams``, walked past a survivor, with
     stereo depth at the network's size as a run with artifacts on gets it: (node, meta, artifact, cfg)."""
     from minequad.artifacts.config import ArtifactsConfig
     from minequad.artifacts.evaluate import walk_past
     from minequad.artifacts.node import ArtifactNode
+    from minequad.config import load_config
     from minequad.runtime import Bus
 
     meta = load_mine(mine_dir).meta
     i = next(j for j, a in enumerate(meta["artifacts"]) if a["type"] == "survivor" and "drift" in a)
-    cfg = ArtifactsConfig()
+    cfg = load_config(ArtifactsConfig, None, list(overrides))
     sensors = SimBackendConfig().only(streams)
     sensors.stereo.depth_size = cfg.segmenter.size
     b = SimBackend.from_mine(mine_dir, 1, "kinematic", sensors)
@@ -182,6 +183,21 @@ def test_artifact_node_reports_with_depth_at_the_network_size(mine_dir):
     _, jpeg = node.views[int(rep.id.split("/a")[1])]  # sent with the version that first had this view
     img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and max(img.shape[:2]) == cfg.thumbnail_px
+
+
+def test_artifact_node_on_onnxruntime_reports_the_survivor(mine_dir, tmp_path, monkeypatch):
+    """The config's runtime switch: the node runs the checkpoint's export on ONNX Runtime (exported on
+    first use into the cache), says so, and finds the survivor as the torch path does."""
+    from minequad.artifacts.evaluate import node_reports
+    from minequad.artifacts.onnx_runtime import OrtSegmenter
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    node, meta, i, _ = _walk_past_a_survivor(mine_dir, ["stereo", "thermal", "segmentation"],
+                                             ["segmenter.runtime=onnxruntime"])
+    assert isinstance(node.segmenter, OrtSegmenter) and "onnxruntime on CPUExecutionProvider" in node.note
+    truth = np.asarray(meta["artifacts"][i]["position"], float)
+    near = [np.linalg.norm(p - truth) for t, p, _ in node_reports(node) if t == "survivor"]
+    assert near and min(near) < 5.0, near
 
 
 def test_artifact_node_runs_rgb_only_without_a_thermal_camera(mine_dir):

@@ -5,6 +5,7 @@
 - ``pack A.pt B.pt --out CKPT``: models trained separately into one checkpoint.
 - ``calibrate --corpus DIR --out JSON``: the reports' confidence, fitted on missions in the val mines.
 - ``detect --mine DIR``: place the robot along the drifts and print what it reports.
+- ``export-onnx --out DIR``: the checkpoint's networks as ONNX files for the robot's Jetson.
 """
 
 from __future__ import annotations
@@ -287,3 +288,55 @@ def pack(
         paths.append(p)
     names = run(out, paths, rename)
     console.print(f"wrote {out}: {', '.join(names)} ({out.stat().st_size / 1e6:.2f} MB)")
+
+
+@app.command("export-onnx")
+def export_onnx(
+    out: Annotated[Path, typer.Option(help="Directory for <variant>.onnx (artifacts.segmenter.onnx).")],
+    checkpoint: Annotated[Path | None, typer.Option(help="Detector checkpoint (default: the config's).")]
+    = None,
+    variants: Annotated[str, typer.Option(help="Comma list of the checkpoint's models (default: all).")] = "",
+    size: Annotated[str, typer.Option(help="Network input WxH (default: the config's).")] = "",
+) -> None:
+    """Export the checkpoint's networks to ONNX (opset 17, batch norms folded, fixed size, free batch)
+    and check each against torch on onnxruntime's CPU provider where onnxruntime is installed."""
+    import importlib.util
+
+    from minequad.artifacts.config import SegmenterConfig
+    from minequad.artifacts.onnx_export import export_all
+
+    cfg = SegmenterConfig()
+    ckpt = checkpoint or cfg.checkpoint
+    try:
+        wh = tuple(int(v) for v in size.lower().split("x")) if size else cfg.size
+        if len(wh) != 2 or wh[0] < 8 or wh[1] < 8 or wh[0] % 8 or wh[1] % 8:
+            raise ValueError
+    except ValueError:
+        raise UserError(f"--size {size!r}: want WxH, multiples of 8, e.g. 336x192") from None
+    names = [v.strip() for v in variants.split(",") if v.strip()] or None
+    files = export_all(ckpt, out, wh, names)  # type: ignore[arg-type]
+    check = importlib.util.find_spec("onnxruntime") is not None
+    for f in files:
+        line = f"wrote {f} ({f.stat().st_size / 1e6:.2f} MB)"
+        if check:
+            diff, agree = _check_onnx(ckpt, f, wh)  # type: ignore[arg-type]
+            line += f"; onnxruntime CPU vs torch: max |logit diff| {diff:.2e}, argmax agreement {agree:.5f}"
+        console.print(line)
+
+
+def _check_onnx(checkpoint: Path, path: Path, size: tuple[int, int]) -> tuple[float, float]:
+    """Max abs logit difference and argmax agreement of the file on onnxruntime's CPU provider against the
+    torch segmenter, on one random dark image (and IR) at the network size."""
+    import torch
+
+    from minequad.artifacts.onnx_runtime import OrtSegmenter
+    from minequad.artifacts.segment import Segmenter
+
+    variant = path.stem
+    ref, got = Segmenter(checkpoint, variant), OrtSegmenter(path, variant, size=size)
+    rng = np.random.default_rng(0)
+    w, h = size
+    rgb = rng.integers(0, 90, (h, w, 3), dtype=np.uint8)
+    ir = rng.normal(13.0, 6.0, (h, w)).astype(np.float32)
+    a, b = ref.logits(rgb, ir).cpu(), got.logits(rgb, ir)
+    return float((a - b).abs().max()), float((a.argmax(0) == b.argmax(0)).to(torch.float32).mean())

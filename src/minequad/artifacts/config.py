@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import pydantic
 
@@ -18,6 +19,11 @@ class SegmenterConfig(BaseConfig):
     size: tuple[int, int] = (336, 192)  # network input (W, H): half the ZED's 672x376, multiples of 8
     threads: int = pydantic.Field(1, ge=1, le=64)  # CPU threads for inference (ignored on CUDA)
     fallback_m: float = pydantic.Field(5.0, gt=0)  # IR registration range where stereo has no depth
+    # torch, or onnxruntime (the Jetson's path: TensorRT > CUDA > CPU; pip install 'minequad[onnx]')
+    runtime: Literal["torch", "onnxruntime"] = "torch"
+    # onnxruntime: a directory of `minequad artifacts export-onnx` files (<variant>.onnx); None: the
+    # checkpoint exported on first use into ~/.cache/minequad/onnx, keyed by its hash
+    onnx: Path | None = None
 
 
 class LocalizeConfig(BaseConfig):

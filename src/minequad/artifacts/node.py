@@ -32,7 +32,7 @@ from minequad.artifacts.confidence import Calibration
 from minequad.artifacts.config import ArtifactsConfig
 from minequad.artifacts.dataset import network_inputs
 from minequad.artifacts.geometry import Rig
-from minequad.artifacts.segment import Segmenter
+from minequad.artifacts.segment import Segmenter, open_segmenter
 from minequad.backend import Backend
 from minequad.messages import (
     ARTIFACT_CLASSES,
@@ -62,13 +62,15 @@ class ArtifactNode(Node):
         self.rate_hz = cfg.rate_hz
         streams = backend.capabilities(robot).streams
         self.variant = "rgb_ir" if "thermal" in streams else "rgb"
-        self.segmenter = segmenter or Segmenter(cfg.segmenter.checkpoint, self.variant,
-                                                threads=cfg.segmenter.threads)
+        self.segmenter = segmenter or open_segmenter(cfg.segmenter, self.variant)
         self.calibration = load_calibration(cfg.calibration, self.variant)
         conf = 'calibrated' if self.calibration is not None else 'uncalibrated (the paper ratio)'
+        # the onnxruntime segmenter says which provider really runs it (TensorRT, CUDA or the CPU)
+        providers = getattr(self.segmenter, "providers", None)
+        runtime = f"; onnxruntime on {providers[0]}" if providers else ""
         if "stereo" in streams:
-            self.note = (f"artifacts: on ({Path(cfg.segmenter.checkpoint).name}, "
-                         f"{'RGB + IR' if self.segmenter.uses_ir else 'RGB only: no thermal camera'}; "
+            model = 'RGB + IR' if self.segmenter.uses_ir else 'RGB only: no thermal camera'
+            self.note = (f"artifacts: on ({Path(cfg.segmenter.checkpoint).name}, {model}{runtime}; "
                          f"confidence {conf})")
         else:  # what it can still find, said as it is: a status that claims detection would be a lie
             self.note = ("artifacts: Bluetooth phones only (no stereo camera on this backend; "

@@ -122,6 +122,18 @@ class Segmenter:
         return self.logits(rgb, ir).argmax(-3).to(torch.uint8).cpu().numpy()
 
 
+def open_segmenter(cfg: SegmenterConfig, variant: str) -> Segmenter:
+    """The segmenter the config's ``runtime`` names (an ``OrtSegmenter`` has Segmenter's interface)."""
+    if cfg.runtime == "torch":
+        return Segmenter(cfg.checkpoint, variant, threads=cfg.threads)
+    from minequad.artifacts.onnx_export import require
+    from minequad.artifacts.onnx_runtime import OrtSegmenter, onnx_file
+
+    require("onnxruntime", "artifacts.segmenter.runtime onnxruntime")  # before a needless export
+    path = onnx_file(cfg.onnx, cfg.checkpoint, variant, cfg.size)
+    return OrtSegmenter(path, variant, cfg.threads, cfg.size, cfg.checkpoint)  # type: ignore[return-value]
+
+
 def pack(out: Path, sources: list[Path], rename: dict[Path, dict[str, str]] | None = None) -> list[str]:
     """Merge the models of several checkpoints into one file (later sources win); variant names.
     ``rename``: per source, variant -> the name it gets in ``out``."""
