@@ -6,6 +6,9 @@ segmenter:
   size: [336, 192]      # network input (W, H): half the ZED's 672x376
   threads: 1
   fallback_m: 5.0       # IR registration range where stereo has no depth
+  runtime: torch        # or onnxruntime (the Jetson's path; pip install 'minequad[onnx]')
+  # onnx: DIR           # onnxruntime: `minequad artifacts export-onnx --out DIR`'s files; unset: exported
+                        # on first use into ~/.cache/minequad/onnx
 localize:
   min_pixels: 6
   min_depth_pixels: 3

@@ -19,7 +19,7 @@ from minequad.errors import UserError
 
 SIZE = SegmenterConfig().size
 # ONNX Runtime's CPU kernels against torch's (oneDNN), both float32: they differ by summation order
-# only. Measured on these inputs: at most 5e-6 in logits of magnitude ~10, no argmax differs.
+# only. Measured on these inputs: at most 5.7e-6 in logits up to ~11, no argmax differs.
 MAX_ABS = 1e-4
 MIN_AGREE = 0.9999
 
