@@ -57,3 +57,40 @@ extrinsics:
 # World-from-body pose at the start where one is known (e.g. from DARPA's gate calibration); the
 # mapper then starts there. Unset: unknown, the world is the body frame at the start.
 initial_pose: null
+# FLIR Boson (thermal), off by default: a config written before this driver switched off only the
+# devices it knew. On: Y16 frames over V4L2 (raw counts) and, with `serial`, the control channel (FPA
+# temperature read at start, which also shows the camera answered; one flat-field correction).
+boson:
+  enabled: false
+  device: /dev/minequad-boson          # V4L2 device (udev symlink) or a camera index
+  serial: /dev/minequad-boson-serial   # the control port (CDC-ACM, 921600 baud); null: video only
+  resolution: 320x256                  # or 640x512
+  rate_hz: 5.0                         # ThermalImages published (the camera runs at 60 Hz)
+  vfov_deg: 40.0                       # lens vertical field of view; 40: the simulated Boson's
+  ffc_at_start: true
+  # Counts -> the detector's degrees C: offset_c + gain_c_per_count * counts. The defaults are
+  # FLIR's radiometric Y16 convention (centikelvin) and how the simulator encodes its temperatures;
+  # the plain Boson is not radiometric: fit both on the camera against two targets of known
+  # temperature (`minequad hardware check` prints the median count and what it reads as).
+  calibration: {gain_c_per_count: 0.01, offset_c: -273.15}
+  timeout_s: 5.0
+# RealSense T265 odometry through pyrealsense2<=2.53.1 (pip install 'minequad[t265]'; the last
+# librealsense with the T265). Without it, switched on, the backend refuses to start, naming it.
+t265:
+  enabled: false
+  serial: null                 # the device's serial number; null: the first T265 found
+  bag: null                    # a .bag recording to replay instead of the device
+  rate_hz: 200.0               # OdomPoses published (the pose stream runs at 200 Hz)
+  timeout_s: 5.0
+# Rajant link quality from the radio tool's output (`Ts:<ms>,Iface:wlan0,Peer:<ip>,RSSI:<int>;`
+# records, each group closed by `END,<ts>;`), read from a command's stdout or a TCP stream. Off (the
+# default): the database's HeartbeatMonitor measures each link. On: set one of command or tcp, and
+# peers (IP -> node name, the LinkQuality peer); radio: the RadioConfig whose sensitivity and
+# RSSI -> bandwidth model turn RSSI into connected / bandwidth_bps.
+rajant:
+  enabled: false
+  command: null                # e.g. [/opt/rajant/bin/link-monitor, wlan0]
+  tcp: null                    # e.g. 127.0.0.1:2301
+  peers: {}                    # e.g. {10.0.0.1: basestation, 10.0.0.12: robot2}
+  radio: {sensitivity_dbm: -90.0, noise_floor_dbm: -100.0}
+  timeout_s: 5.0

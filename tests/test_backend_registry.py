@@ -34,7 +34,13 @@ def test_hardware_tables_come_from_the_registry():
     from minequad.backends.hardware.backend import NO_DRIVER, STREAM_DEVICE, ExtrinsicsConfig
 
     assert set(NO_DRIVER) | set(STREAM_DEVICE) == set(STREAMS) and not set(NO_DRIVER) & set(STREAM_DEVICE)
-    assert STREAM_DEVICE == {"lidar": "ouster", "imu": "ouster", "stereo": "zed", "bluetooth": "hc05"}
+    assert STREAM_DEVICE == {"lidar": "ouster", "imu": "ouster", "odom": "t265", "stereo": "zed",
+                             "thermal": "boson", "bluetooth": "hc05", "link": "rajant"}
+    assert set(NO_DRIVER) == {"tof_left", "tof_right", "segmentation"}
+    from minequad.backends.hardware.backend import HardwareConfig
+
+    for dev in set(STREAM_DEVICE.values()):  # each device: a config section the backend can switch
+        assert {"enabled", "timeout_s"} <= set(type(getattr(HardwareConfig(), dev)).model_fields), dev
     assert NO_DRIVER["tof_left"] == NO_DRIVER["tof_right"] == SENSORS["tof_left"].hardware.reason
     assert tuple(ExtrinsicsConfig.model_fields) == SENSOR_SITES
 

@@ -249,10 +249,12 @@ def test_streams_and_actuation_without_a_driver_are_refused():
             be.state("robot1")
         with pytest.raises(DriverMissing, match="no 'tof_left' stream: pmd pico flexx"):
             be.subscribe("robot1", "tof_left", print)
-        with pytest.raises(DriverMissing, match="no 'link' stream: .*HeartbeatMonitor"):
+        with pytest.raises(UserError, match="'link' comes from the rajant, which is switched off.*Heartbeat"):
             be.subscribe("robot1", "link", print)
-        with pytest.raises(DriverMissing, match="no 'odom' stream: RealSense T265"):
+        with pytest.raises(UserError, match=r"'odom' comes from the t265, which is switched off .*t265"):
             be.subscribe("robot1", "odom", print)
+        with pytest.raises(UserError, match=r"'thermal' comes from the boson, which is switched off"):
+            be.subscribe("robot1", "thermal", print)
         with pytest.raises(UserError, match=r"'stereo' comes from the zed, which is switched off"):
             be.subscribe("robot1", "stereo", print)
         with pytest.raises(KeyError):
@@ -271,7 +273,7 @@ def test_missing_streams_can_be_a_warning(caplog):
     try:
         with caplog.at_level("WARNING"):
             be.subscribe("robot1", "odom", print)  # the mapper subscribes to odom; it copes without
-        assert "no 'odom' stream: RealSense T265" in caplog.text
+        assert "'odom' comes from the t265, which is switched off" in caplog.text
         with pytest.raises(DriverMissing):
             be.send_twist("robot1", Twist())  # actuation is never silently dropped
     finally:

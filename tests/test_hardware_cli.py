@@ -59,6 +59,9 @@ def test_check_reports_what_answered(tmp_path):
     assert 5.0 <= hz <= 12.0
     assert "cannot open serial port /dev/minequad-test-no-hc05" in r.output
     assert "Vision 60 mainboard" in r.output and "no driver" in r.output
+    for label in ("FLIR Boson", "RealSense T265", "Rajant radio"):  # drivers now, off by default
+        assert "switched off" in next(line for line in lines if label in line), label
+    assert "HeartbeatMonitor" in r.output  # what measures the links without a Rajant
 
 
 def test_record_writes_rerun_file(tmp_path):

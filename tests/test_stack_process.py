@@ -197,7 +197,7 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
             stop(p, halt, th)
     log = (tmp_path / "stderr.log").read_text()
     assert p.returncode == 0 and "Traceback" not in log, log[-2000:]
-    assert "RealSense T265: no driver" in log  # odom: warned about, not fatal (missing_streams: warn)
+    assert "'odom' comes from the t265, which is switched off" in log  # warned about, not fatal (warn)
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["actuation"]["available"] is False and "mainboard" in summary["actuation"]["reason"]
     assert summary["stopped"] == "signal" and summary["written"]["keyframe"] >= 2

@@ -93,21 +93,17 @@ SENSORS: dict[str, Sensor] = {s.name: s for s in (
     Sensor("imu", Imu, "minequad.sensors.imu:ImuConfig", "imu", f"{_SIM}:imu", "ouster", tick="motion"),
     Sensor("tof_left", TofDepth, _TOF, "tof", f"{_SIM}:tof_left", NoDriver(_PICO)),
     Sensor("tof_right", TofDepth, _TOF, "tof", f"{_SIM}:tof_right", NoDriver(_PICO)),
-    Sensor("odom", OdomPose, "minequad.sensors.t265:T265Config", "odom", f"{_SIM}:odom", NoDriver(
-        "RealSense T265: no driver (pyrealsense2 could not be exercised without the device; "
-        "librealsense dropped the T265 after v2.53)")),
+    Sensor("odom", OdomPose, "minequad.sensors.t265:T265Config", "odom", f"{_SIM}:odom", "t265"),
     Sensor("stereo", StereoFrame, "minequad.sensors.stereo:StereoConfig", "stereo", f"{_SIM}:stereo", "zed"),
     Sensor("thermal", ThermalImage, "minequad.sensors.thermal:ThermalConfig", "thermal", f"{_SIM}:thermal",
-           NoDriver("FLIR Boson: no driver (its radiometric Y16 output could not be exercised without the "
-                    "camera)")),
+           "boson"),
     Sensor("segmentation", SegmentationImage, "minequad.sensors.segmentation:SegmentationConfig",
            "segmentation", f"{_SIM}:segmentation",
            NoDriver("ground-truth segmentation exists only in simulation"), ground_truth=True),
     Sensor("bluetooth", BluetoothScan, "minequad.sensors.bluetooth:BluetoothConfig", "bluetooth",
            f"{_SIM}:bluetooth", "hc05"),
-    Sensor("link", LinkQuality, "minequad.sensors.radio:RadioConfig", "radio", f"{_SIM}:links", NoDriver(
-        "Rajant radios: no driver (the BreadCrumb API is not public); on hardware the database's "
-        "HeartbeatMonitor (minequad.db.link) measures each link"), tick="network"),
+    Sensor("link", LinkQuality, "minequad.sensors.radio:RadioConfig", "radio", f"{_SIM}:links", "rajant",
+           tick="network"),
 )}
 """Every sensor stream: name, message, config, simulator model and hardware driver."""
 

@@ -12,6 +12,7 @@ for the body, quaternions (w, x, y, z) as in MuJoCo.
 from __future__ import annotations
 
 import enum
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -236,17 +237,57 @@ class StereoFrame:
 
 
 @dataclass(frozen=True)
+class ThermalCalibration:
+    """Boson counts to the detector's scale (degrees C, that of the training data), linear:
+    ``temperature_c = offset_c + gain_c_per_count * counts``.
+
+    The default is FLIR's radiometric Y16 convention (TLinear: counts are centikelvin). The plain
+    Boson is not radiometric, so on the robot this is a per-camera fit (hardware config
+    ``boson.calibration``); the simulator encodes its temperatures with the default and the detector
+    decodes them with it, giving back the very floats it was trained on.
+    """
+
+    gain_c_per_count: float = 0.01
+    offset_c: float = -273.15
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.gain_c_per_count) and self.gain_c_per_count > 0):
+            raise ValueError(f"ThermalCalibration.gain_c_per_count must be positive, "
+                             f"got {self.gain_c_per_count}")
+        if not np.isfinite(self.offset_c):
+            raise ValueError(f"ThermalCalibration.offset_c must be finite, got {self.offset_c}")
+
+    def to_celsius(self, counts: np.ndarray) -> np.ndarray:
+        """float32 degrees C; in float64 on the way, so float counts from :meth:`to_counts` of a float32
+        temperature come back as exactly that float32 (the rounding error is far below its last bit)."""
+        return (self.offset_c + self.gain_c_per_count * np.asarray(counts, np.float64)).astype(np.float32)
+
+    def to_counts(self, temperature_c: np.ndarray) -> np.ndarray:
+        """float64 counts of a temperature (the simulator's camera: unquantized, see :meth:`to_celsius`)."""
+        return (np.asarray(temperature_c, np.float64) - self.offset_c) / self.gain_c_per_count
+
+
+@dataclass(frozen=True)
 class ThermalImage:
-    """FLIR Boson: per-pixel temperature in degrees Celsius."""
+    """FLIR Boson: raw counts (Y16 ``uint16`` from the camera, float from the simulator) and the
+    calibration that turns them into the detector's degrees C (``temperature_c``)."""
 
     stamp: float
     frame: str
-    temperature_c: np.ndarray
+    counts: np.ndarray
     intrinsics: CameraIntrinsics
+    calibration: ThermalCalibration = field(default_factory=ThermalCalibration)
 
     def __post_init__(self) -> None:
-        _check_array("ThermalImage.temperature_c", self.temperature_c, 2, "f",
+        _check_array("ThermalImage.counts", self.counts, 2, "uf",
                      (self.intrinsics.height, self.intrinsics.width))
+
+    @functools.cached_property
+    def temperature_c(self) -> np.ndarray:
+        """(H, W) float32 degrees C on the detector's scale, computed once."""
+        t = self.calibration.to_celsius(self.counts)
+        t.setflags(write=False)  # shared by every reader of this message
+        return t
 
 
 @dataclass(frozen=True)

@@ -37,9 +37,14 @@ def link_quality(stamp: float, peer: str, distance_m: float, bends: float, cfg: 
                  rng: np.random.Generator | None) -> LinkQuality:
     rssi = rssi_dbm(distance_m, bends, cfg, rng)
     connected = bool(rssi >= cfg.sensitivity_dbm)
-    bw = 0.0
-    if connected:
-        snr = 10 ** ((rssi - cfg.noise_floor_dbm) / 10)
-        bw = min(cfg.bandwidth_cap_bps, cfg.spectral_efficiency * cfg.channel_bandwidth_hz * np.log2(1 + snr))
+    bw = bandwidth_bps(rssi, cfg) if connected else 0.0
     return LinkQuality(stamp=float(stamp), peer=peer, connected=connected,
                        rssi_dbm=rssi if np.isfinite(rssi) else -200.0, bandwidth_bps=float(bw))
+
+
+def bandwidth_bps(rssi: float, cfg: RadioConfig) -> float:
+    """Shannon capacity at the link's SNR, capped at what the mesh radios deliver (also the Rajant
+    driver's estimate from a measured RSSI)."""
+    snr = 10 ** ((rssi - cfg.noise_floor_dbm) / 10)
+    return float(min(cfg.bandwidth_cap_bps,
+                     cfg.spectral_efficiency * cfg.channel_bandwidth_hz * np.log2(1 + snr)))

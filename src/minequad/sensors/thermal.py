@@ -16,7 +16,9 @@ import numpy as np
 import pydantic
 
 from minequad.config import BaseConfig
-from minequad.messages import CameraIntrinsics, ThermalImage
+from minequad.messages import CameraIntrinsics, ThermalCalibration, ThermalImage
+
+SIM_CALIBRATION = ThermalCalibration()  # the default: what the hardware config's boson.calibration starts as
 
 
 class ThermalConfig(BaseConfig):
@@ -35,8 +37,9 @@ class ThermalConfig(BaseConfig):
         return int(w), int(h)
 
 
-def thermal_image(stamp: float, geom_ids: np.ndarray, geom_temperature: np.ndarray, k: CameraIntrinsics,
-                  cfg: ThermalConfig, rng: np.random.Generator | None, frame: str = "boson") -> ThermalImage:
+def scene_temperature(geom_ids: np.ndarray, geom_temperature: np.ndarray, k: CameraIntrinsics,
+                      cfg: ThermalConfig, rng: np.random.Generator | None) -> np.ndarray:
+    """(H, W) float32 degrees C the camera sees: what the detector was trained on."""
     seen = geom_ids >= 0
     t = np.where(seen, geom_temperature[np.where(seen, geom_ids, 0)], cfg.background_c).astype(np.float32)
     if cfg.blur_px > 0:
@@ -45,7 +48,17 @@ def thermal_image(stamp: float, geom_ids: np.ndarray, geom_temperature: np.ndarr
     t -= cfg.vignetting_c * _radius2(w, h, k.cx, k.cy)
     if cfg.noise and rng is not None:
         t += cfg.netd_c * rng.standard_normal(size=t.shape, dtype=np.float32)
-    return ThermalImage(stamp=float(stamp), frame=frame, temperature_c=t, intrinsics=k)
+    return t
+
+
+def thermal_image(stamp: float, geom_ids: np.ndarray, geom_temperature: np.ndarray, k: CameraIntrinsics,
+                  cfg: ThermalConfig, rng: np.random.Generator | None, frame: str = "boson") -> ThermalImage:
+    """The scene as counts, as the Boson delivers it, through the inverse of the default calibration
+    (the hardware config's default too); left unquantized so that the detector decodes exactly
+    :func:`scene_temperature` (no retraining for the switch to counts)."""
+    t = scene_temperature(geom_ids, geom_temperature, k, cfg, rng)
+    return ThermalImage(stamp=float(stamp), frame=frame, counts=SIM_CALIBRATION.to_counts(t), intrinsics=k,
+                        calibration=SIM_CALIBRATION)
 
 
 @functools.lru_cache(maxsize=4)

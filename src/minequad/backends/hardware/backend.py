@@ -1,9 +1,10 @@
 """HardwareBackend: the real robot's sensors behind the Backend interface, on a wall clock.
 
-Each device runs in its own thread (:mod:`.ouster`, :mod:`.hc05`, :mod:`.zed`) and puts typed
-messages on one queue, stamped on the backend's ``WallClock``; ``advance(t)`` waits until wall time
-``t`` and delivers what arrived, in stamp order within what is waiting, on the caller's thread, so
-nodes see the same single-threaded callbacks as in simulation. A device that does not answer within
+Each device runs in its own thread (:mod:`.ouster`, :mod:`.hc05`, :mod:`.zed`, :mod:`.boson`,
+:mod:`.t265`, :mod:`.rajant`) and puts typed messages on one queue, stamped on the backend's
+``WallClock``; ``advance(t)`` waits until wall time ``t`` and delivers what arrived, in stamp order
+within what is waiting, on the caller's thread, so nodes see the same single-threaded callbacks as
+in simulation. A device that does not answer within
 its timeout at start-up, or stops, is a ``UserError`` naming it and its address.
 
 Streams with no driver here are refused by name at ``subscribe`` (:data:`NO_DRIVER`, from the
@@ -25,8 +26,11 @@ import numpy as np
 import pydantic
 
 from minequad.backend import SENSOR_SITES, SENSORS, Backend, Capabilities, NoDriver, check_stream
+from minequad.backends.hardware.boson import BosonConfig, BosonDriver
 from minequad.backends.hardware.hc05 import Hc05Driver
 from minequad.backends.hardware.ouster import OusterDriver, fetch_metadata, fetch_metadata_tcp, load_metadata
+from minequad.backends.hardware.rajant import RajantConfig, RajantDriver
+from minequad.backends.hardware.t265 import T265DeviceConfig, T265Driver
 from minequad.backends.hardware.zed import RESOLUTIONS, ZedDriver, load_zed_calibration
 from minequad.clock import WallClock
 from minequad.config import BaseConfig, load_config
@@ -120,6 +124,9 @@ class HardwareConfig(BaseConfig):
     extrinsics: ExtrinsicsConfig = ExtrinsicsConfig()
     # World-from-body at the start where one is known (e.g. DARPA's gate calibration); None: unknown.
     initial_pose: Extrinsic | None = None
+    boson: BosonConfig = BosonConfig()  # FLIR Boson (thermal): Y16 video + serial control
+    t265: T265DeviceConfig = T265DeviceConfig()  # RealSense T265 odometry (optional pyrealsense2)
+    rajant: RajantConfig = RajantConfig()  # Rajant link quality; off: the database's heartbeats
 
 
 NO_DRIVER: dict[str, str] = {n: s.hardware.reason for n, s in SENSORS.items()
@@ -132,10 +139,14 @@ MAINBOARD = ("Vision 60 mainboard: no driver; Ghost Robotics' UDP twist/mode pro
 
 
 def device_enabled(cfg: HardwareConfig, device: str) -> bool:
-    """Whether ``device`` (ouster, hc05, zed) is switched on; ``zed.stereo.enabled: false`` also turns
-    the camera off."""
+    """Whether ``device`` (ouster, hc05, zed, boson, t265, rajant) is switched on;
+    ``zed.stereo.enabled: false`` also turns the camera off."""
     on = bool(getattr(cfg, device).enabled)
     return on and cfg.zed.stereo.enabled if device == "zed" else on
+
+
+WHEN_OFF = {"rajant": "; the database's HeartbeatMonitor (minequad.db.link) measures each link"}
+"""What stands in for a switched-off device, said where its stream is refused."""
 
 
 class DriverMissing(UserError):
@@ -173,6 +184,12 @@ class HardwareBackend(Backend):
                 z = cfg.zed
                 cal = load_zed_calibration(z.calibration, z.stereo.resolution)
                 self.drivers["zed"] = ZedDriver(z.device, cal, z.stereo, self.clock.now, self._emit)
+            if cfg.boson.enabled:
+                self.drivers["boson"] = BosonDriver(cfg.boson, self.clock.now, self._emit)
+            if cfg.t265.enabled:
+                self.drivers["t265"] = T265Driver(cfg.t265, self.clock.now, self._emit)
+            if cfg.rajant.enabled:
+                self.drivers["rajant"] = RajantDriver(cfg.rajant, self.clock.now, self._emit)
             for d in self.drivers.values():
                 d.start()
             if wait:
@@ -243,7 +260,7 @@ class HardwareBackend(Backend):
         elif STREAM_DEVICE[stream] not in self.drivers:
             dev = STREAM_DEVICE[stream]
             self._missing(UserError(f"hardware backend: {stream!r} comes from the {dev}, which is switched "
-                                    f"off in the config ({dev}.enabled: false)"))
+                                    f"off in the config ({dev}.enabled: false){WHEN_OFF.get(dev, '')}"))
         self._subs[stream].append(callback)
 
     def _missing(self, err: UserError) -> None:
@@ -318,6 +335,8 @@ def load_hardware_config(path: Path | None, overrides: list[str] | None = None) 
             cfg.ouster.metadata = base / cfg.ouster.metadata
         if not cfg.zed.calibration.is_absolute():
             cfg.zed.calibration = base / cfg.zed.calibration
+        if cfg.t265.bag is not None and not cfg.t265.bag.is_absolute():
+            cfg.t265.bag = base / cfg.t265.bag
     if cfg.zed.enabled and cfg.zed.stereo.resolution not in RESOLUTIONS:
         raise UserError(f"zed.stereo.resolution: {cfg.zed.stereo.resolution} is not a ZED Mini mode")
     return cfg

@@ -17,6 +17,7 @@ from minequad.backends.hardware.backend import (
     MAINBOARD,
     NO_DRIVER,
     STREAM_DEVICE,
+    WHEN_OFF,
     HardwareBackend,
     HardwareConfig,
     device_enabled,
@@ -29,7 +30,8 @@ app = typer.Typer(help="The real robot: probe devices, record them, replay recor
                   pretty_exceptions_enable=False, add_completion=False)
 
 DEFAULT_CONFIG = config_path("hardware.yaml")
-DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)"}
+DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)",
+           "boson": "FLIR Boson", "t265": "RealSense T265", "rajant": "Rajant radio"}
 ConfigOpt = Annotated[Path | None, typer.Option("--config", show_default=False,
                                                  help="Hardware YAML (default: configs/hardware.yaml).")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Override a setting: key.path=value.")]
@@ -44,6 +46,14 @@ def _address(cfg: HardwareConfig, dev: str) -> str:
     if dev == "ouster":
         o = cfg.ouster
         return f"{o.host} (UDP {o.lidar_port}/{o.imu_port})"
+    if dev == "boson":
+        return f"{cfg.boson.device}" + (f" + {cfg.boson.serial}" if cfg.boson.serial else "")
+    if dev == "t265":
+        t = cfg.t265
+        return str(t.bag) if t.bag is not None else (t.serial or "first T265")
+    if dev == "rajant":
+        r = cfg.rajant
+        return r.tcp or (" ".join(r.command) if r.command else "(no source)")
     return str(getattr(cfg, dev).device)
 
 
@@ -61,6 +71,20 @@ def _details(dev: str, be: HardwareBackend, counts: Counter[str], seconds: float
     if dev == "hc05":
         c = d.counters
         return f"{rates}; firmware {d.version or '?'}; {c.replies} replies, {c.garbage_lines} noise lines"
+    if dev == "boson":
+        c, cal = d.counters, d.cal
+        fpa = f"FPA {d.fpa_c:.1f} C" if d.fpa_c is not None else "no control port"
+        med = d.last_median_count
+        scene = (f"median {med:.0f} counts = {cal.to_celsius(med):.1f} C with boson.calibration"
+                 if med is not None else "no frame")
+        return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed; {fpa}; {scene}"
+    if dev == "t265":
+        return f"{rates}; {d.counters.low_confidence} of {d.counters.poses} poses with low confidence"
+    if dev == "rajant":
+        c = d.counters
+        heard = ", ".join(sorted(c.unknown_peers))
+        unknown = f"; unconfigured peers heard: {heard}" if heard else ""
+        return f"{rates}; {c.groups} groups, {c.records} records, {c.garbage} unparsed{unknown}"
     c = d.counters
     return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed"
 
@@ -80,7 +104,8 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
     failed = 0
     for dev, label in DEVICES.items():
         if not device_enabled(cfg, dev):
-            table.add_row(label, _address(cfg, dev), "[dim]switched off[/]", "")
+            table.add_row(label, _address(cfg, dev), "[dim]switched off[/]",
+                          WHEN_OFF.get(dev, "").removeprefix("; "))
             continue
         one = cfg.model_copy(deep=True)
         for other in DEVICES:
@@ -102,9 +127,7 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
         finally:
             if be is not None:
                 be.close()
-    for label, stream in (("pmd pico flexx x2", "tof_left"), ("RealSense T265", "odom"),
-                          ("FLIR Boson", "thermal"), ("Rajant radio", "link")):
-        table.add_row(label, "", "[yellow]no driver[/]", NO_DRIVER[stream])
+    table.add_row("pmd pico flexx x2", "", "[yellow]no driver[/]", NO_DRIVER["tof_left"])
     table.add_row("Vision 60 mainboard", "", "[yellow]no driver[/]", MAINBOARD)
     console.print(table)
     if failed:

@@ -1,0 +1,269 @@
+"""FLIR Boson: the serial frame (CRC, escapes) against FLIR's SDK rule, a control round trip over a
+real pseudo-terminal with a device emulator, Y16 frames to ThermalImage, and the simulator's counts."""
+
+from __future__ import annotations
+
+import os
+import select
+import struct
+import threading
+
+import numpy as np
+import pytest
+
+from minequad.backends.hardware import boson
+from minequad.backends.hardware.boson import (
+    FFC,
+    FPA_TEMPERATURE,
+    BosonCalibrationConfig,
+    BosonConfig,
+    BosonControl,
+    BosonError,
+    FrameReader,
+    decode_frame,
+    encode_frame,
+)
+from minequad.errors import UserError
+from minequad.messages import CameraIntrinsics, ThermalCalibration, ThermalImage
+
+
+def sdk_crc(data: bytes, crc: int = 0x1D0F) -> int:
+    """FLIR's ``ByteCRC16`` loop (Boson SDK FLR_SLP), table built from the CCITT polynomial 0x1021:
+    an implementation independent of binascii."""
+    table = []
+    for i in range(256):
+        c = i << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021 if c & 0x8000 else c << 1) & 0xFFFF
+        table.append(c)
+    for b in data:
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+    return crc
+
+
+def test_crc_is_ccitt_with_flirs_init():
+    assert boson.crc16(b"123456789") == 0xE5CC  # the catalogued check value of CRC-16/AUG-CCITT
+    assert sdk_crc(b"123456789") == 0xE5CC
+    rng = np.random.default_rng(0)
+    for n in (1, 13, 200):
+        data = rng.integers(0, 256, n).astype(np.uint8).tobytes()
+        assert boson.crc16(data) == sdk_crc(data)
+
+
+def test_command_frame_worked_example():
+    # FPA temperature, sequence 1: marker, channel 0, seq, function id, 0xFFFFFFFF, CRC over channel..status
+    body = bytes.fromhex("00 00000001 00050030 FFFFFFFF")
+    crc = sdk_crc(body)
+    assert crc == 0x4966
+    assert encode_frame(1, FPA_TEMPERATURE) == bytes.fromhex("8E") + body + crc.to_bytes(2, "big") + b"\xAE"
+    assert encode_frame(1, FPA_TEMPERATURE).hex() == "8e000000000100050030ffffffff4966ae"
+    p = decode_frame(encode_frame(1, FPA_TEMPERATURE))
+    assert (p.channel, p.sequence, p.function_id, p.status) == (0, 1, FPA_TEMPERATURE, 0xFFFFFFFF)
+    assert p.data == b""
+
+
+def test_escape_rule():
+    assert boson.escape(bytes([0x8E, 0x9E, 0xAE, 0x00, 0x81])) == bytes.fromhex("9E81 9E91 9EA1 00 81")
+    assert boson.unescape(bytes.fromhex("9E81 9E91 9EA1 00 81")) == bytes([0x8E, 0x9E, 0xAE, 0x00, 0x81])
+    # markers in the data are escaped and the CRC is of the unescaped bytes
+    data = bytes([0x8E, 0xAE, 0x9E, 0x01])
+    f = encode_frame(7, 0x00050001, data, status=0)
+    assert 0x8E not in f[1:-1] and 0xAE not in f[1:-1]
+    body = struct.pack(">BIII", 0, 7, 0x00050001, 0) + data
+    assert f == b"\x8E" + boson.escape(body + sdk_crc(body).to_bytes(2, "big")) + b"\xAE"
+    assert decode_frame(f).data == data
+    # the CRC bytes are escaped too: FFC with sequence 27 has CRC 0x9E3A
+    f = encode_frame(27, FFC)
+    assert f[-4:] == bytes.fromhex("9E 91 3A AE") and sdk_crc(f[1:14]) == 0x9E3A
+    assert decode_frame(f).sequence == 27
+
+
+def test_damaged_frames_are_named():
+    f = bytearray(encode_frame(1, FFC))
+    f[5] ^= 0x01
+    with pytest.raises(ValueError, match="CRC mismatch: frame says 0x"):
+        decode_frame(bytes(f))
+    with pytest.raises(ValueError, match="frame too short"):
+        decode_frame(b"\x8E\x00\x01\xAE")
+    with pytest.raises(ValueError, match="escape byte 0x9E followed by 0x22"):
+        decode_frame(b"\x8E\x00\x9E\x22\xAE")
+    with pytest.raises(ValueError, match="must start with 0x8E"):
+        decode_frame(b"\x00\x01")
+
+
+def test_frame_reader_resynchronises():
+    r = FrameReader()
+    a, b = encode_frame(1, FFC), encode_frame(2, FPA_TEMPERATURE)
+    cut = a[:6]  # a frame cut short by a reset, then a whole one
+    stream = b"boot noise\r\n" + cut + a + b
+    got = []
+    for i in range(0, len(stream), 5):
+        got += r.feed(stream[i:i + 5])
+    assert got == [a, b]
+    assert r.skipped_bytes == len(b"boot noise\r\n") + len(cut)
+
+
+class BosonDevice(threading.Thread):
+    """The camera's side of the control port (pty master): answers FFC and FPA temperature."""
+
+    def __init__(self, fpa_decic: int = 0x00AE, mute: bool = False):
+        super().__init__(daemon=True)
+        self.master, self.slave = os.openpty()
+        self.path = os.ttyname(self.slave)
+        self.fpa_decic, self.mute = fpa_decic, mute  # 0x00AE = 17.4 C: an end marker in the data
+        self.ffcs = 0
+        self.requests: list[boson.Packet] = []
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        reader = FrameReader()
+        while not self._halt.is_set():
+            r, _, _ = select.select([self.master], [], [], 0.02)
+            if not r:
+                continue
+            try:
+                chunk = os.read(self.master, 1024)
+            except OSError:
+                return
+            for raw in reader.feed(chunk):
+                p = decode_frame(raw)
+                self.requests.append(p)
+                if self.mute:
+                    continue
+                if p.function_id == FFC:
+                    self.ffcs += 1
+                    reply = encode_frame(p.sequence, FFC, status=0)
+                elif p.function_id == FPA_TEMPERATURE:
+                    data = struct.pack(">h", self.fpa_decic)
+                    reply = encode_frame(p.sequence, FPA_TEMPERATURE, data, status=0)
+                else:  # FLR_RESULT: not a function this emulator knows
+                    reply = encode_frame(p.sequence, p.function_id, status=0x00000203)
+                os.write(self.master, b"\x00debug\x8e\x99" + reply)  # noise and a cut frame first
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join(1.0)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+@pytest.fixture
+def device():
+    d = BosonDevice()
+    d.start()
+    yield d
+    d.stop()
+
+
+def test_control_round_trip_over_a_pty(device):
+    port = boson.open_serial(device.path)
+    try:
+        c = BosonControl(port)
+        assert c.fpa_temperature_c() == pytest.approx(17.4)
+        c.ffc()
+        assert device.ffcs == 1
+        with pytest.raises(BosonError, match=r"function 0x00050002: the camera returned error 0x00000203"):
+            c.command(0x00050002)
+        assert [p.sequence for p in device.requests] == [1, 2, 3]
+        assert all(p.status == 0xFFFFFFFF for p in device.requests)
+        device.fpa_decic = -52  # a cold camera: int16
+        assert c.fpa_temperature_c() == pytest.approx(-5.2)
+        device.mute = True
+        with pytest.raises(BosonError, match=r"no reply to function 0x00050030 within 0.2 s"):
+            c.fpa_temperature_c(timeout_s=0.2)
+    finally:
+        port.close()
+
+
+def test_y16_frame_to_thermal_image():
+    k = boson.boson_intrinsics((320, 256), 40.0)
+    assert k.fy == pytest.approx(128 / np.tan(np.deg2rad(20))) and (k.cx, k.cy) == (159.5, 127.5)
+    counts = np.full((256, 320), 28515, np.uint16)  # 12.0 C in centikelvin
+    counts[100:110, 50:60] = 30815  # 35.0 C: a survivor
+    cal = BosonCalibrationConfig().calibration()
+    img = boson.thermal_from_frame(2.0, counts, k, cal)
+    assert img.counts.dtype == np.uint16 and img.temperature_c.dtype == np.float32
+    assert img.temperature_c[0, 0] == pytest.approx(12.0, abs=1e-4)
+    assert img.temperature_c[105, 55] == pytest.approx(35.0, abs=1e-4)
+    # some OpenCV builds hand Y16 over as raw little-endian bytes
+    raw = counts.astype("<u2").tobytes()
+    img2 = boson.thermal_from_frame(2.0, np.frombuffer(raw, np.uint8).reshape(1, -1), k, cal)
+    np.testing.assert_array_equal(img2.counts, counts)
+    # a plain Boson's fit: 0.04 C/count with 8000 counts at 10 C
+    fit = BosonCalibrationConfig(gain_c_per_count=0.04, offset_c=10.0 - 0.04 * 8000).calibration()
+    img3 = boson.thermal_from_frame(2.0, np.full((256, 320), 8625, np.uint16), k, fit)
+    assert img3.temperature_c[5, 5] == pytest.approx(35.0, abs=1e-4)
+    with pytest.raises(ValueError, match=r"is not Y16 320x256 \(is boson.resolution right"):
+        boson.thermal_from_frame(2.0, np.zeros((512, 640), np.uint16), k, cal)
+    with pytest.raises(ValueError, match="gain_c_per_count must be positive"):
+        ThermalCalibration(gain_c_per_count=0.0)
+
+
+def today_scene(ids, temps, k, cfg, rng):
+    """The simulator's thermal image as it was before counts (the detector's training input)."""
+    import cv2
+
+    seen = ids >= 0
+    t = np.where(seen, temps[np.where(seen, ids, 0)], cfg.background_c).astype(np.float32)
+    t = cv2.GaussianBlur(t, (0, 0), cfg.blur_px) if cfg.blur_px > 0 else t
+    v, u = np.mgrid[0:k.height, 0:k.width]
+    r2 = (((u - k.cx) ** 2 + (v - k.cy) ** 2) / (k.cx**2 + k.cy**2)).astype(np.float32)
+    t -= cfg.vignetting_c * r2
+    if cfg.noise and rng is not None:
+        t += cfg.netd_c * rng.standard_normal(size=t.shape, dtype=np.float32)
+    return t
+
+
+def test_the_simulator_emits_counts_the_detector_decodes_to_todays_values():
+    from minequad.sensors.thermal import ThermalConfig, thermal_image
+
+    k = CameraIntrinsics(320, 256, 351.7, 351.7, 159.5, 127.5)
+    rng = np.random.default_rng(3)
+    temps = np.array([12.0, 35.0, 45.0, 11.5, -3.0, 0.2, 150.0])  # around 0 C too, where floats are finest
+    ids = rng.integers(-1, len(temps), (256, 320))
+    for cfg in (ThermalConfig(), ThermalConfig(blur_px=0.0, noise=False),
+                ThermalConfig(background_c=0.0, vignetting_c=3.0)):
+        img = thermal_image(1.0, ids, temps, k, cfg, np.random.default_rng(7))
+        want = today_scene(ids, temps, k, cfg, np.random.default_rng(7))
+        assert img.calibration == ThermalCalibration() == BosonCalibrationConfig().calibration()
+        assert img.counts.dtype == np.float64 and float(np.median(img.counts)) > 27000  # counts, not C
+        assert img.temperature_c.dtype == np.float32
+        assert img.temperature_c.tobytes() == want.tobytes()  # bit for bit: no retraining
+    grid = np.concatenate([np.linspace(-60, 400, 200001, dtype=np.float32),
+                           rng.normal(12, 5, 100000).astype(np.float32)]).reshape(300001, 1)
+    cal = ThermalCalibration()
+    assert cal.to_celsius(cal.to_counts(grid)).tobytes() == grid.tobytes()
+
+
+def test_thermal_image_checks_its_counts():
+    k = CameraIntrinsics(4, 2, 1.0, 1.0, 1.5, 0.5)
+    with pytest.raises(ValueError, match=r"ThermalImage.counts: axis 0 must have size 2"):
+        ThermalImage(0.0, "boson", np.zeros((3, 4), np.uint16), k)
+    with pytest.raises(ValueError, match=r"ThermalImage.counts: dtype int32 not allowed"):
+        ThermalImage(0.0, "boson", np.zeros((2, 4), np.int32), k)
+    img = ThermalImage(0.0, "boson", np.full((2, 4), 27315, np.uint16), k)
+    np.testing.assert_allclose(img.temperature_c, 0.0, atol=1e-6)
+    assert not img.temperature_c.flags.writeable  # shared by every reader
+
+
+def test_missing_devices_are_named(tmp_path):
+    from minequad.backends.hardware import HardwareBackend, HardwareConfig
+
+    with pytest.raises(UserError, match=r"boson: cannot open control port /dev/minequad-test-no-boson: No "):
+        boson.BosonDriver(BosonConfig(enabled=True, serial="/dev/minequad-test-no-boson"), float, print)
+    with pytest.raises(UserError, match=r"boson: cannot open video device /dev/minequad-test-no-video"):
+        boson.BosonDriver(BosonConfig(enabled=True, device="/dev/minequad-test-no-video", serial=None),
+                          float, print)
+    cfg = HardwareConfig()
+    for dev in ("ouster", "hc05", "zed"):
+        getattr(cfg, dev).enabled = False
+    cfg.boson = BosonConfig(enabled=True, device=str(tmp_path / "none"), serial=None)
+    with pytest.raises(UserError, match="boson: cannot open video device"):
+        HardwareBackend(cfg)
+    cfg.boson.enabled = False
+    be = HardwareBackend(cfg)
+    try:
+        with pytest.raises(UserError, match=r"'thermal' comes from the boson, which is switched off"):
+            be.subscribe("robot1", "thermal", print)
+    finally:
+        be.close()
