@@ -7,6 +7,7 @@ import os
 import select
 import struct
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -267,3 +268,63 @@ def test_missing_devices_are_named(tmp_path):
             be.subscribe("robot1", "thermal", print)
     finally:
         be.close()
+
+
+class Y16Capture:
+    """cv2.VideoCapture's part the driver uses, as a V4L2 Boson in Y16 mode answers it."""
+
+    opened: list = []
+
+    def __init__(self, source, api):
+        import cv2
+
+        self.source, self.api, self.props = source, api, []
+        self.cv2 = cv2
+        self.n = 0
+        Y16Capture.opened.append(self)
+
+    def isOpened(self):  # noqa: N802 - OpenCV's name
+        return True
+
+    def set(self, prop, value):
+        self.props.append((prop, value))
+        return True
+
+    def read(self):
+        time.sleep(1 / 60)
+        self.n += 1
+        fourcc = dict(self.props).get(self.cv2.CAP_PROP_FOURCC)
+        if fourcc != self.cv2.VideoWriter_fourcc(*"Y16 "):
+            return True, np.zeros((256, 320, 3), np.uint8)  # what an 8-bit AGC stream would give
+        return True, np.full((256, 320), 28515 + self.n, np.uint16)
+
+    def release(self):
+        pass
+
+
+def test_driver_publishes_calibrated_frames(device, monkeypatch):
+    import cv2
+
+    monkeypatch.setattr(cv2, "VideoCapture", Y16Capture)
+    got = []
+    cfg = BosonConfig(enabled=True, device="3", serial=device.path, rate_hz=20.0)
+    d = boson.BosonDriver(cfg, time.monotonic, lambda s, m: got.append((s, m)))
+    try:
+        d.start()
+        d.wait_ready(5.0)
+        deadline = time.monotonic() + 5
+        while len(got) < 6 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        d.close()
+    cap = Y16Capture.opened[-1]
+    assert (cap.source, cap.api) == (3, cv2.CAP_V4L2)
+    props = [p for p, _ in cap.props]
+    assert props.index(cv2.CAP_PROP_FOURCC) < props.index(cv2.CAP_PROP_CONVERT_RGB)  # the order matters
+    assert d.fpa_c == pytest.approx(17.4) and device.ffcs == 1
+    assert [s for s, _ in got[:3]] == ["thermal"] * 3
+    m = got[0][1]
+    assert m.frame == "boson" and m.counts.dtype == np.uint16 and 12.0 < float(m.temperature_c[0, 0]) < 12.1
+    gaps = np.diff([m.stamp for _, m in got])
+    assert 0.04 < gaps.mean() < 0.08 and gaps.min() > 0.02  # 20 Hz on average out of a 60 Hz camera
+    assert d.counters.frames_grabbed > d.counters.frames_published
