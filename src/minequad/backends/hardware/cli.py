@@ -16,6 +16,7 @@ from rich.table import Table
 from minequad.backends.hardware.backend import (
     NO_DRIVER,
     STREAM_DEVICE,
+    WHEN_OFF,
     HardwareBackend,
     HardwareConfig,
     device_enabled,
@@ -30,6 +31,7 @@ app = typer.Typer(help="The real robot: probe devices, record them, replay recor
 
 DEFAULT_CONFIG = config_path("hardware.yaml")
 DEVICES = {"ouster": "Ouster OS-1 64", "hc05": "HC-05 Bluetooth", "zed": "ZED Mini (UVC)",
+           "boson": "FLIR Boson", "t265": "RealSense T265", "rajant": "Rajant radio",
            "mainboard": "Vision 60 mainboard (MBLink)"}
 ConfigOpt = Annotated[Path | None, typer.Option("--config", show_default=False,
                                                  help="Hardware YAML (default: configs/hardware.yaml).")]
@@ -48,6 +50,14 @@ def _address(cfg: HardwareConfig, dev: str) -> str:
     if dev == "mainboard":
         m = cfg.mainboard
         return f"{m.host} (UDP {m.command_port}, telemetry on {m.telemetry_port})"
+    if dev == "boson":
+        return f"{cfg.boson.device}" + (f" + {cfg.boson.serial}" if cfg.boson.serial else "")
+    if dev == "t265":
+        t = cfg.t265
+        return str(t.bag) if t.bag is not None else (t.serial or "first T265")
+    if dev == "rajant":
+        r = cfg.rajant
+        return r.tcp or (" ".join(r.command) if r.command else "(no source)")
     return str(getattr(cfg, dev).device)
 
 
@@ -72,6 +82,20 @@ def _details(dev: str, be: HardwareBackend, counts: Counter[str], seconds: float
         return (f"{rate:.0f} telemetry messages/s; {d.state().mode.value}, "
                 f"estop {'on' if st.estop else 'off'}, "
                 f"battery {batt}, tilt {tilt_deg(st.quaternion):.0f} deg")
+    if dev == "boson":
+        c, cal = d.counters, d.cal
+        fpa = f"FPA {d.fpa_c:.1f} C" if d.fpa_c is not None else "no control port"
+        med = d.last_median_count
+        scene = (f"median {med:.0f} counts = {cal.to_celsius(med):.1f} C with boson.calibration"
+                 if med is not None else "no frame")
+        return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed; {fpa}; {scene}"
+    if dev == "t265":
+        return f"{rates}; {d.counters.low_confidence} of {d.counters.poses} poses with low confidence"
+    if dev == "rajant":
+        c = d.counters
+        heard = ", ".join(sorted(c.unknown_peers))
+        unknown = f"; unconfigured peers heard: {heard}" if heard else ""
+        return f"{rates}; {c.groups} groups, {c.records} records, {c.garbage} unparsed{unknown}"
     c = d.counters
     return f"{rates}; {c.frames_grabbed / seconds:.1f} frames/s grabbed"
 
@@ -91,7 +115,8 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
     failed = 0
     for dev, label in DEVICES.items():
         if not device_enabled(cfg, dev):
-            table.add_row(label, _address(cfg, dev), "[dim]switched off[/]", "")
+            table.add_row(label, _address(cfg, dev), "[dim]switched off[/]",
+                          WHEN_OFF.get(dev, "").removeprefix("; "))
             continue
         one = cfg.model_copy(deep=True)
         for other in DEVICES:
@@ -117,6 +142,8 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
     for label, stream in (("pmd pico flexx x2", "tof_left"), ("RealSense T265", "odom"),
                           ("FLIR Boson", "thermal"), ("Rajant radio", "link")):
         table.add_row(label, "", "[yellow]no driver[/]", NO_DRIVER[stream])
+    table.add_row("pmd pico flexx x2", "", "[yellow]no driver[/]", NO_DRIVER["tof_left"])
+    table.add_row("Vision 60 mainboard", "", "[yellow]no driver[/]", MAINBOARD)
     console.print(table)
     if failed:
         raise typer.Exit(1)
