@@ -131,7 +131,7 @@ def test_mapping_node_takes_mounts_and_start_from_the_backend():
     np.testing.assert_allclose(want, b.world.robot("robot2").site_pose("lidar").matrix(), atol=1e-9)
     b.close()
     cfg = HardwareConfig(missing_streams="warn")
-    for dev in ("ouster", "hc05", "zed"):
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, dev).enabled = False
     cfg.extrinsics.lidar = cfg.extrinsics.lidar.model_copy(update={"position": (0.1, 0.0, 0.3)})
     hw = HardwareBackend(cfg)

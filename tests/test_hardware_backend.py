@@ -233,7 +233,7 @@ def test_streams_and_actuation_without_a_driver_are_refused():
         np.testing.assert_allclose(ext["lidar"].position, [0.05, 0.0, 0.2115])
         caps = be.capabilities("robot1")
         assert not caps.actuation and not caps.ground_truth and caps.streams == frozenset()
-        assert caps.actuation_reason.startswith("Vision 60 mainboard: no driver")
+        assert "mainboard.enabled: false" in caps.actuation_reason
         with pytest.raises(DriverMissing, match="state: " + re.escape(caps.actuation_reason)):
             be.state("robot1")
         assert be.initial_pose("robot1") is None
@@ -241,11 +241,11 @@ def test_streams_and_actuation_without_a_driver_are_refused():
             be.beam_geometry("robot1")
         with pytest.raises(KeyError, match="no robot 'robot2'"):
             be.extrinsics("robot2")
-        with pytest.raises(DriverMissing, match="send_twist: Vision 60 mainboard: no driver"):
+        with pytest.raises(DriverMissing, match="send_twist: the Vision 60 mainboard is switched off"):
             be.send_twist("robot1", Twist(0.5, 0, 0))
-        with pytest.raises(DriverMissing, match="set_mode: Vision 60 mainboard"):
+        with pytest.raises(DriverMissing, match="set_mode: the Vision 60 mainboard"):
             be.set_mode("robot1", Mode.WALK)
-        with pytest.raises(DriverMissing, match="state: Vision 60 mainboard"):
+        with pytest.raises(DriverMissing, match="state: the Vision 60 mainboard"):
             be.state("robot1")
         with pytest.raises(DriverMissing, match="no 'tof_left' stream: pmd pico flexx"):
             be.subscribe("robot1", "tof_left", print)

@@ -256,7 +256,7 @@ def test_missing_devices_are_named(tmp_path):
         boson.BosonDriver(BosonConfig(enabled=True, device="/dev/minequad-test-no-video", serial=None),
                           float, print)
     cfg = HardwareConfig()
-    for dev in ("ouster", "hc05", "zed"):
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, dev).enabled = False
     cfg.boson = BosonConfig(enabled=True, device=str(tmp_path / "none"), serial=None)
     with pytest.raises(UserError, match="boson: cannot open video device"):

@@ -37,7 +37,7 @@ def write_config(tmp_path, port: int, hc05: str = "", meta=None) -> str:
     p = tmp_path / "robot.yaml"
     p.write_text(f"ouster:\n  host: 127.0.0.1\n  metadata: os1.json\n  bind: 127.0.0.1\n"
                  f"  lidar_port: {port}\n  imu_port: {free_udp_port()}\n  timeout_s: 3.0\n"
-                 f"{hc}zed:\n  enabled: false\n")
+                 f"{hc}zed:\n  enabled: false\nmainboard:\n  enabled: false\n")
     return str(p)
 
 
@@ -58,8 +58,8 @@ def test_check_reports_what_answered(tmp_path):
     hz = float(ouster_row.split("lidar ")[1].split(" Hz")[0])
     assert 5.0 <= hz <= 12.0
     assert "cannot open serial port /dev/minequad-test-no-hc05" in r.output
-    assert "Vision 60 mainboard" in r.output and "no driver" in r.output
-    for label in ("FLIR Boson", "RealSense T265", "Rajant radio"):  # drivers now, off by default
+    assert "pmd pico flexx" in r.output and "no driver" in r.output
+    for label in ("FLIR Boson", "RealSense T265", "Rajant radio", "Vision 60 mainboard"):  # off here
         assert "switched off" in next(line for line in lines if label in line), label
     assert "HeartbeatMonitor" in r.output  # what measures the links without a Rajant
 
@@ -104,7 +104,7 @@ def test_replay_a_recording_into_the_backend(tmp_path):
     meta_path = tmp_path / "replayed.json"
     meta_path.write_text(json.dumps(metadata_doc(el)))  # what replay will write, for the receiver
     cfg = HardwareConfig()
-    cfg.hc05.enabled = cfg.zed.enabled = False
+    cfg.hc05.enabled = cfg.zed.enabled = cfg.mainboard.enabled = False
     o = cfg.ouster
     o.metadata, o.bind, o.lidar_port, o.imu_port = meta_path, "127.0.0.1", 0, 0
     be = HardwareBackend(cfg, wait=False)

@@ -91,7 +91,7 @@ def _tool(text: str, then_sleep: float) -> list[str]:
 
 def hw(rajant: RajantConfig) -> HardwareConfig:
     cfg = HardwareConfig()
-    for dev in ("ouster", "hc05", "zed"):
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, dev).enabled = False
     cfg.rajant = rajant
     return cfg

@@ -25,7 +25,7 @@ def test_traverse_in_real_time_keeps_data_and_timing(tmp_path):
     meta_path.write_text(json.dumps(doc))
     meta = parse_metadata(doc)
     cfg = HardwareConfig()
-    cfg.hc05.enabled = cfg.zed.enabled = False
+    cfg.hc05.enabled = cfg.zed.enabled = cfg.mainboard.enabled = False
     o = cfg.ouster
     o.metadata, o.bind, o.lidar_port, o.imu_port = meta_path, "127.0.0.1", 0, 0
     be = HardwareBackend(cfg, wait=False)

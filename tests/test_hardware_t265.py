@@ -73,7 +73,7 @@ def test_refused_by_name_without_pyrealsense2(monkeypatch):
     with pytest.raises(UserError, match=r"^t265: pyrealsense2 is not installed \(pip install 'minequad\["):
         import_pyrealsense2()
     cfg = HardwareConfig()
-    for dev in ("ouster", "hc05", "zed"):
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, dev).enabled = False
     cfg.t265 = T265DeviceConfig(enabled=True)
     with pytest.raises(UserError, match="t265: pyrealsense2 is not installed"):
@@ -90,7 +90,7 @@ def test_refused_by_name_without_pyrealsense2(monkeypatch):
 def test_off_by_default():
     cfg = HardwareConfig()
     assert not cfg.t265.enabled
-    for dev in ("ouster", "hc05", "zed"):
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
         getattr(cfg, dev).enabled = False
     be = HardwareBackend(cfg)
     try:

@@ -190,7 +190,7 @@ def ouster_feed(tmp_path, speed_mps: float = 2.0, duration_s: float = 5.0):
     (tmp_path / "os1.json").write_text(json.dumps(doc))
     meta = parse_metadata(doc)
     cfg = HardwareConfig(missing_streams="warn")
-    cfg.hc05.enabled = cfg.zed.enabled = False
+    cfg.hc05.enabled = cfg.zed.enabled = cfg.mainboard.enabled = False
     o = cfg.ouster
     o.metadata, o.bind, o.lidar_port, o.imu_port = tmp_path / "os1.json", "127.0.0.1", 0, 0
     events = []

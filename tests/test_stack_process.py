@@ -174,7 +174,8 @@ def test_hardware_backend_from_the_command_line_runs_perception_only(tmp_path):
     lidar_port, imu_port = free_port(), free_port()
     hw = tmp_path / "hardware.yaml"
     hw.write_text(f"ouster:\n  metadata: os1.json\n  bind: 127.0.0.1\n  lidar_port: {lidar_port}\n"
-                  f"  imu_port: {imu_port}\nhc05: {{enabled: false}}\nzed: {{enabled: false}}\n")
+                  f"  imu_port: {imu_port}\nhc05: {{enabled: false}}\nzed: {{enabled: false}}\n"
+                  f"mainboard: {{enabled: false}}\n")
     db = tmp_path / "robot1.sqlite"
     ports = SimpleNamespace(lidar_port=lidar_port, imu_port=imu_port)  # what play() needs of a driver
     halt = threading.Event()

@@ -6,7 +6,7 @@ deployment directory with only their addresses changed (loopback and free ports 
 5600 and 7301; the token file beside them instead of /etc/minequad) and the hardware config pointed at
 the emulated devices: an OS-1 on loopback replaying a ray-cast tunnel traverse (the HC-05 and the ZED
 are not emulated, so they are switched off). The launch manager must bring the database and the stack
-up with no restart loop, say truthfully what runs (perception only: no mainboard driver), and the
+up with no restart loop, say truthfully what runs (perception only: the mainboard switched off here), and the
 stack's keyframes must reach the robot's database server; SIGTERM stops it all cleanly.
 """
 
@@ -56,7 +56,7 @@ def deployment(tmp_path: Path) -> tuple[Path, dict]:
     hw = yaml.safe_load((d / "configs" / "hardware.yaml").read_text())
     hw["ouster"].update(metadata=str(tmp_path / "os1.json"), bind="127.0.0.1", lidar_port=lidar_port,
                         imu_port=imu_port)
-    hw["hc05"]["enabled"] = hw["zed"]["enabled"] = False
+    hw["hc05"]["enabled"] = hw["zed"]["enabled"] = hw["mainboard"]["enabled"] = False
     (d / "configs" / "hardware.yaml").write_text(yaml.safe_dump(hw))
     (d / "operator.token").write_text(TOKEN + "\n")
     generate(["basestation", "robot1"], d / "out" / "keys")

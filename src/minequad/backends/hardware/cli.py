@@ -139,11 +139,7 @@ def check(config: ConfigOpt = None, overrides: SetOpt = None,
         finally:
             if be is not None:
                 be.close()
-    for label, stream in (("pmd pico flexx x2", "tof_left"), ("RealSense T265", "odom"),
-                          ("FLIR Boson", "thermal"), ("Rajant radio", "link")):
-        table.add_row(label, "", "[yellow]no driver[/]", NO_DRIVER[stream])
     table.add_row("pmd pico flexx x2", "", "[yellow]no driver[/]", NO_DRIVER["tof_left"])
-    table.add_row("Vision 60 mainboard", "", "[yellow]no driver[/]", MAINBOARD)
     console.print(table)
     if failed:
         raise typer.Exit(1)
