@@ -249,6 +249,14 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
                 "--links", help="Folder for the device links (hc05 -> its pseudo-terminal).")] = Path(
                 "/tmp/minequad-emulator"),
             bind: Annotated[str, typer.Option("--bind", help="Address the devices listen on.")] = "127.0.0.1",
+            mainboard_port: Annotated[int, typer.Option("--mainboard-port", help="MBLink commands (UDP).")
+                                      ] = 14999,
+            telemetry_port: Annotated[int, typer.Option(
+                "--telemetry-port", help="Where MBLink telemetry goes (UDP, at 127.0.0.<_UPST_ADDRESS>).")
+                                      ] = 15000,
+            os1_port: Annotated[int, typer.Option("--os1-port", help="The OS-1's TCP command port.")] = 7501,
+            lidar_port: Annotated[int, typer.Option("--lidar-port", help="Lidar packets to (UDP).")] = 7502,
+            imu_port: Annotated[int, typer.Option("--imu-port", help="IMU packets go here (UDP).")] = 7503,
             config: Annotated[Path | None, typer.Option(
                 "--config", "-c", help="Run config YAML for the simulator (sim section).")] = None,
             set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")
@@ -275,7 +283,8 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
     be = sim_backend(cfg, [robot], world, streams=["lidar", "imu", "bluetooth"])
     emu = None
     try:
-        emu = Emulator(be, robot, EmulatorPorts(bind=bind), hc05_link=links / "hc05")
+        ports = EmulatorPorts(bind, mainboard_port, telemetry_port, "127.0.0", os1_port, lidar_port, imu_port)
+        emu = Emulator(be, robot, ports, hc05_link=links / "hc05")
         p = emu.ports
         print(f"emulating {robot} in {mine}: mainboard udp {p.bind}:{emu.mainboard.port} (telemetry to "
               f"{p.upstream_net}.<_UPST_ADDRESS>:{p.telemetry}), OS-1 tcp {p.bind}:{emu.os1.tcp_port} -> udp "

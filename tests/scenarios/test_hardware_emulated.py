@@ -1,0 +1,99 @@
+"""Scenario: the robot's unchanged hardware code path walks a mine, against the device emulator.
+
+`minequad hardware emulate --mine DIR` (a simulated Vision 60 behind MBLink, an OS-1 on firmware 1.x and
+an HC-05) and `minequad stack run --backend hardware` with the shipped `configs/hardware-emulated.yaml`
+(only its ports moved to free ones), each its own process, on loopback: the robot stands up, walks the
+drift at least 10 m on the mapper's odometry, its keyframes reach its database, and an operator ESTOP
+sits it within half a second.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("mujoco")
+
+from minequad.operator import OperatorClient  # noqa: E402
+from test_stack_process import free_port, keyframe_rows, until  # noqa: E402
+
+pytestmark = pytest.mark.scenario
+ROOT = Path(__file__).resolve().parents[2]
+WALK_S = 35.0
+
+
+def free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_it(tmp_path):
+    mine = tmp_path / "mine"
+    cli = [sys.executable, "-m", "minequad.cli"]
+    subprocess.run([*cli, "mine", "generate", "--preset", "small", "--seed", "3", "--out", str(mine)],
+                   check=True, capture_output=True, timeout=120)
+    ports = {"mainboard": free_udp_port(), "telemetry": free_udp_port(), "os1": free_port(),
+             "lidar": free_udp_port(), "imu": free_udp_port()}
+    links = tmp_path / "devices"
+    hw = yaml.safe_load((ROOT / "configs" / "hardware-emulated.yaml").read_text())
+    hw["ouster"].update(tcp_port=ports["os1"], lidar_port=ports["lidar"], imu_port=ports["imu"])
+    hw["hc05"]["device"] = str(links / "hc05")
+    hw["mainboard"].update(command_port=ports["mainboard"], telemetry_port=ports["telemetry"])
+    (tmp_path / "hardware.yaml").write_text(yaml.safe_dump(hw))
+    emu = subprocess.Popen(
+        [*cli, "hardware", "emulate", "--mine", str(mine), "--links", str(links),
+         "--mainboard-port", str(ports["mainboard"]), "--telemetry-port", str(ports["telemetry"]),
+         "--os1-port", str(ports["os1"]), "--lidar-port", str(ports["lidar"]), "--imu-port",
+         str(ports["imu"])],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stack = None
+    db = tmp_path / "robot1.sqlite"
+    try:
+        assert "emulating robot1" in emu.stdout.readline()
+        stack = subprocess.Popen(
+            [*cli, "stack", "run", "--backend", "hardware", "--hardware-config", str(tmp_path / "hardware.yaml"), "--db", str(db), "--set", "stack.auto_go_s=1",
+             "--set", "artifacts.enabled=false"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        first = stack.stdout.readline()
+        assert "operator link on" in first, first + stack.stderr.read()[-3000:]
+        assert "odometry: the mapper's" in first and "planner: no ToF cameras" in first, first
+        endpoint = first.split("operator link on ")[1].split(";")[0]
+        with OperatorClient(endpoint, None, timeout_s=10.0) as c:
+            until(lambda: c.status()["state"] == "EXPLORE", 60.0, "the robot never set off", step_s=0.5)
+            time.sleep(WALK_S)
+            tel = c.status()
+            assert tel["mode"] == "walk" and not tel["fallen"], tel
+            t0 = time.monotonic()
+            res = c.estop()
+            assert res["state"] == "ESTOP", res
+            until(lambda: c.status()["mode"] == "estop", 2.0, "the mainboard never sat", step_s=0.02)
+            sat_s = time.monotonic() - t0
+        assert sat_s < 0.5, sat_s
+        assert keyframe_rows(db) >= 5
+        stack.send_signal(signal.SIGTERM)
+        out, err = stack.communicate(timeout=60)
+        assert stack.returncode == 0 and "Traceback" not in err, err[-3000:]
+        emu.send_signal(signal.SIGINT)
+        eout, eerr = emu.communicate(timeout=30)
+    finally:
+        for p in (stack, emu):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.communicate()
+    summary = json.loads(eout.strip().splitlines()[-1])
+    assert emu.returncode == 0 and "Traceback" not in eerr, eerr[-3000:]
+    assert summary["distance_m"] >= 10.0, summary
+    assert summary["modes"]["stand"] >= 1 and summary["modes"]["walk"] >= 1 and summary["refused"] == 0
+    assert summary["modes"]["sit"] >= 1 and summary["falls"] == 0  # the ESTOP, held by the driver: SIT
+    assert summary["params"] >= 2 and summary["os1"]["tcp get_beam_intrinsics"] == 1
+    assert summary["hc05"]["AT+INQ"] >= 1  # the Bluetooth inquiries went over the pty
