@@ -13,6 +13,14 @@ exported network (``minequad artifacts export-onnx``): the same frames, warm, me
 ``erfnet`` is the RGB-only ERFNet (today's robot: no Boson driver), ``lraspp`` the RGB + IR LR-ASPP (a
 robot with a thermal camera); both paths' logits are checked equal first.
 
+MBLink (``mblink``): command-to-motion through the mainboard's protocol on loopback. The driver
+(:class:`MainboardDriver`) talks to the emulated mainboard (:class:`MainboardEmulator`) driving a
+simulated Vision 60; the time from the stack's ``send_twist`` of a new twist to the mainboard applying
+it (p50/p99 over step changes at random instants), and to the robot's measured body velocity covering
+half the step (the gait's acceleration limit included). Baseline: a sender that transmits the latest
+twist only at its loop rate (20 Hz, as Ghost's walking example does at 10 Hz), same messages, same
+mainboard.
+
 Prints one JSON object as its last line.
 """
 
@@ -179,6 +187,128 @@ def detector(n_frames: int = 20) -> dict[str, object]:
     return out
 
 
+def mblink(trials: int = 60) -> dict[str, object]:
+    """Latency from a new twist at the stack to the emulated mainboard applying it (see the docstring)."""
+    from minequad.backends.hardware.emulator import MainboardEmulator
+    from minequad.backends.hardware.mblink import (
+        MainboardConfig,
+        MainboardDriver,
+        MBLinkMap,
+        mav,
+        twist_packet,
+    )
+    from minequad.messages import Mode, Twist
+    from minequad.runconfig import load_run_config
+    from minequad.stack.robot import sim_backend
+
+    be = sim_backend(load_run_config("stack", None, []), ["robot1"], None, "flat", streams=[])
+    applied: list[tuple[float, float]] = []  # (monotonic time, vx) of each twist the mainboard applied
+
+    class Recorder:  # the emulator's backend, recording what reaches the robot
+        def __getattr__(self, name):
+            return getattr(be, name)
+
+        def send_twist(self, robot, tw):
+            applied.append((time.monotonic(), tw.vx))
+            be.send_twist(robot, tw)
+
+    emu = MainboardEmulator(Recorder(), "robot1", port=0, telemetry_port=0, stand_time_s=0.3)
+    lock, halt = threading.Lock(), threading.Event()
+    vel: list[tuple[float, float]] = []
+
+    def world() -> None:  # the mainboard's loop: 1 kHz, the simulated robot at wall time
+        t0 = time.monotonic()
+        while not halt.wait(0.001):
+            t = time.monotonic() - t0
+            with lock:
+                emu.poll(t)
+                be.advance(t)
+                emu.send_telemetry(t)
+                vel.append((time.monotonic(), be.state("robot1").twist.vx))
+
+    th = threading.Thread(target=world, daemon=True)
+    th.start()
+    rng = np.random.default_rng(1)
+    drv = MainboardDriver(MainboardConfig(host="127.0.0.1", command_port=emu.port, bind="127.0.0.1",
+                                          telemetry_port=0, upstream_address=1))
+    out: dict[str, object] = {}
+    try:
+        drv.start()
+        drv.wait_ready(3.0)
+        drv.set_mode(Mode.WALK)
+        deadline = time.monotonic() + 5.0
+        while drv.state().mode is not Mode.WALK and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+        def trial_set(send) -> tuple[list[float], list[float]]:
+            apply_ms, motion_ms = [], []
+            for k in range(trials):
+                v = 0.2 if k % 2 == 0 else 0.6
+                time.sleep(float(rng.uniform(0.6, 0.8)))  # settle, and a random phase against the loops
+                t_cmd = time.monotonic()
+                send(v)
+                while time.monotonic() - t_cmd < 1.5:
+                    time.sleep(0.002)
+                    hit = [t for t, x in applied[-200:] if t >= t_cmd and abs(x - v) < 1e-6]
+                    if hit:
+                        apply_ms.append(1e3 * (hit[0] - t_cmd))
+                        break
+                while time.monotonic() - t_cmd < 1.5:  # half of the 0.4 m/s step in the measured velocity
+                    time.sleep(0.002)
+                    moved = [t for t, x in vel[-500:] if t >= t_cmd and abs(x - v) <= 0.2]
+                    if moved:
+                        motion_ms.append(1e3 * (moved[0] - t_cmd))
+                        break
+            return apply_ms, motion_ms
+
+        keep = {"v": 0.2, "run": True}
+
+        def ours_hold() -> None:  # the stack's controller renewing the command at 50 Hz
+            while keep["run"]:
+                drv.command(Twist(keep["v"]))
+                time.sleep(0.02)
+
+        def ours_step(v: float) -> None:
+            keep["v"] = v
+            drv.command(Twist(v))
+
+        hold = threading.Thread(target=ours_hold, daemon=True)
+        hold.start()
+        a, m = trial_set(ours_step)
+        keep["run"] = False
+        hold.join()
+        # baseline: the same messages, sent only at a 20 Hz loop's ticks (the robot is still walking)
+        m2 = mav(MBLinkMap())
+        latest = {"v": 0.2}
+
+        def loop() -> None:
+            while keep["loop"]:
+                sock.sendto(twist_packet(m2, MBLinkMap(), Twist(latest["v"]), 0), ("127.0.0.1", emu.port))
+                time.sleep(0.05)
+
+        keep["loop"] = True
+        drv.close()  # its own sender off; the baseline reuses nothing of it but the address
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        base = threading.Thread(target=loop, daemon=True)
+        base.start()
+        b_a, b_m = trial_set(lambda v: latest.__setitem__("v", v))
+        keep["loop"] = False
+        base.join()
+        sock.close()
+        pct = lambda xs, q: round(float(np.percentile(xs, q)), 2) if xs else None  # noqa: E731
+        out = {"trials": trials, "apply_ms_p50": pct(a, 50), "apply_ms_p99": pct(a, 99),
+               "motion_ms_p50": pct(m, 50), "motion_ms_p99": pct(m, 99),
+               "baseline_20hz_apply_ms_p50": pct(b_a, 50), "baseline_20hz_apply_ms_p99": pct(b_a, 99),
+               "baseline_20hz_motion_ms_p50": pct(b_m, 50), "baseline_20hz_motion_ms_p99": pct(b_m, 99),
+               "missed": trials - len(a), "baseline_missed": trials - len(b_a)}
+    finally:
+        halt.set()
+        th.join()
+        emu.close()
+        be.close()
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(0)
     result: dict[str, object] = {}
@@ -207,6 +337,7 @@ def main() -> None:
             result[mode]["udp_to_scan_latency_ms_median"] = round(1e3 * statistics.median(lat), 3)
             result[mode]["udp_to_scan_latency_ms_max"] = round(1e3 * max(lat), 3)
     result["detector"] = detector()
+    result["mblink"] = mblink()
     print(json.dumps({"benchmark": "hardware", **result}))
 
 

@@ -59,7 +59,6 @@ class MainboardCounts:
     timeouts: int = 0  # 1 s without a command: robot stopped
     telemetry: int = 0
     bad: int = 0  # datagrams that were not MAVLink from our client
-    last_twist_wall_s: float | None = None  # monotonic time the last twist was applied (benchmarks)
 
 
 class MainboardEmulator:
@@ -133,7 +132,6 @@ class MainboardEmulator:
                 self.backend.send_twist(self.robot, tw)
                 self.stopped = False
                 self.counts.twists += 1
-                self.counts.last_twist_wall_s = time.monotonic()
             else:
                 self.counts.twists_ignored += 1
         elif kind == "SET_MODE":
