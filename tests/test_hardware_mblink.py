@@ -65,7 +65,7 @@ def test_telemetry_decodes_mode_estop_attitude_and_battery():
     assert (st.action, st.estop, st.battery_v, st.messages) == (2, True, 48.25, 3)
     assert tilt_deg(st.quaternion) == pytest.approx(57.2958, abs=1e-3)
     rs = robot_state(st, MSG, 60.0, 5.0)
-    assert rs.mode is Mode.ESTOP and not rs.fallen
+    assert rs.mode is Mode.ESTOP and not rs.fallen and rs.battery_v == 48.25
     assert (rs.twist.vx, rs.twist.vy, rs.twist.wz) == pytest.approx((0.5, 0.1, 0.2))  # float32 on the wire
     assert robot_state(st, MSG, 45.0, 5.0).fallen  # beyond the tilt limit
     other = mav(MSG, 1, 0)  # a message from our own ids (another client) is not telemetry

@@ -362,6 +362,7 @@ class RobotState:
     mode: Mode
     fallen: bool
     twist: Twist = Twist()  # measured body twist
+    battery_v: float | None = None  # the mainboard's battery voltage on hardware; None: not measured
 
 
 # ---------------------------------------------------------------- what robots report and share

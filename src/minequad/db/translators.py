@@ -175,12 +175,16 @@ class StatusTranslator(_JsonTranslator):
         return ""  # one identity: each status is a new version of it
 
     def to_json(self, m: RobotState) -> dict[str, Any]:
-        return {"stamp": m.stamp, "pose": _pose_dict(m.pose), "mode": m.mode.value, "fallen": m.fallen,
-                "twist": [m.twist.vx, m.twist.vy, m.twist.wz]}
+        out = {"stamp": m.stamp, "pose": _pose_dict(m.pose), "mode": m.mode.value, "fallen": m.fallen,
+               "twist": [m.twist.vx, m.twist.vy, m.twist.wz]}
+        if m.battery_v is not None:  # only where measured: a simulated robot's rows stay as they were
+            out["battery_v"] = round(float(m.battery_v), 3)
+        return out
 
     def from_json(self, d: dict[str, Any]) -> RobotState:
+        batt = d.get("battery_v")
         return RobotState(float(d["stamp"]), _pose(d["pose"]), Mode(d["mode"]), bool(d["fallen"]),
-                          Twist(*map(float, d["twist"])))
+                          Twist(*map(float, d["twist"])), None if batt is None else float(batt))
 
 
 class BluetoothTranslator(_JsonTranslator):

@@ -325,6 +325,8 @@ class OperatorNode(Node):
         if self.backend is not None:
             st = self.backend.state(self.robot)
             out.update(mode=st.mode.value, fallen=bool(st.fallen))
+            if st.battery_v is not None:
+                out["battery_v"] = round(float(st.battery_v), 2)
         if self.gate is not None and self.gate.last is not None:
             q = self.gate.last
             out["link"] = {

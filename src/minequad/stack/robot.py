@@ -180,7 +180,7 @@ class RobotNodes:
                                float(now - self.t0), 0.0, [], [], kf)
             return [(ms, "mission")]
         st = self.backend.state(self.name)
-        rs = RobotState(float(now), self.pose_estimate(), st.mode, bool(st.fallen), st.twist)
+        rs = RobotState(float(now), self.pose_estimate(), st.mode, bool(st.fallen), st.twist, st.battery_v)
         sm, ex = self.sm, self.exploration
         kf = self.mapper_link.graph.number_of_nodes() if self.mapper_link is not None else 0
         ms = MissionStatus(float(now), sm.state.value, ex.state_label, float(sm.elapsed(now)),

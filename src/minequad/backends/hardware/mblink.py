@@ -181,7 +181,7 @@ def robot_state(st: MainboardState, messages: MBLinkMap, max_tilt_deg: float, st
     mode = Mode.ESTOP if st.estop else (messages.action_mode(st.action) if st.action is not None else None)
     vx, vy, _ = st.body_velocity
     return RobotState(stamp, Pose(np.zeros(3), np.asarray(st.quaternion, float)), mode or Mode.SIT,
-                      tilt_deg(st.quaternion) > max_tilt_deg, Twist(vx, vy, st.rates[2]))
+                      tilt_deg(st.quaternion) > max_tilt_deg, Twist(vx, vy, st.rates[2]), st.battery_v)
 
 
 # ----------------------------------------------------------------------------------------- the driver
