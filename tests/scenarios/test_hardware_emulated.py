@@ -62,7 +62,8 @@ def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_
         assert "emulating robot1" in emu.stdout.readline()
         stack = subprocess.Popen(
             [*cli, "stack", "run", "--backend", "hardware", "--hardware-config",
-             str(tmp_path / "hardware.yaml"), "--db", str(db), "--set", "stack.auto_go_s=1", "--set", "artifacts.enabled=false"],
+             str(tmp_path / "hardware.yaml"), "--db", str(db), "--set", "stack.auto_go_s=1",
+             "--set", "artifacts.enabled=false"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         first = stack.stdout.readline()
         assert "operator link on" in first, first + stack.stderr.read()[-3000:]
