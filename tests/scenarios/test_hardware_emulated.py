@@ -9,10 +9,8 @@ sits it within half a second.
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,47 +19,27 @@ import yaml
 
 pytest.importorskip("mujoco")
 
+from emulated import CLI, emulate, generate_mine  # noqa: E402
 from minequad.operator import OperatorClient  # noqa: E402
-from test_stack_process import free_port, keyframe_rows, until  # noqa: E402
+from test_stack_process import keyframe_rows, until  # noqa: E402
 
 pytestmark = pytest.mark.scenario
 ROOT = Path(__file__).resolve().parents[2]
 WALK_S = 35.0
 
 
-def free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_it(tmp_path):
-    mine = tmp_path / "mine"
-    cli = [sys.executable, "-m", "minequad.cli"]
-    subprocess.run([*cli, "mine", "generate", "--preset", "small", "--seed", "3", "--out", str(mine)],
-                   check=True, capture_output=True, timeout=120)
-    ports = {"mainboard": free_udp_port(), "telemetry": free_udp_port(), "os1": free_port(),
-             "lidar": free_udp_port(), "imu": free_udp_port()}
-    links = tmp_path / "devices"
+    emu = emulate(generate_mine(tmp_path / "mine"), tmp_path / "devices")
     hw = yaml.safe_load((ROOT / "configs" / "hardware-emulated.yaml").read_text())
-    hw["ouster"].update(tcp_port=ports["os1"], lidar_port=ports["lidar"], imu_port=ports["imu"])
-    hw["hc05"]["device"] = str(links / "hc05")
-    hw["mainboard"].update(command_port=ports["mainboard"], telemetry_port=ports["telemetry"])
-    (tmp_path / "hardware.yaml").write_text(yaml.safe_dump(hw))
-    emu = subprocess.Popen(
-        [*cli, "hardware", "emulate", "--mine", str(mine), "--links", str(links),
-         "--mainboard-port", str(ports["mainboard"]), "--telemetry-port", str(ports["telemetry"]),
-         "--os1-port", str(ports["os1"]), "--lidar-port", str(ports["lidar"]), "--imu-port",
-         str(ports["imu"])],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    hw_shipped = {k: dict(v) if isinstance(v, dict) else v for k, v in hw.items()}
+    (tmp_path / "hardware.yaml").write_text(yaml.safe_dump(emu.point(hw)))
+    for dev in ("ouster", "mainboard"):  # the shipped file already points at loopback: only ports move
+        assert hw_shipped[dev]["host"] == "127.0.0.1", dev
     stack = None
     db = tmp_path / "robot1.sqlite"
     try:
-        assert "emulating robot1" in emu.stdout.readline()
         stack = subprocess.Popen(
-            [*cli, "stack", "run", "--backend", "hardware", "--hardware-config",
+            [*CLI, "stack", "run", "--backend", "hardware", "--hardware-config",
              str(tmp_path / "hardware.yaml"), "--db", str(db), "--set", "stack.auto_go_s=1",
              "--set", "artifacts.enabled=false"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -85,15 +63,12 @@ def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_
         stack.send_signal(signal.SIGTERM)
         out, err = stack.communicate(timeout=60)
         assert stack.returncode == 0 and "Traceback" not in err, err[-3000:]
-        emu.send_signal(signal.SIGINT)
-        eout, eerr = emu.communicate(timeout=30)
+        summary = emu.stop()
     finally:
-        for p in (stack, emu):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.communicate()
-    summary = json.loads(eout.strip().splitlines()[-1])
-    assert emu.returncode == 0 and "Traceback" not in eerr, eerr[-3000:]
+        if stack is not None and stack.poll() is None:
+            stack.kill()
+            stack.communicate()
+        emu.kill()
     assert summary["distance_m"] >= 10.0, summary
     assert summary["modes"]["stand"] >= 1 and summary["modes"]["walk"] >= 1 and summary["refused"] == 0
     assert summary["modes"]["sit"] >= 1 and summary["falls"] == 0  # the ESTOP, held by the driver: SIT
