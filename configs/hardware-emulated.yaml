@@ -4,7 +4,7 @@
 # The code path is the robot's: the OS-1 driver over TCP 7501 + UDP, the HC-05 driver on a serial
 # device, the MBLink driver over UDP. Only the addresses differ from configs/hardware.yaml.
 robot: robot1
-missing_streams: warn         # no ZED, Boson, T265 or pico flexx is emulated: those nodes run without
+missing_streams: warn         # no Boson, T265 or pico flexx is emulated: those nodes run without
 ouster:
   host: 127.0.0.1
   api: tcp                    # the emulated sensor runs firmware 1.x: metadata over TCP 7501
@@ -15,7 +15,8 @@ ouster:
 hc05:
   device: /tmp/minequad-emulator/hc05   # the emulator's --links folder: a link to its pseudo-terminal
 zed:
-  enabled: false              # not emulated (no loopback V4L2 device): the detector uses Bluetooth only
+  device: /tmp/minequad-emulator/zed.mjpeg      # a named pipe of side-by-side JPEG frames (no loopback
+  calibration: /tmp/minequad-emulator/zed.conf  # V4L2 device here) and the emulated camera's calibration
 mainboard:
   host: 127.0.0.1
   bind: 127.0.0.1

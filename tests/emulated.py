@@ -38,7 +38,8 @@ class EmulatedRobot:
                                            tcp_port=self.ports["os1"], lidar_port=self.ports["lidar"],
                                            imu_port=self.ports["imu"])
         hw.setdefault("hc05", {}).update(enabled=True, device=str(self.links / "hc05"))
-        hw.setdefault("zed", {})["enabled"] = False  # not emulated
+        hw.setdefault("zed", {}).update(enabled=True, device=str(self.links / "zed.mjpeg"),
+                                        calibration=str(self.links / "zed.conf"))
         hw.setdefault("mainboard", {}).update(enabled=True, host="127.0.0.1", bind="127.0.0.1",
                                               command_port=self.ports["mainboard"],
                                               telemetry_port=self.ports["telemetry"], upstream_address=1)

@@ -257,14 +257,18 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
             os1_port: Annotated[int, typer.Option("--os1-port", help="The OS-1's TCP command port.")] = 7501,
             lidar_port: Annotated[int, typer.Option("--lidar-port", help="Lidar packets to (UDP).")] = 7502,
             imu_port: Annotated[int, typer.Option("--imu-port", help="IMU packets go here (UDP).")] = 7503,
+            camera: Annotated[bool, typer.Option(
+                "--camera/--no-camera", help="Emulate the ZED Mini (a pipe of side-by-side JPEG frames).")
+                              ] = True,
             config: Annotated[Path | None, typer.Option(
                 "--config", "-c", help="Run config YAML for the simulator (sim section).")] = None,
             set_: Annotated[list[str] | None, typer.Option("--set", help="Override a setting (key=value).")
                             ] = None,
             ) -> None:
     """Run a simulated robot in a mine behind its real device protocols on loopback (MBLink mainboard,
-    OS-1 over TCP 7501 + UDP 7502/7503, HC-05 on a pty) for `stack run --backend hardware --hardware-config
-    configs/hardware-emulated.yaml`; prints one JSON line of what the robot did when it stops."""
+    OS-1 over TCP 7501 + UDP 7502/7503, HC-05 on a pty, ZED Mini as a pipe) for `stack run --backend
+    hardware --hardware-config configs/hardware-emulated.yaml`; prints one JSON line of what the robot
+    did when it stops."""
     import signal
     import threading
 
@@ -275,20 +279,23 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
 
     if duration is not None and not duration > 0:
         raise UserError(f"--duration {duration}: must be positive")
-    cfg = load_run_config("stack", config, set_)
+    # the simulated pair only: the ZED driver on the other side matches it, as on the robot
+    cfg = load_run_config("stack", config, ["sim.stereo.depth=false", *(set_ or [])])
     world = load_mine(mine)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    be = sim_backend(cfg, [robot], world, streams=["lidar", "imu", "bluetooth"])
+    streams = ["lidar", "imu", "bluetooth", *(["stereo"] if camera else [])]
+    be = sim_backend(cfg, [robot], world, streams=streams)
     emu = None
     try:
         ports = EmulatorPorts(bind, mainboard_port, telemetry_port, "127.0.0", os1_port, lidar_port, imu_port)
-        emu = Emulator(be, robot, ports, hc05_link=links / "hc05")
+        emu = Emulator(be, robot, ports, hc05_link=links / "hc05", zed_dir=links if camera else None)
         p = emu.ports
         print(f"emulating {robot} in {mine}: mainboard udp {p.bind}:{emu.mainboard.port} (telemetry to "
               f"{p.upstream_net}.<_UPST_ADDRESS>:{p.telemetry}), OS-1 tcp {p.bind}:{emu.os1.tcp_port} -> udp "
-              f"{emu.os1.dest}:{p.os1_lidar}/{p.os1_imu}, HC-05 {links / 'hc05'} -> {emu.hc05.path}",
+              f"{emu.os1.dest}:{p.os1_lidar}/{p.os1_imu}, HC-05 {links / 'hc05'} -> {emu.hc05.path}"
+              + (f", ZED {emu.zed.pipe} (calibration {emu.zed.conf})" if emu.zed is not None else ""),
               flush=True)
         emu.run(duration, stop)
     finally:

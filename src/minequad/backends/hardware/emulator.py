@@ -14,10 +14,11 @@ paced to wall time and speaks, on this machine:
   last column is one sweep old (a sweep is simulated whole at its end, so the packets of a sweep go
   out over the next one rather than in one 800 kB burst);
 - an **HC-05** (:class:`Hc05Emulator`) on a pseudo-terminal: the AT dialogue, with each inquiry
-  answered from the simulated Bluetooth scan of the phones in the mine.
+  answered from the simulated Bluetooth scan of the phones in the mine;
+- a **ZED Mini** (:class:`ZedEmulator`): the simulated pair as a named pipe of side-by-side JPEG frames,
+  which the ZED driver reads as a live stream (there is no loopback V4L2 device here), and its
+  calibration file.
 
-The ZED Mini and the Boson are not emulated (no loopback V4L2 device here), so the shipped
-``configs/hardware-emulated.yaml`` switches the camera off and the detector runs on Bluetooth alone.
 Nothing here is on the robot's path: :class:`~minequad.backends.hardware.HardwareBackend` and the
 stack above it run unchanged against these sockets.
 """
@@ -399,6 +400,81 @@ class Hc05Emulator:
                 pass
 
 
+# --------------------------------------------------------------------------------------------- ZED
+def zed_conf(k: Any, baseline_m: float) -> str:
+    """A Stereolabs ``SN<serial>.conf`` of an ideal ZED Mini at VGA: both cameras ``k``, no distortion,
+    the right one ``baseline_m`` along x (what the simulated pair is)."""
+    cam = f"fx={k.fx}\nfy={k.fy}\ncx={k.cx}\ncy={k.cy}\nk1=0\nk2=0\n"
+    return (f"[LEFT_CAM_VGA]\n{cam}\n[RIGHT_CAM_VGA]\n{cam}\n"
+            f"[STEREO]\nBaseline={1000.0 * baseline_m}\nTY=0\nTZ=0\nCV_VGA=0\nRX_VGA=0\nRZ_VGA=0\n")
+
+
+class ZedEmulator:
+    """A ZED Mini as a named pipe of side-by-side JPEG frames (what the ZED driver reads from a pipe), and
+    its calibration file, from the simulated stereo pair. A writer thread sends the newest frame; frames
+    that come while it is still writing, or while no reader has the pipe open, are dropped (a camera
+    drops frames too)."""
+
+    def __init__(self, pipe: Path, conf: Path, k: Any, baseline_m: float, quality: int = 90) -> None:
+        self.pipe, self.conf, self.quality = pipe, conf, quality
+        pipe.parent.mkdir(parents=True, exist_ok=True)
+        pipe.unlink(missing_ok=True)
+        os.mkfifo(pipe)
+        conf.write_text(zed_conf(k, baseline_m))
+        self.counts: Counter[str] = Counter()
+        self._frame: bytes | None = None
+        self._cond = threading.Condition()
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="zed", daemon=True)
+        self._thread.start()
+
+    def on_stereo(self, msg: Any) -> None:
+        import cv2
+
+        sbs = cv2.cvtColor(np.hstack([msg.left, msg.right]), cv2.COLOR_RGB2BGR)
+        ok, buf = cv2.imencode(".jpg", sbs, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+        with self._cond:
+            if self._frame is not None:
+                self.counts["frames dropped"] += 1
+            self._frame = buf.tobytes()
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while not self._halt.is_set():
+            try:
+                f = open(self.pipe, "wb", buffering=0)  # noqa: SIM115 - blocks until a reader opens it
+            except OSError:
+                return
+            with f:
+                if self._halt.is_set():
+                    return
+                self.counts["readers"] += 1
+                while not self._halt.is_set():
+                    with self._cond:
+                        self._cond.wait_for(lambda: self._frame is not None or self._halt.is_set(), 0.5)
+                        frame, self._frame = self._frame, None
+                    if frame is None:
+                        continue
+                    try:
+                        f.write(frame)
+                    except (BrokenPipeError, OSError):
+                        break  # the reader went away: wait for the next one
+                    self.counts["frames"] += 1
+
+    def close(self) -> None:
+        self._halt.set()
+        with self._cond:
+            self._cond.notify()
+        try:  # a writer still waiting in open() for a reader: be that reader
+            fd = os.open(self.pipe, os.O_RDONLY | os.O_NONBLOCK)
+            os.close(fd)
+        except OSError:
+            pass
+        self._thread.join(timeout=2.0)
+        self.pipe.unlink(missing_ok=True)
+        self.conf.unlink(missing_ok=True)
+
+
 # -------------------------------------------------------------------------------------- the robot
 @dataclass
 class EmulatorPorts:
@@ -415,7 +491,10 @@ class Emulator:
     """One simulated robot behind its devices, stepped to wall time by :meth:`run`."""
 
     def __init__(self, backend: Any, robot: str, ports: EmulatorPorts | None = None,
-                 hc05_link: Path | None = None, messages: MBLinkMap | None = None) -> None:
+                 hc05_link: Path | None = None, messages: MBLinkMap | None = None,
+                 zed_dir: Path | None = None) -> None:
+        """``zed_dir``: where the ZED's pipe (``zed.mjpeg``) and calibration (``zed.conf``) go, when the
+        backend streams ``stereo``; None: no camera."""
         p = self.ports = ports or EmulatorPorts()
         self.backend, self.robot = backend, robot
         geo = backend.beam_geometry(robot)
@@ -423,18 +502,29 @@ class Emulator:
         # the simulated beams fire together (no per-beam azimuth offset) from the lidar origin
         doc = metadata_doc(geo.elevations, lidar.columns, int(round(lidar.rate_hz)), None, 0.0, nested=False)
         doc["prod_sn"] = f"emulated-{robot}"
-        self.mainboard = self.os1 = self.hc05 = None
+        self.mainboard = self.os1 = self.hc05 = self.zed = None
         try:
             self.mainboard = MainboardEmulator(backend, robot, p.bind, p.mainboard, p.telemetry,
                                                p.upstream_net, messages)
             self.os1 = Os1Emulator(doc, p.bind, p.os1_tcp, p.bind, p.os1_lidar, p.os1_imu)
             self.hc05 = Hc05Emulator(hc05_link)
+            if zed_dir is not None and "stereo" in backend.capabilities(robot).streams:
+                from minequad.sensors.camera import camera_intrinsics
+
+                body = backend.world.robot(robot)
+                k = camera_intrinsics(backend.world.model, body.camera_name("zed_left"),
+                                      *backend.cfg.stereo.size)
+                base = float(np.linalg.norm(body.site_pose("zed_left").position
+                                            - body.site_pose("zed_right").position))
+                self.zed = ZedEmulator(zed_dir / "zed.mjpeg", zed_dir / "zed.conf", k, base)
         except BaseException:
             self.close()
             raise
         backend.subscribe(robot, "lidar", self.os1.on_scan)
         backend.subscribe(robot, "imu", self.os1.on_imu)
         backend.subscribe(robot, "bluetooth", self.hc05.on_scan)
+        if self.zed is not None:
+            backend.subscribe(robot, "stereo", self.zed.on_stereo)
         self.t0 = backend.clock.now()
         self._last_pose = backend.state(robot).pose.position.copy()
         self.distance_m = 0.0
@@ -481,9 +571,10 @@ class Emulator:
             "refused": mb.refused, "estops": mb.estops, "params": mb.params, "timeouts": mb.timeouts,
             "telemetry": mb.telemetry, "bad_datagrams": mb.bad,
             "os1": dict(self.os1.counts), "hc05": dict(self.hc05.counts),
+            "zed": dict(self.zed.counts) if self.zed is not None else None,
         }
 
     def close(self) -> None:
-        for dev in (self.mainboard, self.os1, self.hc05):
+        for dev in (self.mainboard, self.os1, self.hc05, self.zed):
             if dev is not None:
                 dev.close()

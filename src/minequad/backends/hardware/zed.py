@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import configparser
 import logging
+import os
 import re
+import stat
 import threading
 import time
 from collections.abc import Callable
@@ -168,6 +170,29 @@ def stereo_from_frame(stamp: float, frame_bgr: np.ndarray, rect: Rectification, 
                        baseline_m=rect.baseline_m)
 
 
+def is_pipe(source: str) -> bool:
+    try:
+        return stat.S_ISFIFO(os.stat(source).st_mode)
+    except OSError:
+        return False
+
+
+def open_mjpeg_pipe(path: str) -> cv2.VideoCapture:
+    """FFmpeg on a named pipe of JPEG frames: by default it reads seconds of stream (5 MB) to guess the
+    format before the first frame, so the format is given and probing cut to the first bytes; each
+    frame is then delivered once the next one starts (one frame of latency)."""
+    key = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+    old = os.environ.get(key)
+    os.environ[key] = "f;mjpeg|probesize;32|analyzeduration;0|fflags;nobuffer"
+    try:
+        return cv2.VideoCapture(path, cv2.CAP_FFMPEG)
+    finally:
+        if old is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = old
+
+
 @dataclass
 class ZedCounters:
     frames_grabbed: int = 0
@@ -177,8 +202,10 @@ class ZedCounters:
 class ZedDriver:
     """Thread grabbing side-by-side frames; at ``cfg.rate_hz`` the newest is rectified, matched and emitted.
 
-    ``source`` is a V4L2 device (``/dev/video0``) or camera index, or a video file, which is played at
-    its own frame rate (a recording).
+    ``source`` is a V4L2 device (``/dev/video0``) or camera index, a video file, which is played at
+    its own frame rate (a recording), or a named pipe carrying a live side-by-side MJPEG stream (JPEG
+    frames back to back, e.g. from ``gst-launch … ! jpegenc ! filesink`` or ``minequad hardware
+    emulate``), read as it comes.
     """
 
     name = "zed"
@@ -190,15 +217,18 @@ class ZedDriver:
         self.counters = ZedCounters()
         w, h = cal.size
         self.is_file = Path(source).is_file()
+        self.is_pipe = is_pipe(source)
         if source.isdigit():
             cap = cv2.VideoCapture(int(source), cv2.CAP_V4L2)
         elif self.is_file:
             cap = cv2.VideoCapture(source)
+        elif self.is_pipe:
+            cap = open_mjpeg_pipe(source)
         else:
             cap = cv2.VideoCapture(source, cv2.CAP_V4L2)
         if not cap.isOpened():
             raise UserError(f"zed: cannot open video source {source} (no such device, or in use)")
-        if not self.is_file:
+        if not (self.is_file or self.is_pipe):
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, 2 * w)
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
             cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued while SGBM ran
