@@ -98,7 +98,11 @@ initial_pose: null
 # temperature read at start, which also shows the camera answered; one flat-field correction).
 boson:
   enabled: false
-  device: /dev/minequad-boson          # V4L2 device (udev symlink) or a camera index
+  # V4L2 device (udev symlink) or a camera index. An existing FIFO or regular file is read as raw Y16
+  # instead: frames of W x H little-endian uint16 (W x H from `resolution`) back to back. A FIFO (the
+  # device emulator's) gives each frame as it is written and its writer closing stops the camera; a
+  # file is a recording, played at rate_hz and from the start again at its end.
+  device: /dev/minequad-boson
   serial: /dev/minequad-boson-serial   # the control port (CDC-ACM, 921600 baud); null: video only
   resolution: 320x256                  # or 640x512
   rate_hz: 5.0                         # ThermalImages published (the camera runs at 60 Hz)

@@ -1,10 +1,10 @@
 """FLIR Boson: the serial frame (CRC, escapes) against FLIR's SDK rule, a control round trip over a
-real pseudo-terminal with a device emulator, Y16 frames to ThermalImage, and the simulator's counts."""
+real pseudo-terminal with the device emulator, Y16 frames to ThermalImage, the simulator's counts, and
+raw Y16 streams: a recording, and the emulator's FIFO fed with simulated images up to the backend."""
 
 from __future__ import annotations
 
 import os
-import select
 import struct
 import threading
 import time
@@ -24,6 +24,7 @@ from minequad.backends.hardware.boson import (
     decode_frame,
     encode_frame,
 )
+from minequad.backends.hardware.emulator import BosonEmulator, y16_frame
 from minequad.errors import UserError
 from minequad.messages import CameraIntrinsics, ThermalCalibration, ThermalImage
 
@@ -104,56 +105,13 @@ def test_frame_reader_resynchronises():
     assert r.skipped_bytes == len(b"boot noise\r\n") + len(cut)
 
 
-class BosonDevice(threading.Thread):
-    """The camera's side of the control port (pty master): answers FFC and FPA temperature."""
-
-    def __init__(self, fpa_decic: int = 0x00AE, mute: bool = False):
-        super().__init__(daemon=True)
-        self.master, self.slave = os.openpty()
-        self.path = os.ttyname(self.slave)
-        self.fpa_decic, self.mute = fpa_decic, mute  # 0x00AE = 17.4 C: an end marker in the data
-        self.ffcs = 0
-        self.requests: list[boson.Packet] = []
-        self._halt = threading.Event()
-
-    def run(self) -> None:
-        reader = FrameReader()
-        while not self._halt.is_set():
-            r, _, _ = select.select([self.master], [], [], 0.02)
-            if not r:
-                continue
-            try:
-                chunk = os.read(self.master, 1024)
-            except OSError:
-                return
-            for raw in reader.feed(chunk):
-                p = decode_frame(raw)
-                self.requests.append(p)
-                if self.mute:
-                    continue
-                if p.function_id == FFC:
-                    self.ffcs += 1
-                    reply = encode_frame(p.sequence, FFC, status=0)
-                elif p.function_id == FPA_TEMPERATURE:
-                    data = struct.pack(">h", self.fpa_decic)
-                    reply = encode_frame(p.sequence, FPA_TEMPERATURE, data, status=0)
-                else:  # FLR_RESULT: not a function this emulator knows
-                    reply = encode_frame(p.sequence, p.function_id, status=0x00000203)
-                os.write(self.master, b"\x00debug\x8e\x99" + reply)  # noise and a cut frame first
-
-    def stop(self) -> None:
-        self._halt.set()
-        self.join(1.0)
-        os.close(self.master)
-        os.close(self.slave)
-
-
 @pytest.fixture
-def device():
-    d = BosonDevice()
-    d.start()
+def device(tmp_path):
+    # the camera's side of the control port; 17.4 C = 0x00AE, an end marker in the data, and line
+    # noise with a cut frame before each reply
+    d = BosonEmulator(tmp_path / "boson.y16", fpa_c=17.4, preamble=b"\x00debug\x8e\x99")
     yield d
-    d.stop()
+    d.close()
 
 
 def test_control_round_trip_over_a_pty(device):
@@ -328,3 +286,170 @@ def test_driver_publishes_calibrated_frames(device, monkeypatch):
     gaps = np.diff([m.stamp for _, m in got])
     assert 0.04 < gaps.mean() < 0.08 and gaps.min() > 0.02  # 20 Hz on average out of a 60 Hz camera
     assert d.counters.frames_grabbed > d.counters.frames_published
+
+
+# ------------------------------------------------------------------------------ raw Y16 streams
+def test_raw_stream_is_recognised_by_what_the_path_is(tmp_path):
+    rec, fifo = tmp_path / "rec.y16", tmp_path / "cam"
+    rec.write_bytes(b"")
+    os.mkfifo(fifo)
+    assert boson.raw_y16_kind(str(rec)) == "file" and boson.raw_y16_kind(str(fifo)) == "fifo"
+    for v4l2 in ("/dev/null", "3", str(tmp_path / "none"), str(tmp_path)):  # device, index, missing, dir
+        assert boson.raw_y16_kind(v4l2) is None
+    with pytest.raises(UserError, match=r"boson: raw Y16 recording .*rec.y16 \(boson.device\): 0 bytes is "
+                                        r"not a whole number of 320x256 frames of 163840 bytes"):
+        boson.BosonDriver(BosonConfig(enabled=True, device=str(rec), serial=None), float, print)
+    rec.write_bytes(bytes(2 * 320 * 256 + 2))
+    with pytest.raises(UserError, match=r"163842 bytes is not a whole number .*is boson.resolution right"):
+        boson.BosonDriver(BosonConfig(enabled=True, device=str(rec), serial=None), float, print)
+
+
+def collect(d: boson.BosonDriver, got: list, n: int, timeout_s: float = 10.0) -> None:
+    d.start()
+    d.wait_ready(5.0)
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < deadline and d.error is None:
+        time.sleep(0.01)
+
+
+def test_raw_y16_recording_is_played_at_rate_and_loops(tmp_path):
+    frames = [np.full((256, 320), 28515 + 100 * i, np.uint16) for i in range(3)]
+    frames[1][10, 20] = 0x8EAE  # every count goes through, little-endian
+    rec = tmp_path / "rec.y16"
+    rec.write_bytes(b"".join(f.astype("<u2").tobytes() for f in frames))
+    got: list = []
+    d = boson.BosonDriver(BosonConfig(enabled=True, device=str(rec), serial=None, rate_hz=20.0),
+                          time.monotonic, lambda s, m: got.append(m))
+    try:
+        collect(d, got, 7)
+    finally:
+        d.close()
+    assert d.error is None and len(got) >= 7
+    for i, m in enumerate(got[:7]):  # each frame once, in order, then from the start again
+        np.testing.assert_array_equal(m.counts, frames[i % 3])
+        assert m.counts.dtype == np.uint16 and m.frame == "boson"
+    assert got[0].temperature_c[0, 0] == pytest.approx(12.0, abs=1e-4)
+    gaps = np.diff([m.stamp for m in got[:7]])
+    assert 0.045 < gaps.mean() < 0.06 and gaps.min() > 0.04  # 20 Hz: the recording's pace
+    assert d.counters.frames_grabbed - d.counters.frames_published <= 1  # none skipped
+
+
+def simulated_images(n: int, size=(320, 256)) -> list[ThermalImage]:
+    """The simulator's Boson on synthetic scenes: rock, a survivor, a hot engine; each image warmer."""
+    from minequad.sensors.thermal import ThermalConfig, thermal_image
+
+    k = boson.boson_intrinsics(size, 40.0)
+    rng = np.random.default_rng(5)
+    ids = rng.integers(-1, 3, (size[1], size[0]))
+    return [thermal_image(0.1 * i, ids, np.array([11.0, 35.0, 95.0]) + i, k, ThermalConfig(), rng)
+            for i in range(n)]
+
+
+class Feeder(threading.Thread):
+    """The simulation's thermal stream into the emulator, at ``rate_hz`` of wall time."""
+
+    def __init__(self, emu: BosonEmulator, images: list[ThermalImage], rate_hz: float = 20.0):
+        super().__init__(daemon=True)
+        self.emu, self.images, self.period = emu, images, 1.0 / rate_hz
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        i = 0
+        while not self.halt.wait(self.period):
+            self.emu.on_thermal(self.images[i % len(self.images)])
+            i += 1
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join(2.0)
+
+
+def test_fifo_stream_from_the_emulator_and_its_end(tmp_path):
+    images = simulated_images(4)
+    wants = [y16_frame(m.counts) for m in images]
+    emu = BosonEmulator(tmp_path / "links" / "boson.y16", link=tmp_path / "links" / "boson-serial",
+                        size=(320, 256))
+    assert (tmp_path / "links" / "boson.y16").is_fifo()
+    assert os.readlink(tmp_path / "links" / "boson-serial") == emu.path
+    feeder = Feeder(emu, images)
+    got: list = []
+    cfg = BosonConfig(enabled=True, device=str(emu.fifo), serial=str(emu.link), rate_hz=60.0)
+    d = boson.BosonDriver(cfg, time.monotonic, lambda s, m: got.append(m))
+    try:
+        feeder.start()
+        collect(d, got, 6)
+        assert d.error is None and len(got) >= 6
+        assert d.fpa_c == pytest.approx(17.4) and emu.ffcs == 1
+        for m in got:  # each frame whole and in step: exactly one of the simulated images
+            assert m.counts.tobytes() in wants
+        assert emu.counts["frames_written"] >= 6
+    finally:
+        feeder.stop()
+        emu.close()  # the writer closes: the camera stopped
+        deadline = time.monotonic() + 5
+        while d.error is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        d.close()
+    assert str(d.error) == "the camera stopped delivering frames"
+    assert not (tmp_path / "links" / "boson.y16").exists()
+    assert not (tmp_path / "links" / "boson-serial").exists()
+    with pytest.raises(ValueError, match=r"ThermalImage is 640x512, the emulated Boson 320x256 \(thermal"):
+        emu.on_thermal(simulated_images(1, (640, 512))[0])
+
+
+def test_emulator_without_a_reader_drops_frames_and_never_blocks(tmp_path):
+    img = simulated_images(1)[0]
+    (tmp_path / "boson.y16").write_bytes(b"a recording")
+    with pytest.raises(UserError, match=r"boson emulator: .*boson.y16 exists and is not a FIFO"):
+        BosonEmulator(tmp_path / "boson.y16")
+    os.unlink(tmp_path / "boson.y16")
+    os.mkfifo(tmp_path / "boson.y16")  # a stale one from a killed emulator is replaced
+    emu = BosonEmulator(tmp_path / "boson.y16")
+    try:
+        t0 = time.monotonic()
+        for _ in range(50):
+            emu.on_thermal(img)
+        assert time.monotonic() - t0 < 1.0
+        time.sleep(0.2)
+        assert emu.counts["frames"] == 50 and emu.counts["frames_dropped"] == 48
+        assert emu.counts["frames_written"] == 0
+    finally:
+        t0 = time.monotonic()
+        emu.close()
+        assert time.monotonic() - t0 < 1.0
+    assert not (tmp_path / "boson.y16").exists()
+
+
+def test_hardware_backend_with_the_emulated_boson(tmp_path):
+    from minequad.backends.hardware import HardwareBackend, HardwareConfig
+
+    images = simulated_images(3)
+    emu = BosonEmulator(tmp_path / "boson.y16", link=tmp_path / "boson-serial", fpa_c=31.5)
+    feeder = Feeder(emu, images)
+    feeder.start()
+    cfg = HardwareConfig()
+    for dev in ("ouster", "hc05", "zed", "mainboard"):
+        getattr(cfg, dev).enabled = False
+    cfg.boson = BosonConfig(enabled=True, device=str(tmp_path / "boson.y16"),
+                            serial=str(tmp_path / "boson-serial"), rate_hz=10.0)
+    got: list = []
+    try:
+        be = HardwareBackend(cfg)  # waits for the FPA temperature, the FFC and a first frame
+        try:
+            assert be.available_streams() == ["thermal"]
+            be.subscribe("robot1", "thermal", got.append)
+            be.advance(be.clock.now() + 1.0)
+            d = be.drivers["boson"]
+            assert d.fpa_c == pytest.approx(31.5) and emu.ffcs == 1
+            assert [p.function_id for p in emu.requests] == [FPA_TEMPERATURE, FFC]
+        finally:
+            be.close()
+    finally:
+        feeder.stop()
+        emu.close()
+    assert 6 <= len(got) <= 12  # 10 Hz for a second
+    for m in got:
+        assert isinstance(m, ThermalImage) and m.counts.dtype == np.uint16
+        err = min(float(np.abs(m.temperature_c - img.temperature_c).max()) for img in images)
+        assert err <= 0.005 + 1e-4  # half a count: the uint16 rounding
+    assert len({float(m.temperature_c[0, 0]) for m in got}) > 1  # the simulated images, in turn

@@ -2,7 +2,9 @@
 
 Video: a UVC camera ("Boson: FLIR Video"); with OpenCV, ``CAP_PROP_FOURCC = "Y16 "`` and then
 ``CAP_PROP_CONVERT_RGB = 0`` (in that order) give the raw 16-bit counts before AGC, 320x256 or
-640x512. The plain Boson is not radiometric: counts rise with scene temperature; the hardware
+640x512. ``boson.device`` may instead name a raw Y16 stream (:class:`Y16Stream`): an existing FIFO or
+regular file of frames, W x H little-endian uint16 each, back to back (the device emulator's FIFO, or
+a recording). The plain Boson is not radiometric: counts rise with scene temperature; the hardware
 config's ``boson.calibration`` turns them into the detector's degrees C (:class:`ThermalCalibration`).
 
 Control: a CDC-ACM serial port at 921600 baud. A frame, as FLIR's Boson SDK writes it
@@ -22,6 +24,8 @@ from __future__ import annotations
 import binascii
 import logging
 import os
+import select
+import stat
 import struct
 import threading
 import time
@@ -64,7 +68,7 @@ class BosonConfig(BaseConfig):
     # Off by default: a config written before this driver, which switches off only the devices it
     # knew, would otherwise need a thermal camera to start.
     enabled: bool = False
-    device: str = "/dev/minequad-boson"  # V4L2 device (udev symlink) or camera index
+    device: str = "/dev/minequad-boson"  # V4L2 device (udev symlink), camera index, or a raw Y16 FIFO/file
     serial: str | None = "/dev/minequad-boson-serial"  # the control port; None: video only
     resolution: Literal["320x256", "640x512"] = "320x256"
     rate_hz: float = pydantic.Field(5.0, gt=0, le=60)  # ThermalImages published (the camera runs at 60)
@@ -270,16 +274,123 @@ def thermal_from_frame(stamp: float, frame: np.ndarray, k: CameraIntrinsics, cal
     return ThermalImage(stamp=float(stamp), frame=name, counts=counts, intrinsics=k, calibration=cal)
 
 
+def open_v4l2(src: str, size: tuple[int, int]) -> Any:
+    """The camera as a UVC device in Y16 mode (raw counts before AGC)."""
+    import cv2
+
+    cap = cv2.VideoCapture(int(src) if src.isdigit() else src, cv2.CAP_V4L2)
+    if not cap.isOpened():
+        raise UserError(f"boson: cannot open video device {src} (no such device, or in use)")
+    w, h = size
+    cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"Y16 "))  # before CONVERT_RGB: order matters
+    cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+    cap.set(cv2.CAP_PROP_FRAME_WIDTH, w)
+    cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
+    cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+    return cap
+
+
+def raw_y16_kind(device: str) -> Literal["fifo", "file"] | None:
+    """``"fifo"`` or ``"file"`` when ``boson.device`` is an existing FIFO or regular file (a raw Y16
+    stream); None for V4L2: a camera index, a device node or a udev symlink to one, or a missing path
+    (which V4L2 then reports as such)."""
+    if device.isdigit():
+        return None
+    try:
+        mode = os.stat(device).st_mode
+    except OSError:
+        return None
+    if stat.S_ISFIFO(mode):
+        return "fifo"
+    if stat.S_ISREG(mode):
+        return "file"
+    return None
+
+
+class Y16Stream:
+    """Raw Y16 frames (W x H little-endian uint16, back to back) from a FIFO or a regular file, read
+    as :meth:`cv2.VideoCapture.read` is. A FIFO blocks until the next frame, and its writer closing
+    ends the stream (the camera stopped). A regular file is a recording, played at ``rate_hz`` from
+    the start again when it ends."""
+
+    def __init__(self, path: str, kind: Literal["fifo", "file"], size: tuple[int, int], rate_hz: float,
+                 now: Callable[[], float], stop: threading.Event) -> None:
+        self.path, self.kind, self.size = path, kind, size
+        self.frame_bytes = 2 * size[0] * size[1]
+        self.period, self.now, self.stop = 1.0 / rate_hz, now, stop
+        self._due: float | None = None
+        # non-blocking: opening a FIFO for reading would otherwise wait for its writer, here
+        flags = os.O_RDONLY | (os.O_NONBLOCK if kind == "fifo" else 0)
+        try:
+            self.fd = os.open(path, flags)
+        except OSError as e:
+            raise UserError(f"boson: cannot open raw Y16 stream {path} (boson.device): "
+                            f"{os.strerror(e.errno)}") from None
+        if kind == "file":
+            n = os.fstat(self.fd).st_size
+            if n == 0 or n % self.frame_bytes:
+                os.close(self.fd)
+                w, h = size
+                raise UserError(f"boson: raw Y16 recording {path} (boson.device): {n} bytes is not a whole "
+                                f"number of {w}x{h} frames of {self.frame_bytes} bytes (is boson.resolution "
+                                f"right?)")
+
+    def read(self) -> tuple[bool, np.ndarray | None]:
+        raw = self._fifo_frame() if self.kind == "fifo" else self._file_frame()
+        if raw is None:
+            return False, None
+        w, h = self.size
+        return True, np.frombuffer(raw, "<u2").reshape(h, w)
+
+    def _fifo_frame(self) -> bytes | None:
+        buf = bytearray()
+        while len(buf) < self.frame_bytes:
+            if self.stop.is_set():
+                return None
+            # Linux reports no hang-up before the first writer opens the FIFO: this waits for it
+            r, _, _ = select.select([self.fd], [], [], 0.1)
+            if not r:
+                continue
+            try:
+                chunk = os.read(self.fd, self.frame_bytes - len(buf))
+            except BlockingIOError:
+                continue
+            if not chunk:  # the writer closed, perhaps mid-frame: the camera stopped
+                return None
+            buf += chunk
+        return bytes(buf)
+
+    def _file_frame(self) -> bytes | None:
+        # the same clock as the driver, so that no frame falls just short of its publishing time
+        t = self.now()
+        self._due = t if self._due is None else self._due
+        while t < self._due:
+            if self.stop.wait(min(self._due - t, 0.1)):
+                return None
+            t = self.now()
+        self._due = max(self._due + self.period, t)
+        raw = os.read(self.fd, self.frame_bytes)
+        if len(raw) < self.frame_bytes:  # the end of the recording (its size is whole frames)
+            os.lseek(self.fd, 0, os.SEEK_SET)
+            raw = os.read(self.fd, self.frame_bytes)
+        return raw if len(raw) == self.frame_bytes else None  # None: the file shrank while played
+
+    def release(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
 class BosonDriver:
     """Thread grabbing Y16 frames; at ``rate_hz`` the newest becomes a ``("thermal", ThermalImage)``.
     With a control port, the FPA temperature is read at start (the camera answered) and, if asked, an
-    FFC is run."""
+    FFC is run. ``boson.device`` naming an existing FIFO or regular file (:func:`raw_y16_kind`) is read
+    as raw Y16 (:class:`Y16Stream`) instead of V4L2."""
 
     name = "boson"
 
     def __init__(self, cfg: BosonConfig, now: Callable[[], float], emit: Callable[[str, Any], None]) -> None:
-        import cv2
-
         self.cfg, self.now, self.emit = cfg, now, emit
         self.address = cfg.device
         self.k = boson_intrinsics(cfg.size, cfg.vfov_deg)
@@ -291,18 +402,14 @@ class BosonDriver:
         self.last_median_count: float | None = None
         self.counters = self.control.counters if self.control is not None else BosonCounters()
         src = cfg.device
-        cap = cv2.VideoCapture(int(src) if src.isdigit() else src, cv2.CAP_V4L2)
-        if not cap.isOpened():
+        kind = raw_y16_kind(src)
+        try:
+            self.cap = (Y16Stream(src, kind, cfg.size, cfg.rate_hz, now, self._stop) if kind is not None
+                        else open_v4l2(src, cfg.size))
+        except BaseException:
             if self.port is not None:
                 self.port.close()
-            raise UserError(f"boson: cannot open video device {src} (no such device, or in use)")
-        w, h = cfg.size
-        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"Y16 "))  # before CONVERT_RGB: order matters
-        cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-        cap.set(cv2.CAP_PROP_FRAME_WIDTH, w)
-        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, h)
-        cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
-        self.cap = cap
+            raise
         self._ready = threading.Event()
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="boson", daemon=True)

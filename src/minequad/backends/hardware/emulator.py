@@ -29,6 +29,7 @@ import logging
 import os
 import select
 import socket
+import struct
 import threading
 import time
 from collections import Counter, deque
@@ -38,11 +39,19 @@ from typing import Any
 
 import numpy as np
 
+from minequad.backends.hardware.boson import (
+    FFC,
+    FPA_TEMPERATURE,
+    FrameReader,
+    Packet,
+    decode_frame,
+    encode_frame,
+)
 from minequad.backends.hardware.mblink import MBLinkMap, mav, parse
 from minequad.backends.hardware.ouster import OusterMetadata, parse_metadata
 from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets
 from minequad.errors import UserError
-from minequad.messages import BluetoothScan, Imu, LidarScan, Mode, Twist
+from minequad.messages import BluetoothScan, Imu, LidarScan, Mode, ThermalImage, Twist
 
 log = logging.getLogger(__name__)
 
@@ -487,3 +496,175 @@ class Emulator:
         for dev in (self.mainboard, self.os1, self.hc05):
             if dev is not None:
                 dev.close()
+
+
+# -------------------------------------------------------------------------------------------- Boson
+def y16_frame(counts: np.ndarray) -> bytes:
+    """One raw Y16 frame: the counts rounded and clipped to uint16, little-endian, row after row (the
+    simulator's counts are float, through the default calibration: 0.01 K a count)."""
+    return np.clip(np.rint(counts), 0, 0xFFFF).astype("<u2").tobytes()
+
+
+class BosonEmulator:
+    """A FLIR Boson: the control channel on a pseudo-terminal (FFC, FPA temperature) and the video as
+    raw Y16 frames into a FIFO, one per simulated ThermalImage (:meth:`on_thermal`), which the driver
+    reads with ``boson.device`` set to ``fifo`` and ``boson.serial`` to :attr:`path` (or ``link``).
+
+    A writer thread sends the newest ``queue_frames`` frames whenever the FIFO has a reader; older
+    ones are dropped, as a camera drops the frames nobody grabs, so that the simulation never waits
+    for the robot's side. ``preamble`` is sent before each reply (line noise, for tests of the
+    driver's resynchronisation)."""
+
+    def __init__(self, fifo: Path, link: Path | None = None, size: tuple[int, int] | None = None,
+                 fpa_c: float = 17.4, queue_frames: int = 2, preamble: bytes = b"") -> None:
+        self.fifo, self.link, self.size = fifo, link, size
+        self.fpa_decic = int(round(fpa_c * 10))  # the camera's unit: int16 tenths of a degree C
+        self.preamble, self.mute = preamble, False  # mute: the camera stops answering (tests)
+        self.ffcs = 0
+        self.requests: deque[Packet] = deque(maxlen=100)
+        self.counts: Counter[str] = Counter()
+        self._frames: deque[bytes] = deque(maxlen=queue_frames)
+        self._ready = threading.Condition()
+        self._halt = threading.Event()
+        make_fifo(fifo)
+        self.master, self.slave = os.openpty()
+        self.path = os.ttyname(self.slave)
+        if link is not None:
+            link.parent.mkdir(parents=True, exist_ok=True)
+            link.unlink(missing_ok=True)
+            link.symlink_to(self.path)
+        self._control = threading.Thread(target=self._serve, name="boson-control", daemon=True)
+        self._video = threading.Thread(target=self._write_frames, name="boson-video", daemon=True)
+        self._control.start()
+        self._video.start()
+
+    # ------------------------------------------------------------------ control
+    def _serve(self) -> None:
+        reader = FrameReader()
+        while not self._halt.is_set():
+            r, _, _ = select.select([self.master], [], [], 0.05)
+            if not r:
+                continue
+            try:
+                chunk = os.read(self.master, 1024)
+            except OSError:
+                return
+            for raw in reader.feed(chunk):
+                try:
+                    p = decode_frame(raw)
+                except ValueError:
+                    self.counts["bad_frames"] += 1
+                    continue
+                self.requests.append(p)
+                reply = None if self.mute else self.reply(p)
+                if reply is not None:
+                    os.write(self.master, self.preamble + reply)
+
+    def reply(self, p: Packet) -> bytes:
+        """The camera's answer to one command."""
+        if p.function_id == FFC:
+            self.ffcs += 1
+            self.counts["ffc"] += 1
+            return encode_frame(p.sequence, FFC, status=0, channel=p.channel)
+        if p.function_id == FPA_TEMPERATURE:
+            self.counts["fpa_temperature"] += 1
+            data = struct.pack(">h", self.fpa_decic)
+            return encode_frame(p.sequence, FPA_TEMPERATURE, data, status=0, channel=p.channel)
+        self.counts["unknown"] += 1
+        return encode_frame(p.sequence, p.function_id, status=NOT_EMULATED, channel=p.channel)
+
+    # ------------------------------------------------------------------ video
+    def on_thermal(self, msg: ThermalImage) -> None:
+        h, w = msg.counts.shape
+        if self.size is not None and (w, h) != tuple(self.size):
+            raise ValueError(f"BosonEmulator: ThermalImage is {w}x{h}, the emulated Boson "
+                             f"{self.size[0]}x{self.size[1]} (thermal.resolution vs boson.resolution)")
+        frame = y16_frame(msg.counts)
+        with self._ready:
+            if len(self._frames) == self._frames.maxlen:
+                self.counts["frames_dropped"] += 1
+            self._frames.append(frame)
+            self.counts["frames"] += 1
+            self._ready.notify()
+
+    def _next_frame(self) -> bytes | None:
+        with self._ready:
+            if not self._frames:
+                self._ready.wait(0.1)
+            return self._frames.popleft() if self._frames else None
+
+    def _write_frames(self) -> None:
+        fd = None
+        try:
+            while not self._halt.is_set():
+                if fd is None:
+                    fd = open_fifo_writer(self.fifo)
+                    if fd is None:  # no reader yet: frames pile up in the queue, the oldest dropped
+                        self._halt.wait(0.05)
+                        continue
+                frame = self._next_frame()
+                if frame is None:
+                    continue
+                if write_all(fd, frame, self._halt):
+                    self.counts["frames_written"] += 1
+                else:  # the reader left: the next one starts at a frame boundary
+                    os.close(fd)
+                    fd = None
+        finally:
+            if fd is not None:
+                os.close(fd)  # the reader sees the end of the stream: the camera stopped
+
+    def close(self) -> None:
+        self._halt.set()
+        for t in (self._video, self._control):
+            t.join(timeout=2.0)
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink()
+        if self.fifo.is_fifo():
+            self.fifo.unlink()
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+NOT_EMULATED = 0x00000203  # the error result for a function this emulator does not implement
+
+
+def make_fifo(path: Path) -> None:
+    """A fresh FIFO at ``path``, replacing a stale one (an emulator that was killed); anything else
+    there is left alone."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_fifo():
+        path.unlink()
+    elif path.exists() or path.is_symlink():
+        raise UserError(f"boson emulator: {path} exists and is not a FIFO; not replacing it")
+    os.mkfifo(path)
+
+
+def open_fifo_writer(path: Path) -> int | None:
+    """The FIFO's write end, non-blocking; None while nobody reads it (ENXIO) or it is gone."""
+    try:
+        return os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+    except OSError:
+        return None
+
+
+def write_all(fd: int, data: bytes, halt: threading.Event) -> bool:
+    """The whole of ``data`` (a frame is larger than the pipe's buffer); False if the reader left or
+    ``halt`` was set."""
+    view = memoryview(data)
+    while view:
+        if halt.is_set():
+            return False
+        _, w, _ = select.select([], [fd], [], 0.1)
+        if not w:
+            continue
+        try:
+            view = view[os.write(fd, view):]
+        except BlockingIOError:
+            continue
+        except BrokenPipeError:
+            return False
+    return True
