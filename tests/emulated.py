@@ -40,6 +40,8 @@ class EmulatedRobot:
         hw.setdefault("hc05", {}).update(enabled=True, device=str(self.links / "hc05"))
         hw.setdefault("zed", {}).update(enabled=True, device=str(self.links / "zed.mjpeg"),
                                         calibration=str(self.links / "zed.conf"))
+        hw.setdefault("boson", {}).update(enabled=True, device=str(self.links / "boson.y16"),
+                                          serial=str(self.links / "boson-serial"))
         hw.setdefault("mainboard", {}).update(enabled=True, host="127.0.0.1", bind="127.0.0.1",
                                               command_port=self.ports["mainboard"],
                                               telemetry_port=self.ports["telemetry"], upstream_address=1)

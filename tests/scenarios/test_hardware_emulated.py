@@ -1,7 +1,8 @@
 """Scenario: the robot's unchanged hardware code path walks a mine, against the device emulator.
 
 `minequad hardware emulate --mine DIR` (a simulated Vision 60 behind MBLink, an OS-1 on firmware 1.x, an
-HC-05 and a ZED Mini) and `minequad stack run --backend hardware` with the shipped `configs/hardware-emulated.yaml`
+HC-05, a ZED Mini and a Boson) and `minequad stack run --backend hardware` with the shipped
+`configs/hardware-emulated.yaml`
 (only its ports moved to free ones), each its own process, on loopback: the robot stands up, walks the
 drift at least 10 m on the mapper's odometry, its keyframes reach its database, and an operator ESTOP
 sits it within half a second.
@@ -75,3 +76,4 @@ def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_
     assert summary["params"] >= 2 and summary["os1"]["tcp get_beam_intrinsics"] == 1
     assert summary["hc05"]["AT+INQ"] >= 1  # the Bluetooth inquiries went over the pty
     assert summary["zed"]["readers"] == 1 and summary["zed"]["frames"] >= 100  # 5 Hz into the ZED driver
+    assert summary["boson"]["frames_written"] >= 100 and summary["boson"]["ffc"] == 1  # video + control

@@ -5,7 +5,7 @@ The deployment the systemd unit starts (`minequad launch run --config configs/la
 deployment directory with only their addresses changed (loopback and free ports instead of 0.0.0.0,
 5600 and 7301; the token file beside them instead of /etc/minequad) and the hardware config pointed at
 `minequad hardware emulate` (a simulated Vision 60 in a mine behind its mainboard's MBLink, an OS-1 on
-firmware 1.x, an HC-05 and a ZED Mini; no Boson, so the RGB-only detector runs). The launch manager must
+firmware 1.x, an HC-05, a ZED Mini and a Boson; the RGB + IR detector runs). The launch manager must
 bring the database and the stack up with no restart loop and say truthfully what runs; on the
 operator's go the robot walks, and its keyframes reach the robot's database server; SIGTERM stops it
 all cleanly.
@@ -80,12 +80,12 @@ def test_the_shipped_launch_config_brings_the_robot_up_and_it_walks_against_emul
             until(up, 120.0, "the database and the stack never both came up", step_s=0.5)
             with OperatorClient(f"127.0.0.1:{op_port}", TOKEN, timeout_s=10.0) as robot:
                 tel = robot.status()
-                # truthful status: it can walk, on the mapper's odometry, detecting with the RGB-only model
+                # truthful status: it can walk, on the mapper's odometry, detecting with the RGB + IR model
                 stack = tel["stack"]
                 assert tel["state"] == "START" and stack["actuation"]["available"] is True, tel
                 notes = " ".join(stack["notes"])
                 assert "odometry: the mapper's" in notes, notes
-                assert "artifacts: on (artifact_segmenter.pt, RGB only: no thermal camera" in notes, notes
+                assert "artifacts: on (artifact_segmenter.pt, RGB + IR" in notes, notes
                 assert robot.go(time_limit_s=300)["state"] == "EXPLORE"
                 # the stack's keyframes reach the robot's database server (through the forwarder's PUTs)
                 until(lambda: keyframe_rows(d / "out" / "db" / "robot1.sqlite") >= 4, 90.0,

@@ -258,7 +258,7 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
             lidar_port: Annotated[int, typer.Option("--lidar-port", help="Lidar packets to (UDP).")] = 7502,
             imu_port: Annotated[int, typer.Option("--imu-port", help="IMU packets go here (UDP).")] = 7503,
             camera: Annotated[bool, typer.Option(
-                "--camera/--no-camera", help="Emulate the ZED Mini (a pipe of side-by-side JPEG frames).")
+                "--camera/--no-camera", help="Emulate the ZED Mini and the Boson (pipes of frames).")
                               ] = True,
             config: Annotated[Path | None, typer.Option(
                 "--config", "-c", help="Run config YAML for the simulator (sim section).")] = None,
@@ -266,7 +266,7 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
                             ] = None,
             ) -> None:
     """Run a simulated robot in a mine behind its real device protocols on loopback (MBLink mainboard,
-    OS-1 over TCP 7501 + UDP 7502/7503, HC-05 on a pty, ZED Mini as a pipe) for `stack run --backend
+    OS-1 over TCP 7501 + UDP 7502/7503, HC-05 on a pty, ZED Mini and Boson as pipes) for `stack run --backend
     hardware --hardware-config configs/hardware-emulated.yaml`; prints one JSON line of what the robot
     did when it stops."""
     import signal
@@ -285,7 +285,7 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    streams = ["lidar", "imu", "bluetooth", *(["stereo"] if camera else [])]
+    streams = ["lidar", "imu", "bluetooth", *(["stereo", "thermal"] if camera else [])]
     be = sim_backend(cfg, [robot], world, streams=streams)
     emu = None
     try:
@@ -295,7 +295,8 @@ def emulate(mine: Annotated[Path, typer.Option("--mine", help="A mine from `mine
         print(f"emulating {robot} in {mine}: mainboard udp {p.bind}:{emu.mainboard.port} (telemetry to "
               f"{p.upstream_net}.<_UPST_ADDRESS>:{p.telemetry}), OS-1 tcp {p.bind}:{emu.os1.tcp_port} -> udp "
               f"{emu.os1.dest}:{p.os1_lidar}/{p.os1_imu}, HC-05 {links / 'hc05'} -> {emu.hc05.path}"
-              + (f", ZED {emu.zed.pipe} (calibration {emu.zed.conf})" if emu.zed is not None else ""),
+              + (f", ZED {emu.zed.pipe} (calibration {emu.zed.conf})" if emu.zed is not None else "")
+              + (f", Boson {emu.boson.fifo} (control {emu.boson.link})" if emu.boson is not None else ""),
               flush=True)
         emu.run(duration, stop)
     finally:

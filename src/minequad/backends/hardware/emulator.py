@@ -17,7 +17,9 @@ paced to wall time and speaks, on this machine:
   answered from the simulated Bluetooth scan of the phones in the mine;
 - a **ZED Mini** (:class:`ZedEmulator`): the simulated pair as a named pipe of side-by-side JPEG frames,
   which the ZED driver reads as a live stream (there is no loopback V4L2 device here), and its
-  calibration file.
+  calibration file;
+- a **FLIR Boson** (:class:`BosonEmulator`): its serial control channel on a pseudo-terminal (FFC, FPA
+  temperature) and its video as raw Y16 frames into a named pipe, from the simulated thermal camera.
 
 Nothing here is on the robot's path: :class:`~minequad.backends.hardware.HardwareBackend` and the
 stack above it run unchanged against these sockets.
@@ -503,7 +505,8 @@ class Emulator:
                  hc05_link: Path | None = None, messages: MBLinkMap | None = None,
                  zed_dir: Path | None = None) -> None:
         """``zed_dir``: where the ZED's pipe (``zed.mjpeg``) and calibration (``zed.conf``) go, when the
-        backend streams ``stereo``; None: no camera."""
+        backend streams ``stereo``, and the Boson's pipe (``boson.y16``) and control port
+        (``boson-serial``) when it streams ``thermal``; None: no cameras."""
         p = self.ports = ports or EmulatorPorts()
         self.backend, self.robot = backend, robot
         geo = backend.beam_geometry(robot)
@@ -511,7 +514,7 @@ class Emulator:
         # the simulated beams fire together (no per-beam azimuth offset) from the lidar origin
         doc = metadata_doc(geo.elevations, lidar.columns, int(round(lidar.rate_hz)), None, 0.0, nested=False)
         doc["prod_sn"] = f"emulated-{robot}"
-        self.mainboard = self.os1 = self.hc05 = self.zed = None
+        self.mainboard = self.os1 = self.hc05 = self.zed = self.boson = None
         try:
             self.mainboard = MainboardEmulator(backend, robot, p.bind, p.mainboard, p.telemetry,
                                                p.upstream_net, messages)
@@ -526,6 +529,9 @@ class Emulator:
                 base = float(np.linalg.norm(body.site_pose("zed_left").position
                                             - body.site_pose("zed_right").position))
                 self.zed = ZedEmulator(zed_dir / "zed.mjpeg", zed_dir / "zed.conf", k, base)
+            if zed_dir is not None and "thermal" in backend.capabilities(robot).streams:
+                self.boson = BosonEmulator(zed_dir / "boson.y16", zed_dir / "boson-serial",
+                                           backend.cfg.thermal.size)
         except BaseException:
             self.close()
             raise
@@ -534,6 +540,8 @@ class Emulator:
         backend.subscribe(robot, "bluetooth", self.hc05.on_scan)
         if self.zed is not None:
             backend.subscribe(robot, "stereo", self.zed.on_stereo)
+        if self.boson is not None:
+            backend.subscribe(robot, "thermal", self.boson.on_thermal)
         self.t0 = backend.clock.now()
         self._last_pose = backend.state(robot).pose.position.copy()
         self.distance_m = 0.0
@@ -581,10 +589,11 @@ class Emulator:
             "telemetry": mb.telemetry, "bad_datagrams": mb.bad,
             "os1": dict(self.os1.counts), "hc05": dict(self.hc05.counts),
             "zed": dict(self.zed.counts) if self.zed is not None else None,
+            "boson": dict(self.boson.counts) if self.boson is not None else None,
         }
 
     def close(self) -> None:
-        for dev in (self.mainboard, self.os1, self.hc05, self.zed):
+        for dev in (self.mainboard, self.os1, self.hc05, self.zed, self.boson):
             if dev is not None:
                 dev.close()
 
