@@ -50,7 +50,7 @@ from minequad.backends.hardware.boson import (
     decode_frame,
     encode_frame,
 )
-from minequad.backends.hardware.mblink import MBLinkMap, mav, parse
+from minequad.backends.hardware.mblink import MAV_PARAM_TYPE_REAL32, MBLinkMap, mav, parse
 from minequad.backends.hardware.ouster import OusterMetadata, parse_metadata
 from minequad.backends.hardware.replay import imu_packet, metadata_doc, scan_to_packets
 from minequad.errors import UserError
@@ -155,8 +155,7 @@ class MainboardEmulator:
             if x.param_id in self.params:
                 names = sorted(self.params)
                 msg = self._tx.param_value_encode(x.param_id.encode("ascii"), self.params[x.param_id],
-                                                  x.param_type if hasattr(x, "param_type") else 9,
-                                                  len(names), names.index(x.param_id))
+                                                  MAV_PARAM_TYPE_REAL32, len(names), names.index(x.param_id))
                 self.sock.sendto(msg.pack(self._tx), self._telemetry_address(addr))
 
     def _behaviour(self, field_id: int, value: int, now: float) -> None:

@@ -237,11 +237,8 @@ class MainboardDriver:
 
     def wait_ready(self, timeout_s: float) -> None:
         """Set the upstream address and telemetry rate (each read back), then wait for telemetry."""
-        try:
-            self.set_param(self.messages.upstream_param, self.cfg.upstream_address)
-            self.set_param(self.messages.loop_delay_param, self.cfg.loop_delay)
-        except UserError:
-            raise
+        self.set_param(self.messages.upstream_param, self.cfg.upstream_address)
+        self.set_param(self.messages.loop_delay_param, self.cfg.loop_delay)
         deadline = self.now() + timeout_s
         while self._state.stamp is None:
             if self.error is not None:
