@@ -36,6 +36,7 @@ from typing import Any, Literal
 import numpy as np
 import pydantic
 
+from minequad.backends.hardware.device import DeviceThread
 from minequad.config import BaseConfig
 from minequad.errors import UserError
 from minequad.messages import CameraIntrinsics, ThermalCalibration, ThermalImage
@@ -382,20 +383,21 @@ class Y16Stream:
             pass
 
 
-class BosonDriver:
+class BosonDriver(DeviceThread):
     """Thread grabbing Y16 frames; at ``rate_hz`` the newest becomes a ``("thermal", ThermalImage)``.
     With a control port, the FPA temperature is read at start (the camera answered) and, if asked, an
     FFC is run. ``boson.device`` naming an existing FIFO or regular file (:func:`raw_y16_kind`) is read
     as raw Y16 (:class:`Y16Stream`) instead of V4L2."""
 
     name = "boson"
+    first = "frame"
 
     def __init__(self, cfg: BosonConfig, now: Callable[[], float], emit: Callable[[str, Any], None]) -> None:
+        super().__init__()
         self.cfg, self.now, self.emit = cfg, now, emit
         self.address = cfg.device
         self.k = boson_intrinsics(cfg.size, cfg.vfov_deg)
         self.cal = cfg.calibration.calibration()
-        self._stop = threading.Event()
         self.port = open_serial(cfg.serial) if cfg.serial else None
         self.control = BosonControl(self.port, self._stop) if self.port is not None else None
         self.fpa_c: float | None = None
@@ -410,50 +412,30 @@ class BosonDriver:
             if self.port is not None:
                 self.port.close()
             raise
-        self._ready = threading.Event()
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="boson", daemon=True)
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def wait_ready(self, timeout_s: float) -> None:
-        if not self._ready.wait(timeout_s):
-            raise UserError(f"boson {self.address}: no frame within {timeout_s:g} s")
-        if self.error is not None:
-            raise UserError(f"boson {self.address}: {self.error}")
-
-    def _run(self) -> None:
+    def _loop(self) -> None:
         period = 1.0 / self.cfg.rate_hz
         next_out = self.now()
-        try:
-            if self.control is not None:
-                self.fpa_c = self.control.fpa_temperature_c(self.cfg.timeout_s)
-                if self.cfg.ffc_at_start:
-                    self.control.ffc(self.cfg.timeout_s)
-            while not self._stop.is_set():
-                ok, frame = self.cap.read()
-                if not ok:
-                    raise RuntimeError("the camera stopped delivering frames")
-                t = self.now()
-                self.counters.frames_grabbed += 1
-                if t >= next_out:
-                    next_out = max(next_out + period, t)
-                    msg = thermal_from_frame(t, frame, self.k, self.cal)
-                    self.last_median_count = float(np.median(msg.counts))
-                    self._ready.set()
-                    self.emit("thermal", msg)
-                    self.counters.frames_published += 1
-        except BaseException as e:  # noqa: BLE001 - reported by wait_ready / the backend's advance()
-            if not self._stop.is_set():
-                self.error = e
-        finally:
-            self._ready.set()
+        if self.control is not None:
+            self.fpa_c = self.control.fpa_temperature_c(self.cfg.timeout_s)
+            if self.cfg.ffc_at_start:
+                self.control.ffc(self.cfg.timeout_s)
+        while not self._stop.is_set():
+            ok, frame = self.cap.read()
+            if not ok:
+                raise RuntimeError("the camera stopped delivering frames")
+            t = self.now()
+            self.counters.frames_grabbed += 1
+            if t >= next_out:
+                next_out = max(next_out + period, t)
+                msg = thermal_from_frame(t, frame, self.k, self.cal)
+                self.last_median_count = float(np.median(msg.counts))
+                self._ready.set()
+                self.emit("thermal", msg)
+                self.counters.frames_published += 1
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=3.0)
+        self._join(3.0)
         self.cap.release()
         if self.port is not None:
             self.port.close()

@@ -29,6 +29,7 @@ from typing import Any
 
 import pydantic
 
+from minequad.backends.hardware.device import DeviceThread
 from minequad.config import BaseConfig
 from minequad.errors import UserError
 from minequad.messages import LinkQuality
@@ -147,16 +148,17 @@ def _received(sock: socket.socket, address: str, stop: threading.Event) -> Itera
         yield data.decode("ascii", "replace")
 
 
-class RajantDriver:
+class RajantDriver(DeviceThread):
     """Thread reading the tool's output; each group becomes ``("link", LinkQuality)`` per peer."""
 
     name = "rajant"
+    first = "complete group (END,<ts>;)"
 
     def __init__(self, cfg: RajantConfig, now: Callable[[], float], emit: Callable[[str, Any], None]) -> None:
+        super().__init__()
         self.cfg, self.now, self.emit = cfg, now, emit
         self.address = cfg.tcp or (cfg.command or ["?"])[0]
         self.parser = RajantParser()
-        self._stop = threading.Event()
         self.proc: subprocess.Popen[str] | None = None
         self.sock: socket.socket | None = None
         if cfg.tcp is not None:
@@ -172,22 +174,10 @@ class RajantDriver:
                                              text=True, bufsize=1)
             except OSError as e:
                 raise UserError(f"rajant: cannot run {argv[0]}: {e.strerror}") from None
-        self._ready = threading.Event()
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="rajant", daemon=True)
 
     @property
     def counters(self) -> RajantCounters:
         return self.parser.counters
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def wait_ready(self, timeout_s: float) -> None:
-        if not self._ready.wait(timeout_s):
-            raise UserError(f"rajant {self.address}: no complete group (END,<ts>;) within {timeout_s:g} s")
-        if self.error is not None:
-            raise UserError(f"rajant {self.address}: {self.error}")
 
     def _chunks(self) -> Iterator[str]:
         if self.sock is not None:
@@ -195,18 +185,12 @@ class RajantDriver:
         assert self.proc is not None
         return _lines(self.proc)
 
-    def _run(self) -> None:
-        try:
-            for chunk in self._chunks():
-                for g in self.parser.feed(chunk):
-                    for msg in link_messages(self.now(), g, self.cfg.peers, self.cfg.radio, self.counters):
-                        self.emit("link", msg)
-                    self._ready.set()
-        except BaseException as e:  # noqa: BLE001 - reported by wait_ready / the backend's advance()
-            if not self._stop.is_set():
-                self.error = e
-        finally:
-            self._ready.set()
+    def _loop(self) -> None:
+        for chunk in self._chunks():
+            for g in self.parser.feed(chunk):
+                for msg in link_messages(self.now(), g, self.cfg.peers, self.cfg.radio, self.counters):
+                    self.emit("link", msg)
+                self._ready.set()
 
     def close(self) -> None:
         self._stop.set()

@@ -11,7 +11,6 @@ velocity in the sensor frame. A ``.bag`` recording can stand in for the device (
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 import pydantic
 
+from minequad.backends.hardware.device import DeviceThread
 from minequad.config import BaseConfig
 from minequad.errors import UserError
 from minequad.geometry import matrix_to_quat, quat_to_matrix
@@ -81,13 +81,15 @@ class T265Counters:
     low_confidence: int = 0  # published with tracker_confidence below 2
 
 
-class T265Driver:
+class T265Driver(DeviceThread):
     """Thread waiting on the pose stream; emits ``("odom", OdomPose)`` at ``rate_hz``."""
 
     name = "t265"
+    first = "pose"
 
     def __init__(self, cfg: T265DeviceConfig, now: Callable[[], float],
                  emit: Callable[[str, Any], None]) -> None:
+        super().__init__()
         rs = import_pyrealsense2()
         self.cfg, self.now, self.emit = cfg, now, emit
         self.address = str(cfg.bag) if cfg.bag is not None else (cfg.serial or "first T265")
@@ -103,50 +105,29 @@ class T265Driver:
             self.pipe.start(conf)
         except RuntimeError as e:
             raise UserError(f"t265 {self.address}: cannot start the pose stream: {e}") from None
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="t265", daemon=True)
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def wait_ready(self, timeout_s: float) -> None:
-        if not self._ready.wait(timeout_s):
-            raise UserError(f"t265 {self.address}: no pose within {timeout_s:g} s")
-        if self.error is not None:
-            raise UserError(f"t265 {self.address}: {self.error}")
-
-    def _run(self) -> None:
+    def _loop(self) -> None:
         period = 1.0 / self.cfg.rate_hz
         next_out = self.now()
-        try:
-            while not self._stop.is_set():
-                frames = self.pipe.wait_for_frames(int(self.cfg.timeout_s * 1000))
-                pose = frames.get_pose_frame()
-                if not pose:
-                    continue
-                t = self.now()
-                if t < next_out:
-                    continue
-                next_out = max(next_out + period, t)
-                d = pose.get_pose_data()
-                v3 = lambda v: (v.x, v.y, v.z)  # noqa: E731 - librealsense's vector
-                msg = odom_from_t265(t, v3(d.translation), v3(d.velocity), v3(d.angular_velocity),
-                                     (d.rotation.x, d.rotation.y, d.rotation.z, d.rotation.w),
-                                     d.tracker_confidence)
-                self.counters.poses += 1
-                self.counters.low_confidence += msg.confidence < 2
-                self._ready.set()
-                self.emit("odom", msg)
-        except BaseException as e:  # noqa: BLE001 - reported by wait_ready / the backend's advance()
-            if not self._stop.is_set():
-                self.error = e
-        finally:
+        while not self._stop.is_set():
+            frames = self.pipe.wait_for_frames(int(self.cfg.timeout_s * 1000))
+            pose = frames.get_pose_frame()
+            if not pose:
+                continue
+            t = self.now()
+            if t < next_out:
+                continue
+            next_out = max(next_out + period, t)
+            d = pose.get_pose_data()
+            v3 = lambda v: (v.x, v.y, v.z)  # noqa: E731 - librealsense's vector
+            msg = odom_from_t265(t, v3(d.translation), v3(d.velocity), v3(d.angular_velocity),
+                                 (d.rotation.x, d.rotation.y, d.rotation.z, d.rotation.w),
+                                 d.tracker_confidence)
+            self.counters.poses += 1
+            self.counters.low_confidence += msg.confidence < 2
             self._ready.set()
+            self.emit("odom", msg)
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=self.cfg.timeout_s + 1.0)
+        self._join(self.cfg.timeout_s + 1.0)
         self.pipe.stop()

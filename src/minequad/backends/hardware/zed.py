@@ -17,7 +17,6 @@ import logging
 import os
 import re
 import stat
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from minequad.backends.hardware.device import DeviceThread
 from minequad.errors import UserError
 from minequad.messages import CameraIntrinsics, StereoFrame
 from minequad.sensors.stereo import StereoConfig, stereo_depth
@@ -199,7 +199,7 @@ class ZedCounters:
     frames_published: int = 0
 
 
-class ZedDriver:
+class ZedDriver(DeviceThread):
     """Thread grabbing side-by-side frames; at ``cfg.rate_hz`` the newest is rectified, matched and emitted.
 
     ``source`` is a V4L2 device (``/dev/video0``) or camera index, a video file, which is played at
@@ -209,9 +209,11 @@ class ZedDriver:
     """
 
     name = "zed"
+    first = "frame"
 
     def __init__(self, source: str, cal: ZedCalibration, cfg: StereoConfig, now: Callable[[], float],
                  emit: Callable[[str, Any], None]) -> None:
+        super().__init__()
         self.address, self.cal, self.cfg, self.now, self.emit = source, cal, cfg, now, emit
         self.rect = rectification(cal)
         self.counters = ZedCounters()
@@ -234,59 +236,41 @@ class ZedDriver:
             cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued while SGBM ran
         self.file_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0) if self.is_file else 0.0
         self.cap = cap
-        self._ready = threading.Event()
-        self._stop = threading.Event()
-        self.error: BaseException | None = None
         self.ended = False
-        self._thread = threading.Thread(target=self._run, name="zed", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
 
     def wait_ready(self, timeout_s: float) -> None:
-        if not self._ready.wait(timeout_s):
-            raise UserError(f"zed {self.address}: no frame within {timeout_s:g} s")
-        if self.error is not None:
-            raise UserError(f"zed {self.address}: {self.error}")
+        super().wait_ready(timeout_s)
         if self.counters.frames_grabbed == 0:
             raise UserError(f"zed {self.address}: the recording has no frames")
 
-    def _run(self) -> None:
+    def _loop(self) -> None:
         period = 1.0 / self.cfg.rate_hz
         next_out = self.now()
         t_start = time.monotonic()
         w, h = self.cal.size
-        try:
-            while not self._stop.is_set():
-                ok, frame = self.cap.read()
-                if not ok:
-                    if self.is_file:
-                        self.ended = True
-                        log.info("zed %s: end of recording after %d frames", self.address,
-                                 self.counters.frames_grabbed)
-                        return
-                    raise RuntimeError("the camera stopped delivering frames")
-                t = self.now()
-                self.counters.frames_grabbed += 1
-                if frame.shape[:2] != (h, 2 * w):
-                    raise ValueError(f"frames are {frame.shape[1]}x{frame.shape[0]}, expected side-by-side "
-                                     f"{2 * w}x{h} for zed.stereo.resolution {w}x{h}")
-                self._ready.set()
-                if t >= next_out:
-                    next_out = max(next_out + period, t)
-                    self.emit("stereo", stereo_from_frame(t, frame, self.rect, self.cfg))
-                    self.counters.frames_published += 1
-                if self.is_file and self.file_fps > 0:  # play a recording at its own pace
-                    due = t_start + self.counters.frames_grabbed / self.file_fps
-                    self._stop.wait(max(0.0, due - time.monotonic()))
-        except BaseException as e:  # noqa: BLE001 - reported by wait_ready / the backend's advance()
-            if not self._stop.is_set():
-                self.error = e
-        finally:
+        while not self._stop.is_set():
+            ok, frame = self.cap.read()
+            if not ok:
+                if self.is_file:
+                    self.ended = True
+                    log.info("zed %s: end of recording after %d frames", self.address,
+                             self.counters.frames_grabbed)
+                    return
+                raise RuntimeError("the camera stopped delivering frames")
+            t = self.now()
+            self.counters.frames_grabbed += 1
+            if frame.shape[:2] != (h, 2 * w):
+                raise ValueError(f"frames are {frame.shape[1]}x{frame.shape[0]}, expected side-by-side "
+                                 f"{2 * w}x{h} for zed.stereo.resolution {w}x{h}")
             self._ready.set()
+            if t >= next_out:
+                next_out = max(next_out + period, t)
+                self.emit("stereo", stereo_from_frame(t, frame, self.rect, self.cfg))
+                self.counters.frames_published += 1
+            if self.is_file and self.file_fps > 0:  # play a recording at its own pace
+                due = t_start + self.counters.frames_grabbed / self.file_fps
+                self._stop.wait(max(0.0, due - time.monotonic()))
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=3.0)
+        self._join(3.0)
         self.cap.release()
