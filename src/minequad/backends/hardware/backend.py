@@ -323,18 +323,15 @@ class HardwareBackend(Backend):
         for name, d in self.drivers.items():
             if d.error is not None:
                 raise UserError(f"{name} {d.address}: stopped: {d.error}")
-        mb = self.drivers.get("mainboard")
-        if mb is not None and mb.counters.last_telemetry_s is not None:
-            silent = now - mb.counters.last_telemetry_s
-            if silent > self.cfg.mainboard.timeout_s:
-                raise UserError(f"mainboard {mb.address}: no telemetry for {silent:.1f} s "
-                                f"(mainboard.timeout_s: {self.cfg.mainboard.timeout_s:g})")
-        o = self.drivers.get("ouster")
-        if o is not None and o.counters.last_packet_s is not None:
-            silent = now - o.counters.last_packet_s
-            if silent > self.cfg.ouster.timeout_s:
-                raise UserError(f"ouster {o.address}: no lidar packet for {silent:.1f} s "
-                                f"(ouster.timeout_s: {self.cfg.ouster.timeout_s:g})")
+        # the devices that stream on their own: silence longer than their timeout is a stopped device
+        for name, last, what in (("mainboard", "last_telemetry_s", "telemetry"),
+                                 ("ouster", "last_packet_s", "lidar packet")):
+            d = self.drivers.get(name)
+            at = None if d is None else getattr(d.counters, last)
+            timeout = getattr(self.cfg, name).timeout_s
+            if at is not None and now - at > timeout:
+                raise UserError(f"{name} {d.address}: no {what} for {now - at:.1f} s "
+                                f"({name}.timeout_s: {timeout:g})")
 
     def close(self) -> None:
         for d in self.drivers.values():
