@@ -26,7 +26,12 @@ from test_stack_process import keyframe_rows, until  # noqa: E402
 
 pytestmark = pytest.mark.scenario
 ROOT = Path(__file__).resolve().parents[2]
-WALK_S = 35.0
+WALK_S = 30.0
+
+
+def moved_m(tel: dict) -> float:
+    """How far the robot's own (mapper) pose is from the start."""
+    return float(sum(v * v for v in tel["pose"]["position"][:2]) ** 0.5) if "pose" in tel else 0.0
 
 
 def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_it(tmp_path):
@@ -49,7 +54,9 @@ def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_
         assert "odometry: the mapper's" in first and "planner: no ToF cameras" in first, first
         endpoint = first.split("operator link on ")[1].split(";")[0]
         with OperatorClient(endpoint, None, timeout_s=10.0) as c:
-            until(lambda: c.status()["state"] == "EXPLORE", 60.0, "the robot never set off", step_s=0.5)
+            until(lambda: c.status()["state"] == "EXPLORE", 120.0, "the robot never set off", step_s=0.5)
+            # on a fresh clone the planner's first cycle compiles its numba kernels (about 30 s) first
+            until(lambda: moved_m(c.status()) > 1.0, 120.0, "the robot never walked", step_s=0.5)
             time.sleep(WALK_S)
             tel = c.status()
             assert tel["mode"] == "walk" and not tel["fallen"], tel

@@ -88,7 +88,8 @@ def test_the_shipped_launch_config_brings_the_robot_up_and_it_walks_against_emul
                 assert "artifacts: on (artifact_segmenter.pt, RGB + IR" in notes, notes
                 assert robot.go(time_limit_s=300)["state"] == "EXPLORE"
                 # the stack's keyframes reach the robot's database server (through the forwarder's PUTs)
-                until(lambda: keyframe_rows(d / "out" / "db" / "robot1.sqlite") >= 4, 90.0,
+                # (on a fresh clone the planner's numba kernels compile first: about 30 s)
+                until(lambda: keyframe_rows(d / "out" / "db" / "robot1.sqlite") >= 4, 180.0,
                       "no keyframes reached the robot's database", step_s=0.5)
                 tel = robot.status()
                 assert tel["state"] == "EXPLORE" and tel["mode"] == "walk" and not tel["fallen"], tel
