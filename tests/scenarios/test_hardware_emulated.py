@@ -53,7 +53,8 @@ def test_the_hardware_stack_walks_the_emulated_robot_and_an_operator_estop_sits_
         assert "operator link on" in first, first + stack.stderr.read()[-3000:]
         assert "odometry: the mapper's" in first and "planner: no ToF cameras" in first, first
         endpoint = first.split("operator link on ")[1].split(";")[0]
-        with OperatorClient(endpoint, None, timeout_s=10.0) as c:
+        # a fresh clone: the stack answers nothing while the first planner cycle compiles (about 30 s)
+        with OperatorClient(endpoint, None, timeout_s=60.0) as c:
             until(lambda: c.status()["state"] == "EXPLORE", 120.0, "the robot never set off", step_s=0.5)
             # on a fresh clone the planner's first cycle compiles its numba kernels (about 30 s) first
             until(lambda: moved_m(c.status()) > 1.0, 120.0, "the robot never walked", step_s=0.5)

@@ -78,7 +78,7 @@ def test_the_shipped_launch_config_brings_the_robot_up_and_it_walks_against_emul
                 return all(subs[n]["state"] == "running" and subs[n]["ready"] for n in ("database", "stack"))
 
             until(up, 120.0, "the database and the stack never both came up", step_s=0.5)
-            with OperatorClient(f"127.0.0.1:{op_port}", TOKEN, timeout_s=10.0) as robot:
+            with OperatorClient(f"127.0.0.1:{op_port}", TOKEN, timeout_s=60.0) as robot:  # see above
                 tel = robot.status()
                 # truthful status: it can walk, on the mapper's odometry, detecting with the RGB + IR model
                 stack = tel["stack"]
