@@ -6,11 +6,12 @@ backend's ``advance`` report as one line naming the device and its address."""
 from __future__ import annotations
 
 import threading
+from abc import ABC, abstractmethod
 
 from minequad.errors import UserError
 
 
-class DeviceThread:
+class DeviceThread(ABC):
     name = "device"
     first = "message"  # what wait_ready waits for, in its message
     address = ""
@@ -21,9 +22,9 @@ class DeviceThread:
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._guarded, name=self.name, daemon=True)
 
+    @abstractmethod
     def _loop(self) -> None:
         """Read the device until ``_stop``; call ``_ready.set()`` once the first message went out."""
-        raise NotImplementedError
 
     def _guarded(self) -> None:
         try:
