@@ -410,6 +410,104 @@ class Hc05Emulator:
                 pass
 
 
+# ------------------------------------------------------------------------------- cameras via pipes
+class FrameFifo:
+    """Frames into a named pipe, for a camera driver reading the other end (there is no loopback V4L2
+    device here). A writer thread sends the newest ``keep`` frames whenever the pipe has a reader;
+    older ones are dropped, as a camera drops the frames nobody grabs, so the simulation never waits
+    for the robot's side. A reader that leaves mid-frame makes the next one start at a frame boundary.
+    ``counts`` (the emulator's) gets ``frames``, ``frames_dropped``, ``frames_written``, ``readers``."""
+
+    def __init__(self, path: Path, counts: Counter[str], keep: int = 2, device: str = "camera") -> None:
+        self.path, self.counts = path, counts
+        make_fifo(path, device)
+        self._frames: deque[bytes] = deque(maxlen=keep)
+        self._ready = threading.Condition()
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._write_frames, name=f"{device} video", daemon=True)
+        self._thread.start()
+
+    def put(self, frame: bytes) -> None:
+        with self._ready:
+            if len(self._frames) == self._frames.maxlen:
+                self.counts["frames_dropped"] += 1
+            self._frames.append(frame)
+            self.counts["frames"] += 1
+            self._ready.notify()
+
+    def _next_frame(self) -> bytes | None:
+        with self._ready:
+            if not self._frames:
+                self._ready.wait(0.1)
+            return self._frames.popleft() if self._frames else None
+
+    def _write_frames(self) -> None:
+        fd = None
+        try:
+            while not self._halt.is_set():
+                if fd is None:
+                    fd = open_fifo_writer(self.path)
+                    if fd is None:  # no reader yet: frames pile up in the queue, the oldest dropped
+                        self._halt.wait(0.05)
+                        continue
+                    self.counts["readers"] += 1
+                frame = self._next_frame()
+                if frame is None:
+                    continue
+                if write_all(fd, frame, self._halt):
+                    self.counts["frames_written"] += 1
+                else:  # the reader left: the next one starts at a frame boundary
+                    os.close(fd)
+                    fd = None
+        finally:
+            if fd is not None:
+                os.close(fd)  # the reader sees the end of the stream: the camera stopped
+
+    def close(self) -> None:
+        self._halt.set()
+        self._thread.join(timeout=2.0)
+        if self.path.is_fifo():
+            self.path.unlink()
+
+
+def make_fifo(path: Path, device: str) -> None:
+    """A fresh FIFO at ``path``, replacing a stale one (an emulator that was killed); anything else
+    there is left alone (``device`` names the emulator in the error)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_fifo():
+        path.unlink()
+    elif path.exists() or path.is_symlink():
+        raise UserError(f"{device} emulator: {path} exists and is not a FIFO; not replacing it")
+    os.mkfifo(path)
+
+
+def open_fifo_writer(path: Path) -> int | None:
+    """The FIFO's write end, non-blocking; None while nobody reads it (ENXIO) or it is gone."""
+    try:
+        return os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+    except OSError:
+        return None
+
+
+def write_all(fd: int, data: bytes, halt: threading.Event) -> bool:
+    """The whole of ``data`` (a frame is larger than the pipe's buffer); False if the reader left or
+    ``halt`` was set."""
+    view = memoryview(data)
+    while view:
+        if halt.is_set():
+            return False
+        _, w, _ = select.select([], [fd], [], 0.1)
+        if not w:
+            continue
+        try:
+            view = view[os.write(fd, view):]
+        except BlockingIOError:
+            continue
+        except BrokenPipeError:
+            return False
+    return True
+
+
 # --------------------------------------------------------------------------------------------- ZED
 def zed_conf(k: Any, baseline_m: float) -> str:
     """A Stereolabs ``SN<serial>.conf`` of an ideal ZED Mini at VGA: both cameras ``k``, no distortion,
@@ -421,67 +519,24 @@ def zed_conf(k: Any, baseline_m: float) -> str:
 
 class ZedEmulator:
     """A ZED Mini as a named pipe of side-by-side JPEG frames (what the ZED driver reads from a pipe), and
-    its calibration file, from the simulated stereo pair. A writer thread sends the newest frame; frames
-    that come while it is still writing, or while no reader has the pipe open, are dropped (a camera
-    drops frames too)."""
+    its calibration file, from the simulated stereo pair."""
 
     def __init__(self, pipe: Path, conf: Path, k: Any, baseline_m: float, quality: int = 90) -> None:
         self.pipe, self.conf, self.quality = pipe, conf, quality
-        pipe.parent.mkdir(parents=True, exist_ok=True)
-        pipe.unlink(missing_ok=True)
-        os.mkfifo(pipe)
-        conf.write_text(zed_conf(k, baseline_m))
         self.counts: Counter[str] = Counter()
-        self._frame: bytes | None = None
-        self._cond = threading.Condition()
-        self._halt = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="zed", daemon=True)
-        self._thread.start()
+        # the newest view only, as the driver grabs it
+        self.fifo = FrameFifo(pipe, self.counts, keep=1, device="zed")
+        conf.write_text(zed_conf(k, baseline_m))
 
     def on_stereo(self, msg: Any) -> None:
         import cv2
 
         sbs = cv2.cvtColor(np.hstack([msg.left, msg.right]), cv2.COLOR_RGB2BGR)
         ok, buf = cv2.imencode(".jpg", sbs, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
-        with self._cond:
-            if self._frame is not None:
-                self.counts["frames dropped"] += 1
-            self._frame = buf.tobytes()
-            self._cond.notify()
-
-    def _run(self) -> None:
-        while not self._halt.is_set():
-            try:
-                f = open(self.pipe, "wb", buffering=0)  # noqa: SIM115 - blocks until a reader opens it
-            except OSError:
-                return
-            with f:
-                if self._halt.is_set():
-                    return
-                self.counts["readers"] += 1
-                while not self._halt.is_set():
-                    with self._cond:
-                        self._cond.wait_for(lambda: self._frame is not None or self._halt.is_set(), 0.5)
-                        frame, self._frame = self._frame, None
-                    if frame is None:
-                        continue
-                    try:
-                        f.write(frame)
-                    except (BrokenPipeError, OSError):
-                        break  # the reader went away: wait for the next one
-                    self.counts["frames"] += 1
+        self.fifo.put(buf.tobytes())
 
     def close(self) -> None:
-        self._halt.set()
-        with self._cond:
-            self._cond.notify()
-        try:  # a writer still waiting in open() for a reader: be that reader
-            fd = os.open(self.pipe, os.O_RDONLY | os.O_NONBLOCK)
-            os.close(fd)
-        except OSError:
-            pass
-        self._thread.join(timeout=2.0)
-        self.pipe.unlink(missing_ok=True)
+        self.fifo.close()
         self.conf.unlink(missing_ok=True)
 
 
@@ -609,10 +664,8 @@ class BosonEmulator:
     raw Y16 frames into a FIFO, one per simulated ThermalImage (:meth:`on_thermal`), which the driver
     reads with ``boson.device`` set to ``fifo`` and ``boson.serial`` to :attr:`path` (or ``link``).
 
-    A writer thread sends the newest ``queue_frames`` frames whenever the FIFO has a reader; older
-    ones are dropped, as a camera drops the frames nobody grabs, so that the simulation never waits
-    for the robot's side. ``preamble`` is sent before each reply (line noise, for tests of the
-    driver's resynchronisation)."""
+    The newest ``queue_frames`` frames go out whenever the FIFO has a reader (:class:`FrameFifo`).
+    ``preamble`` is sent before each reply (line noise, for tests of the driver's resynchronisation)."""
 
     def __init__(self, fifo: Path, link: Path | None = None, size: tuple[int, int] | None = None,
                  fpa_c: float = 17.4, queue_frames: int = 2, preamble: bytes = b"") -> None:
@@ -622,10 +675,8 @@ class BosonEmulator:
         self.ffcs = 0
         self.requests: deque[Packet] = deque(maxlen=100)
         self.counts: Counter[str] = Counter()
-        self._frames: deque[bytes] = deque(maxlen=queue_frames)
-        self._ready = threading.Condition()
         self._halt = threading.Event()
-        make_fifo(fifo)
+        self.video = FrameFifo(fifo, self.counts, keep=queue_frames, device="boson")
         self.master, self.slave = os.openpty()
         self.path = os.ttyname(self.slave)
         if link is not None:
@@ -633,9 +684,7 @@ class BosonEmulator:
             link.unlink(missing_ok=True)
             link.symlink_to(self.path)
         self._control = threading.Thread(target=self._serve, name="boson-control", daemon=True)
-        self._video = threading.Thread(target=self._write_frames, name="boson-video", daemon=True)
         self._control.start()
-        self._video.start()
 
     # ------------------------------------------------------------------ control
     def _serve(self) -> None:
@@ -678,49 +727,14 @@ class BosonEmulator:
         if self.size is not None and (w, h) != tuple(self.size):
             raise ValueError(f"BosonEmulator: ThermalImage is {w}x{h}, the emulated Boson "
                              f"{self.size[0]}x{self.size[1]} (thermal.resolution vs boson.resolution)")
-        frame = y16_frame(msg.counts)
-        with self._ready:
-            if len(self._frames) == self._frames.maxlen:
-                self.counts["frames_dropped"] += 1
-            self._frames.append(frame)
-            self.counts["frames"] += 1
-            self._ready.notify()
-
-    def _next_frame(self) -> bytes | None:
-        with self._ready:
-            if not self._frames:
-                self._ready.wait(0.1)
-            return self._frames.popleft() if self._frames else None
-
-    def _write_frames(self) -> None:
-        fd = None
-        try:
-            while not self._halt.is_set():
-                if fd is None:
-                    fd = open_fifo_writer(self.fifo)
-                    if fd is None:  # no reader yet: frames pile up in the queue, the oldest dropped
-                        self._halt.wait(0.05)
-                        continue
-                frame = self._next_frame()
-                if frame is None:
-                    continue
-                if write_all(fd, frame, self._halt):
-                    self.counts["frames_written"] += 1
-                else:  # the reader left: the next one starts at a frame boundary
-                    os.close(fd)
-                    fd = None
-        finally:
-            if fd is not None:
-                os.close(fd)  # the reader sees the end of the stream: the camera stopped
+        self.video.put(y16_frame(msg.counts))
 
     def close(self) -> None:
         self._halt.set()
-        for t in (self._video, self._control):
-            t.join(timeout=2.0)
+        self.video.close()
+        self._control.join(timeout=2.0)
         if self.link is not None and self.link.is_symlink():
             self.link.unlink()
-        if self.fifo.is_fifo():
-            self.fifo.unlink()
         for fd in (self.master, self.slave):
             try:
                 os.close(fd)
@@ -730,40 +744,3 @@ class BosonEmulator:
 
 NOT_EMULATED = 0x00000203  # the error result for a function this emulator does not implement
 
-
-def make_fifo(path: Path) -> None:
-    """A fresh FIFO at ``path``, replacing a stale one (an emulator that was killed); anything else
-    there is left alone."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.is_fifo():
-        path.unlink()
-    elif path.exists() or path.is_symlink():
-        raise UserError(f"boson emulator: {path} exists and is not a FIFO; not replacing it")
-    os.mkfifo(path)
-
-
-def open_fifo_writer(path: Path) -> int | None:
-    """The FIFO's write end, non-blocking; None while nobody reads it (ENXIO) or it is gone."""
-    try:
-        return os.open(path, os.O_WRONLY | os.O_NONBLOCK)
-    except OSError:
-        return None
-
-
-def write_all(fd: int, data: bytes, halt: threading.Event) -> bool:
-    """The whole of ``data`` (a frame is larger than the pipe's buffer); False if the reader left or
-    ``halt`` was set."""
-    view = memoryview(data)
-    while view:
-        if halt.is_set():
-            return False
-        _, w, _ = select.select([], [fd], [], 0.1)
-        if not w:
-            continue
-        try:
-            view = view[os.write(fd, view):]
-        except BlockingIOError:
-            continue
-        except BrokenPipeError:
-            return False
-    return True
