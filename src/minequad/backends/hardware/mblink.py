@@ -265,11 +265,13 @@ class MainboardDriver:
 
     # ------------------------------------------------------------------ commands (any thread)
     def command(self, twist: Twist) -> None:
-        """The twist to hold; sent at once when walking (no wait for the next tick), then at rate."""
+        """The twist to hold: a new one is sent at once when walking (no wait for the next tick), and
+        every one at the tx thread's rate (the controller renewing the same twist adds no packets)."""
         with self._lock:
+            changed = twist != self._twist
             self._twist, self._twist_at = twist, self.now()
             walking = self._walking()
-        if walking and self._ready.is_set():
+        if changed and walking and self._ready.is_set():
             self._send_twist(twist)
 
     def set_mode(self, mode: Mode) -> None:
