@@ -207,6 +207,7 @@ class MainboardDriver:
         self.error: str | None = None
         self.counters = MainboardCounters()
         self._mav = mav(cfg.messages)
+        self._tx_lock = threading.Lock()
         self._rx_mav = mav(cfg.messages)
         self._lock = threading.Lock()
         self._state = MainboardState()
@@ -258,20 +259,21 @@ class MainboardDriver:
                 t.join(timeout=1.0)
         if self._ready.is_set():  # leave it standing still rather than walking on a stale twist
             try:
-                self._send(twist_packet(self._mav, self.messages, Twist(), self._usec()))
+                self._send(lambda m: twist_packet(m, self.messages, Twist(), self._usec()))
             except OSError:
                 pass
         self.sock.close()
 
     # ------------------------------------------------------------------ commands (any thread)
     def command(self, twist: Twist) -> None:
-        """The twist to hold: a new one is sent at once when walking (no wait for the next tick), and
-        every one at the tx thread's rate (the controller renewing the same twist adds no packets)."""
+        """The twist to hold; sent at once when walking (no wait for the next tick), then at rate. Every
+        call sends, not only a changed twist: with the tx thread sending what it read a moment before,
+        a send on change only can leave an old twist the last one out for a tick (measured: p99 13-36 ms
+        against 2 ms)."""
         with self._lock:
-            changed = twist != self._twist
             self._twist, self._twist_at = twist, self.now()
             walking = self._walking()
-        if changed and walking and self._ready.is_set():
+        if walking and self._ready.is_set():
             self._send_twist(twist)
 
     def set_mode(self, mode: Mode) -> None:
@@ -299,8 +301,8 @@ class MainboardDriver:
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET, then PARAM_REQUEST_READ until the mainboard's PARAM_VALUE equals ``value``."""
         for _ in range(self.cfg.param_tries):
-            self._send(param_set_packet(self._mav, self.messages, name, value))
-            self._send(param_read_packet(self._mav, self.messages, name))
+            self._send(lambda m: param_set_packet(m, self.messages, name, value))
+            self._send(lambda m: param_read_packet(m, self.messages, name))
             self.counters.params_sent += 1
             deadline = self.now() + self.cfg.param_timeout_s
             with self._lock:
@@ -316,18 +318,21 @@ class MainboardDriver:
     def _usec(self) -> int:
         return int(time.monotonic() * 1e6)
 
-    def _send(self, pkt: bytes) -> None:
-        self.sock.sendto(pkt, (self.cfg.host, self.cfg.command_port))
+    def _send(self, make: Callable[[Any], bytes]) -> None:
+        """Pack with ``make(mav)`` and send; one thread at a time: pymavlink's packer (its sequence
+        number and buffers) is not thread-safe, and the caller's and the tx thread's sends interleave."""
+        with self._tx_lock:
+            self.sock.sendto(make(self._mav), (self.cfg.host, self.cfg.command_port))
 
     def _send_twist(self, twist: Twist) -> None:
-        self._send(twist_packet(self._mav, self.messages, twist, self._usec()))
+        self._send(lambda m: twist_packet(m, self.messages, twist, self._usec()))
         if twist == Twist():
             self.counters.zero_twists_sent += 1
         else:
             self.counters.twists_sent += 1
 
     def _send_mode(self, field_id: int, value: int) -> None:
-        self._send(mode_packet(self._mav, self.messages, field_id, value))
+        self._send(lambda m: mode_packet(m, self.messages, field_id, value))
         self.counters.modes_sent += 1
         self.counters.sent_modes = [*self.counters.sent_modes[-49:], (self.now(), field_id, value)]
 
