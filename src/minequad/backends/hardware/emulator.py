@@ -327,9 +327,10 @@ class Os1Emulator:
         self.udp.close()
 
 
-# -------------------------------------------------------------------------------------------- HC-05
-class Hc05Emulator:
-    """An HC-05 in AT mode on a pseudo-terminal, answering inquiries with the latest simulated scan."""
+# ------------------------------------------------------------------------------------- serial ports
+class Pty:
+    """A serial device's emulated port: a pseudo-terminal (``master`` is the device's end, ``path`` the
+    one a driver opens), with an optional symlink at a fixed path for the driver's config."""
 
     def __init__(self, link: Path | None = None) -> None:
         self.master, self.slave = os.openpty()
@@ -339,6 +340,24 @@ class Hc05Emulator:
             link.parent.mkdir(parents=True, exist_ok=True)
             link.unlink(missing_ok=True)
             link.symlink_to(self.path)
+
+    def close(self) -> None:
+        if self.link is not None and self.link.is_symlink():
+            self.link.unlink()
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+# -------------------------------------------------------------------------------------------- HC-05
+class Hc05Emulator:
+    """An HC-05 in AT mode on a pseudo-terminal, answering inquiries with the latest simulated scan."""
+
+    def __init__(self, link: Path | None = None) -> None:
+        self.pty = Pty(link)
+        self.master, self.path, self.link = self.pty.master, self.pty.path, link
         self.scan: BluetoothScan | None = None
         self.role, self.inqm = 0, (1, 9, 2)
         self.counts: Counter[str] = Counter()
@@ -401,13 +420,7 @@ class Hc05Emulator:
     def close(self) -> None:
         self._halt.set()
         self._thread.join(timeout=2.0)
-        if self.link is not None and self.link.is_symlink():
-            self.link.unlink()
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        self.pty.close()
 
 
 # ------------------------------------------------------------------------------- cameras via pipes
@@ -677,12 +690,8 @@ class BosonEmulator:
         self.counts: Counter[str] = Counter()
         self._halt = threading.Event()
         self.video = FrameFifo(fifo, self.counts, keep=queue_frames, device="boson")
-        self.master, self.slave = os.openpty()
-        self.path = os.ttyname(self.slave)
-        if link is not None:
-            link.parent.mkdir(parents=True, exist_ok=True)
-            link.unlink(missing_ok=True)
-            link.symlink_to(self.path)
+        self.pty = Pty(link)
+        self.master, self.path = self.pty.master, self.pty.path
         self._control = threading.Thread(target=self._serve, name="boson-control", daemon=True)
         self._control.start()
 
@@ -733,13 +742,7 @@ class BosonEmulator:
         self._halt.set()
         self.video.close()
         self._control.join(timeout=2.0)
-        if self.link is not None and self.link.is_symlink():
-            self.link.unlink()
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        self.pty.close()
 
 
 NOT_EMULATED = 0x00000203  # the error result for a function this emulator does not implement
